@@ -1,0 +1,44 @@
+# ballbeam-mjx. Every target installs first if needed (.venv from pyproject.toml).
+# GPU targets (train-gpu, tune-pid-gpu, bench) are run on the GPU machine through the
+# device tool with PYTHONPATH set instead of the venv; see README "Reproducing on a GPU".
+
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+PY := $(VENV)/bin/python
+ARGS ?=
+# A persistent XLA compilation cache: the second run of anything compiles far less.
+export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
+export PYTHONUNBUFFERED := 1
+
+.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu bench clean
+
+install: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[test]"
+	touch $@
+
+test: install
+	$(PY) -m pytest -q tests $(ARGS)
+
+# The main job: CPU-sized by default (minutes on 2 cores), GPU preset when a GPU is present.
+train: install
+	BALLBEAM_COMMAND="make train" $(PY) -m ballbeam_mjx train --fresh $(ARGS)
+
+# The committed Table I RL row: 5 seeds vmapped on one GPU.
+train-gpu:
+	BALLBEAM_COMMAND="make train-gpu" python3 -m ballbeam_mjx train --preset gpu --fresh --write-results $(ARGS)
+
+eval: install
+	BALLBEAM_COMMAND="make eval" $(PY) -m ballbeam_mjx eval $(ARGS)
+
+tune-pid: install
+	BALLBEAM_COMMAND="make tune-pid" $(PY) -m ballbeam_mjx tune-pid $(ARGS)
+
+tune-pid-gpu:
+	BALLBEAM_COMMAND="make tune-pid-gpu" python3 -m ballbeam_mjx tune-pid --preset gpu $(ARGS)
+
+clean:
+	rm -rf runs .cache

@@ -1,0 +1,156 @@
+"""``make bench``: throughput, compile time, time to solve, evaluation time, peak memory.
+
+Writes experiments/results/bench_<device>.json (top-level keys fixed by the issue, rows
+per batch size beside them) and prints a short table. Timings are medians of repeated
+calls after warm-up; compile time is reported separately.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import time
+from pathlib import Path
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import results, rpo
+from .config import EnvConfig, EvalConfig
+from .control import pid
+from .env import BallBeamEnv
+from .evaluate import evaluate, initial_states
+
+
+def _median_time(fn, *args, repeats: int = 3) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def env_throughput(env: BallBeamEnv, sizes, steps: int = 60, log=print) -> list[dict]:
+    """High-level steps/s (each = 3 controller steps + physics) for each batch size."""
+    rows = []
+    v_step = jax.vmap(env.step)
+
+    @jax.jit
+    def run(state):
+        def body(s, _):
+            return v_step(s, jnp.zeros(s.t.shape, jnp.float32)), None
+        return jax.lax.scan(body, state, None, length=steps)[0]
+
+    for n in sizes:
+        try:
+            state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+            t0 = time.perf_counter()
+            state = jax.block_until_ready(run(state))
+            first = time.perf_counter() - t0
+            t = _median_time(run, state)
+        except Exception as err:  # out of memory: stop growing
+            log(f"  env batch {n}: failed ({type(err).__name__}); stopping here")
+            break
+        rows.append({"num_envs": n, "steps_per_s": n * steps / t, "call_s": t,
+                     "first_call_s": first})
+        log(f"  env batch {n:>8}: {n * steps / t:>14,.0f} high-level steps/s")
+    return rows
+
+
+def peak_memory() -> Optional[int]:
+    try:
+        stats = jax.devices()[0].memory_stats()
+        return int(stats["peak_bytes_in_use"]) if stats else None
+    except Exception:
+        return None
+
+
+def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
+        eval_cfg: EvalConfig = EvalConfig(), env_cfg: EnvConfig = EnvConfig(),
+        out_dir: Path = results.RESULTS_DIR, log=print) -> dict:
+    from . import trainer
+    t_start = time.time()
+    env = BallBeamEnv(env_cfg)
+    log("environment throughput")
+    env_rows = env_throughput(env, sizes, log=log)
+
+    log("training throughput")
+    rl_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
+        env_cfg.task, v_max=0.5)))
+    tr = rpo.make_trainer(rl_env, train_cfg)
+    ts = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    chunk = jax.jit(lambda s: jax.lax.scan(lambda c, _: tr.iterate(c), s, None,
+                                           length=train_cfg.iterations_per_call)[0])
+    t0 = time.perf_counter()
+    ts = jax.block_until_ready(chunk(ts))
+    first = time.perf_counter() - t0
+    t_call = _median_time(chunk, ts, repeats=2)
+    train_rate = train_cfg.iterations_per_call * train_cfg.steps_per_iteration / t_call
+    log(f"  {train_rate:,.0f} env steps/s while training ({train_cfg.num_envs} envs); "
+        f"compile {first - t_call:.1f} s")
+
+    log("evaluation time (1000 episodes x 10 s, PID)")
+    pid_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(env_cfg.task, obs_mode="pid")))
+    gains = pid.PIDGains.make(8.0, 1.0, 1.0)
+    ctrl = pid.make_controller(pid_env.cfg.task.dt)
+    t0 = time.perf_counter()
+    jax.block_until_ready(evaluate(pid_env, ctrl, gains, eval_cfg))
+    eval_first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(evaluate(pid_env, ctrl, gains, eval_cfg))
+    eval_s = time.perf_counter() - t0
+    log(f"  {eval_s:.2f} s (first call with compile {eval_first:.1f} s)")
+
+    solve = {}
+    if solve_cfg is not None:
+        for seeds in (1, 5):
+            cfg = dataclasses.replace(solve_cfg, num_seeds=seeds)
+            log(f"time to solve, {seeds} seed(s)")
+            t0 = time.time()
+            out = trainer.run(rl_env.cfg, cfg, eval_cfg, Path("runs") / f"bench_solve_{seeds}",
+                              fresh=True, stop_when_sr=100.0, log=log)
+            wall = time.time() - t0
+            hist = out["history"]
+            solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= 100.0
+            solve[seeds] = {"wall_s": wall if solved else None, "solved": solved,
+                            "compile_s": out["compile_s"],
+                            "wall_without_compile_s": (wall - out["compile_s"]) if solved else None,
+                            "env_steps_per_seed": hist["env_steps"][-1] if hist["env_steps"] else 0,
+                            "eval_sr_last": hist["eval_sr"][-1] if hist["eval_sr"] else None}
+            log(f"  solved={solved} in {wall:.1f} s")
+
+    best = max(env_rows, key=lambda r: r["steps_per_s"]) if env_rows else None
+    doc = {
+        "env_steps_per_s": best["steps_per_s"] if best else None,
+        "env_steps_per_s_num_envs": best["num_envs"] if best else None,
+        "env_rows": env_rows,
+        "train_env_steps_per_s": train_rate,
+        "train_num_envs": train_cfg.num_envs,
+        "compile_s": first - t_call,
+        "time_to_solve_s": solve.get(1, {}).get("wall_s"),
+        "time_to_solve_5_seeds_s": solve.get(5, {}).get("wall_s"),
+        "time_to_solve_detail": solve,
+        "eval_s": eval_s,
+        "eval_first_call_s": eval_first,
+        "peak_memory_bytes": peak_memory(),
+        "provenance": results.provenance({"env": env_cfg, "train": train_cfg, "solve": solve_cfg,
+                                          "eval": eval_cfg, "sizes": list(sizes)},
+                                         time.time() - t_start),
+    }
+    name = re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
+    if jax.default_backend() == "cpu":
+        name = "cpu"
+    path = Path(out_dir) / f"bench_{name}.json"
+    results.atomic_write_json(path, doc)
+    log(f"wrote {path}")
+    log(f"{'env steps/s (best)':<28}{doc['env_steps_per_s'] or 0:>16,.0f}")
+    log(f"{'train env steps/s':<28}{train_rate:>16,.0f}")
+    log(f"{'compile s':<28}{doc['compile_s']:>16.1f}")
+    log(f"{'eval s (1000 x 10 s)':<28}{eval_s:>16.2f}")
+    for k in ("time_to_solve_s", "time_to_solve_5_seeds_s"):
+        v = doc[k]
+        log(f"{k:<28}{(f'{v:.1f}' if v is not None else 'not solved'):>16}")
+    return doc

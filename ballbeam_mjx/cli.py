@@ -1,0 +1,207 @@
+"""``python -m ballbeam_mjx <command>``: argument parsing and errors, nothing else.
+
+Every bad input (unknown option value, out-of-range physics, missing file, corrupt
+checkpoint) ends as one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+from pathlib import Path
+from typing import Optional
+
+from .config import (OBS_MODES, ConfigError, EnvConfig, EvalConfig, GeometricConfig,
+                     PhysicsConfig, RewardConfig, TaskConfig, apply_overrides)
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """All config sections, so ``--set section.field=value`` reaches any of them."""
+
+    physics: PhysicsConfig = PhysicsConfig()
+    geometric: GeometricConfig = GeometricConfig()
+    task: TaskConfig = TaskConfig()
+    reward: RewardConfig = RewardConfig()
+    eval: EvalConfig = EvalConfig()
+
+    @property
+    def env(self) -> EnvConfig:
+        return EnvConfig(physics=self.physics, geometric=self.geometric, task=self.task,
+                         reward=self.reward)
+
+
+_UNSET = object()  # --v-max not given (None means "no cap")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _v_max(text: str) -> Optional[float]:
+    if text.lower() in ("none", "null", "inf"):
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid cap {text!r}: a number in m/s or 'none'")
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="SECTION.FIELD=VALUE",
+                   help="override any config value, e.g. --set physics.ball_mass=0.06 "
+                        "(sections: physics, geometric, task, reward, eval, train)")
+    p.add_argument("--mjcf", help="path of the MJCF model (default: assets/mjcf/drone_ballbeam.xml)")
+    p.add_argument("--goal", type=float, help="goal position p_g on the beam, m")
+    p.add_argument("--episodes", type=int, help="evaluation episodes (default 1000)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="python -m ballbeam_mjx",
+                     description="Drone ball-balancing in MuJoCo-MJX: PID, SE(3) control, RPO.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("train", help="train RPO (seeds vmapped), evaluate, print the Table I line")
+    _common(p)
+    p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto (gpu if one is present)")
+    p.add_argument("--obs", choices=sorted(OBS_MODES), help="actor observation (default full)")
+    p.add_argument("--v-max", type=_v_max, default=_UNSET, help="velocity cap in m/s, or 'none'")
+    p.add_argument("--steps", type=int, help="env steps per seed")
+    p.add_argument("--seeds", type=int, help="number of seeds (vmapped)")
+    p.add_argument("--run-dir", help="checkpoint folder (default runs/train_<preset>)")
+    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
+    p.add_argument("--fresh", action="store_true", help="discard old checkpoints in --run-dir")
+    p.add_argument("--write-results", action="store_true",
+                   help="write the RL row into experiments/results/table1.json, the policy "
+                        "file and the figures (the committed results)")
+    p.add_argument("--stop-after-calls", type=int, help=argparse.SUPPRESS)
+
+    p = sub.add_parser("eval", help="evaluate the committed PID gains (and RL policy) on the evaluation set")
+    _common(p)
+    p.add_argument("--pid-gains", help="PID gains file (default experiments/configs/pid_gains.json)")
+    p.add_argument("--policy", help="policy file (default experiments/results/policies/rl_full.msgpack if present)")
+    p.add_argument("--no-policy", action="store_true", help="PID rows only")
+
+    p = sub.add_parser("tune-pid", help="search PID gains per velocity cap, write gains, Table I PID rows, figure")
+    _common(p)
+    p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
+    p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
+    return parser
+
+
+def _settings(args) -> Settings:
+    s = Settings()
+    train_overrides = [o for o in args.overrides if o.startswith("train.")]
+    s = apply_overrides(s, [o for o in args.overrides if not o.startswith("train.")])
+    task = s.task
+    if getattr(args, "obs", None):
+        task = dataclasses.replace(task, obs_mode=args.obs)
+    if getattr(args, "v_max", _UNSET) is not _UNSET:
+        task = dataclasses.replace(task, v_max=args.v_max)
+    if args.goal is not None:
+        task = dataclasses.replace(task, p_g=args.goal)
+    physics = s.physics
+    if args.mjcf:
+        physics = dataclasses.replace(physics, mjcf_path=str(Path(args.mjcf)))
+    ev = s.eval if args.episodes is None else dataclasses.replace(s.eval, episodes=args.episodes)
+    s = dataclasses.replace(s, task=task, physics=physics, eval=ev)
+    s.env.validate()
+    s.eval.validate()
+    args.train_overrides = train_overrides
+    return s
+
+
+def _preset(name: str, known) -> str:
+    if name == "auto":
+        import jax
+        name = "gpu" if jax.default_backend() == "gpu" else "cpu"
+    if name not in known:
+        raise ConfigError(f"unknown preset {name!r}: choose one of {sorted(known)} or auto")
+    return name
+
+
+def cmd_train(args, s: Settings) -> None:
+    from . import results, rpo, trainer
+    preset = _preset(args.preset, rpo.PRESETS)
+    cfg = rpo.PRESETS[preset]
+    task = s.task
+    if args.v_max is _UNSET and not any(o.startswith("task.v_max") for o in args.overrides):
+        task = dataclasses.replace(task, v_max=RL_DEFAULT_V_MAX)
+    env_cfg = dataclasses.replace(s.env, task=task).validate()
+    if args.steps is not None:
+        cfg = dataclasses.replace(cfg, total_env_steps=args.steps)
+    if args.seeds is not None:
+        cfg = dataclasses.replace(cfg, num_seeds=args.seeds)
+    cfg = apply_overrides(cfg, [o[len("train."):] for o in args.train_overrides]).validate()
+    name = f"rl_{task.obs_mode}"
+    run_dir = Path(args.run_dir) if args.run_dir else trainer.RUNS_DIR / f"train_{preset}_{name}"
+    write = args.write_results
+    out = trainer.run(
+        env_cfg, cfg, s.eval, run_dir, resume=args.resume, fresh=args.fresh,
+        table=results.RESULTS_DIR / "table1.json" if write else run_dir / "table1.json",
+        policy_path=(trainer.POLICY_DIR if write else run_dir) / f"{name}.msgpack",
+        curve_path=(results.RESULTS_DIR if write else run_dir) / f"{name}_learning_curve.png",
+        timeseries_path=(results.RESULTS_DIR / "rl_timeseries.png") if write else run_dir / "rl_timeseries.png",
+        stop_after_calls=args.stop_after_calls)
+    if out.get("stopped"):
+        return
+    prov = out["provenance"]
+    print(f"done: {prov['wall_s']:.0f} s in all (training {prov['train_wall_s']:.0f} s, first call "
+          f"with compile {prov['compile_s']:.0f} s, evaluation {prov['eval_wall_s']:.0f} s); "
+          f"results in {'experiments/results' if write else run_dir}")
+
+
+# The velocity cap of the full-observation RL row (Table I). The paper does not say
+# whether its RL had one; PID fails at this cap, so beating PID here is not a cap effect.
+RL_DEFAULT_V_MAX = 0.5
+
+
+def cmd_eval(args, s: Settings) -> None:
+    from . import results, trainer, tune
+    gains = tune.load_gains(Path(args.pid_gains) if args.pid_gains else tune.GAINS_PATH)
+    rows, _ = tune.pid_rows(s.env, gains, s.eval)
+    policy = Path(args.policy) if args.policy else trainer.POLICY_DIR / "rl_full.msgpack"
+    if not args.no_policy and (args.policy or policy.exists()):
+        from .evaluate import evaluate, summarize
+        env, ctrl, params, seeds, meta = trainer.load_policy(policy)
+        per_ep, _ = evaluate(env, ctrl, params, s.eval, batch_params=True)
+        per_seed = [summarize({k: v[i] for k, v in per_ep.items()}) for i in range(len(seeds))]
+        rows.insert(0, results.make_row(trainer.rl_row_name(env.cfg.task), "rl",
+                                        env.cfg.task.obs_mode, env.cfg.task.v_max, seeds, per_seed))
+    print(f"evaluation set: {s.eval.episodes} episodes x {s.eval.duration_s:g} s, seed {s.eval.seed}, "
+          f"p_g = {s.task.p_g} m")
+    print(results.format_table(rows))
+
+
+def cmd_tune(args, s: Settings) -> None:
+    from . import tune
+    preset = _preset(args.preset, tune.PRESETS)
+    kw = {}
+    if args.out_dir:
+        out = Path(args.out_dir)
+        kw = dict(gains_path=out / "pid_gains.json", table_path=out / "table1.json",
+                  fig_path=out / "pid_timeseries.png")
+    tune.run(preset, s.env, s.eval, **kw)
+
+
+COMMANDS = {"train": cmd_train, "eval": cmd_eval, "tune-pid": cmd_tune}
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        settings = _settings(args)
+        COMMANDS[args.command](args, settings)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: checkpoints written so far are kept; continue with --resume",
+              file=sys.stderr)
+        return 130
+    return 0

@@ -1,0 +1,265 @@
+"""Every number of the task in one place (shared/SPEC.md sections 1-5).
+
+Configs are frozen dataclasses: hashable (so they can be static arguments of jitted
+functions), printable into result files, and overridable from the command line with
+``--set section.field=value`` (see :func:`apply_overrides`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any, Optional
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_MJCF = REPO_ROOT / "assets" / "mjcf" / "drone_ballbeam.xml"
+
+
+class ConfigError(ValueError):
+    """A bad option value or out-of-range physics: reported as one line by the CLI."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsConfig:
+    """The physical system (SPEC section 1). The code edits the MjModel to match."""
+
+    mjcf_path: str = str(DEFAULT_MJCF)
+    pivot_height: float = 1.0  # m
+    beam_length: float = 1.0  # m
+    beam_mass: float = 0.2  # kg
+    ball_radius: float = 0.02  # m
+    ball_mass: float = 0.05  # kg; rolling: armature 2/5 m on the slide joint
+    rope_length: float = 0.5  # m, tendon range upper limit (one-sided)
+    drone_mass: float = 0.716  # kg (AscTec Hummingbird with rotors)
+    drone_inertia: tuple[float, float, float] = (0.007, 0.007, 0.012)  # kg m^2
+    arm_length: float = 0.17  # m, "+" layout
+    thrust_coeff: float = 8.54858e-6  # N / (rad/s)^2
+    moment_coeff: float = 0.016  # m, yaw moment per newton of thrust
+    max_rotor_speed: float = 838.0  # rad/s -> 6.0 N per rotor
+    tau_up: float = 0.0125  # s, rotor lag when spinning up
+    tau_down: float = 0.025  # s, rotor lag when spinning down
+    gravity: float = 9.81  # m/s^2
+    physics_dt: float = 1.0 / 180.0  # s, MuJoCo timestep (<= the low-level period)
+
+    @property
+    def max_thrust(self) -> float:
+        return self.thrust_coeff * self.max_rotor_speed**2
+
+    def validate(self) -> None:
+        positive = ("pivot_height", "beam_length", "beam_mass", "ball_radius", "ball_mass",
+                    "rope_length", "drone_mass", "arm_length", "thrust_coeff",
+                    "max_rotor_speed", "tau_up", "tau_down", "gravity", "physics_dt")
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"physics.{name} must be a positive finite number, got {value!r}")
+        if any(not (i > 0) for i in self.drone_inertia) or len(self.drone_inertia) != 3:
+            raise ConfigError(f"physics.drone_inertia must be 3 positive numbers, got {self.drone_inertia!r}")
+        if self.moment_coeff < 0:
+            raise ConfigError(f"physics.moment_coeff must be >= 0, got {self.moment_coeff}")
+        if self.physics_dt > 1.0 / 180.0 + 1e-12:
+            raise ConfigError(f"physics.physics_dt must be <= 1/180 s, got {self.physics_dt}")
+        hover = (self.drone_mass + 0.5 * self.beam_mass + self.ball_mass) * self.gravity
+        if 4 * self.max_thrust < 1.2 * hover:
+            raise ConfigError(
+                f"physics: 4 rotors give {4 * self.max_thrust:.2f} N, too little to lift the "
+                f"{hover:.2f} N load with margin")
+        if not Path(self.mjcf_path).is_file():
+            raise ConfigError(f"physics.mjcf_path: no MJCF file at {self.mjcf_path}")
+
+
+@dataclasses.dataclass(frozen=True)
+class GeometricConfig:
+    """SE(3) geometric velocity controller gains (Lee, Leok, McClamroch 2010), 180 Hz.
+
+    Translational gains are accelerations per unit error (RotorS style: multiplied by the
+    mass inside); attitude and rate gains act as torques (OmniDrones style).
+    """
+
+    kx_xy: float = 6.0  # 1/s^2, x/y position hold over the beam tip
+    kv_xy: float = 4.0  # 1/s, x/y velocity damping
+    kv_z: float = 16.0  # 1/s, vertical velocity tracking
+    ki_z: float = 12.0  # 1/s^2, integral of the vertical velocity error (rope load)
+    k_att: tuple[float, float, float] = (0.7, 0.7, 0.035)  # N m / rad
+    k_rate: tuple[float, float, float] = (0.1, 0.1, 0.025)  # N m s / rad
+    max_tilt: float = 0.6  # rad, limit on the commanded tilt of the thrust vector
+    integrator_limit: float = 0.5  # m (integral of velocity error), anti-windup
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskConfig:
+    """The high-level MDP (SPEC sections 2-3)."""
+
+    p_g: float = 0.5  # m, goal position on the beam
+    high_level_hz: float = 60.0
+    low_level_hz: float = 180.0
+    v_max: Optional[float] = 0.1  # m/s velocity cap; None = no cap
+    a_max: float = 0.05  # m/s per 60 Hz step: the bound on |a| for every controller
+    velocity_mode: str = "integrated"  # "integrated" (v_k = v_{k-1} + a) or "measured"
+    obs_mode: str = "full"  # actor observation: "full" (8) or "pid" ([e, e', e''])
+    theta_max: float = 0.3  # rad, termination
+    episode_s: float = 5.0  # training episode length
+    init_low: float = 0.05  # m, ball initial position range
+    init_high: float = 0.95
+    init_outside_goal: bool = False  # draw the ball outside |e| < e_goal (curriculum)
+    e_goal: float = 0.05  # m, goal neighbourhood for r_goal
+
+    @property
+    def n_low(self) -> int:
+        return int(round(self.low_level_hz / self.high_level_hz))
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.high_level_hz
+
+    @property
+    def episode_steps(self) -> int:
+        return int(round(self.episode_s * self.high_level_hz))
+
+    def validate(self, physics: PhysicsConfig) -> None:
+        if self.obs_mode not in OBS_MODES:
+            raise ConfigError(f"task.obs_mode must be one of {sorted(OBS_MODES)}, got {self.obs_mode!r}")
+        if self.velocity_mode not in ("integrated", "measured"):
+            raise ConfigError(
+                f"task.velocity_mode must be 'integrated' or 'measured', got {self.velocity_mode!r}")
+        if self.v_max is not None and not (self.v_max > 0 and math.isfinite(self.v_max)):
+            raise ConfigError(f"task.v_max must be a positive number or none, got {self.v_max!r}")
+        if not self.a_max > 0:
+            raise ConfigError(f"task.a_max must be positive, got {self.a_max!r}")
+        if not (0.0 < self.p_g < physics.beam_length):
+            raise ConfigError(
+                f"task.p_g must lie on the beam, in (0, {physics.beam_length}) m, got {self.p_g!r}")
+        if not (0.0 <= self.init_low < self.init_high <= physics.beam_length):
+            raise ConfigError(
+                f"task.init_low/init_high must satisfy 0 <= low < high <= beam length, got "
+                f"{self.init_low!r}, {self.init_high!r}")
+        if not (0 < self.theta_max < 1.5):
+            raise ConfigError(f"task.theta_max must be in (0, 1.5) rad, got {self.theta_max!r}")
+        ratio = self.low_level_hz / self.high_level_hz
+        if self.high_level_hz <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError("task.low_level_hz must be a whole multiple of task.high_level_hz")
+        sub = (1.0 / self.low_level_hz) / physics.physics_dt
+        if abs(sub - round(sub)) > 1e-6:
+            raise ConfigError("physics.physics_dt must divide the low-level period 1/low_level_hz")
+        if not self.episode_s > 0:
+            raise ConfigError(f"task.episode_s must be positive, got {self.episode_s!r}")
+        if not self.e_goal > 0:
+            raise ConfigError(f"task.e_goal must be positive, got {self.e_goal!r}")
+
+
+# Actor observation modes: name -> indices into the full 8-vector
+# [e, e', e'', v_b, theta, omega, v_rz, a_prev]. "full" and "pid" are the paper's.
+OBS_MODES: dict[str, tuple[int, ...]] = {
+    "full": (0, 1, 2, 3, 4, 5, 6, 7),
+    "pid": (0, 1, 2),
+}
+FULL_OBS_NAMES = ("e", "de", "dde", "v_b", "theta", "omega", "v_rz", "a_prev")
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Reward weights (SPEC section 3); the paper does not state them, these are ours."""
+
+    k1: float = 4.0  # e^2
+    k2: float = 1.0  # v_b^2
+    k3: float = 0.5  # v_rz^2
+    k4: float = 20.0  # a^2
+    # Larger than any discounted sum of the step costs above (about 100 x 1 at gamma 0.99),
+    # so ending an episode early never pays: with a small k5 and negative step rewards the
+    # policy learns to drop the ball on purpose.
+    k5: float = 100.0  # failure penalty
+    k6: float = 10.0  # |v_b| decay of the goal bonus
+    c: float = 2.0  # goal bonus at e = 0
+    c_min: float = 0.5  # goal bonus at |e| = e_goal
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """The evaluation protocol (SPEC section 5)."""
+
+    episodes: int = 1000
+    duration_s: float = 10.0
+    seed: int = 12345
+    success_tol: float = 0.01  # m, SR threshold on |e| at the end
+    settle_tol: float = 0.02  # m, CONT/CLIT zone
+
+    def validate(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"eval.episodes must be >= 1, got {self.episodes}")
+        if not self.duration_s > 0:
+            raise ConfigError(f"eval.duration_s must be positive, got {self.duration_s}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    physics: PhysicsConfig = PhysicsConfig()
+    geometric: GeometricConfig = GeometricConfig()
+    task: TaskConfig = TaskConfig()
+    reward: RewardConfig = RewardConfig()
+
+    def validate(self) -> "EnvConfig":
+        self.physics.validate()
+        self.task.validate(self.physics)
+        return self
+
+
+def to_dict(cfg: Any) -> Any:
+    """A JSON-ready dict of a (nested) config dataclass."""
+    if dataclasses.is_dataclass(cfg):
+        return {f.name: to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, dict):
+        return {str(k): to_dict(v) for k, v in cfg.items()}
+    if isinstance(cfg, (tuple, list)):
+        return [to_dict(v) for v in cfg]
+    return cfg
+
+
+def _parse_value(text: str, current: Any, where: str) -> Any:
+    if text.lower() in ("none", "null"):
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = text
+    if isinstance(current, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {text!r}")
+        return value
+    if isinstance(current, (int, float)) or current is None:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return type(current)(value) if isinstance(current, (int, float)) else value
+        if current is None and isinstance(value, str):
+            return value
+        raise ConfigError(f"{where} must be a number, got {text!r}")
+    if isinstance(current, tuple):
+        if not isinstance(value, list):
+            raise ConfigError(f"{where} must be a list like [1, 2, 3], got {text!r}")
+        return tuple(value)
+    return value
+
+
+def apply_overrides(cfg: Any, overrides: list[str] | tuple[str, ...]) -> Any:
+    """Apply ``section.field=value`` strings to a nested frozen dataclass."""
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} is not of the form section.field=value")
+        path, text = item.split("=", 1)
+        keys = path.strip().split(".")
+        cfg = _replace_path(cfg, keys, text.strip(), path)
+    return cfg
+
+
+def _replace_path(obj: Any, keys: list[str], text: str, path: str) -> Any:
+    names = {f.name for f in dataclasses.fields(obj)}
+    if keys[0] not in names:
+        raise ConfigError(f"unknown option {path!r}: {keys[0]!r} is not one of {sorted(names)}")
+    current = getattr(obj, keys[0])
+    if len(keys) == 1:
+        if dataclasses.is_dataclass(current):
+            raise ConfigError(f"option {path!r} names a section, not a field")
+        return dataclasses.replace(obj, **{keys[0]: _parse_value(text, current, path)})
+    if not dataclasses.is_dataclass(current):
+        raise ConfigError(f"unknown option {path!r}: {keys[0]!r} has no fields")
+    return dataclasses.replace(obj, **{keys[0]: _replace_path(current, keys[1:], text, path)})

@@ -1,0 +1,186 @@
+"""The drone ball-balancing environment: pure ``reset`` and ``step`` that jit and vmap.
+
+One ``step`` is one 60 Hz high-level decision: the velocity increment a is clipped to
++-a_max and integrated into the vertical velocity command v_rz (capped at v_max), then the
+180 Hz SE(3) controller tracks it for three low-level periods of MJX physics (a
+``lax.scan``). Observations, reward and termination follow SPEC section 3.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from .config import OBS_MODES, EnvConfig
+from .control import geometric
+from .model import load_mjmodel, static_rope_tension
+
+
+@flax.struct.dataclass
+class EnvState:
+    data: mjx.Data
+    geo: geometric.GeoState
+    v_cmd: jnp.ndarray  # v_rz, the vertical velocity command the low level tracks
+    a_prev: jnp.ndarray  # last applied (clipped) increment
+    e1: jnp.ndarray  # e_{t-1}
+    e2: jnp.ndarray  # e_{t-2}
+    p_g: jnp.ndarray  # goal (per episode, so goal switches are a state edit)
+    e_goal: jnp.ndarray  # goal neighbourhood (per episode, for the curriculum)
+    v_max: jnp.ndarray  # velocity cap (inf = none); state, so one compile serves every cap
+    obs: jnp.ndarray  # actor observation (full 8 or a subset)
+    full_obs: jnp.ndarray  # the full 8, for the privileged critic and for logging
+    reward: jnp.ndarray
+    done: jnp.ndarray  # terminated (beam over theta_max or ball off the beam)
+    t: jnp.ndarray  # high-level steps since reset (int32)
+    tension: jnp.ndarray  # rope tension (N), for tests and plots
+
+
+def _strong(tree):
+    """Strip weak types so the second jitted call does not recompile (SPEC section 7)."""
+    return jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x, dtype=x.dtype) if isinstance(x, jax.Array) else x, tree)
+
+
+class BallBeamEnv:
+    """Holds the compiled model and constants; ``reset``/``step`` are pure functions of state."""
+
+    def __init__(self, cfg: EnvConfig = EnvConfig()):
+        self.cfg = cfg.validate()
+        self.mj_model, self.idx = load_mjmodel(cfg.physics)
+        self.model = mjx.put_model(self.mj_model)
+        task = cfg.task
+        self.n_low = task.n_low
+        self.n_sub = int(round((1.0 / task.low_level_hz) / cfg.physics.physics_dt))
+        self.geo = geometric.make_params(cfg.physics, cfg.geometric, 1.0 / task.low_level_hz)
+        self.obs_idx = np.asarray(OBS_MODES[task.obs_mode])
+        self.obs_size = len(self.obs_idx)
+        self.full_obs_size = 8
+        data = mujoco.MjData(self.mj_model)
+        mujoco.mj_forward(self.mj_model, data)
+        # Host round trip: uncommitted arrays, so reset's output and step's output hit the
+        # same compiled executable (committed inputs would compile a second time).
+        self._data0 = _strong(jax.tree_util.tree_map(
+            lambda x: jnp.asarray(np.asarray(x)) if isinstance(x, jax.Array) else x,
+            mjx.put_data(self.mj_model, data)))
+        self.tip_xy = jnp.asarray([cfg.physics.beam_length, 0.0], jnp.float32)
+        self.v_max = jnp.inf if task.v_max is None else float(task.v_max)
+
+    # ---- reset -------------------------------------------------------------------------
+    def sample_ball(self, key, e_goal=None, p_g=None) -> jnp.ndarray:
+        """Ball start on [init_low, init_high]; outside |e| < e_goal if the task asks."""
+        task = self.cfg.task
+        lo, hi = task.init_low, task.init_high
+        p_g = task.p_g if p_g is None else p_g
+        if not task.init_outside_goal:
+            return jax.random.uniform(key, (), minval=lo, maxval=hi)
+        e_goal = task.e_goal if e_goal is None else e_goal
+        a, b = jnp.clip(p_g - e_goal, lo, hi), jnp.clip(p_g + e_goal, lo, hi)
+        u = jax.random.uniform(key, (), minval=0.0, maxval=(a - lo) + (hi - b))
+        return jnp.where(u < a - lo, lo + u, b + u - (a - lo))
+
+    def reset_to(self, p_b, p_g=None, e_goal=None) -> EnvState:
+        """Equilibrium start with the ball at rest at p_b: level beam, taut rope, hover."""
+        task = self.cfg.task
+        p_b = jnp.asarray(p_b, jnp.float32)
+        p_g = jnp.asarray(task.p_g if p_g is None else p_g, jnp.float32)
+        e_goal = jnp.asarray(task.e_goal if e_goal is None else e_goal, jnp.float32)
+        data = self._data0
+        qpos = data.qpos.at[self.idx.ball_qpos].set(p_b)
+        load = static_rope_tension(self.cfg.physics, p_b)
+        geo_state = geometric.init_state(self.geo, load)
+        thrusts = self.geo.thrust_coeff * geo_state.rotor_speed**2
+        data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel), ctrl=thrusts)
+        e0 = p_b - p_g
+        zero = jnp.zeros((), jnp.float32)
+        full = jnp.stack([e0, zero, zero, zero, zero, zero, zero, zero])
+        state = EnvState(
+            data=data, geo=geo_state, v_cmd=zero, a_prev=zero, e1=e0, e2=e0, p_g=p_g,
+            e_goal=e_goal, v_max=jnp.asarray(self.v_max, jnp.float32), obs=full[self.obs_idx], full_obs=full, reward=zero,
+            done=jnp.zeros((), bool), t=jnp.zeros((), jnp.int32),
+            tension=jnp.asarray(load, jnp.float32))
+        return _strong(state)
+
+    def reset(self, key, e_goal=None) -> EnvState:
+        """A fresh random initial state (SPEC section 3)."""
+        return self.reset_to(self.sample_ball(key, e_goal=e_goal), e_goal=e_goal)
+
+    # ---- step --------------------------------------------------------------------------
+    def _low_level(self, carry, _):
+        data, geo_state, v_cmd = carry
+        i = self.idx
+        q = data.qpos[i.drone_qpos:i.drone_qpos + 7]
+        qd = data.qvel[i.drone_dof:i.drone_dof + 6]
+        rot = data.xmat[i.drone_body]
+        thrusts, geo_state = geometric.control(
+            self.geo, geo_state, q[:3], qd[:3], rot, qd[3:], self.tip_xy, v_cmd)
+        data = data.replace(ctrl=thrusts)
+
+        def physics(d, _):
+            return mjx.step(self.model, d), None
+
+        data, _ = jax.lax.scan(physics, data, None, length=self.n_sub)
+        return (data, geo_state, v_cmd), None
+
+    def command(self, state: EnvState, a) -> jnp.ndarray:
+        """v_rz,k = clip(v_rz,k-1 + a_k, +-v_max), or from the measured velocity (option)."""
+        if self.cfg.task.velocity_mode == "measured":
+            base = state.data.qvel[self.idx.drone_dof + 2]
+        else:
+            base = state.v_cmd
+        return jnp.clip(base + a, -state.v_max, state.v_max)
+
+    def step(self, state: EnvState, action) -> EnvState:
+        task, rw = self.cfg.task, self.cfg.reward
+        a = jnp.clip(jnp.reshape(jnp.asarray(action, jnp.float32), ()), -task.a_max, task.a_max)
+        v_cmd = self.command(state, a)
+        (data, geo_state, _), _ = jax.lax.scan(
+            self._low_level, (state.data, state.geo, v_cmd), None, length=self.n_low)
+
+        i = self.idx
+        p_b = data.qpos[i.ball_qpos]
+        v_b = data.qvel[i.ball_dof]
+        theta = data.qpos[i.beam_qpos]
+        omega = data.qvel[i.beam_dof]
+        e = p_b - state.p_g
+        de = e - state.e1
+        dde = e - 2.0 * state.e1 + state.e2
+        full = jnp.stack([e, de, dde, v_b, theta, omega, v_cmd, a])
+
+        L = self.cfg.physics.beam_length
+        done = (jnp.abs(theta) > task.theta_max) | (p_b < 0.0) | (p_b > L)
+        ae = jnp.abs(e)
+        r_object = -rw.k1 * e**2 - rw.k2 * v_b**2
+        r_control = -rw.k3 * v_cmd**2 - rw.k4 * a**2
+        r_failure = jnp.where(done, -rw.k5, 0.0)
+        r_goal = jnp.where(
+            ae < state.e_goal,
+            (rw.c - (rw.c - rw.c_min) / state.e_goal * ae) * jnp.exp(-rw.k6 * jnp.abs(v_b)),
+            0.0)
+        reward = r_object + r_control + r_failure + r_goal
+        return state.replace(
+            data=data, geo=geo_state, v_cmd=v_cmd, a_prev=a, e1=e, e2=state.e1,
+            obs=full[self.obs_idx], full_obs=full, reward=reward.astype(jnp.float32), done=done,
+            t=state.t + 1, tension=rope_tension(data))
+
+    def with_config(self, **sections) -> "BallBeamEnv":
+        """A new env with some config sections replaced (e.g. task=...)."""
+        return BallBeamEnv(dataclasses.replace(self.cfg, **sections))
+
+
+def rope_tension(data: mjx.Data) -> jnp.ndarray:
+    """Rope tension in N: the only constraint row is the rope's length limit."""
+    return jnp.sum(data._impl.efc_force)
+
+
+def make_env(cfg: Optional[EnvConfig] = None, **task_overrides) -> BallBeamEnv:
+    cfg = cfg or EnvConfig()
+    if task_overrides:
+        cfg = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, **task_overrides))
+    return BallBeamEnv(cfg)

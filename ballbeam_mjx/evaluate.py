@@ -1,0 +1,176 @@
+"""One rollout-and-metrics path for every controller (SPEC section 5).
+
+PID, LQR and RL policies all go through :func:`rollout`; the metrics are accumulated
+online by :func:`metric_update` (so thousands of PID candidates need no stored
+trajectories) and the same accumulator computes them from a given trajectory in tests.
+
+Metrics per episode, with |e| sampled at t_k = k dt, k = 0..T (T dt = 10 s):
+  SR    |e_T| < success_tol and the episode did not terminate early
+  SE    |e| at the end (at termination for terminated episodes), in mm
+  CONT  the time from which |e| <= settle_tol holds until the end; duration if never
+  CLIT  the first time |e| <= settle_tol; duration if never
+  FR    the episode terminated early (beam over theta_max or ball off the beam)
+A terminated episode counts as out of the zone from its termination on.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Optional
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .config import EvalConfig
+from .control.base import Controller
+from .env import BallBeamEnv, EnvState
+
+
+@flax.struct.dataclass
+class MetricAcc:
+    last_out: jnp.ndarray  # last step index outside the zone (-1: none yet)
+    first_in: jnp.ndarray  # first step index inside the zone (-1: none yet)
+    final_abs_e: jnp.ndarray
+    terminated: jnp.ndarray
+
+
+def metric_init() -> MetricAcc:
+    m1 = jnp.asarray(-1, jnp.int32)
+    return MetricAcc(last_out=m1, first_in=m1, final_abs_e=jnp.zeros((), jnp.float32),
+                     terminated=jnp.zeros((), bool))
+
+
+def metric_update(acc: MetricAcc, k, abs_e, done, settle_tol: float) -> MetricAcc:
+    inside = (abs_e <= settle_tol) & ~done
+    return MetricAcc(
+        last_out=jnp.where(inside, acc.last_out, k).astype(jnp.int32),
+        first_in=jnp.where(inside & (acc.first_in < 0), k, acc.first_in).astype(jnp.int32),
+        final_abs_e=jnp.asarray(abs_e, jnp.float32),
+        terminated=acc.terminated | done)
+
+
+def metric_finish(acc: MetricAcc, n_steps: int, dt: float, cfg: EvalConfig) -> dict:
+    """Per-episode metrics (SR, FR as 0/1; SE in mm; CONT, CLIT in s)."""
+    duration = n_steps * dt
+    settled = acc.last_out < n_steps  # inside the zone at the last sample
+    cont = jnp.where(settled, (acc.last_out + 1) * dt, duration)
+    clit = jnp.where(acc.first_in >= 0, acc.first_in * dt, duration)
+    success = (~acc.terminated) & (acc.final_abs_e < cfg.success_tol)
+    return {"SR": success.astype(jnp.float32), "SE_mm": acc.final_abs_e * 1000.0,
+            "CONT_s": jnp.minimum(cont, duration), "CLIT_s": jnp.minimum(clit, duration),
+            "FR": acc.terminated.astype(jnp.float32)}
+
+
+def episode_metrics(abs_e, done, dt: float, cfg: EvalConfig = EvalConfig()) -> dict:
+    """Metrics of one trajectory given as arrays of length T+1 (index 0 = initial state)."""
+    abs_e = jnp.asarray(abs_e, jnp.float32)
+    done = jnp.asarray(done, bool)
+
+    def body(acc, x):
+        k, ae, d = x
+        return metric_update(acc, k, ae, d, cfg.settle_tol), None
+
+    ks = jnp.arange(abs_e.shape[0], dtype=jnp.int32)
+    acc, _ = jax.lax.scan(body, metric_init(), (ks, abs_e, done))
+    return metric_finish(acc, abs_e.shape[0] - 1, dt, cfg)
+
+
+def summarize(per_episode: dict) -> dict:
+    """Means over episodes, in the units of the tables (SR and FR in %)."""
+    out = {}
+    for key, value in per_episode.items():
+        mean = float(np.mean(np.asarray(value)))
+        out[key] = 100.0 * mean if key in ("SR", "FR") else mean
+    return out
+
+
+TRACE_KEYS = ("e", "a", "v_rz", "theta", "omega", "v_b", "v_drone", "tension")
+
+
+def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: EnvState,
+            n_steps: int, keep_traces: bool = False, eval_cfg: EvalConfig = EvalConfig(),
+            goal_switch: Optional[tuple[int, float]] = None):
+    """Roll one episode out for n_steps high-level steps; the state freezes at termination.
+
+    Returns (per-episode metrics, traces or None). Traces hold TRACE_KEYS at t_0..t_T.
+    vmap it over initial states (episodes) and/or params (candidate gains, seeds).
+    ``goal_switch=(k, p_g)`` moves the goal at step k (robustness tests).
+    """
+    dt = env.cfg.task.dt
+    dz = env.idx.drone_dof + 2
+
+    def record(state: EnvState, a):
+        return {"e": state.full_obs[0], "a": a, "v_rz": state.v_cmd, "theta": state.full_obs[4],
+                "omega": state.full_obs[5], "v_b": state.full_obs[3],
+                "v_drone": state.data.qvel[dz], "tension": state.tension}
+
+    def body(carry, k):
+        state, cstate, acc = carry
+        if goal_switch is not None:
+            k_sw, p_new = goal_switch
+            p_g = jnp.where(k >= k_sw, jnp.float32(p_new), state.p_g)
+            state = state.replace(p_g=p_g)
+        action, cstate_new = controller.act(params, cstate, state.full_obs)
+        nxt = env.step(state, action)
+        nxt = jax.tree_util.tree_map(lambda old, new: jnp.where(state.done, old, new), state, nxt)
+        cstate_new = jax.tree_util.tree_map(
+            lambda old, new: jnp.where(state.done, old, new), cstate, cstate_new)
+        acc = metric_update(acc, k, jnp.abs(nxt.full_obs[0]), nxt.done, eval_cfg.settle_tol)
+        out = record(nxt, jnp.where(state.done, 0.0, nxt.a_prev)) if keep_traces else None
+        return (nxt, cstate_new, acc), out
+
+    acc = metric_update(metric_init(), 0, jnp.abs(init_state.full_obs[0]), init_state.done,
+                        eval_cfg.settle_tol)
+    cstate = controller.init(params, init_state.full_obs)
+    ks = jnp.arange(1, n_steps + 1, dtype=jnp.int32)
+    (final, _, acc), traces = jax.lax.scan(body, (init_state, cstate, acc), ks)
+    metrics = metric_finish(acc, n_steps, dt, eval_cfg)
+    if keep_traces:
+        first = record(init_state, jnp.zeros((), jnp.float32))
+        traces = jax.tree_util.tree_map(lambda f, r: jnp.concatenate([f[None], r]), first, traces)
+    return metrics, traces
+
+
+def initial_states(env: BallBeamEnv, seed: int, episodes: int) -> EnvState:
+    """The fixed set of initial states drawn from ``seed`` (same for every controller)."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    p_b = jax.vmap(env.sample_ball)(keys)
+    return jax.vmap(env.reset_to)(p_b)
+
+
+@functools.lru_cache(maxsize=64)
+def make_evaluator(env: BallBeamEnv, controller: Controller, cfg: EvalConfig,
+                   keep_traces: bool = False, batch_params: bool = False):
+    """The jitted evaluation ``fn(params, v_max)`` on the fixed evaluation set (cached: one
+    compile per env/controller/protocol, however often it is called)."""
+    cfg.validate()
+    n_steps = int(round(cfg.duration_s * env.cfg.task.high_level_hz))
+
+    def one(p, v_max, s):
+        return rollout(env, controller, p, s.replace(v_max=v_max), n_steps, keep_traces, cfg)
+
+    run = jax.vmap(one, in_axes=(None, None, 0))
+    if batch_params:
+        run = jax.vmap(run, in_axes=(0, 0, None))
+    return jax.jit(lambda params, v_max: run(params, v_max,
+                                              initial_states(env, cfg.seed, cfg.episodes)))
+
+
+def evaluate(env: BallBeamEnv, controller: Controller, params: Any,
+             cfg: EvalConfig = EvalConfig(), keep_traces: bool = False,
+             batch_params: bool = False, v_max=None):
+    """Evaluate on the fixed evaluation set. With ``batch_params`` the leading axis of
+    ``params`` (and of ``v_max``, if given) indexes independent runs (seeds, candidates,
+    caps): all run at once. ``v_max`` overrides the env's velocity cap (inf = none).
+
+    Returns (per-episode metrics [params?, episodes], traces or None).
+    """
+    if v_max is None:
+        v_max = env.v_max
+    v_max = jnp.asarray(v_max, jnp.float32)
+    if batch_params and v_max.ndim == 0:
+        n = jax.tree_util.tree_leaves(params)[0].shape[0]
+        v_max = jnp.full((n,), v_max)
+    return make_evaluator(env, controller, cfg, keep_traces, batch_params)(params, v_max)

@@ -1,0 +1,137 @@
+"""Result files (SPEC section 8): one schema, provenance on every file, atomic writes."""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from .config import REPO_ROOT, EvalConfig, to_dict
+
+RESULTS_DIR = REPO_ROOT / "experiments" / "results"
+METRIC_KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
+
+
+def git_commit() -> str:
+    """HEAD's hash, with '+dirty' if tracked files differ from it."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True,
+                              text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=REPO_ROOT, capture_output=True, text=True).stdout.strip()
+        return head + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def device_name() -> str:
+    import jax
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', d.platform)} x{jax.device_count()}"
+
+
+def provenance(config: Any, wall_s: float, seeds: Optional[Sequence[int]] = None,
+               command: Optional[str] = None) -> dict:
+    import jax
+    import mujoco
+    return {
+        "command": command or os.environ.get("BALLBEAM_COMMAND") or " ".join(
+            ["python -m ballbeam_mjx"] + sys.argv[1:]),
+        "git_commit": git_commit(),
+        "device": device_name(),
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "seeds": list(seeds) if seeds is not None else None,
+        "wall_s": round(float(wall_s), 3),
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "config": to_dict(config),
+    }
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write to a temporary file in the same folder, then rename: never a half file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, default=_json_default) + "\n").encode())
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
+
+
+def stat(per_seed: Sequence[float]) -> dict:
+    values = [float(v) for v in per_seed]
+    return {"mean": float(np.mean(values)), "std": float(np.std(values)), "per_seed": values}
+
+
+def make_row(name: str, controller: str, obs: str, v_max: Optional[float], seeds: Sequence[int],
+             per_seed: Sequence[dict], **extra) -> dict:
+    """A table row from one summary dict (see evaluate.summarize) per seed."""
+    row = {"name": name, "controller": controller, "obs": obs, "v_max": v_max,
+           "seeds": list(seeds)}
+    for key in METRIC_KEYS:
+        row[key] = stat([s[key] for s in per_seed])
+    row.update(extra)
+    return row
+
+
+def write_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConfig, p_g: float,
+                prov: dict, replace_all: bool = False) -> dict:
+    """Merge rows into a table file by name (other rows kept, with their own provenance)."""
+    path = Path(path)
+    old_rows: list = []
+    if path.exists() and not replace_all:
+        try:
+            old_rows = json.loads(path.read_text()).get("rows", [])
+        except (json.JSONDecodeError, AttributeError):
+            old_rows = []
+    new_names = {r["name"] for r in rows}
+    stamped = [dict(r, provenance=prov) for r in rows]
+    merged = [r for r in old_rows if r.get("name") not in new_names] + stamped
+    doc = {"table": table,
+           "eval": {"episodes": eval_cfg.episodes, "duration_s": eval_cfg.duration_s,
+                    "seed": eval_cfg.seed, "p_g": p_g},
+           "rows": merged, "provenance": prov}
+    atomic_write_json(path, doc)
+    return doc
+
+
+def format_table(rows: Sequence[dict]) -> str:
+    """The rows as a fixed-width text table, mean +- std."""
+    head = f"{'controller':<34} {'SR %':>15} {'SE mm':>17} {'CONT s':>15} {'CLIT s':>15} {'FR %':>13}"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        cells = []
+        for key, width, prec in (("SR", 15, 1), ("SE_mm", 17, 3), ("CONT_s", 15, 3),
+                                 ("CLIT_s", 15, 3), ("FR", 13, 1)):
+            s = r[key]
+            text = (f"{s['mean']:.{prec}f}" if len(s["per_seed"]) == 1
+                    else f"{s['mean']:.{prec}f} +- {s['std']:.{prec}f}")
+            cells.append(f"{text:>{width}}")
+        lines.append(f"{r['name']:<34} " + " ".join(cells))
+    return "\n".join(lines)

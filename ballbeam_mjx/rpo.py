@@ -1,0 +1,341 @@
+"""RPO (Rahman and Xue 2022) from Brax's PPO parts, in a pure, jitted loop of our own.
+
+Brax's networks (``ppo.networks``), PPO loss and GAE (``ppo.losses``), observation
+normalisation (``acme.running_statistics``) and gradient step (``training.gradients``)
+are used as they are. The loop is ours because (a) ``brax...ppo.train.train`` calls
+``jax.device_put_replicated``, gone in jax >= 0.10, (b) the paper's setting needs fresh
+random resets (Brax's AutoResetWrapper replays each env's first state) and a curriculum
+of e_goal by training progress, and (c) the whole training is one pure function of a key
+that ``jax.vmap`` runs over seeds: five seeds train in one program.
+
+RPO differs from PPO in one place: in the update, the Gaussian mean of the stored action's
+log-probability is shifted by z ~ U(-alpha, alpha) (``rpo_network``). Rollouts sample from
+the unperturbed policy. alpha = 0 is exactly Brax's PPO loss.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any, Callable, NamedTuple, Optional
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+from brax.training import distribution, gradients, networks as brax_networks, types
+from brax.training.acme import running_statistics, specs
+from brax.training.agents.ppo import losses as ppo_losses
+from brax.training.agents.ppo import networks as ppo_networks
+
+from .config import ConfigError
+from .control.base import Controller
+from .env import BallBeamEnv, EnvState
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """RPO hyperparameters. ``PRESETS`` below holds the CPU and GPU defaults."""
+
+    num_envs: int = 4096
+    unroll_length: int = 32
+    num_minibatches: int = 16
+    num_epochs: int = 4
+    total_env_steps: int = 50_000_000  # per seed
+    learning_rate: float = 3e-4
+    max_grad_norm: float = 1.0
+    discounting: float = 0.99
+    gae_lambda: float = 0.95
+    clipping_epsilon: float = 0.2
+    entropy_cost: float = 1e-3
+    vf_coefficient: float = 0.5
+    reward_scaling: float = 0.1
+    rpo_alpha: float = 0.5
+    init_noise_std: float = 0.3  # initial std of the pre-tanh Gaussian
+    hidden: tuple[int, ...] = (256, 256)
+    num_seeds: int = 5
+    seed: int = 0
+    iterations_per_call: int = 10  # iterations per jitted call = per progress line
+    eval_episodes: int = 256  # quick evaluation at each progress line
+    curriculum: Optional[tuple[tuple[float, float], ...]] = None  # ((progress, e_goal), ...)
+    checkpoint_every: int = 5  # calls
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.num_envs * self.unroll_length
+
+    @property
+    def num_calls(self) -> int:
+        """Jitted calls of ``iterations_per_call`` iterations; at least total_env_steps."""
+        per_call = self.iterations_per_call * self.steps_per_iteration
+        return max(1, math.ceil(self.total_env_steps / per_call))
+
+    @property
+    def num_iterations(self) -> int:
+        return self.num_calls * self.iterations_per_call
+
+    def validate(self) -> "TrainConfig":
+        for name in ("num_envs", "unroll_length", "num_minibatches", "num_epochs",
+                     "total_env_steps", "num_seeds", "iterations_per_call", "eval_episodes"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train.{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_envs % self.num_minibatches:
+            raise ConfigError("train.num_envs must be divisible by train.num_minibatches")
+        if self.rpo_alpha < 0:
+            raise ConfigError(f"train.rpo_alpha must be >= 0, got {self.rpo_alpha}")
+        if not self.init_noise_std > 0:
+            raise ConfigError(f"train.init_noise_std must be positive, got {self.init_noise_std}")
+        if self.curriculum is not None:
+            for item in self.curriculum:
+                if len(item) != 2 or not (0 <= item[0] <= 1) or not item[1] > 0:
+                    raise ConfigError(f"train.curriculum entries are (progress in [0,1], e_goal > 0), got {item!r}")
+        return self
+
+
+PRESETS = {
+    # 2 CPU cores: a few minutes.
+    "cpu": TrainConfig(num_envs=256, unroll_length=32, num_minibatches=4, num_epochs=4,
+                       total_env_steps=1_500_000, num_seeds=1, iterations_per_call=20,
+                       eval_episodes=64, checkpoint_every=2),
+    # One H100/H200: the paper's 5 seeds in one program.
+    "gpu": TrainConfig(),
+    # Tests.
+    "smoke": TrainConfig(num_envs=16, unroll_length=8, num_minibatches=2, num_epochs=1,
+                         total_env_steps=256, num_seeds=1, iterations_per_call=1,
+                         eval_episodes=4, checkpoint_every=1),
+}
+PAPER_CURRICULUM = ((0.0, 0.3), (1.0 / 3.0, 0.15), (2.0 / 3.0, 0.05))
+
+
+# ---- networks --------------------------------------------------------------------------
+def make_networks(env: BallBeamEnv, cfg: TrainConfig) -> ppo_networks.PPONetworks:
+    """Actor on the task's observation, critic on the full 8 (privileged), tanh actions."""
+    obs_size = {"state": (env.obs_size,), "privileged_state": (env.full_obs_size,)}
+    nets = ppo_networks.make_ppo_networks(
+        obs_size, 1, preprocess_observations_fn=running_statistics.normalize,
+        policy_hidden_layer_sizes=cfg.hidden, value_hidden_layer_sizes=cfg.hidden,
+        policy_obs_key="state", value_obs_key="privileged_state",
+        distribution_type="tanh_normal")
+    # Brax's tanh-normal std is softplus(raw) + 0.001 with raw ~ 0 at init; var_scale
+    # sets the initial exploration so it does not swing the beam off at once.
+    dist = distribution.NormalTanhDistribution(
+        event_size=1, var_scale=cfg.init_noise_std / math.log(2.0))
+    return nets.replace(parametric_action_distribution=dist)
+
+
+def observation(state: EnvState) -> dict:
+    return {"state": state.obs, "privileged_state": state.full_obs}
+
+
+def rpo_network(nets: ppo_networks.PPONetworks, alpha: float, key) -> ppo_networks.PPONetworks:
+    """The same networks, with the policy mean shifted by z ~ U(-alpha, alpha) (RPO)."""
+    apply = nets.policy_network.apply
+
+    def perturbed(normalizer_params, policy_params, obs):
+        logits = apply(normalizer_params, policy_params, obs)
+        loc, scale = jnp.split(logits, 2, axis=-1)
+        z = jax.random.uniform(key, loc.shape, minval=-alpha, maxval=alpha)
+        return jnp.concatenate([loc + z, scale], axis=-1)
+
+    return nets.replace(policy_network=brax_networks.FeedForwardNetwork(
+        init=nets.policy_network.init, apply=perturbed))
+
+
+def rpo_loss(params, normalizer_params, data: types.Transition, key, nets, cfg: TrainConfig):
+    """Brax's PPO loss on the RPO-perturbed policy; identical to PPO when alpha = 0."""
+    nets_rpo = rpo_network(nets, cfg.rpo_alpha, jax.random.fold_in(key, 7))
+    return ppo_losses.compute_ppo_loss(
+        params, normalizer_params, data, key, nets_rpo,
+        entropy_cost=cfg.entropy_cost, discounting=cfg.discounting,
+        reward_scaling=cfg.reward_scaling, gae_lambda=cfg.gae_lambda,
+        clipping_epsilon=cfg.clipping_epsilon, normalize_advantage=True,
+        vf_coefficient=cfg.vf_coefficient)
+
+
+def make_optimizer(cfg: TrainConfig):
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
+
+
+# ---- the policy as a Controller (same rollout/metrics as PID) ---------------------------
+def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks,
+                           deterministic: bool = True) -> Controller:
+    """params = (normalizer_params, policy_params); action = a_max * tanh(mean)."""
+    obs_idx, a_max = env.obs_idx, env.cfg.task.a_max
+    dist = nets.parametric_action_distribution
+
+    def init(params, full_obs):
+        return jnp.zeros((), jnp.float32)
+
+    def act(params, cstate, full_obs):
+        obs = {"state": full_obs[obs_idx], "privileged_state": full_obs}
+        logits = nets.policy_network.apply(params[0], params[1], obs)
+        return a_max * dist.mode(logits)[0], cstate
+
+    return Controller(name="rl", init=init, act=act)
+
+
+# ---- training state and one iteration -----------------------------------------------------
+@flax.struct.dataclass
+class TrainState:
+    params: ppo_losses.PPONetworkParams
+    opt_state: Any
+    normalizer: running_statistics.RunningStatisticsState
+    env_state: EnvState  # batched over num_envs
+    ep_return: jnp.ndarray  # running return of each env's current episode
+    key: jnp.ndarray
+    iteration: jnp.ndarray  # int32
+    env_steps: jnp.ndarray  # float32 (int32 overflows past 2^31 on long runs)
+
+
+def curriculum_e_goal(cfg: TrainConfig, default: float, progress):
+    """e_goal of the phase that ``progress`` in [0, 1] has reached."""
+    if cfg.curriculum is None:
+        return jnp.float32(default)
+    e_goal = jnp.float32(cfg.curriculum[0][1])
+    for start, value in cfg.curriculum[1:]:
+        e_goal = jnp.where(progress >= start, jnp.float32(value), e_goal)
+    return e_goal
+
+
+class Trainer(NamedTuple):
+    nets: ppo_networks.PPONetworks
+    init: Callable  # key -> TrainState
+    iterate: Callable  # TrainState -> (TrainState, metrics): one collect-and-update iteration
+    reset_envs: Callable  # (TrainState without envs) -> TrainState with fresh episodes
+
+
+def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
+    """The pure functions of one seed's training (vmap them over seeds)."""
+    cfg.validate()
+    nets = make_networks(env, cfg)
+    dist = nets.parametric_action_distribution
+    optimizer = make_optimizer(cfg)
+    a_max = env.cfg.task.a_max
+    episode_steps = env.cfg.task.episode_steps
+    e_goal_default = env.cfg.task.e_goal
+    n_iter = cfg.num_iterations
+    update = gradients.gradient_update_fn(
+        functools.partial(rpo_loss, nets=nets, cfg=cfg), optimizer, pmap_axis_name=None,
+        has_aux=True)
+    v_reset = jax.vmap(env.reset, in_axes=(0, None))
+    v_step = jax.vmap(env.step)
+
+    def init(key) -> TrainState:
+        k_pol, k_val, k_env, key = jax.random.split(key, 4)
+        params = ppo_losses.PPONetworkParams(
+            policy=nets.policy_network.init(k_pol), value=nets.value_network.init(k_val))
+        obs_spec = {"state": specs.Array((env.obs_size,), jnp.dtype("float32")),
+                    "privileged_state": specs.Array((env.full_obs_size,), jnp.dtype("float32"))}
+        e_goal = curriculum_e_goal(cfg, e_goal_default, 0.0)
+        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal)
+        return TrainState(
+            params=params, opt_state=optimizer.init(params),
+            normalizer=running_statistics.init_state(obs_spec), env_state=env_state,
+            ep_return=jnp.zeros(cfg.num_envs, jnp.float32), key=key,
+            iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.float32))
+
+    def reset_envs(ts: TrainState) -> TrainState:
+        """Fresh episodes for every env (used on resume: checkpoints hold no env state)."""
+        key, k_env = jax.random.split(ts.key)
+        e_goal = curriculum_e_goal(cfg, e_goal_default, ts.iteration.astype(jnp.float32) / n_iter)
+        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal)
+        return ts.replace(env_state=env_state, ep_return=jnp.zeros(cfg.num_envs, jnp.float32),
+                          key=key)
+
+    def env_step(carry, _):
+        state, ep_return, key, normalizer, policy_params, e_goal = carry
+        key, k_act, k_reset = jax.random.split(key, 3)
+        obs = observation(state)
+        logits = nets.policy_network.apply(normalizer, policy_params, obs)
+        raw = dist.sample_no_postprocessing(logits, k_act)
+        log_prob = dist.log_prob(logits, raw)
+        action = dist.postprocess(raw)
+        nxt = v_step(state, a_max * action[:, 0])
+        truncation = (nxt.t >= episode_steps) & ~nxt.done
+        finished = nxt.done | truncation
+        ep_return = ep_return + nxt.reward
+        transition = types.Transition(
+            observation=obs, action=raw, reward=nxt.reward,
+            discount=1.0 - nxt.done.astype(jnp.float32), next_observation=observation(nxt),
+            extras={"policy_extras": {"log_prob": log_prob, "raw_action": raw,
+                                      "distribution_params": logits},
+                    "state_extras": {"truncation": truncation.astype(jnp.float32)}})
+        stats = {"ret_sum": jnp.sum(jnp.where(finished, ep_return, 0.0)),
+                 "ep_count": jnp.sum(finished.astype(jnp.float32)),
+                 "fail_count": jnp.sum(nxt.done.astype(jnp.float32)),
+                 "reward": jnp.mean(nxt.reward)}
+        fresh = v_reset(jax.random.split(k_reset, cfg.num_envs), e_goal)
+        nxt = jax.tree_util.tree_map(
+            lambda f, n: jnp.where(jnp.reshape(finished, finished.shape + (1,) * (n.ndim - 1)), f, n),
+            fresh, nxt)
+        ep_return = jnp.where(finished, 0.0, ep_return)
+        return (nxt, ep_return, key, normalizer, policy_params, e_goal), (transition, stats)
+
+    def sgd(carry, _, data):
+        opt_state, params, key, normalizer = carry
+        key, k_perm, k_mb = jax.random.split(key, 3)
+        perm = jax.random.permutation(k_perm, cfg.num_envs)
+        shuffled = jax.tree_util.tree_map(
+            lambda x: jnp.reshape(x[perm], (cfg.num_minibatches, -1) + x.shape[1:]), data)
+
+        def minibatch(c, mb):
+            opt_state, params, key = c
+            key, k = jax.random.split(key)
+            (_, metrics), params, opt_state = update(params, normalizer, mb, k,
+                                                     optimizer_state=opt_state)
+            return (opt_state, params, key), metrics
+
+        (opt_state, params, _), metrics = jax.lax.scan(
+            minibatch, (opt_state, params, k_mb), shuffled)
+        return (opt_state, params, key, normalizer), metrics
+
+    def iterate(ts: TrainState):
+        progress = ts.iteration.astype(jnp.float32) / n_iter
+        e_goal = curriculum_e_goal(cfg, e_goal_default, progress)
+        key, k_unroll, k_sgd = jax.random.split(ts.key, 3)
+        carry = (ts.env_state, ts.ep_return, k_unroll, ts.normalizer, ts.params.policy, e_goal)
+        (env_state, ep_return, _, _, _, _), (data, stats) = jax.lax.scan(
+            env_step, carry, None, length=cfg.unroll_length)
+        normalizer = running_statistics.update(ts.normalizer, data.observation)
+        data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data)  # [envs, T]
+        (opt_state, params, _, _), losses = jax.lax.scan(
+            functools.partial(sgd, data=data), (ts.opt_state, ts.params, k_sgd, normalizer),
+            None, length=cfg.num_epochs)
+        ep_count = jnp.sum(stats["ep_count"])
+        metrics = {
+            "reward_per_step": jnp.mean(stats["reward"]),
+            "episode_return": jnp.sum(stats["ret_sum"]) / jnp.maximum(ep_count, 1.0),
+            "episodes": ep_count,
+            "failure_rate": jnp.sum(stats["fail_count"]) / jnp.maximum(ep_count, 1.0),
+            "e_goal": e_goal,
+            **{k: jnp.mean(v) for k, v in losses.items()
+               if k in ("total_loss", "policy_loss", "v_loss", "entropy_loss", "policy_dist_mean_std")},
+        }
+        ts = TrainState(params=params, opt_state=opt_state, normalizer=normalizer,
+                        env_state=env_state, ep_return=ep_return, key=key,
+                        iteration=ts.iteration + 1,
+                        env_steps=ts.env_steps + jnp.float32(cfg.steps_per_iteration))
+        return ts, metrics
+
+    return Trainer(nets=nets, init=init, iterate=iterate, reset_envs=reset_envs)
+
+
+def train(env: BallBeamEnv, cfg: TrainConfig, key):
+    """The whole training as one pure function of a key: (policy params, metrics per iteration).
+
+    ``jax.vmap(lambda k: train(env, cfg, k))(keys)`` trains several seeds in one program.
+    """
+    t = make_trainer(env, cfg)
+    ts, metrics = jax.lax.scan(lambda s, _: t.iterate(s), t.init(key), None,
+                               length=cfg.num_iterations)
+    return (ts.normalizer, ts.params.policy), metrics
+
+
+def policy_params(ts: TrainState):
+    """What the policy controller needs: (normalizer params, policy params)."""
+    return (ts.normalizer, ts.params.policy)
+
+
+def seed_keys(cfg: TrainConfig):
+    return jax.vmap(lambda i: jax.random.PRNGKey(cfg.seed + i))(jnp.arange(cfg.num_seeds))

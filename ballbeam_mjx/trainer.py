@@ -1,0 +1,281 @@
+"""The training job (``make train``): seeds vmapped in one program, progress lines,
+orbax checkpoints with resume, then the evaluation-set table row, plots and the policy file.
+
+The training maths is in rpo.py; this module is the loop a person watches.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Optional
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import results, rpo
+from .config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, TaskConfig, to_dict
+from .env import BallBeamEnv
+from .evaluate import evaluate, summarize
+
+RUNS_DIR = REPO_ROOT / "runs"
+POLICY_DIR = results.RESULTS_DIR / "policies"
+
+
+# ---- checkpoints ------------------------------------------------------------------------
+def _checkpointer():
+    import orbax.checkpoint as ocp
+    return ocp.StandardCheckpointer()
+
+
+def checkpoint_dirs(run_dir: Path) -> list[Path]:
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        return []
+    found = [p for p in run_dir.glob("ckpt_*") if p.is_dir() and p.name[5:].isdigit()]
+    return sorted(found, key=lambda p: int(p.name[5:]))
+
+
+def _saved(ts) -> dict:
+    """What a checkpoint holds: learner state and counters. Not the env state: episodes
+    restart fresh on resume (and orbax cannot store MJX's zero-size arrays)."""
+    return {"params": ts.params, "opt_state": ts.opt_state, "normalizer": ts.normalizer,
+            "key": ts.key, "iteration": ts.iteration, "env_steps": ts.env_steps}
+
+
+def save_checkpoint(run_dir: Path, call: int, ts, history: dict, meta: dict, keep: int = 2) -> None:
+    """Orbax writes into a temporary folder and renames it: a crash never leaves half a
+    checkpoint. The history (progress lines) is written beside it, atomically, after."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / f"ckpt_{call:06d}"
+    if path.exists():
+        shutil.rmtree(path)
+    ckptr = _checkpointer()
+    ckptr.save(path.resolve(), _saved(ts))
+    ckptr.wait_until_finished()
+    results.atomic_write_json(path.with_suffix(".json"), {"call": call, "history": history, **meta})
+    for old in checkpoint_dirs(run_dir)[:-keep]:
+        shutil.rmtree(old, ignore_errors=True)
+        old.with_suffix(".json").unlink(missing_ok=True)
+
+
+def load_checkpoint(run_dir: Path, abstract_ts, meta: dict):
+    """(call, saved dict, history) of the newest checkpoint; a clear error if none or corrupt."""
+    dirs = checkpoint_dirs(run_dir)
+    if not dirs:
+        raise ConfigError(f"no checkpoint to resume in {run_dir}")
+    path = dirs[-1]
+    side = path.with_suffix(".json")
+    try:
+        info = json.loads(side.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ConfigError(f"corrupt checkpoint {path}: cannot read {side.name} ({err})") from err
+    if info.get("config") != meta["config"]:
+        raise ConfigError(f"checkpoint {path} was made with another config: resume with the "
+                          "same options, or start over with --fresh")
+    try:
+        saved = _checkpointer().restore(path.resolve(), _saved(abstract_ts))
+    except Exception as err:  # orbax raises many types for damaged files
+        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ConfigError(f"corrupt or incompatible checkpoint {path}: {msg}") from err
+    saved = jax.tree_util.tree_map(jnp.asarray, saved)
+    return int(info["call"]), saved, info["history"]
+
+
+# ---- the policy file (small, one file, committed) ---------------------------------------
+def export_policy(path: Path, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, params,
+                  seeds: list[int], prov: dict) -> None:
+    """Policy parameters of every seed (stacked) as msgpack, plus a JSON sidecar."""
+    path = Path(path)
+    state = flax.serialization.to_state_dict(jax.device_get(params))
+    results.atomic_write_bytes(path, flax.serialization.msgpack_serialize(state))
+    results.atomic_write_json(path.with_suffix(".json"), {
+        "env": to_dict(env_cfg), "train": to_dict(train_cfg), "seeds": seeds,
+        "provenance": prov})
+
+
+def _env_cfg_from_dict(d: dict) -> EnvConfig:
+    from .config import GeometricConfig, PhysicsConfig, RewardConfig
+
+    def build(cls, values):
+        kw = {}
+        for f in dataclasses.fields(cls):
+            if f.name in values:
+                v = values[f.name]
+                kw[f.name] = tuple(tuple(x) if isinstance(x, list) else x for x in v) \
+                    if isinstance(v, list) else v
+        return cls(**kw)
+
+    physics = build(PhysicsConfig, {k: v for k, v in d["physics"].items() if k != "mjcf_path"})
+    return EnvConfig(physics=physics, geometric=build(GeometricConfig, d["geometric"]),
+                     task=build(TaskConfig, d["task"]), reward=build(RewardConfig, d["reward"]))
+
+
+def load_policy(path: Path):
+    """(env, policy controller, stacked params, seeds, sidecar) from an exported policy."""
+    path = Path(path)
+    side = path.with_suffix(".json")
+    if not path.is_file() or not side.is_file():
+        raise ConfigError(f"no policy at {path} (needs {path.name} and {side.name}): run `make train`")
+    try:
+        meta = json.loads(side.read_text())
+        env_cfg = _env_cfg_from_dict(meta["env"])
+        train_cfg = rpo.TrainConfig(**{k: (tuple(v) if isinstance(v, list) else v)
+                                       for k, v in meta["train"].items() if k != "curriculum"})
+        env = BallBeamEnv(env_cfg)
+        t = rpo.make_trainer(env, dataclasses.replace(train_cfg, num_envs=train_cfg.num_minibatches))
+        nets = t.nets
+        seeds = meta["seeds"]
+        template = jax.vmap(lambda k: rpo.policy_params(t.init(k)))(
+            jax.random.split(jax.random.PRNGKey(0), len(seeds)))
+        state = flax.serialization.msgpack_restore(path.read_bytes())
+        params = flax.serialization.from_state_dict(jax.device_get(template), state)
+        params = jax.tree_util.tree_map(jnp.asarray, params)
+    except ConfigError:
+        raise
+    except Exception as err:
+        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ConfigError(f"corrupt policy file {path}: {msg}") from err
+    return env, rpo.make_policy_controller(env, nets), params, seeds, meta
+
+
+# ---- the job ------------------------------------------------------------------------------
+def rl_row_name(task: TaskConfig) -> str:
+    cap = "no cap" if task.v_max is None else f"v_max {task.v_max:g}"
+    return f"RL ({task.obs_mode} obs), {cap}"
+
+
+def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, run_dir: Path,
+        resume: bool = False, fresh: bool = False, table: Optional[Path] = None,
+        policy_path: Optional[Path] = None, curve_path: Optional[Path] = None,
+        timeseries_path: Optional[Path] = None, stop_after_calls: Optional[int] = None,
+        stop_when_sr: Optional[float] = None, log=print) -> dict:
+    """Train ``train_cfg.num_seeds`` seeds at once, evaluate, write results.
+
+    ``stop_after_calls`` ends the job early (after a checkpoint), as an interruption would.
+    ``stop_when_sr`` ends training once every seed's quick evaluation reaches that SR (bench).
+    """
+    t_start = time.time()
+    train_cfg.validate()
+    eval_cfg.validate()
+    run_dir = Path(run_dir)
+    env = BallBeamEnv(env_cfg)
+    tr = rpo.make_trainer(env, train_cfg)
+    nets = tr.nets
+    seeds = [train_cfg.seed + i for i in range(train_cfg.num_seeds)]
+    meta = {"config": {"env": to_dict(env_cfg), "train": to_dict(train_cfg)}, "seeds": seeds}
+
+    if checkpoint_dirs(run_dir) and not (resume or fresh):
+        raise ConfigError(f"{run_dir} already holds checkpoints: pass --resume to continue "
+                          "that run or --fresh to start over")
+    if fresh and run_dir.exists():
+        for p in checkpoint_dirs(run_dir):
+            shutil.rmtree(p, ignore_errors=True)
+            p.with_suffix(".json").unlink(missing_ok=True)
+
+    v_init = jax.jit(jax.vmap(tr.init))
+    keys = rpo.seed_keys(train_cfg)
+    history = {"env_steps": [], "reward_per_step": [], "episode_return": [], "eval_sr": [],
+               "failure_rate": [], "wall_s": []}
+    start_call = 0
+    if resume:
+        abstract = jax.eval_shape(v_init, keys)
+        start_call, saved, history = load_checkpoint(run_dir, abstract, meta)
+        ts = v_init(keys).replace(**saved)
+        ts = jax.jit(jax.vmap(tr.reset_envs))(ts)
+        log(f"resumed {run_dir} at call {start_call}/{train_cfg.num_calls} "
+            f"({int(np.max(np.asarray(ts.env_steps)))} env steps per seed)")
+    else:
+        ts = v_init(keys)
+
+    def chunk(ts):
+        return jax.lax.scan(lambda s, _: tr.iterate(s), ts, None,
+                            length=train_cfg.iterations_per_call)
+
+    chunk = jax.jit(jax.vmap(chunk))
+    controller = rpo.make_policy_controller(env, nets)
+    quick_eval_cfg = dataclasses.replace(eval_cfg, episodes=train_cfg.eval_episodes)
+
+    def quick_eval(ts):
+        per_ep, _ = evaluate(env, controller, rpo.policy_params(ts), quick_eval_cfg,
+                             batch_params=True)
+        return [summarize({k: v[s] for k, v in per_ep.items()})["SR"] for s in range(len(seeds))]
+
+    log(f"training {len(seeds)} seed(s) x {train_cfg.num_envs} envs, "
+        f"{train_cfg.num_calls * train_cfg.iterations_per_call * train_cfg.steps_per_iteration:,} "
+        f"env steps per seed, actor obs '{env_cfg.task.obs_mode}', v_max {env_cfg.task.v_max}, "
+        f"on {results.device_name()}")
+    compile_s = None
+    t_loop = time.time()
+    steps_done = 0
+    for call in range(start_call, train_cfg.num_calls):
+        t0 = time.time()
+        ts, metrics = chunk(ts)
+        jax.block_until_ready(ts)
+        dt_call = time.time() - t0
+        if compile_s is None:
+            compile_s = dt_call
+        steps_done += train_cfg.iterations_per_call * train_cfg.steps_per_iteration * len(seeds)
+        sr = quick_eval(ts)
+        m = {k: np.asarray(v)[:, -1] for k, v in metrics.items()}
+        history["env_steps"].append(float(np.asarray(ts.env_steps)[0]))
+        history["reward_per_step"].append([float(x) for x in np.asarray(metrics["reward_per_step"]).mean(1)])
+        history["episode_return"].append([float(x) for x in m["episode_return"]])
+        history["failure_rate"].append([float(x) for x in m["failure_rate"]])
+        history["eval_sr"].append([float(x) for x in sr])
+        history["wall_s"].append(time.time() - t_start)
+        rate = train_cfg.iterations_per_call * train_cfg.steps_per_iteration * len(seeds) / dt_call
+        log(f"[{call + 1:>4}/{train_cfg.num_calls}] steps {history['env_steps'][-1]:>12,.0f}"
+            f"  {rate:>10,.0f} steps/s  reward/step {np.mean(history['reward_per_step'][-1]):7.3f}"
+            f"  ep return {np.mean(m['episode_return']):8.2f}  fail {100 * np.mean(m['failure_rate']):5.1f}%"
+            f"  e_goal {float(m['e_goal'][0]):.2f}  eval SR {np.mean(sr):5.1f}%"
+            f" (per seed {' '.join(f'{x:.0f}' for x in sr)})")
+        solved = stop_when_sr is not None and min(sr) >= stop_when_sr
+        last = call + 1 == train_cfg.num_calls or solved
+        if last or (call + 1) % train_cfg.checkpoint_every == 0:
+            save_checkpoint(run_dir, call + 1, ts, history, meta)
+        if stop_after_calls is not None and call + 1 - start_call >= stop_after_calls and not last:
+            log(f"stopping after {stop_after_calls} call(s) as asked; resume with --resume")
+            return {"stopped": True, "ts": ts, "history": history}
+        if solved:
+            break
+    train_wall = time.time() - t_loop
+
+    # Final evaluation on the fixed evaluation set, every seed at once.
+    params = rpo.policy_params(ts)
+    t_eval = time.time()
+    per_ep, traces = evaluate(env, controller, params, eval_cfg, keep_traces=True, batch_params=True)
+    per_seed = [summarize({k: v[s] for k, v in per_ep.items()}) for s in range(len(seeds))]
+    eval_wall = time.time() - t_eval
+    row = results.make_row(rl_row_name(env_cfg.task), "rl", env_cfg.task.obs_mode,
+                           env_cfg.task.v_max, seeds, per_seed,
+                           env_steps_per_seed=history["env_steps"][-1] if history["env_steps"] else 0)
+    prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg},
+                              time.time() - t_start, seeds=seeds)
+    prov.update({"train_wall_s": round(train_wall, 2), "compile_s": compile_s,
+                 "eval_wall_s": round(eval_wall, 2)})
+    out = {"row": row, "history": history, "provenance": prov, "ts": ts, "compile_s": compile_s}
+    if table is not None:
+        results.write_table(table, "table1", [row], eval_cfg, env_cfg.task.p_g, prov)
+    if policy_path is not None:
+        export_policy(policy_path, env_cfg, train_cfg, params, seeds, prov)
+    from . import plots
+    if curve_path is not None and history["env_steps"]:
+        plots.learning_curve(history["env_steps"], np.asarray(history["reward_per_step"]),
+                             np.asarray(history["eval_sr"]), curve_path,
+                             f"RPO, {rl_row_name(env_cfg.task)}, {len(seeds)} seed(s)")
+    if timeseries_path is not None:
+        from .tune import example_episode
+        tr0 = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), traces)  # seed 0
+        k = example_episode({0: tr0}, eval_cfg)
+        plots.timeseries([(f"{rl_row_name(env_cfg.task)}, seed {seeds[0]}",
+                           jax.tree_util.tree_map(lambda x: x[k], tr0))], env_cfg.task.dt,
+                         timeseries_path, f"RL policy on evaluation episode {k}")
+    log(results.format_table([row]))
+    return out
