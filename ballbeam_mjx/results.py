@@ -20,7 +20,10 @@ METRIC_KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
 
 
 def git_commit() -> str:
-    """HEAD's hash, with '+dirty' if tracked files differ from it."""
+    """HEAD's hash, with '+dirty' if tracked files differ from it. A copy of the tree
+    without .git (the GPU machine) is told its commit through BALLBEAM_GIT_COMMIT."""
+    if os.environ.get("BALLBEAM_GIT_COMMIT"):
+        return os.environ["BALLBEAM_GIT_COMMIT"]
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True,
                               text=True, check=True).stdout.strip()
