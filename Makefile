@@ -10,7 +10,7 @@ ARGS ?=
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu bench clean
+.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu bench bench-gpu clean
 
 install: $(VENV)/.installed
 
@@ -39,6 +39,12 @@ tune-pid: install
 
 tune-pid-gpu:
 	BALLBEAM_COMMAND="make tune-pid-gpu" python3 -m ballbeam_mjx tune-pid --preset gpu $(ARGS)
+
+bench: install
+	BALLBEAM_COMMAND="make bench" $(PY) -m ballbeam_mjx bench $(ARGS)
+
+bench-gpu:
+	BALLBEAM_COMMAND="make bench-gpu" python3 -m ballbeam_mjx bench --preset gpu $(ARGS)
 
 clean:
 	rm -rf runs .cache

@@ -90,6 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
     p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
+    p = sub.add_parser("bench", help="throughput, compile time, time to solve, eval time, memory -> JSON")
+    _common(p)
+    p.add_argument("--preset", default="auto", help="cpu, gpu or auto")
+    p.add_argument("--no-solve", action="store_true", help="skip the time-to-solve runs")
     return parser
 
 
@@ -188,7 +192,23 @@ def cmd_tune(args, s: Settings) -> None:
     tune.run(preset, s.env, s.eval, **kw)
 
 
-COMMANDS = {"train": cmd_train, "eval": cmd_eval, "tune-pid": cmd_tune}
+BENCH_SIZES = {"cpu": (256, 1024, 4096),
+               "gpu": (256, 1024, 4096, 16384, 65536, 262144, 524288)}
+
+
+def cmd_bench(args, s: Settings) -> None:
+    from . import bench, rpo
+    preset = _preset(args.preset, BENCH_SIZES)
+    train_cfg = rpo.PRESETS[preset]
+    solve = None
+    if preset == "gpu" and not args.no_solve:
+        solve = dataclasses.replace(train_cfg, eval_episodes=s.eval.episodes,
+                                    iterations_per_call=5, total_env_steps=40_000_000,
+                                    checkpoint_every=1000)
+    bench.run(BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env)
+
+
+COMMANDS = {"train": cmd_train, "eval": cmd_eval, "tune-pid": cmd_tune, "bench": cmd_bench}
 
 
 def main(argv=None) -> int:

@@ -43,12 +43,15 @@ def metric_init() -> MetricAcc:
 
 
 def metric_update(acc: MetricAcc, k, abs_e, done, settle_tol: float) -> MetricAcc:
-    inside = (abs_e <= settle_tol) & ~done
+    """Fold in sample k. Once terminated, an episode stays out of the zone and keeps the
+    |e| it had at termination, whatever is recorded after it."""
+    terminated = acc.terminated | done
+    inside = (abs_e <= settle_tol) & ~terminated
     return MetricAcc(
         last_out=jnp.where(inside, acc.last_out, k).astype(jnp.int32),
         first_in=jnp.where(inside & (acc.first_in < 0), k, acc.first_in).astype(jnp.int32),
-        final_abs_e=jnp.asarray(abs_e, jnp.float32),
-        terminated=acc.terminated | done)
+        final_abs_e=jnp.where(acc.terminated, acc.final_abs_e, abs_e).astype(jnp.float32),
+        terminated=terminated)
 
 
 def metric_finish(acc: MetricAcc, n_steps: int, dt: float, cfg: EvalConfig) -> dict:

@@ -42,7 +42,7 @@ class TrainConfig:
     unroll_length: int = 32
     num_minibatches: int = 16
     num_epochs: int = 4
-    total_env_steps: int = 50_000_000  # per seed
+    total_env_steps: int = 20_000_000  # per seed (a 2-seed probe on an H200 reached SR 100% by 12M)
     learning_rate: float = 3e-4
     max_grad_norm: float = 1.0
     discounting: float = 0.99

@@ -1,0 +1,99 @@
+"""Shared fixtures: one environment and as few jitted functions as possible.
+
+Each distinct jitted function of the environment step costs 10-20 s of XLA compile on a
+2-core CPU, so the whole suite shares three of them (all session-scoped):
+
+* ``step``        jax.jit(env.step) on the default model (most tests);
+* ``step_model``  the same step with the mjx.Model as an argument, so tests that edit the
+                  MjModel (a "held" beam, a disabled rope) reuse one executable;
+* ``vstep``       jax.jit(jax.vmap(env.step)) for the batch test.
+
+Actions are always passed as strong float32 scalars: a Python float, a numpy float32 and
+a jnp.float32 are three different cache keys for a jitted function.
+
+Set BALLBEAM_JAX_CACHE_DIR to a directory to keep a persistent XLA compilation cache
+between runs (optional; the first run always compiles).
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from ballbeam_mjx.env import BallBeamEnv
+
+_cache_dir = os.environ.get("BALLBEAM_JAX_CACHE_DIR")
+if _cache_dir:
+    jax.config.update("jax_compilation_cache_dir", _cache_dir)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def uncommitted(tree):
+    """Host round trip of every jax array (uncommitted, like the env's own reset data).
+
+    Mixing committed (device_put) model arrays with uncommitted state arrays gives a
+    different cache key on the second call and a full recompile.
+    """
+    return jax.tree_util.tree_map(
+        lambda x: jnp.asarray(np.asarray(x)) if isinstance(x, jax.Array) else x, tree)
+
+
+class JitStep:
+    """Calls a jitted step with the action as a strong float32; exposes the jitted fn."""
+
+    def __init__(self, jitted):
+        self.jitted = jitted
+
+    def __call__(self, *args):
+        *rest, action = args
+        return self.jitted(*rest, jnp.asarray(action, jnp.float32))
+
+
+@pytest.fixture(scope="session")
+def env() -> BallBeamEnv:
+    return BallBeamEnv()
+
+
+@pytest.fixture(scope="session")
+def step(env) -> JitStep:
+    return JitStep(jax.jit(env.step))
+
+
+@pytest.fixture(scope="session")
+def vstep(env) -> JitStep:
+    return JitStep(jax.jit(jax.vmap(env.step)))
+
+
+@pytest.fixture(scope="session")
+def step_model(env):
+    """``step_model(model, state, a)``: env.step with an explicit (edited) mjx.Model."""
+
+    def _step(model, state, a):
+        local = copy.copy(env)
+        local.model = model
+        return local.step(state, a)
+
+    return JitStep(jax.jit(_step))
+
+
+@pytest.fixture(scope="session")
+def put_model():
+    """mjx.put_model of an edited MjModel, as uncommitted arrays (see ``uncommitted``)."""
+    return lambda mj_model: uncommitted(mjx.put_model(mj_model))
+
+
+def _set_qpos(state, index, value):
+    data = state.data
+    return state.replace(data=data.replace(qpos=data.qpos.at[index].set(value)))
+
+
+@pytest.fixture(scope="session")
+def set_qpos():
+    """``set_qpos(state, index, value)``: a copy of an env state with one qpos entry set."""
+    return _set_qpos
