@@ -1,0 +1,54 @@
+"""Bad input ends as one clear line on stderr and a non-zero exit, never a traceback."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from ballbeam_mjx.config import REPO_ROOT
+
+
+def cli(*args):
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+    return subprocess.run([sys.executable, "-m", "ballbeam_mjx", *args], cwd=REPO_ROOT,
+                          capture_output=True, text=True, env=env, timeout=300)
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["train", "--obs", "bogus"], "invalid choice"),
+    (["train", "--v-max", "-0.1"], "v_max must be a positive number"),
+    (["train", "--v-max", "fast"], "invalid cap"),
+    (["train", "--goal", "1.5"], "p_g must lie on the beam"),
+    (["eval", "--mjcf", "/nonexistent/model.xml"], "no MJCF file"),
+    (["train", "--set", "physics.ball_mass=-1"], "physics.ball_mass must be a positive"),
+    (["train", "--set", "task.bogus=1"], "unknown option"),
+    (["train", "--set", "task.obs_mode=rgb"], "task.obs_mode must be one of"),
+    (["train", "--preset", "huge"], "unknown preset"),
+    (["eval", "--pid-gains", "/nonexistent/gains.json"], "no PID gains file"),
+    (["train", "--preset", "smoke", "--resume", "--run-dir", "/nonexistent/run"], "no checkpoint"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_bad_input_is_one_line_and_nonzero(args, needle):
+    r = cli(*args)
+    assert r.returncode != 0
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert needle in lines[0], lines[0]
+    assert "Traceback" not in r.stderr
+
+
+def test_corrupt_pid_gains(tmp_path):
+    bad = tmp_path / "gains.json"
+    bad.write_text("{not json")
+    r = cli("eval", "--pid-gains", str(bad))
+    assert r.returncode == 2 and "corrupt PID gains file" in r.stderr
+
+
+def test_help_lists_commands():
+    r = cli("--help")
+    assert r.returncode == 0
+    for c in ("train", "eval", "tune-pid", "bench"):
+        assert c in r.stdout

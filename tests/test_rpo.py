@@ -1,0 +1,160 @@
+"""The RPO trainer: loss equivalence with Brax's PPO, a learning signal, vmapped seeds,
+checkpoints and resume, and the exported policy going through the shared evaluation."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.training.agents.ppo import losses as ppo_losses
+
+from ballbeam_mjx import rpo, trainer
+from ballbeam_mjx.config import ConfigError, EnvConfig, EvalConfig, TaskConfig
+from ballbeam_mjx.env import BallBeamEnv
+from ballbeam_mjx.evaluate import evaluate, summarize
+
+SMOKE = rpo.PRESETS["smoke"]
+TINY_EVAL = EvalConfig(episodes=4, duration_s=0.5)
+
+
+@pytest.fixture(scope="module")
+def rl_env():
+    return BallBeamEnv(EnvConfig(task=TaskConfig(v_max=0.5)))
+
+
+@pytest.fixture(scope="module")
+def batch(rl_env):
+    """One unroll of the untrained policy, as the loss sees it ([envs, T])."""
+    t = rpo.make_trainer(rl_env, SMOKE)
+    ts = jax.jit(t.init)(jax.random.PRNGKey(0))
+    ts, _ = jax.jit(t.iterate)(ts)  # normaliser has statistics
+
+    # Re-collect with the trainer's own unroll by running one more iteration's collection:
+    # the simplest faithful batch is a Transition built from real env steps.
+    from brax.training import types
+    nets = t.nets
+    dist = nets.parametric_action_distribution
+    v_step = jax.vmap(rl_env.step)
+
+    def unroll(state, key):
+        def body(s, k):
+            obs = rpo.observation(s)
+            logits = nets.policy_network.apply(ts.normalizer, ts.params.policy, obs)
+            raw = dist.sample_no_postprocessing(logits, k)
+            nxt = v_step(s, rl_env.cfg.task.a_max * dist.postprocess(raw)[:, 0])
+            tr = types.Transition(
+                observation=obs, action=raw, reward=nxt.reward,
+                discount=1.0 - nxt.done.astype(jnp.float32),
+                next_observation=rpo.observation(nxt),
+                extras={"policy_extras": {"log_prob": dist.log_prob(logits, raw), "raw_action": raw,
+                                          "distribution_params": logits},
+                        "state_extras": {"truncation": jnp.zeros(nxt.done.shape, jnp.float32)}})
+            return nxt, tr
+        return jax.lax.scan(body, state, jax.random.split(key, 8))[1]
+
+    data = jax.jit(unroll)(ts.env_state, jax.random.PRNGKey(1))
+    data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data)
+    return t, ts, data
+
+
+def test_rpo_alpha_zero_is_exactly_brax_ppo(batch):
+    t, ts, data = batch
+    cfg = dataclasses.replace(SMOKE, rpo_alpha=0.0)
+    key = jax.random.PRNGKey(3)
+    ours, m_ours = rpo.rpo_loss(ts.params, ts.normalizer, data, key, t.nets, cfg)
+    ppo, m_ppo = ppo_losses.compute_ppo_loss(
+        ts.params, ts.normalizer, data, key, t.nets, entropy_cost=cfg.entropy_cost,
+        discounting=cfg.discounting, reward_scaling=cfg.reward_scaling,
+        gae_lambda=cfg.gae_lambda, clipping_epsilon=cfg.clipping_epsilon,
+        normalize_advantage=True, vf_coefficient=cfg.vf_coefficient)
+    assert float(ours) == float(ppo)
+    for k in ("policy_loss", "v_loss", "entropy_loss"):
+        assert float(m_ours[k]) == float(m_ppo[k])
+
+
+def test_rpo_alpha_perturbs_update_logprob_not_rollout_actions(batch):
+    t, ts, data = batch
+    key = jax.random.PRNGKey(4)
+    obs = jax.tree_util.tree_map(lambda x: x[:, 0], data.observation)
+    raw = data.extras["policy_extras"]["raw_action"][:, 0]
+    dist = t.nets.parametric_action_distribution
+    plain = dist.log_prob(t.nets.policy_network.apply(ts.normalizer, ts.params.policy, obs), raw)
+    pert_net = rpo.rpo_network(t.nets, 0.5, key)
+    pert = dist.log_prob(pert_net.policy_network.apply(ts.normalizer, ts.params.policy, obs), raw)
+    assert float(jnp.max(jnp.abs(pert - plain))) > 1e-3  # the update's log-prob moves
+    zero = rpo.rpo_network(t.nets, 0.0, key)
+    np.testing.assert_array_equal(
+        zero.policy_network.apply(ts.normalizer, ts.params.policy, obs),
+        t.nets.policy_network.apply(ts.normalizer, ts.params.policy, obs))
+    # The rollout policy is the trainer's unperturbed network: alpha changes nothing there.
+    t_big = rpo.make_trainer(BallBeamEnv(EnvConfig(task=TaskConfig(v_max=0.5))),
+                             dataclasses.replace(SMOKE, rpo_alpha=2.0))
+    a1 = t.nets.policy_network.apply(ts.normalizer, ts.params.policy, obs)
+    a2 = t_big.nets.policy_network.apply(ts.normalizer, ts.params.policy, obs)
+    np.testing.assert_array_equal(a1, a2)
+
+
+def test_vmapped_seeds_equal_each_seed_alone(rl_env):
+    cfg = dataclasses.replace(SMOKE, total_env_steps=2 * SMOKE.steps_per_iteration)
+    keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
+    (norm_v, pol_v), m_v = jax.jit(jax.vmap(lambda k: rpo.train(rl_env, cfg, k)))(keys)
+    for i in range(2):
+        (norm, pol), m = jax.jit(lambda k: rpo.train(rl_env, cfg, k))(keys[i])
+        for a, b in zip(jax.tree_util.tree_leaves(pol), jax.tree_util.tree_leaves(pol_v)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b)[i], rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(m["reward_per_step"]),
+                                   np.asarray(m_v["reward_per_step"])[i], rtol=1e-4, atol=1e-5)
+
+
+def test_short_training_improves_reward(rl_env):
+    """A learning signal on 2 CPU cores in about a minute: the mean reward per step of the
+    last iterations clearly beats the untrained policy's (which drops the ball)."""
+    cfg = dataclasses.replace(rpo.PRESETS["cpu"], num_envs=128, unroll_length=32,
+                              total_env_steps=450_000, iterations_per_call=1)
+    (_, _), m = jax.jit(lambda k: rpo.train(rl_env, cfg, k))(jax.random.PRNGKey(0))
+    r = np.asarray(m["reward_per_step"])
+    fail = np.asarray(m["failure_rate"])
+    before, after = r[:3].mean(), r[-5:].mean()
+    assert after > before + 0.3, (before, after)
+    assert fail[-5:].mean() < 0.5 * fail[:3].mean(), (fail[:3], fail[-5:])
+
+
+def test_resume_after_interruption_and_policy_file(tmp_path, rl_env):
+    run_dir = tmp_path / "run"
+    cfg = dataclasses.replace(SMOKE, total_env_steps=3 * SMOKE.steps_per_iteration,
+                              eval_episodes=TINY_EVAL.episodes)
+    kw = dict(env_cfg=rl_env.cfg, train_cfg=cfg, eval_cfg=TINY_EVAL, run_dir=run_dir,
+              log=lambda *a: None)
+    out = trainer.run(**kw, fresh=True, stop_after_calls=1)
+    assert out["stopped"] and len(trainer.checkpoint_dirs(run_dir)) == 1
+    with pytest.raises(ConfigError, match="--resume"):
+        trainer.run(**kw)  # would silently overwrite: refused
+    policy = tmp_path / "policy.msgpack"
+    out = trainer.run(**kw, resume=True, policy_path=policy, table=tmp_path / "t.json")
+    assert out["history"]["env_steps"][-1] == cfg.num_iterations * cfg.steps_per_iteration
+    assert len(out["history"]["env_steps"]) == cfg.num_calls  # history carried over
+    row = json.loads((tmp_path / "t.json").read_text())["rows"][0]
+    assert row["controller"] == "rl" and row["seeds"] == [0]
+
+    # The exported policy goes through the same evaluation path as PID and gives the row.
+    env, ctrl, params, seeds, _ = trainer.load_policy(policy)
+    per_ep, _ = evaluate(env, ctrl, params, TINY_EVAL, batch_params=True)
+    assert summarize({k: v[0] for k, v in per_ep.items()})["SE_mm"] == pytest.approx(
+        row["SE_mm"]["mean"], rel=1e-5)
+
+    # Corrupt and missing checkpoints: clear errors.
+    newest = trainer.checkpoint_dirs(run_dir)[-1]
+    for f in newest.rglob("*"):
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(b"garbage")
+    with pytest.raises(ConfigError, match="corrupt"):
+        trainer.run(**kw, resume=True)
+    with pytest.raises(ConfigError, match="no checkpoint"):
+        trainer.run(**dict(kw, run_dir=tmp_path / "empty"), resume=True)
+    with pytest.raises(ConfigError, match="corrupt policy"):
+        policy.write_bytes(b"\x00\x01")
+        trainer.load_policy(policy)
