@@ -10,7 +10,7 @@ ARGS ?=
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu bench bench-gpu clean
+.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke bench bench-gpu clean
 
 install: $(VENV)/.installed
 
@@ -39,6 +39,18 @@ tune-pid: install
 
 tune-pid-gpu:
 	BALLBEAM_COMMAND="make tune-pid-gpu" python3 -m ballbeam_mjx tune-pid --preset gpu $(ARGS)
+
+# Table II (H1-H3). H=H1|H2|H3 runs the subset that tests that hypothesis (ablation.py).
+H ?= all
+ablation-gpu:
+	BALLBEAM_COMMAND="make ablation-gpu H=$(H)" python3 -m ballbeam_mjx ablation --preset gpu --hypothesis $(H) $(ARGS)
+
+ablation: install
+	BALLBEAM_COMMAND="make ablation H=$(H)" $(PY) -m ballbeam_mjx ablation --hypothesis $(H) $(ARGS)
+
+# The whole ablation pipeline on the CPU with tiny budgets (also run by the tests).
+ablation-smoke: install
+	$(PY) -m ballbeam_mjx ablation --preset smoke --episodes 8 --out-dir runs/ablation_smoke $(ARGS)
 
 bench: install
 	BALLBEAM_COMMAND="make bench" $(PY) -m ballbeam_mjx bench $(ARGS)

@@ -90,6 +90,15 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
     p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
+    p = sub.add_parser("ablation", help="train the Table II conditions (RL on PID inputs), write table2.json")
+    _common(p)
+    p.add_argument("--hypothesis", default="all", help="H1, H2, H3 or all (see ablation.py)")
+    p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
+    p.add_argument("--steps", type=int, help="env steps per seed")
+    p.add_argument("--seeds", type=int, help="seeds per condition (vmapped)")
+    p.add_argument("--out-dir", help="write table2.json and the figure here (default: experiments/results "
+                                      "for the gpu preset, runs/ablation_<preset> otherwise)")
+
     p = sub.add_parser("bench", help="throughput, compile time, time to solve, eval time, memory -> JSON")
     _common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu or auto")
@@ -192,6 +201,22 @@ def cmd_tune(args, s: Settings) -> None:
     tune.run(preset, s.env, s.eval, **kw)
 
 
+def cmd_ablation(args, s: Settings) -> None:
+    from . import ablation, results, rpo, trainer
+    conditions = ablation.conditions_for(args.hypothesis)
+    preset = _preset(args.preset, rpo.PRESETS)
+    cfg = rpo.PRESETS[preset]
+    if args.steps is not None:
+        cfg = dataclasses.replace(cfg, total_env_steps=args.steps)
+    if args.seeds is not None:
+        cfg = dataclasses.replace(cfg, num_seeds=args.seeds)
+    cfg = apply_overrides(cfg, [o[len("train."):] for o in args.train_overrides]).validate()
+    out = Path(args.out_dir) if args.out_dir else (
+        results.RESULTS_DIR if preset == "gpu" else trainer.RUNS_DIR / f"ablation_{preset}")
+    ablation.run(conditions, s.env, cfg, s.eval, out / "table2.json",
+                 out / "ablation_timeseries.png", trainer.RUNS_DIR / f"ablation_{preset}")
+
+
 BENCH_SIZES = {"cpu": (256, 1024, 4096),
                "gpu": (256, 1024, 4096, 16384, 65536, 262144, 524288)}
 
@@ -208,7 +233,8 @@ def cmd_bench(args, s: Settings) -> None:
     bench.run(BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env)
 
 
-COMMANDS = {"train": cmd_train, "eval": cmd_eval, "tune-pid": cmd_tune, "bench": cmd_bench}
+COMMANDS = {"train": cmd_train, "eval": cmd_eval, "tune-pid": cmd_tune, "bench": cmd_bench,
+            "ablation": cmd_ablation}
 
 
 def main(argv=None) -> int:

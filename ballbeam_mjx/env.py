@@ -73,12 +73,14 @@ class BallBeamEnv:
         self.v_max = jnp.inf if task.v_max is None else float(task.v_max)
 
     # ---- reset -------------------------------------------------------------------------
-    def sample_ball(self, key, e_goal=None, p_g=None) -> jnp.ndarray:
-        """Ball start on [init_low, init_high]; outside |e| < e_goal if the task asks."""
+    def sample_ball(self, key, e_goal=None, p_g=None, outside_goal=None) -> jnp.ndarray:
+        """Ball start on [init_low, init_high]; outside |e| < e_goal if the task asks
+        (``outside_goal`` overrides: the evaluation set is always the plain uniform draw)."""
         task = self.cfg.task
         lo, hi = task.init_low, task.init_high
         p_g = task.p_g if p_g is None else p_g
-        if not task.init_outside_goal:
+        outside = task.init_outside_goal if outside_goal is None else outside_goal
+        if not outside:
             return jax.random.uniform(key, (), minval=lo, maxval=hi)
         e_goal = task.e_goal if e_goal is None else e_goal
         a, b = jnp.clip(p_g - e_goal, lo, hi), jnp.clip(p_g + e_goal, lo, hi)

@@ -139,7 +139,7 @@ def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: E
 def initial_states(env: BallBeamEnv, seed: int, episodes: int) -> EnvState:
     """The fixed set of initial states drawn from ``seed`` (same for every controller)."""
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
-    p_b = jax.vmap(env.sample_ball)(keys)
+    p_b = jax.vmap(lambda k: env.sample_ball(k, outside_goal=False))(keys)
     return jax.vmap(env.reset_to)(p_b)
 
 

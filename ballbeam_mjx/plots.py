@@ -48,7 +48,7 @@ def learning_curve(steps, reward, sr, path: Path, title: str) -> None:
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(10, 3.6))
     for s in range(reward.shape[1]):
         a0.plot(steps, reward[:, s], lw=1)
-        a1.plot(steps, sr[:, s], lw=1, label=f"seed {s}")
+        a1.plot(steps, sr[:, s], lw=1, label=f"run {s}")
     a0.set_xlabel("env steps")
     a0.set_ylabel("mean reward per step")
     a1.set_xlabel("env steps")

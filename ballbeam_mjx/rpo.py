@@ -218,17 +218,24 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
     update = gradients.gradient_update_fn(
         functools.partial(rpo_loss, nets=nets, cfg=cfg), optimizer, pmap_axis_name=None,
         has_aux=True)
-    v_reset = jax.vmap(env.reset, in_axes=(0, None))
+    _v_reset = jax.vmap(env.reset, in_axes=(0, None))
+
+    def v_reset(keys, e_goal, v_max):
+        """Fresh episodes; the cap is per training run, so runs that differ only in v_max
+        (the ablation's conditions) train side by side in one vmapped program."""
+        return _v_reset(keys, e_goal).replace(v_max=jnp.full((keys.shape[0],), v_max, jnp.float32))
     v_step = jax.vmap(env.step)
 
-    def init(key) -> TrainState:
+    def init(key, v_max=None) -> TrainState:
+        """A fresh learner; ``v_max`` (traced; inf = no cap) defaults to the env's cap."""
+        v_max = jnp.asarray(env.v_max if v_max is None else v_max, jnp.float32)
         k_pol, k_val, k_env, key = jax.random.split(key, 4)
         params = ppo_losses.PPONetworkParams(
             policy=nets.policy_network.init(k_pol), value=nets.value_network.init(k_val))
         obs_spec = {"state": specs.Array((env.obs_size,), jnp.dtype("float32")),
                     "privileged_state": specs.Array((env.full_obs_size,), jnp.dtype("float32"))}
         e_goal = curriculum_e_goal(cfg, e_goal_default, 0.0)
-        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal)
+        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal, v_max)
         return TrainState(
             params=params, opt_state=optimizer.init(params),
             normalizer=running_statistics.init_state(obs_spec), env_state=env_state,
@@ -239,7 +246,7 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
         """Fresh episodes for every env (used on resume: checkpoints hold no env state)."""
         key, k_env = jax.random.split(ts.key)
         e_goal = curriculum_e_goal(cfg, e_goal_default, ts.iteration.astype(jnp.float32) / n_iter)
-        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal)
+        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal, ts.env_state.v_max[0])
         return ts.replace(env_state=env_state, ep_return=jnp.zeros(cfg.num_envs, jnp.float32),
                           key=key)
 
@@ -265,7 +272,7 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
                  "ep_count": jnp.sum(finished.astype(jnp.float32)),
                  "fail_count": jnp.sum(nxt.done.astype(jnp.float32)),
                  "reward": jnp.mean(nxt.reward)}
-        fresh = v_reset(jax.random.split(k_reset, cfg.num_envs), e_goal)
+        fresh = v_reset(jax.random.split(k_reset, cfg.num_envs), e_goal, state.v_max[0])
         nxt = jax.tree_util.tree_map(
             lambda f, n: jnp.where(jnp.reshape(finished, finished.shape + (1,) * (n.ndim - 1)), f, n),
             fresh, nxt)

@@ -11,7 +11,7 @@ import json
 import shutil
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import flax.serialization
 import jax
@@ -146,8 +146,9 @@ def load_policy(path: Path):
 
 
 # ---- the job ------------------------------------------------------------------------------
-def rl_row_name(task: TaskConfig) -> str:
-    cap = "no cap" if task.v_max is None else f"v_max {task.v_max:g}"
+def rl_row_name(task: TaskConfig, v_max="task") -> str:
+    v_max = task.v_max if v_max == "task" else v_max
+    cap = "no cap" if v_max is None else f"v_max {v_max:g}"
     return f"RL ({task.obs_mode} obs), {cap}"
 
 
@@ -155,11 +156,14 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
         resume: bool = False, fresh: bool = False, table: Optional[Path] = None,
         policy_path: Optional[Path] = None, curve_path: Optional[Path] = None,
         timeseries_path: Optional[Path] = None, stop_after_calls: Optional[int] = None,
-        stop_when_sr: Optional[float] = None, log=print) -> dict:
-    """Train ``train_cfg.num_seeds`` seeds at once, evaluate, write results.
+        stop_when_sr: Optional[float] = None, caps: Optional[Sequence[Optional[float]]] = None,
+        table_name: str = "table1", log=print) -> dict:
+    """Train ``num_seeds`` seeds (for each cap in ``caps``: conditions that differ only in
+    the velocity cap) as one vmapped program, evaluate every run, write results.
 
     ``stop_after_calls`` ends the job early (after a checkpoint), as an interruption would.
-    ``stop_when_sr`` ends training once every seed's quick evaluation reaches that SR (bench).
+    ``stop_when_sr`` ends training once every run's quick evaluation reaches that SR (bench).
+    Returns rows (one per cap), history, provenance, and one example trajectory per cap.
     """
     t_start = time.time()
     train_cfg.validate()
@@ -168,8 +172,12 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
     env = BallBeamEnv(env_cfg)
     tr = rpo.make_trainer(env, train_cfg)
     nets = tr.nets
+    caps = [env_cfg.task.v_max] if caps is None else list(caps)
     seeds = [train_cfg.seed + i for i in range(train_cfg.num_seeds)]
-    meta = {"config": {"env": to_dict(env_cfg), "train": to_dict(train_cfg)}, "seeds": seeds}
+    n_runs = len(caps) * len(seeds)
+    run_caps = jnp.asarray([np.inf if c is None else c for c in caps for _ in seeds], jnp.float32)
+    meta = {"config": {"env": to_dict(env_cfg), "train": to_dict(train_cfg), "caps": caps},
+            "seeds": seeds}
 
     if checkpoint_dirs(run_dir) and not (resume or fresh):
         raise ConfigError(f"{run_dir} already holds checkpoints: pass --resume to continue "
@@ -180,19 +188,19 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
             p.with_suffix(".json").unlink(missing_ok=True)
 
     v_init = jax.jit(jax.vmap(tr.init))
-    keys = rpo.seed_keys(train_cfg)
+    keys = jnp.concatenate([rpo.seed_keys(train_cfg)] * len(caps))
     history = {"env_steps": [], "reward_per_step": [], "episode_return": [], "eval_sr": [],
                "failure_rate": [], "wall_s": []}
     start_call = 0
     if resume:
-        abstract = jax.eval_shape(v_init, keys)
+        abstract = jax.eval_shape(v_init, keys, run_caps)
         start_call, saved, history = load_checkpoint(run_dir, abstract, meta)
-        ts = v_init(keys).replace(**saved)
+        ts = v_init(keys, run_caps).replace(**saved)
         ts = jax.jit(jax.vmap(tr.reset_envs))(ts)
         log(f"resumed {run_dir} at call {start_call}/{train_cfg.num_calls} "
             f"({int(np.max(np.asarray(ts.env_steps)))} env steps per seed)")
     else:
-        ts = v_init(keys)
+        ts = v_init(keys, run_caps)
 
     def chunk(ts):
         return jax.lax.scan(lambda s, _: tr.iterate(s), ts, None,
@@ -204,16 +212,15 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
 
     def quick_eval(ts):
         per_ep, _ = evaluate(env, controller, rpo.policy_params(ts), quick_eval_cfg,
-                             batch_params=True)
-        return [summarize({k: v[s] for k, v in per_ep.items()})["SR"] for s in range(len(seeds))]
+                             batch_params=True, v_max=run_caps)
+        return [summarize({k: v[s] for k, v in per_ep.items()})["SR"] for s in range(n_runs)]
 
-    log(f"training {len(seeds)} seed(s) x {train_cfg.num_envs} envs, "
+    log(f"training {n_runs} run(s) ({len(seeds)} seed(s) x caps {caps}) x {train_cfg.num_envs} envs, "
         f"{train_cfg.num_calls * train_cfg.iterations_per_call * train_cfg.steps_per_iteration:,} "
-        f"env steps per seed, actor obs '{env_cfg.task.obs_mode}', v_max {env_cfg.task.v_max}, "
-        f"on {results.device_name()}")
+        f"env steps each, actor obs '{env_cfg.task.obs_mode}', on {results.device_name()}")
     compile_s = None
     t_loop = time.time()
-    steps_done = 0
+    per_call = train_cfg.iterations_per_call * train_cfg.steps_per_iteration * n_runs
     for call in range(start_call, train_cfg.num_calls):
         t0 = time.time()
         ts, metrics = chunk(ts)
@@ -221,7 +228,6 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
         dt_call = time.time() - t0
         if compile_s is None:
             compile_s = dt_call
-        steps_done += train_cfg.iterations_per_call * train_cfg.steps_per_iteration * len(seeds)
         sr = quick_eval(ts)
         m = {k: np.asarray(v)[:, -1] for k, v in metrics.items()}
         history["env_steps"].append(float(np.asarray(ts.env_steps)[0]))
@@ -230,12 +236,11 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
         history["failure_rate"].append([float(x) for x in m["failure_rate"]])
         history["eval_sr"].append([float(x) for x in sr])
         history["wall_s"].append(time.time() - t_start)
-        rate = train_cfg.iterations_per_call * train_cfg.steps_per_iteration * len(seeds) / dt_call
         log(f"[{call + 1:>4}/{train_cfg.num_calls}] steps {history['env_steps'][-1]:>12,.0f}"
-            f"  {rate:>10,.0f} steps/s  reward/step {np.mean(history['reward_per_step'][-1]):7.3f}"
+            f"  {per_call / dt_call:>10,.0f} steps/s  reward/step {np.mean(history['reward_per_step'][-1]):7.3f}"
             f"  ep return {np.mean(m['episode_return']):8.2f}  fail {100 * np.mean(m['failure_rate']):5.1f}%"
             f"  e_goal {float(m['e_goal'][0]):.2f}  eval SR {np.mean(sr):5.1f}%"
-            f" (per seed {' '.join(f'{x:.0f}' for x in sr)})")
+            f" (per run {' '.join(f'{x:.0f}' for x in sr)})")
         solved = stop_when_sr is not None and min(sr) >= stop_when_sr
         last = call + 1 == train_cfg.num_calls or solved
         if last or (call + 1) % train_cfg.checkpoint_every == 0:
@@ -247,35 +252,40 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
             break
     train_wall = time.time() - t_loop
 
-    # Final evaluation on the fixed evaluation set, every seed at once.
+    # Final evaluation on the fixed evaluation set, every run at once.
     params = rpo.policy_params(ts)
     t_eval = time.time()
-    per_ep, traces = evaluate(env, controller, params, eval_cfg, keep_traces=True, batch_params=True)
-    per_seed = [summarize({k: v[s] for k, v in per_ep.items()}) for s in range(len(seeds))]
+    per_ep, traces = evaluate(env, controller, params, eval_cfg, keep_traces=True,
+                              batch_params=True, v_max=run_caps)
+    per_run = [summarize({k: v[s] for k, v in per_ep.items()}) for s in range(n_runs)]
     eval_wall = time.time() - t_eval
-    row = results.make_row(rl_row_name(env_cfg.task), "rl", env_cfg.task.obs_mode,
-                           env_cfg.task.v_max, seeds, per_seed,
-                           env_steps_per_seed=history["env_steps"][-1] if history["env_steps"] else 0)
-    prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg},
+    steps = history["env_steps"][-1] if history["env_steps"] else 0
+    ns = len(seeds)
+    rows = [results.make_row(rl_row_name(env_cfg.task, cap), "rl", env_cfg.task.obs_mode, cap,
+                             seeds, per_run[i * ns:(i + 1) * ns], env_steps_per_seed=steps)
+            for i, cap in enumerate(caps)]
+    prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg, "caps": caps},
                               time.time() - t_start, seeds=seeds)
     prov.update({"train_wall_s": round(train_wall, 2), "compile_s": compile_s,
                  "eval_wall_s": round(eval_wall, 2)})
-    out = {"row": row, "history": history, "provenance": prov, "ts": ts, "compile_s": compile_s}
+    from .tune import example_episode
+    traces = jax.tree_util.tree_map(np.asarray, traces)
+    k = example_episode({0: jax.tree_util.tree_map(lambda x: x[0], traces)}, eval_cfg)
+    examples = [jax.tree_util.tree_map(lambda x: x[i * ns, k], traces) for i in range(len(caps))]
+    out = {"row": rows[0], "rows": rows, "history": history, "provenance": prov, "ts": ts,
+           "compile_s": compile_s, "example": (k, examples[0]), "examples": (k, examples)}
     if table is not None:
-        results.write_table(table, "table1", [row], eval_cfg, env_cfg.task.p_g, prov)
+        results.write_table(table, table_name, rows, eval_cfg, env_cfg.task.p_g, prov)
     if policy_path is not None:
         export_policy(policy_path, env_cfg, train_cfg, params, seeds, prov)
     from . import plots
     if curve_path is not None and history["env_steps"]:
         plots.learning_curve(history["env_steps"], np.asarray(history["reward_per_step"]),
                              np.asarray(history["eval_sr"]), curve_path,
-                             f"RPO, {rl_row_name(env_cfg.task)}, {len(seeds)} seed(s)")
+                             f"RPO, {rl_row_name(env_cfg.task)}, {n_runs} run(s)")
     if timeseries_path is not None:
-        from .tune import example_episode
-        tr0 = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), traces)  # seed 0
-        k = example_episode({0: tr0}, eval_cfg)
-        plots.timeseries([(f"{rl_row_name(env_cfg.task)}, seed {seeds[0]}",
-                           jax.tree_util.tree_map(lambda x: x[k], tr0))], env_cfg.task.dt,
-                         timeseries_path, f"RL policy on evaluation episode {k}")
-    log(results.format_table([row]))
+        plots.timeseries([(f"{rows[i]['name']}, seed {seeds[0]}", examples[i])
+                          for i in range(len(caps))], env_cfg.task.dt, timeseries_path,
+                         f"RL policy on evaluation episode {k}")
+    log(results.format_table(rows))
     return out
