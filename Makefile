@@ -10,7 +10,7 @@ ARGS ?=
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke bench bench-gpu clean
+.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke report bench bench-gpu clean
 
 install: $(VENV)/.installed
 
@@ -51,6 +51,9 @@ ablation: install
 # The whole ablation pipeline on the CPU with tiny budgets (also run by the tests).
 ablation-smoke: install
 	$(PY) -m ballbeam_mjx ablation --preset smoke --episodes 8 --out-dir runs/ablation_smoke $(ARGS)
+
+report: install
+	$(PY) -m ballbeam_mjx report $(ARGS)
 
 bench: install
 	BALLBEAM_COMMAND="make bench" $(PY) -m ballbeam_mjx bench $(ARGS)

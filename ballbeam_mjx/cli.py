@@ -99,6 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", help="write table2.json and the figure here (default: experiments/results "
                                       "for the gpu preset, runs/ablation_<preset> otherwise)")
 
+    p = sub.add_parser("report", help="regenerate experiments/results/REPORT.md from the result files")
+    _common(p)
+    p.add_argument("--results-dir", help="folder with table1.json/table2.json (default experiments/results)")
+
     p = sub.add_parser("bench", help="throughput, compile time, time to solve, eval time, memory -> JSON")
     _common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu or auto")
@@ -217,6 +221,12 @@ def cmd_ablation(args, s: Settings) -> None:
                  out / "ablation_timeseries.png", trainer.RUNS_DIR / f"ablation_{preset}")
 
 
+def cmd_report(args, s: Settings) -> None:
+    from . import report, results
+    path = report.write(Path(args.results_dir) if args.results_dir else results.RESULTS_DIR)
+    print(path.read_text())
+
+
 BENCH_SIZES = {"cpu": (256, 1024, 4096),
                "gpu": (256, 1024, 4096, 16384, 65536, 262144, 524288)}
 
@@ -234,7 +244,7 @@ def cmd_bench(args, s: Settings) -> None:
 
 
 COMMANDS = {"train": cmd_train, "eval": cmd_eval, "tune-pid": cmd_tune, "bench": cmd_bench,
-            "ablation": cmd_ablation}
+            "ablation": cmd_ablation, "report": cmd_report}
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,167 @@
+"""``make report``: experiments/results/REPORT.md from the result JSON files.
+
+Tables I and II side by side with the paper's numbers (SPEC section 6), and for each of
+H1-H3 one sentence whose verdict is computed from our numbers, never written by hand.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+from . import results
+
+PAPER_T1 = {  # controller -> (SR, SE mm, CONT s, CLIT s); RL rows as (mean, std)
+    "RL (full obs)": ((100, 0), (1.290, 0.535), (1.702, 0.117), (1.383, 0.027)),
+    "PID, v_max 0.1": (100, 1.919, 2.623, 2.622),
+    "PID, v_max 0.3": (61, 9.548, 3.508, 1.107),
+    "PID, v_max 0.5": (14, 30.275, 9.977, 0.952),
+}
+PAPER_T2 = {
+    "RL (pid obs), v_max 0.1": ((90.360, 17.960), (5.709, 1.566), (2.038, 0.342), (1.869, 0.084)),
+    "RL (pid obs), v_max 0.3": ((36.040, 14.702), (20.447, 11.361), (9.697, 0.321), (1.709, 0.060)),
+    "RL (pid obs), v_max 0.5": ((7.120, 2.881), (117.454, 41.578), (9.966, 0.035), (1.617, 0.097)),
+    "RL (pid obs), no cap": ((2.120, 0.801), (257.910, 33.050), (10.011, 0.004), (1.733, 0.192)),
+}
+KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
+# A difference counts only if it exceeds this many SR points and two standard deviations.
+SR_MARGIN = 5.0
+
+
+def _load(path: Path) -> Optional[dict]:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _fmt(stat: dict, prec: int) -> str:
+    if len(stat["per_seed"]) > 1:
+        return f"{stat['mean']:.{prec}f} ± {stat['std']:.{prec}f}"
+    return f"{stat['mean']:.{prec}f}"
+
+
+def _paper(value, prec: int) -> str:
+    if isinstance(value, tuple):
+        return f"{value[0]:.{prec}f} ± {value[1]:.{prec}f}"
+    return f"{value:.{prec}f}"
+
+
+def _paper_key(row: dict, paper: dict) -> Optional[str]:
+    if row["name"] in paper:
+        return row["name"]
+    for k in paper:
+        if row["name"].startswith(k):
+            return k
+    return None
+
+
+def table_md(doc: dict, paper: dict) -> str:
+    lines = ["| controller | SR % | SE mm | CONT s | CLIT s | FR % | paper SR % | paper SE mm | paper CONT s | paper CLIT s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        ours = [_fmt(r[k], p) for k, p in zip(KEYS, (1, 3, 3, 3, 1))]
+        pk = _paper_key(r, paper)
+        theirs = [_paper(v, p) for v, p in zip(paper[pk], (1, 3, 3, 3))] if pk else ["–"] * 4
+        lines.append(f"| {r['name']} | " + " | ".join(ours + theirs) + " |")
+    return "\n".join(lines)
+
+
+def _row(doc: Optional[dict], controller: str, obs: str, v_max) -> Optional[dict]:
+    if not doc:
+        return None
+    for r in doc["rows"]:
+        if r["controller"] == controller and r["obs"] == obs and r["v_max"] == v_max:
+            return r
+    return None
+
+
+def _better(a: dict, b: dict) -> bool:
+    """a's SR beats b's by more than the margin and two (pooled) standard deviations."""
+    diff = a["SR"]["mean"] - b["SR"]["mean"]
+    return diff > max(SR_MARGIN, 2 * (a["SR"]["std"] + b["SR"]["std"]))
+
+
+def hypotheses(t1: Optional[dict], t2: Optional[dict]) -> list[str]:
+    """One computed sentence per hypothesis (or why it cannot be judged yet)."""
+    out = []
+    caps = (0.1, 0.3, 0.5)
+    pid = {c: _row(t1, "pid", "pid", c) for c in caps}
+    rlp = {c: _row(t2, "rl", "pid", c) for c in caps + (None,)}
+    rl_full = next((r for r in (t1 or {}).get("rows", []) if r["controller"] == "rl" and r["obs"] == "full"), None)
+
+    if all(pid.values()) and all(rlp[c] for c in caps):
+        wins = [c for c in caps if _better(rlp[c], pid[c])]
+        detail = "; ".join(f"v_max {c:g}: RL {rlp[c]['SR']['mean']:.1f}% vs PID {pid[c]['SR']['mean']:.1f}%" for c in caps)
+        verdict = ("supported: RL on PID's inputs beats the searched PID gains at cap(s) "
+                   + ", ".join(f"{c:g}" for c in wins)) if wins else \
+            "refuted: RL on PID's inputs beats the searched PID gains at no cap"
+        out.append(f"**H1** (RL finds better control parameters than PID tuning) is {verdict} ({detail}).")
+    else:
+        out.append("**H1** cannot be judged yet: Table I PID rows or Table II rows are missing.")
+
+    if rl_full and any(rlp.values()):
+        best = max((r for r in rlp.values() if r), key=lambda r: r["SR"]["mean"])
+        gap = rl_full["SR"]["mean"] - best["SR"]["mean"]
+        close = not _better(rl_full, best)
+        verdict = ("supported: the best nonlinear policy on PID's inputs comes within the margin of "
+                   "full-observation RL") if close else \
+            "refuted: no nonlinear policy on PID's inputs comes close to full-observation RL"
+        out.append(f"**H2** (a nonlinear map of the same inputs is the advantage) is {verdict} "
+                   f"(best: {best['name']} at {best['SR']['mean']:.1f}% SR, "
+                   f"{gap:.1f} points below {rl_full['name']} at {rl_full['SR']['mean']:.1f}%).")
+    else:
+        out.append("**H2** cannot be judged yet: the full-observation RL row or Table II is missing.")
+
+    same = _row(t2, "rl", "pid", rl_full["v_max"]) if rl_full else None
+    best_pid = max((r for r in pid.values() if r), key=lambda r: r["SR"]["mean"], default=None)
+    if rl_full and same and best_pid:
+        more_info = _better(rl_full, same)
+        beats_pid = (rl_full["SE_mm"]["mean"] < best_pid["SE_mm"]["mean"]
+                     and rl_full["CONT_s"]["mean"] < best_pid["CONT_s"]["mean"])
+        verdict = "supported" if (more_info and beats_pid) else "not supported"
+        out.append(f"**H3** (the richer observation is the advantage) is {verdict}: at the same cap "
+                   f"({rl_full['v_max']}) the full observation gives {rl_full['SR']['mean']:.1f}% SR "
+                   f"against {same['SR']['mean']:.1f}% on PID's inputs, and full-observation RL "
+                   f"{'beats' if beats_pid else 'does not beat'} the best PID ({best_pid['name']}) on "
+                   f"SE ({rl_full['SE_mm']['mean']:.2f} vs {best_pid['SE_mm']['mean']:.2f} mm) and "
+                   f"CONT ({rl_full['CONT_s']['mean']:.2f} vs {best_pid['CONT_s']['mean']:.2f} s).")
+    else:
+        out.append("**H3** cannot be judged yet: the full-observation RL row, the same-cap Table II "
+                   "row or the PID rows are missing.")
+    return out
+
+
+def _prov_line(doc: dict) -> str:
+    p = doc.get("provenance", {})
+    return (f"_{p.get('command', '?')} at {str(p.get('git_commit', '?'))[:12]} on {p.get('device', '?')}, "
+            f"jax {p.get('jax', '?')}, mujoco {p.get('mujoco', '?')}, {p.get('created', '?')}_")
+
+
+def build(results_dir: Path = results.RESULTS_DIR) -> str:
+    t1 = _load(results_dir / "table1.json")
+    t2 = _load(results_dir / "table2.json")
+    parts = ["# Results report", "",
+             "Generated by `make report` from the JSON files in this folder; do not edit by hand.",
+             "Evaluation: 1000 episodes of 10 s from a fixed seed, p_g = 0.5 m; RL rows are "
+             "mean ± std over training seeds. FR is the early-termination rate (the paper's "
+             "hidden column). Paper numbers: SPEC section 6 (Isaac Lab physics; ours is MuJoCo-MJX).",
+             ""]
+    if t1:
+        made = {}
+        for r in t1["rows"]:
+            made.setdefault(_prov_line({"provenance": r.get("provenance", {})}), []).append(r["name"])
+        parts += ["## Table I: RL (full observation) vs PID", "", table_md(t1, PAPER_T1), ""]
+        parts += [f"{', '.join(names)}: {line}" for line, names in made.items()] + [""]
+    if t2:
+        parts += ["## Table II: RL with PID-equivalent actor inputs (privileged critic, curriculum)",
+                  "", table_md(t2, PAPER_T2), "", _prov_line(t2), ""]
+    parts += ["## Hypotheses", ""] + [f"- {s}" for s in hypotheses(t1, t2)] + [""]
+    return "\n".join(parts)
+
+
+def write(results_dir: Path = results.RESULTS_DIR) -> Path:
+    path = Path(results_dir) / "REPORT.md"
+    results.atomic_write_bytes(path, build(results_dir).encode())
+    return path
