@@ -10,7 +10,7 @@ ARGS ?=
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke report bench bench-gpu clean
+.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke notebook report bench bench-gpu clean
 
 install: $(VENV)/.installed
 
@@ -51,6 +51,10 @@ ablation: install
 # The whole ablation pipeline on the CPU with tiny budgets (also run by the tests).
 ablation-smoke: install
 	$(PY) -m ballbeam_mjx ablation --preset smoke --episodes 8 --out-dir runs/ablation_smoke $(ARGS)
+
+notebook: install
+	$(PY) -m pip install -q -e ".[test,notebook]"
+	$(VENV)/bin/jupyter lab experiments/notebooks/explore_rollouts.ipynb
 
 report: install
 	$(PY) -m ballbeam_mjx report $(ARGS)

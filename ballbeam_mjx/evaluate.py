@@ -177,3 +177,18 @@ def evaluate(env: BallBeamEnv, controller: Controller, params: Any,
         n = jax.tree_util.tree_leaves(params)[0].shape[0]
         v_max = jnp.full((n,), v_max)
     return make_evaluator(env, controller, cfg, keep_traces, batch_params)(params, v_max)
+
+
+def rollouts(env: BallBeamEnv, controller: Controller, params: Any, p_b0, duration_s: float = 10.0,
+             v_max=None, eval_cfg: EvalConfig = EvalConfig()):
+    """Chosen initial ball positions through the same rollout: (metrics, traces) per start.
+
+    For notebooks and figures; ``v_max`` overrides the env's cap (inf = none).
+    """
+    n_steps = int(round(duration_s * env.cfg.task.high_level_hz))
+    v_max = env.v_max if v_max is None else v_max
+    init = jax.vmap(env.reset_to)(jnp.asarray(p_b0, jnp.float32))
+    init = init.replace(v_max=jnp.full(init.t.shape, v_max, jnp.float32))
+    run = jax.jit(jax.vmap(lambda s: rollout(env, controller, params, s, n_steps, True, eval_cfg)))
+    metrics, traces = run(init)
+    return jax.tree_util.tree_map(np.asarray, metrics), jax.tree_util.tree_map(np.asarray, traces)
