@@ -223,7 +223,11 @@ def cmd_ablation(args, s: Settings) -> None:
 
 def cmd_report(args, s: Settings) -> None:
     from . import report, results
-    path = report.write(Path(args.results_dir) if args.results_dir else results.RESULTS_DIR)
+    from .config import REPO_ROOT
+    if args.results_dir:
+        path = report.write(Path(args.results_dir))
+    else:  # the committed results also refresh the README's tables
+        path = report.write(results.RESULTS_DIR, readme=REPO_ROOT / "README.md")
     print(path.read_text())
 
 

@@ -161,7 +161,20 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
     return "\n".join(parts)
 
 
-def write(results_dir: Path = results.RESULTS_DIR) -> Path:
+README_START, README_END = "<!-- report:start -->", "<!-- report:end -->"
+
+
+def write(results_dir: Path = results.RESULTS_DIR, readme: Optional[Path] = None) -> Path:
+    """Write REPORT.md; with ``readme``, also replace the README's report block with it."""
+    text = build(results_dir)
     path = Path(results_dir) / "REPORT.md"
-    results.atomic_write_bytes(path, build(results_dir).encode())
+    results.atomic_write_bytes(path, text.encode())
+    if readme is not None and Path(readme).is_file():
+        old = Path(readme).read_text()
+        if README_START in old and README_END in old:
+            head, rest = old.split(README_START, 1)
+            _, tail = rest.split(README_END, 1)
+            body = text.split("\n", 3)[3]  # without the report's own title lines
+            new = f"{head}{README_START}\n{body.strip()}\n{README_END}{tail}"
+            results.atomic_write_bytes(Path(readme), new.encode())
     return path
