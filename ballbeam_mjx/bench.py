@@ -70,7 +70,7 @@ def peak_memory() -> Optional[int]:
 
 def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         eval_cfg: EvalConfig = EvalConfig(), env_cfg: EnvConfig = EnvConfig(),
-        out_dir: Path = results.RESULTS_DIR, log=print) -> dict:
+        out_dir: Path = results.RESULTS_DIR, tag: str = "", log=print) -> dict:
     from . import trainer
     t_start = time.time()
     env = BallBeamEnv(env_cfg)
@@ -143,7 +143,7 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
     name = re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
     if jax.default_backend() == "cpu":
         name = "cpu"
-    path = Path(out_dir) / f"bench_{name}.json"
+    path = Path(out_dir) / f"bench_{name}{'_' + tag if tag else ''}.json"
     results.atomic_write_json(path, doc)
     log(f"wrote {path}")
     log(f"{'env steps/s (best)':<28}{doc['env_steps_per_s'] or 0:>16,.0f}")

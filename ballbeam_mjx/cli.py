@@ -107,6 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu or auto")
     p.add_argument("--no-solve", action="store_true", help="skip the time-to-solve runs")
+    p.add_argument("--tag", default="", help="suffix of the JSON file name (a variant's label)")
     return parser
 
 
@@ -244,7 +245,9 @@ def cmd_bench(args, s: Settings) -> None:
         solve = dataclasses.replace(train_cfg, eval_episodes=s.eval.episodes,
                                     iterations_per_call=5, total_env_steps=40_000_000,
                                     checkpoint_every=1000)
-    bench.run(BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env)
+    if args.tag and not args.tag.replace("_", "").replace("-", "").isalnum():
+        raise ConfigError(f"--tag must be letters, digits, '-' or '_', got {args.tag!r}")
+    bench.run(BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=args.tag)
 
 
 COMMANDS = {"train": cmd_train, "eval": cmd_eval, "tune-pid": cmd_tune, "bench": cmd_bench,

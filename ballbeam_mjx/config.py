@@ -42,6 +42,11 @@ class PhysicsConfig:
     tau_down: float = 0.025  # s, rotor lag when spinning down
     gravity: float = 9.81  # m/s^2
     physics_dt: float = 1.0 / 180.0  # s, MuJoCo timestep (<= the low-level period)
+    # Constraint solver (Newton) caps; MuJoCo's defaults. With one rope constraint it
+    # converges in a few iterations: 4/4 gave identical trajectories and 2x CPU speed
+    # (experiments/results/PERF.md), but the committed results used these defaults.
+    solver_iterations: int = 100
+    ls_iterations: int = 50
 
     @property
     def max_thrust(self) -> float:
@@ -57,6 +62,8 @@ class PhysicsConfig:
                 raise ConfigError(f"physics.{name} must be a positive finite number, got {value!r}")
         if any(not (i > 0) for i in self.drone_inertia) or len(self.drone_inertia) != 3:
             raise ConfigError(f"physics.drone_inertia must be 3 positive numbers, got {self.drone_inertia!r}")
+        if self.solver_iterations < 1 or self.ls_iterations < 1:
+            raise ConfigError("physics.solver_iterations and physics.ls_iterations must be >= 1")
         if self.moment_coeff < 0:
             raise ConfigError(f"physics.moment_coeff must be >= 0, got {self.moment_coeff}")
         if self.physics_dt > 1.0 / 180.0 + 1e-12:

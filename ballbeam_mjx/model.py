@@ -75,6 +75,8 @@ def load_mjmodel(physics: PhysicsConfig) -> tuple[mujoco.MjModel, Indices]:
 
     L, r = physics.beam_length, physics.ball_radius
     m.opt.timestep = physics.physics_dt
+    m.opt.iterations = physics.solver_iterations
+    m.opt.ls_iterations = physics.ls_iterations
     m.opt.gravity[:] = (0.0, 0.0, -physics.gravity)
 
     # Beam: a uniform box from the pivot to the tip.
