@@ -145,6 +145,21 @@ def load_policy(path: Path):
     return env, rpo.make_policy_controller(env, nets), params, seeds, meta
 
 
+# ---- several GPUs -------------------------------------------------------------------------
+def shard_runs(tree, n_runs: int):
+    """Spread the independent runs (seeds x caps: the leading axis of every leaf) over all
+    local devices with a 1-D mesh; jit then partitions the vmapped program with no
+    communication. One device, or a run count the devices do not divide: left as is."""
+    devices = jax.local_devices()
+    if len(devices) < 2 or n_runs % len(devices):
+        return tree
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    sharding = NamedSharding(Mesh(np.asarray(devices), ("runs",)), PartitionSpec("runs"))
+    return jax.tree_util.tree_map(
+        lambda x: jax.device_put(x, sharding)
+        if isinstance(x, jax.Array) and x.ndim and x.shape[0] == n_runs else x, tree)
+
+
 # ---- the job ------------------------------------------------------------------------------
 def rl_row_name(task: TaskConfig, v_max="task") -> str:
     v_max = task.v_max if v_max == "task" else v_max
@@ -201,6 +216,10 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
             f"({int(np.max(np.asarray(ts.env_steps)))} env steps per seed)")
     else:
         ts = v_init(keys, run_caps)
+    ts = shard_runs(ts, n_runs)
+    if len(jax.local_devices()) > 1:
+        log(f"{n_runs} runs over {len(jax.local_devices())} devices"
+            + ("" if n_runs % len(jax.local_devices()) == 0 else " (not divisible: one device)"))
 
     def chunk(ts):
         return jax.lax.scan(lambda s, _: tr.iterate(s), ts, None,

@@ -1,0 +1,49 @@
+"""Runs (seeds x caps) sharded over 4 forced host devices give the same per-run results
+as on one device (the code path a multi-GPU machine takes)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+from ballbeam_mjx.config import REPO_ROOT
+
+SCRIPT = textwrap.dedent("""
+    import dataclasses, json, sys
+    import jax
+    from ballbeam_mjx import rpo, trainer
+    from ballbeam_mjx.config import EnvConfig, EvalConfig, TaskConfig
+    cfg = dataclasses.replace(rpo.PRESETS["smoke"], num_seeds=2, eval_episodes=4,
+                              total_env_steps=2 * rpo.PRESETS["smoke"].steps_per_iteration)
+    env_cfg = EnvConfig(task=TaskConfig(obs_mode="pid"))
+    out = trainer.run(env_cfg, cfg, EvalConfig(episodes=4, duration_s=0.5), sys.argv[1],
+                      fresh=True, caps=[0.1, 0.5], log=lambda *a: None)
+    sharding = jax.tree_util.tree_leaves(out["ts"].params)[0].sharding
+    print(json.dumps({"devices": jax.device_count(),
+                      "n_shards": len(sharding.device_set),
+                      "rows": [[r["SE_mm"]["per_seed"], r["CLIT_s"]["per_seed"]] for r in out["rows"]],
+                      "reward": out["history"]["reward_per_step"]}))
+""")
+
+
+def _run(tmp_path, devices: int) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT),
+               XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+    r = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path / f"run{devices}")],
+                       cwd=REPO_ROOT, capture_output=True, text=True, env=env, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_sharded_runs_match_one_device(tmp_path):
+    one, four = _run(tmp_path, 1), _run(tmp_path, 4)
+    assert one["devices"] == 1 and four["devices"] == 4
+    assert four["n_shards"] == 4  # 2 caps x 2 seeds, one run per device
+    for (se1, cl1), (se4, cl4) in zip(one["rows"], four["rows"]):
+        assert all(abs(a - b) <= 1e-3 * max(1.0, abs(a)) for a, b in zip(se1, se4))
+        assert cl1 == cl4
+    for a, b in zip(one["reward"], four["reward"]):
+        assert all(abs(x - y) <= 1e-4 * max(1.0, abs(x)) for x, y in zip(a, b))
