@@ -24,8 +24,9 @@ test: install
 	$(PY) -m pytest -q tests $(ARGS)
 
 # The main job: CPU-sized by default (minutes on 2 cores), GPU preset when a GPU is present.
+# Starts over unless ARGS has --resume (make train ARGS=--resume continues an interrupted run).
 train: install
-	BALLBEAM_COMMAND="make train" $(PY) -m ballbeam_mjx train --fresh $(ARGS)
+	BALLBEAM_COMMAND="make train" $(PY) -m ballbeam_mjx train $(if $(findstring --resume,$(ARGS)),,--fresh) $(ARGS)
 
 # The committed Table I RL row: 5 seeds vmapped on one GPU.
 train-gpu:

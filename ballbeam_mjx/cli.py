@@ -144,6 +144,8 @@ def _preset(name: str, known) -> str:
 
 def cmd_train(args, s: Settings) -> None:
     from . import results, rpo, trainer
+    if args.resume and args.fresh:
+        raise ConfigError("--resume and --fresh exclude each other: continue a run or start over")
     preset = _preset(args.preset, rpo.PRESETS)
     cfg = rpo.PRESETS[preset]
     task = s.task
