@@ -175,6 +175,7 @@ def write(results_dir: Path = results.RESULTS_DIR, readme: Optional[Path] = None
             head, rest = old.split(README_START, 1)
             _, tail = rest.split(README_END, 1)
             body = text.split("\n", 3)[3]  # without the report's own title lines
+            body = body.replace("\n## ", "\n### ")  # nested under the README's "Results"
             new = f"{head}{README_START}\n{body.strip()}\n{README_END}{tail}"
             results.atomic_write_bytes(Path(readme), new.encode())
     return path
