@@ -21,7 +21,7 @@ from . import results, rpo
 from .config import EnvConfig, EvalConfig
 from .control import pid
 from .env import BallBeamEnv
-from .evaluate import evaluate, initial_states
+from .evaluate import evaluate
 
 
 def _median_time(fn, *args, repeats: int = 3) -> float:

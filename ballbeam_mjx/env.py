@@ -9,7 +9,6 @@ One ``step`` is one 60 Hz high-level decision: the velocity increment a is clipp
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
 
 import flax.struct
 import jax
@@ -180,9 +179,3 @@ def rope_tension(data: mjx.Data) -> jnp.ndarray:
     """Rope tension in N: the only constraint row is the rope's length limit."""
     return jnp.sum(data._impl.efc_force)
 
-
-def make_env(cfg: Optional[EnvConfig] = None, **task_overrides) -> BallBeamEnv:
-    cfg = cfg or EnvConfig()
-    if task_overrides:
-        cfg = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, **task_overrides))
-    return BallBeamEnv(cfg)
