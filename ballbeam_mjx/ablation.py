@@ -37,8 +37,7 @@ class Condition:
 
     @property
     def name(self) -> str:
-        cap = "no cap" if self.v_max is None else f"v_max {self.v_max:g}"
-        return f"RL ({self.obs} obs), {cap}"
+        return trainer.row_name(self.obs, self.v_max)
 
 
 TABLE2 = (Condition("pid", 0.1), Condition("pid", 0.3), Condition("pid", 0.5),

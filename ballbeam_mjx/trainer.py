@@ -161,10 +161,14 @@ def shard_runs(tree, n_runs: int):
 
 
 # ---- the job ------------------------------------------------------------------------------
-def rl_row_name(task: TaskConfig, v_max="task") -> str:
-    v_max = task.v_max if v_max == "task" else v_max
+def row_name(obs: str, v_max: Optional[float]) -> str:
+    """The table name of an RL row, e.g. 'RL (pid obs), v_max 0.1' or 'RL (full obs), no cap'."""
     cap = "no cap" if v_max is None else f"v_max {v_max:g}"
-    return f"RL ({task.obs_mode} obs), {cap}"
+    return f"RL ({obs} obs), {cap}"
+
+
+def rl_row_name(task: TaskConfig, v_max="task") -> str:
+    return row_name(task.obs_mode, task.v_max if v_max == "task" else v_max)
 
 
 def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, run_dir: Path,
@@ -289,7 +293,7 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
                  "eval_wall_s": round(eval_wall, 2)})
     from .tune import example_episode
     traces = jax.tree_util.tree_map(np.asarray, traces)
-    k = example_episode({0: jax.tree_util.tree_map(lambda x: x[0], traces)}, eval_cfg)
+    k = example_episode(traces["e"][0])
     examples = [jax.tree_util.tree_map(lambda x: x[i * ns, k], traces) for i in range(len(caps))]
     out = {"row": rows[0], "rows": rows, "history": history, "provenance": prov, "ts": ts,
            "compile_s": compile_s, "example": (k, examples[0]), "examples": (k, examples)}

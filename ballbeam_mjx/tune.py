@@ -164,10 +164,10 @@ def pid_rows(env_cfg: EnvConfig, gains: dict[float, pid.PIDGains], eval_cfg: Eva
     return rows, traces
 
 
-def example_episode(traces: dict, eval_cfg: EvalConfig) -> int:
-    """The evaluation episode the figures show: the one whose ball starts farthest out."""
-    e0 = np.abs(next(iter(traces.values()))["e"][:, 0])
-    return int(np.argmax(e0))
+def example_episode(e) -> int:
+    """The evaluation episode the figures show: the one whose ball starts farthest out
+    (``e``: error traces [episodes, T+1]; the initial states are the same for everyone)."""
+    return int(np.argmax(np.abs(np.asarray(e)[:, 0])))
 
 
 def run(preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig, gains_path: Path = GAINS_PATH,
@@ -191,7 +191,7 @@ def run(preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig, gains_path: Path 
     prov = results.provenance({"search": cfg, "env": env_cfg, "eval": eval_cfg},
                               time.time() - t0, seeds=[0])
     results.write_table(table_path, "table1", rows, eval_cfg, env_cfg.task.p_g, prov)
-    k = example_episode(traces, eval_cfg)
+    k = example_episode(traces[CAPS[0]]["e"])
     from .plots import timeseries
     timeseries([(f"PID, |v_rz| <= {cap:g} m/s", jax.tree_util.tree_map(lambda x: x[k], traces[cap]))
                 for cap in sorted(traces)], env_cfg.task.dt, fig_path,
