@@ -10,7 +10,8 @@ ARGS ?=
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke notebook report bench bench-gpu clean
+.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
+	lqr obs-ablation obs-ablation-gpu robustness robustness-gpu notebook report bench bench-gpu clean
 
 install: $(VENV)/.installed
 
@@ -52,6 +53,25 @@ ablation: install
 # The whole ablation pipeline on the CPU with tiny budgets (also run by the tests).
 ablation-smoke: install
 	$(PY) -m ballbeam_mjx ablation --preset smoke --episodes 8 --out-dir runs/ablation_smoke $(ARGS)
+
+# Beyond the paper (issue 5). LQR on the full observation: CPU is enough (rows in table3.json).
+lqr: install
+	BALLBEAM_COMMAND="make lqr" $(PY) -m ballbeam_mjx lqr $(ARGS)
+
+# Which signal carries the advantage: 5 actor observation subsets x 5 seeds, one program.
+obs-ablation-gpu:
+	BALLBEAM_COMMAND="make obs-ablation-gpu" python3 -m ballbeam_mjx ablation --preset gpu --hypothesis obs $(ARGS)
+
+obs-ablation: install
+	BALLBEAM_COMMAND="make obs-ablation" $(PY) -m ballbeam_mjx ablation --hypothesis obs $(ARGS)
+
+# RL (committed policy), PID (v_max 0.1) and LQR under 17 perturbations; CPU: 50 episodes
+# into runs/robustness_cpu, GPU: the full protocol into experiments/results.
+robustness: install
+	BALLBEAM_COMMAND="make robustness" $(PY) -m ballbeam_mjx robustness $(ARGS)
+
+robustness-gpu:
+	BALLBEAM_COMMAND="make robustness-gpu" python3 -m ballbeam_mjx robustness --preset gpu $(ARGS)
 
 notebook: install
 	$(PY) -m pip install -q -e ".[test,notebook]"

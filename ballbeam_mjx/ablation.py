@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Optional
 
 from . import results, rpo, trainer
-from .config import ConfigError, EnvConfig, EvalConfig
+from .config import FULL_OBS_NAMES, OBS_MODES, ConfigError, EnvConfig, EvalConfig
 
 RL_FULL_V_MAX = 0.5  # the cap of the Table I full-observation RL row (cli.RL_DEFAULT_V_MAX)
 
@@ -42,6 +42,11 @@ class Condition:
 
 TABLE2 = (Condition("pid", 0.1), Condition("pid", 0.3), Condition("pid", 0.5),
           Condition("pid", None))
+# Beyond the paper (issue 5, table3.json): which signal carries the advantage? PID's inputs,
+# then + v_rz, + theta and omega, + v_b, then the full 8 (adds a_prev), all at the Table I
+# row's cap and training (no curriculum), one vmapped program (subsets as masks).
+OBS_SUBSETS = tuple(Condition(o, RL_FULL_V_MAX, None)
+                    for o in ("pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full"))
 HYPOTHESES = {
     "H1": TABLE2[:3],
     "H2": TABLE2,
@@ -52,44 +57,105 @@ HYPOTHESES = {
 def conditions_for(h: Optional[str]) -> tuple[Condition, ...]:
     if h in (None, "", "all"):
         return TABLE2
+    if h == "obs":
+        return OBS_SUBSETS
     if h not in HYPOTHESES:
-        raise ConfigError(f"unknown hypothesis {h!r}: choose H1, H2, H3 or all")
+        raise ConfigError(f"unknown hypothesis {h!r}: choose H1, H2, H3, all or obs")
     return HYPOTHESES[h]
 
 
 def groups(conditions) -> dict:
-    """Conditions that differ only in the cap train together: one vmapped program each."""
-    out: dict = {}
+    """Conditions with the same curriculum train together, one vmapped program each: the
+    caps are per-run data, and so are the observations (masks over the full 8) when they
+    differ. Key: (the env's obs_mode, curriculum)."""
+    by_curriculum: dict = {}
     for c in conditions:
-        out.setdefault((c.obs, c.curriculum), []).append(c)
-    return out
+        by_curriculum.setdefault(c.curriculum, []).append(c)
+    return {(conds[0].obs if len({c.obs for c in conds}) == 1 else "full", cur): conds
+            for cur, conds in by_curriculum.items()}
+
+
+# Config entries that do not change what a run learns or how it is evaluated.
+_NOT_TRAINING = {"mjcf_path", "iterations_per_call", "eval_episodes", "checkpoint_every"}
+
+
+def _training_config(cfg):
+    if isinstance(cfg, dict):
+        return {k: _training_config(v) for k, v in cfg.items() if k not in _NOT_TRAINING}
+    return cfg
+
+
+def reference_row(cond: Condition, table_path: Path, env_cfg: EnvConfig,
+                  train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig) -> Optional[dict]:
+    """The row for ``cond`` from another table (e.g. Table I's full-obs row) when it was
+    trained and evaluated with exactly this configuration (same seeds, so the same keys):
+    retraining it would repeat the same run. None when absent or different."""
+    import json
+    try:
+        rows = json.loads(Path(table_path).read_text())["rows"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    cfg = dataclasses.replace(env_cfg, task=dataclasses.replace(
+        env_cfg.task, obs_mode=cond.obs, v_max=cond.v_max,
+        init_outside_goal=cond.curriculum is not None))
+    want = _training_config(results.to_dict(
+        {"env": cfg, "train": dataclasses.replace(train_cfg, curriculum=cond.curriculum),
+         "eval": eval_cfg}))
+    for row in rows:
+        got = (row.get("provenance") or {}).get("config") or {}
+        if (row.get("name") == cond.name and row.get("seeds") == [train_cfg.seed + i for i in
+                                                                  range(train_cfg.num_seeds)]
+                and _training_config({k: got.get(k) for k in want}) == want):
+            return row
+    return None
 
 
 def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
-        table_path: Path, fig_path: Optional[Path], run_root: Path, log=print) -> dict:
+        table_path: Path, fig_path: Optional[Path], run_root: Path, log=print,
+        table_name: str = "table2", bar_path: Optional[Path] = None,
+        reuse_from: Optional[Path] = None) -> dict:
     """Train every condition's seeds (same-obs conditions side by side, vmapped), evaluate
-    on the shared evaluation set, merge rows into ``table_path``, draw Fig. 4-style series."""
+    on the shared evaluation set, merge rows into ``table_path``, draw Fig. 4-style series.
+    With ``reuse_from``, a condition whose identical run is already a row there is copied
+    (marked with ``source``) instead of trained again."""
     t0 = time.time()
-    rows, panels = [], []
+    rows, panels, reused = [], [], []
+    if reuse_from is not None:
+        for cond in conditions:
+            ref = reference_row(cond, reuse_from, env_cfg, train_cfg, eval_cfg)
+            if ref is not None:
+                log(f"== {cond.name}: identical run found in {reuse_from}, reused")
+                reused.append(dict(ref, source=f"{Path(reuse_from).name} (identical config)",
+                                   curriculum=cond.curriculum, critic="privileged (full 8)",
+                                   actor_inputs=[FULL_OBS_NAMES[i] for i in OBS_MODES[cond.obs]]))
+        names = {r["name"] for r in reused}
+        conditions = [c for c in conditions if c.name not in names]
     for (obs, curriculum), conds in groups(conditions).items():
         caps = [c.v_max for c in conds]
-        log(f"== RL ({obs} obs), caps {caps}, curriculum {curriculum}")
+        log(f"== RL, {[(c.obs, c.v_max) for c in conds]}, curriculum {curriculum}")
         cfg = dataclasses.replace(env_cfg, task=dataclasses.replace(
             env_cfg.task, obs_mode=obs, init_outside_goal=curriculum is not None))
         tcfg = dataclasses.replace(train_cfg, curriculum=curriculum)
-        out = trainer.run(cfg, tcfg, eval_cfg, run_root / f"{obs}_obs", fresh=True, caps=caps,
-                          log=log)
+        sub = obs if len({c.obs for c in conds}) == 1 else "subsets"
+        out = trainer.run(cfg, tcfg, eval_cfg, run_root / f"{sub}_obs", fresh=True, caps=caps,
+                          obs=[c.obs for c in conds], log=log)
         for cond, row, example in zip(conds, out["rows"], out["examples"][1]):
             rows.append(dict(row, name=cond.name, curriculum=curriculum,
-                             critic="privileged (full 8)"))
+                             critic="privileged (full 8)",
+                             actor_inputs=[FULL_OBS_NAMES[i] for i in OBS_MODES[cond.obs]]))
             panels.append((cond.name, example))
     prov = results.provenance({"conditions": [dataclasses.asdict(c) for c in conditions],
                                "env": env_cfg, "train": train_cfg, "eval": eval_cfg},
                               time.time() - t0, seeds=rows[0]["seeds"] if rows else [])
-    doc = results.write_table(table_path, "table2", rows, eval_cfg, env_cfg.task.p_g, prov)
+    rows = rows + reused  # reused rows keep the provenance of the run that produced them
+    doc = results.write_table(table_path, table_name, rows, eval_cfg, env_cfg.task.p_g, prov)
     if fig_path is not None and panels:
         from .plots import timeseries
         timeseries(panels, env_cfg.task.dt, fig_path,
                    "RL with PID-equivalent actor inputs (privileged critic, curriculum), seed 0")
+    if bar_path is not None and rows:
+        from .plots import obs_bars
+        obs_bars(rows, bar_path, "RL actor observation subsets (privileged critic), "
+                 f"v_max {rows[0]['v_max']}, {len(rows[0]['seeds'])} seeds")
     log(results.format_table(rows))
     return doc

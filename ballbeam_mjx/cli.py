@@ -91,12 +91,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
     p = sub.add_parser("ablation", help="train the Table II conditions (RL on PID inputs), write table2.json")
     _common(p)
-    p.add_argument("--hypothesis", default="all", help="H1, H2, H3 or all (see ablation.py)")
+    p.add_argument("--hypothesis", default="all",
+                   help="H1, H2, H3 or all (Table II), or obs: the observation-subset "
+                        "ablation (table3.json, beyond the paper); see ablation.py")
     p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
     p.add_argument("--steps", type=int, help="env steps per seed")
     p.add_argument("--seeds", type=int, help="seeds per condition (vmapped)")
     p.add_argument("--out-dir", help="write table2.json and the figure here (default: experiments/results "
                                       "for the gpu preset, runs/ablation_<preset> otherwise)")
+    p.add_argument("--no-reuse", action="store_true",
+                   help="obs: train the full-obs subset even when table1.json holds the identical run")
+
+    p = sub.add_parser("lqr", help="identify a linear model, design LQR per cap, write table3.json rows")
+    _common(p)
+    p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
+    p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
+
+    p = sub.add_parser("robustness", help="RL, PID and LQR under goal changes, impulses, plant "
+                                          "changes, noise and latency -> table4.json + heat map")
+    _common(p)
+    p.add_argument("--preset", default="auto", help="gpu (1000 episodes), cpu (50), smoke (2, 0.5 s) or auto")
+    p.add_argument("--conditions", help="comma-separated subset of condition names (default all)")
+    p.add_argument("--policy", help="RL policy file (default experiments/results/policies/rl_full.msgpack)")
+    p.add_argument("--pid-gains", help="PID gains file (default experiments/configs/pid_gains.json)")
+    p.add_argument("--lqr-gains", help="LQR gains file (default experiments/configs/lqr_gains.json)")
+    p.add_argument("--out-dir", help="write table4.json and the heat map here (default: "
+                                      "experiments/results for the gpu preset, runs/robustness_<preset> otherwise)")
 
     p = sub.add_parser("report", help="regenerate experiments/results/REPORT.md from the result files")
     _common(p)
@@ -219,8 +239,50 @@ def cmd_ablation(args, s: Settings) -> None:
     cfg = apply_overrides(cfg, [o[len("train."):] for o in args.train_overrides]).validate()
     out = Path(args.out_dir) if args.out_dir else (
         results.RESULTS_DIR if preset == "gpu" else trainer.RUNS_DIR / f"ablation_{preset}")
-    ablation.run(conditions, s.env, cfg, s.eval, out / "table2.json",
-                 out / "ablation_timeseries.png", trainer.RUNS_DIR / f"ablation_{preset}")
+    if args.hypothesis == "obs":
+        ablation.run(conditions, s.env, cfg, s.eval, out / "table3.json", None,
+                     trainer.RUNS_DIR / f"obs_ablation_{preset}", table_name="table3",
+                     bar_path=out / "obs_ablation.png",
+                     reuse_from=None if args.no_reuse else results.RESULTS_DIR / "table1.json")
+    else:
+        ablation.run(conditions, s.env, cfg, s.eval, out / "table2.json",
+                     out / "ablation_timeseries.png", trainer.RUNS_DIR / f"ablation_{preset}")
+
+
+def cmd_lqr(args, s: Settings) -> None:
+    from . import linear, results
+    preset = _preset(args.preset, linear.PRESETS)
+    kw = {"fig_path": results.RESULTS_DIR / "lqr_timeseries.png"}
+    if args.out_dir:
+        out = Path(args.out_dir)
+        kw = dict(gains_path=out / "lqr_gains.json", table_path=out / "table3.json",
+                  fig_path=out / "lqr_timeseries.png")
+    linear.run(preset, s.env, s.eval, **kw)
+
+
+ROBUSTNESS_PRESETS = {"gpu": (1000, 10.0), "cpu": (50, 10.0), "smoke": (2, 0.5)}
+
+
+def cmd_robustness(args, s: Settings) -> None:
+    from . import linear, results, robustness, trainer, tune
+    preset = _preset(args.preset, ROBUSTNESS_PRESETS)
+    episodes, duration = ROBUSTNESS_PRESETS[preset]
+    ev = dataclasses.replace(s.eval, duration_s=duration,
+                             episodes=episodes if args.episodes is None else args.episodes)
+    conds = robustness.CONDITIONS
+    if args.conditions:
+        known = {c.name: c for c in conds}
+        names = [n.strip() for n in args.conditions.split(",")]
+        bad = [n for n in names if n not in known]
+        if bad:
+            raise ConfigError(f"unknown robustness condition(s) {bad}: choose from {list(known)}")
+        conds = tuple(known[n] for n in names)
+    out = Path(args.out_dir) if args.out_dir else (
+        results.RESULTS_DIR if preset == "gpu" else trainer.RUNS_DIR / f"robustness_{preset}")
+    robustness.run(s.env, ev, out / "table4.json", out / "robustness_sr.png",
+                   Path(args.policy) if args.policy else trainer.POLICY_DIR / "rl_full.msgpack",
+                   Path(args.pid_gains) if args.pid_gains else tune.GAINS_PATH,
+                   Path(args.lqr_gains) if args.lqr_gains else linear.GAINS_PATH, conds)
 
 
 def cmd_report(args, s: Settings) -> None:
@@ -252,7 +314,8 @@ def cmd_bench(args, s: Settings) -> None:
 
 
 COMMANDS = {"train": cmd_train, "eval": cmd_eval, "tune-pid": cmd_tune, "bench": cmd_bench,
-            "ablation": cmd_ablation, "report": cmd_report}
+            "ablation": cmd_ablation, "report": cmd_report, "lqr": cmd_lqr,
+            "robustness": cmd_robustness}
 
 
 def main(argv=None) -> int:

@@ -157,11 +157,24 @@ class TaskConfig:
 
 
 # Actor observation modes: name -> indices into the full 8-vector
-# [e, e', e'', v_b, theta, omega, v_rz, a_prev]. "full" and "pid" are the paper's.
+# [e, e', e'', v_b, theta, omega, v_rz, a_prev]. "full" and "pid" are the paper's; the
+# others are the observation-subset ablation's (issue 5): PID's inputs plus, in turn, the
+# velocity command, the beam angle and rate, the ball velocity.
 OBS_MODES: dict[str, tuple[int, ...]] = {
     "full": (0, 1, 2, 3, 4, 5, 6, 7),
     "pid": (0, 1, 2),
+    "pid+vz": (0, 1, 2, 6),
+    "pid+vz+beam": (0, 1, 2, 6, 4, 5),
+    "pid+vz+beam+vb": (0, 1, 2, 6, 4, 5, 3),
 }
+
+
+def obs_mask(mode: str):
+    """The 0/1 mask over the full 8 that keeps ``mode``'s signals (absent ones read 0)."""
+    import numpy as np
+    m = np.zeros(8, np.float32)
+    m[list(OBS_MODES[mode])] = 1.0
+    return m
 FULL_OBS_NAMES = ("e", "de", "dde", "v_b", "theta", "omega", "v_rz", "a_prev")
 
 

@@ -9,6 +9,7 @@ One ``step`` is one 60 Hz high-level decision: the velocity increment a is clipp
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import flax.struct
 import jax
@@ -33,7 +34,8 @@ class EnvState:
     p_g: jnp.ndarray  # goal (per episode, so goal switches are a state edit)
     e_goal: jnp.ndarray  # goal neighbourhood (per episode, for the curriculum)
     v_max: jnp.ndarray  # velocity cap (inf = none); state, so one compile serves every cap
-    obs: jnp.ndarray  # actor observation (full 8 or a subset)
+    obs_mask: jnp.ndarray  # (8,) 0/1: signals the actor may read (state, so subsets vmap)
+    obs: jnp.ndarray  # actor observation (full 8 or a subset), masked
     full_obs: jnp.ndarray  # the full 8, for the privileged critic and for logging
     reward: jnp.ndarray
     done: jnp.ndarray  # terminated (beam over theta_max or ball off the beam)
@@ -86,12 +88,13 @@ class BallBeamEnv:
         u = jax.random.uniform(key, (), minval=0.0, maxval=(a - lo) + (hi - b))
         return jnp.where(u < a - lo, lo + u, b + u - (a - lo))
 
-    def reset_to(self, p_b, p_g=None, e_goal=None) -> EnvState:
+    def reset_to(self, p_b, p_g=None, e_goal=None, obs_mask=None) -> EnvState:
         """Equilibrium start with the ball at rest at p_b: level beam, taut rope, hover."""
         task = self.cfg.task
         p_b = jnp.asarray(p_b, jnp.float32)
         p_g = jnp.asarray(task.p_g if p_g is None else p_g, jnp.float32)
         e_goal = jnp.asarray(task.e_goal if e_goal is None else e_goal, jnp.float32)
+        mask = jnp.ones(8, jnp.float32) if obs_mask is None else jnp.asarray(obs_mask, jnp.float32)
         data = self._data0
         qpos = data.qpos.at[self.idx.ball_qpos].set(p_b)
         load = static_rope_tension(self.cfg.physics, p_b)
@@ -103,7 +106,8 @@ class BallBeamEnv:
         full = jnp.stack([e0, zero, zero, zero, zero, zero, zero, zero])
         state = EnvState(
             data=data, geo=geo_state, v_cmd=zero, a_prev=zero, e1=e0, e2=e0, p_g=p_g,
-            e_goal=e_goal, v_max=jnp.asarray(self.v_max, jnp.float32), obs=full[self.obs_idx], full_obs=full, reward=zero,
+            e_goal=e_goal, v_max=jnp.asarray(self.v_max, jnp.float32), obs_mask=mask,
+            obs=(full * mask)[self.obs_idx], full_obs=full, reward=zero,
             done=jnp.zeros((), bool), t=jnp.zeros((), jnp.int32),
             tension=jnp.asarray(load, jnp.float32))
         return _strong(state)
@@ -113,7 +117,7 @@ class BallBeamEnv:
         return self.reset_to(self.sample_ball(key, e_goal=e_goal), e_goal=e_goal)
 
     # ---- step --------------------------------------------------------------------------
-    def _low_level(self, carry, _):
+    def _low_level(self, model, carry, _):
         data, geo_state, v_cmd = carry
         i = self.idx
         q = data.qpos[i.drone_qpos:i.drone_qpos + 7]
@@ -124,7 +128,7 @@ class BallBeamEnv:
         data = data.replace(ctrl=thrusts)
 
         def physics(d, _):
-            return mjx.step(self.model, d), None
+            return mjx.step(model, d), None
 
         data, _ = jax.lax.scan(physics, data, None, length=self.n_sub)
         return (data, geo_state, v_cmd), None
@@ -137,12 +141,16 @@ class BallBeamEnv:
             base = state.v_cmd
         return jnp.clip(base + a, -state.v_max, state.v_max)
 
-    def step(self, state: EnvState, action) -> EnvState:
+    def step(self, state: EnvState, action, model=None) -> EnvState:
+        """One 60 Hz step. ``model`` replaces the MJX model (robustness: perturbed masses
+        and rope length as traced data, so one compile serves every variant)."""
         task, rw = self.cfg.task, self.cfg.reward
+        model = self.model if model is None else model
         a = jnp.clip(jnp.reshape(jnp.asarray(action, jnp.float32), ()), -task.a_max, task.a_max)
         v_cmd = self.command(state, a)
         (data, geo_state, _), _ = jax.lax.scan(
-            self._low_level, (state.data, state.geo, v_cmd), None, length=self.n_low)
+            functools.partial(self._low_level, model), (state.data, state.geo, v_cmd), None,
+            length=self.n_low)
 
         i = self.idx
         p_b = data.qpos[i.ball_qpos]
@@ -167,7 +175,7 @@ class BallBeamEnv:
         reward = r_object + r_control + r_failure + r_goal
         return state.replace(
             data=data, geo=geo_state, v_cmd=v_cmd, a_prev=a, e1=e, e2=state.e1,
-            obs=full[self.obs_idx], full_obs=full, reward=reward.astype(jnp.float32), done=done,
+            obs=(full * state.obs_mask)[self.obs_idx], full_obs=full, reward=reward.astype(jnp.float32), done=done,
             t=state.t + 1, tension=rope_tension(data))
 
     def with_config(self, **sections) -> "BallBeamEnv":

@@ -90,45 +90,99 @@ def summarize(per_episode: dict) -> dict:
 
 
 TRACE_KEYS = ("e", "a", "v_rz", "theta", "omega", "v_b", "v_drone", "tension")
+# Observation noise at noise_scale 1: e (m), v_b (m/s), theta (rad), omega (rad/s): about a
+# 1 mm position sensor, an encoder on the hinge and their differentiated rates.
+NOISE_STD = (1e-3, 0.01, 0.005, 0.05)
+
+
+@flax.struct.dataclass
+class Disturbance:
+    """Perturbations of one episode as data (traced), so one compile serves every
+    robustness condition. Steps are high-level steps; -1 means never."""
+
+    switch_step: jnp.ndarray  # int32: from this step the goal is switch_to
+    switch_to: jnp.ndarray
+    impulse_step: jnp.ndarray  # int32: the ball's velocity jumps by impulse_dv here
+    impulse_dv: jnp.ndarray
+    noise_scale: jnp.ndarray  # Gaussian observation noise, times NOISE_STD
+    delay: jnp.ndarray  # int32 0 or 1: the controller sees the previous step's observation
+
+    @classmethod
+    def make(cls, switch_step=-1, switch_to=0.5, impulse_step=-1, impulse_dv=0.0,
+             noise_scale=0.0, delay=0) -> "Disturbance":
+        i, f = (lambda x: jnp.asarray(x, jnp.int32)), (lambda x: jnp.asarray(x, jnp.float32))
+        return cls(i(switch_step), f(switch_to), i(impulse_step), f(impulse_dv),
+                   f(noise_scale), i(delay))
+
+
+def _measured(full_obs, prev_e, key, scale):
+    """The full observation through noisy sensors: noise on e, v_b, theta, omega; e' and
+    e'' from the noisy e (as a real differentiator would see it); v_rz, a_prev exact."""
+    z = jax.random.normal(key, (4,)) * jnp.asarray(NOISE_STD, jnp.float32) * scale
+    e = full_obs[0] + z[0]
+    de, dde = e - prev_e[0], e - 2.0 * prev_e[0] + prev_e[1]
+    noisy = jnp.stack([e, de, dde, full_obs[3] + z[1], full_obs[4] + z[2], full_obs[5] + z[3],
+                       full_obs[6], full_obs[7]])
+    return jnp.where(scale > 0, noisy, full_obs)
 
 
 def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: EnvState,
             n_steps: int, keep_traces: bool = False, eval_cfg: EvalConfig = EvalConfig(),
-            goal_switch: Optional[tuple[int, float]] = None):
+            disturbance: Optional[Disturbance] = None, key=None, model=None):
     """Roll one episode out for n_steps high-level steps; the state freezes at termination.
 
     Returns (per-episode metrics, traces or None). Traces hold TRACE_KEYS at t_0..t_T.
     vmap it over initial states (episodes) and/or params (candidate gains, seeds).
-    ``goal_switch=(k, p_g)`` moves the goal at step k (robustness tests).
+    ``disturbance`` (with ``key`` for the noise) perturbs the episode; ``model`` replaces
+    the MJX model (robustness suite). Without them this is the nominal protocol.
     """
     dt = env.cfg.task.dt
     dz = env.idx.drone_dof + 2
+    bd = env.idx.ball_dof
+    dist = disturbance
 
     def record(state: EnvState, a):
         return {"e": state.full_obs[0], "a": a, "v_rz": state.v_cmd, "theta": state.full_obs[4],
                 "omega": state.full_obs[5], "v_b": state.full_obs[3],
                 "v_drone": state.data.qvel[dz], "tension": state.tension}
 
+    def perturb(state: EnvState, k):
+        """Goal switch (the error the controller sees jumps with it) and ball impulse."""
+        switch = k == dist.switch_step
+        p_g = jnp.where(switch, dist.switch_to, state.p_g)
+        state = state.replace(p_g=p_g, full_obs=state.full_obs.at[0].add(state.p_g - p_g))
+        kick = jnp.where(k == dist.impulse_step, dist.impulse_dv, 0.0)
+        return state.replace(data=state.data.replace(qvel=state.data.qvel.at[bd].add(kick)))
+
     def body(carry, k):
-        state, cstate, acc = carry
-        if goal_switch is not None:
-            k_sw, p_new = goal_switch
-            p_g = jnp.where(k >= k_sw, jnp.float32(p_new), state.p_g)
-            state = state.replace(p_g=p_g)
-        action, cstate_new = controller.act(params, cstate, state.full_obs)
-        nxt = env.step(state, action)
+        state, cstate, acc, aux = carry
+        obs_in = state.full_obs
+        if dist is not None:
+            state = perturb(state, k - 1)
+            prev_e, prev_seen, kk = aux
+            kk, k_noise = jax.random.split(kk)
+            seen = _measured(state.full_obs, prev_e, k_noise, dist.noise_scale)
+            obs_in = jnp.where(dist.delay > 0, prev_seen, seen)
+            aux = (jnp.stack([seen[0], prev_e[0]]), seen, kk)
+        action, cstate_new = controller.act(params, cstate, obs_in)
+        nxt = env.step(state, action, model)
         nxt = jax.tree_util.tree_map(lambda old, new: jnp.where(state.done, old, new), state, nxt)
         cstate_new = jax.tree_util.tree_map(
             lambda old, new: jnp.where(state.done, old, new), cstate, cstate_new)
         acc = metric_update(acc, k, jnp.abs(nxt.full_obs[0]), nxt.done, eval_cfg.settle_tol)
         out = record(nxt, jnp.where(state.done, 0.0, nxt.a_prev)) if keep_traces else None
-        return (nxt, cstate_new, acc), out
+        return (nxt, cstate_new, acc, aux), out
 
     acc = metric_update(metric_init(), 0, jnp.abs(init_state.full_obs[0]), init_state.done,
                         eval_cfg.settle_tol)
     cstate = controller.init(params, init_state.full_obs)
+    aux = ()
+    if dist is not None:
+        e0 = init_state.full_obs[0]
+        aux = (jnp.stack([e0, e0]), init_state.full_obs,
+               jax.random.PRNGKey(0) if key is None else key)
     ks = jnp.arange(1, n_steps + 1, dtype=jnp.int32)
-    (final, _, acc), traces = jax.lax.scan(body, (init_state, cstate, acc), ks)
+    (final, _, acc, _), traces = jax.lax.scan(body, (init_state, cstate, acc, aux), ks)
     metrics = metric_finish(acc, n_steps, dt, eval_cfg)
     if keep_traces:
         first = record(init_state, jnp.zeros((), jnp.float32))

@@ -57,3 +57,34 @@ def learning_curve(steps, reward, sr, path: Path, title: str) -> None:
     a1.legend(fontsize=7)
     fig.suptitle(title, fontsize=11)
     _save(fig, path)
+
+
+def obs_bars(rows: Sequence[dict], path: Path, title: str) -> None:
+    """SR, SE and CONT per actor observation subset: mean bar, one dot per seed."""
+    keys = (("SR", "SR (%)"), ("SE_mm", "SE (mm)"), ("CONT_s", "CONT (s)"))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    x = np.arange(len(rows))
+    for ax, (k, label) in zip(axes, keys):
+        ax.bar(x, [r[k]["mean"] for r in rows], color="C0", alpha=0.6)
+        for i, r in enumerate(rows):
+            ax.plot([i] * len(r[k]["per_seed"]), r[k]["per_seed"], "k.", ms=4)
+        ax.set_xticks(x, [r["obs"] for r in rows], rotation=30, ha="right", fontsize=8)
+        ax.set_ylabel(label)
+    fig.suptitle(title, fontsize=11)
+    _save(fig, path)
+
+
+def heatmap(controllers: Sequence[str], conditions: Sequence[str], sr, path: Path,
+            title: str) -> None:
+    """SR (%) by controller (rows) and condition (columns), the value written in each cell."""
+    sr = np.asarray(sr, float)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * len(conditions), 1.2 + 0.55 * len(controllers)))
+    im = ax.imshow(sr, cmap="RdYlGn", vmin=0, vmax=100, aspect="auto")
+    ax.set_xticks(np.arange(len(conditions)), conditions, rotation=45, ha="right", fontsize=8)
+    ax.set_yticks(np.arange(len(controllers)), controllers, fontsize=8)
+    for i in range(sr.shape[0]):
+        for j in range(sr.shape[1]):
+            ax.text(j, i, f"{sr[i, j]:.0f}", ha="center", va="center", fontsize=7)
+    fig.colorbar(im, ax=ax, label="SR (%)")
+    ax.set_title(title, fontsize=10)
+    _save(fig, path)

@@ -7,6 +7,7 @@ H1-H3 one sentence whose verdict is computed from our numbers, never written by 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -27,6 +28,7 @@ PAPER_T2 = {
 KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
 # A difference counts only if it exceeds this many SR points and two standard deviations.
 SR_MARGIN = 5.0
+CONT_MARGIN = 0.10  # and CONT (when SR ties) by this fraction
 
 
 def _load(path: Path) -> Optional[dict]:
@@ -77,14 +79,40 @@ def _row(doc: Optional[dict], controller: str, obs: str, v_max) -> Optional[dict
     return None
 
 
-def _better(a: dict, b: dict) -> bool:
-    """a's SR beats b's by more than the margin and two (pooled) standard deviations."""
-    diff = a["SR"]["mean"] - b["SR"]["mean"]
-    return diff > max(SR_MARGIN, 2 * (a["SR"]["std"] + b["SR"]["std"]))
+def _sigma(a: dict, b: dict, key: str) -> float:
+    """Two standard errors of the difference of two rows' means (seeds are the samples;
+    a one-run row, PID or LQR, counts as exact)."""
+    se = lambda st: st["std"] / math.sqrt(len(st["per_seed"])) if len(st["per_seed"]) > 1 else 0.0
+    return 2.0 * math.hypot(se(a[key]), se(b[key]))
+
+
+def compare(a: dict, b: dict) -> tuple[int, str]:
+    """(+1 a better, -1 b better, 0 tie, why). SR decides if it differs by more than
+    SR_MARGIN points and two standard errors; otherwise CONT does, if it differs by more
+    than CONT_MARGIN of the larger one and two standard errors."""
+    d = a["SR"]["mean"] - b["SR"]["mean"]
+    if abs(d) > max(SR_MARGIN, _sigma(a, b, "SR")):
+        return (1 if d > 0 else -1), f"SR {a['SR']['mean']:.1f} vs {b['SR']['mean']:.1f}%"
+    ca, cb = a["CONT_s"]["mean"], b["CONT_s"]["mean"]
+    why = (f"SR {a['SR']['mean']:.1f} vs {b['SR']['mean']:.1f}%, "
+           f"CONT {ca:.2f} vs {cb:.2f} s")
+    if abs(ca - cb) > max(CONT_MARGIN * max(ca, cb), _sigma(a, b, "CONT_s")):
+        return (1 if ca < cb else -1), why
+    return 0, why
+
+
+def _best(rows) -> Optional[dict]:
+    """The best row by :func:`compare` (SR first, then CONT)."""
+    rows = [r for r in rows if r]
+    return max(rows, key=lambda r: (r["SR"]["mean"], -r["CONT_s"]["mean"]), default=None)
 
 
 def hypotheses(t1: Optional[dict], t2: Optional[dict]) -> list[str]:
-    """One computed sentence per hypothesis (or why it cannot be judged yet)."""
+    """One computed sentence per hypothesis (or why it cannot be judged yet).
+
+    H1 (tuning): RL on PID's inputs vs the searched PID at the same cap. H2 (nonlinear
+    map): the best RL policy on PID's inputs (any cap) vs the best PID. H3 (information):
+    full-observation RL vs RL on PID's inputs at the same cap, everything else equal."""
     out = []
     caps = (0.1, 0.3, 0.5)
     pid = {c: _row(t1, "pid", "pid", c) for c in caps}
@@ -92,44 +120,46 @@ def hypotheses(t1: Optional[dict], t2: Optional[dict]) -> list[str]:
     rl_full = next((r for r in (t1 or {}).get("rows", []) if r["controller"] == "rl" and r["obs"] == "full"), None)
 
     if all(pid.values()) and all(rlp[c] for c in caps):
-        wins = [c for c in caps if _better(rlp[c], pid[c])]
-        detail = "; ".join(f"v_max {c:g}: RL {rlp[c]['SR']['mean']:.1f}% vs PID {pid[c]['SR']['mean']:.1f}%" for c in caps)
+        res = {c: compare(rlp[c], pid[c]) for c in caps}
+        wins = [c for c in caps if res[c][0] > 0]
+        detail = "; ".join(f"v_max {c:g}: {res[c][1]}" for c in caps)
         verdict = ("supported: RL on PID's inputs beats the searched PID gains at cap(s) "
                    + ", ".join(f"{c:g}" for c in wins)) if wins else \
             "refuted: RL on PID's inputs beats the searched PID gains at no cap"
-        out.append(f"**H1** (RL finds better control parameters than PID tuning) is {verdict} ({detail}).")
+        out.append(f"**H1** (RL finds better control parameters than PID tuning) is {verdict} "
+                   f"(RL vs PID, {detail}).")
     else:
         out.append("**H1** cannot be judged yet: Table I PID rows or Table II rows are missing.")
 
-    if rl_full and any(rlp.values()):
-        best = max((r for r in rlp.values() if r), key=lambda r: r["SR"]["mean"])
-        gap = rl_full["SR"]["mean"] - best["SR"]["mean"]
-        close = not _better(rl_full, best)
-        verdict = ("supported: the best nonlinear policy on PID's inputs comes within the margin of "
-                   "full-observation RL") if close else \
-            "refuted: no nonlinear policy on PID's inputs comes close to full-observation RL"
-        out.append(f"**H2** (a nonlinear map of the same inputs is the advantage) is {verdict} "
-                   f"(best: {best['name']} at {best['SR']['mean']:.1f}% SR, "
-                   f"{gap:.1f} points below {rl_full['name']} at {rl_full['SR']['mean']:.1f}%).")
+    best_rlp, best_pid = _best(rlp.values()), _best(pid.values())
+    if best_rlp and best_pid:
+        sign, why = compare(best_rlp, best_pid)
+        verdict = "supported" if sign > 0 else "refuted"
+        out.append(f"**H2** (a nonlinear map of the same inputs is the advantage) is {verdict}: "
+                   f"the best policy on PID's inputs ({best_rlp['name']}) "
+                   f"{'beats' if sign > 0 else 'does not beat'} the best PID ({best_pid['name']}): {why}.")
     else:
-        out.append("**H2** cannot be judged yet: the full-observation RL row or Table II is missing.")
+        out.append("**H2** cannot be judged yet: Table II or the PID rows are missing.")
 
     same = _row(t2, "rl", "pid", rl_full["v_max"]) if rl_full else None
-    best_pid = max((r for r in pid.values() if r), key=lambda r: r["SR"]["mean"], default=None)
-    if rl_full and same and best_pid:
-        more_info = _better(rl_full, same)
-        beats_pid = (rl_full["SE_mm"]["mean"] < best_pid["SE_mm"]["mean"]
-                     and rl_full["CONT_s"]["mean"] < best_pid["CONT_s"]["mean"])
-        verdict = "supported" if (more_info and beats_pid) else "not supported"
-        out.append(f"**H3** (the richer observation is the advantage) is {verdict}: at the same cap "
-                   f"({rl_full['v_max']}) the full observation gives {rl_full['SR']['mean']:.1f}% SR "
-                   f"against {same['SR']['mean']:.1f}% on PID's inputs, and full-observation RL "
-                   f"{'beats' if beats_pid else 'does not beat'} the best PID ({best_pid['name']}) on "
-                   f"SE ({rl_full['SE_mm']['mean']:.2f} vs {best_pid['SE_mm']['mean']:.2f} mm) and "
-                   f"CONT ({rl_full['CONT_s']['mean']:.2f} vs {best_pid['CONT_s']['mean']:.2f} s).")
+    if rl_full and same:
+        sign, why = compare(rl_full, same)
+        verdict = "supported" if sign > 0 else "not supported"
+        text = (f"**H3** (the richer observation is the advantage) is {verdict}: at the same cap "
+                f"({rl_full['v_max']}) and training, the full observation "
+                f"{'beats' if sign > 0 else 'does not beat'} PID's inputs ({why})")
+        if best_rlp is not None and best_rlp is not same:
+            s2, why2 = compare(rl_full, best_rlp)
+            text += (f"; against the best policy on PID's inputs ({best_rlp['name']}) it is "
+                     f"{['worse', 'level', 'better'][s2 + 1]} ({why2})")
+        if best_pid is not None:
+            text += (f"; against the best PID ({best_pid['name']}): SE {rl_full['SE_mm']['mean']:.2f} "
+                     f"vs {best_pid['SE_mm']['mean']:.2f} mm, CONT {rl_full['CONT_s']['mean']:.2f} "
+                     f"vs {best_pid['CONT_s']['mean']:.2f} s")
+        out.append(text + ".")
     else:
-        out.append("**H3** cannot be judged yet: the full-observation RL row, the same-cap Table II "
-                   "row or the PID rows are missing.")
+        out.append("**H3** cannot be judged yet: the full-observation RL row or the same-cap "
+                   "Table II row is missing.")
     return out
 
 

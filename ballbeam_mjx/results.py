@@ -105,7 +105,8 @@ def make_row(name: str, controller: str, obs: str, v_max: Optional[float], seeds
 
 def write_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConfig, p_g: float,
                 prov: dict, replace_all: bool = False) -> dict:
-    """Merge rows into a table file by name (other rows kept, with their own provenance)."""
+    """Merge rows into a table file by name (other rows kept, with their own provenance).
+    A row with a ``source`` (copied from another table) keeps its own provenance too."""
     path = Path(path)
     old_rows: list = []
     if path.exists() and not replace_all:
@@ -114,7 +115,7 @@ def write_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConf
         except (json.JSONDecodeError, AttributeError):
             old_rows = []
     new_names = {r["name"] for r in rows}
-    stamped = [dict(r, provenance=prov) for r in rows]
+    stamped = [r if "source" in r else dict(r, provenance=prov) for r in rows]
     merged = [r for r in old_rows if r.get("name") not in new_names] + stamped
     doc = {"table": table,
            "eval": {"episodes": eval_cfg.episodes, "duration_s": eval_cfg.duration_s,

@@ -160,7 +160,8 @@ def make_optimizer(cfg: TrainConfig):
 # ---- the policy as a Controller (same rollout/metrics as PID) ---------------------------
 def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks,
                            deterministic: bool = True) -> Controller:
-    """params = (normalizer_params, policy_params); action = a_max * tanh(mean)."""
+    """params = (normalizer_params, policy_params, obs_mask); action = a_max * tanh(mean).
+    The mask (ones, or a subset's 0/1 over the full 8) is the one the policy trained with."""
     obs_idx, a_max = env.obs_idx, env.cfg.task.a_max
     dist = nets.parametric_action_distribution
 
@@ -168,7 +169,7 @@ def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks,
         return jnp.zeros((), jnp.float32)
 
     def act(params, cstate, full_obs):
-        obs = {"state": full_obs[obs_idx], "privileged_state": full_obs}
+        obs = {"state": (full_obs * params[2])[obs_idx], "privileged_state": full_obs}
         logits = nets.policy_network.apply(params[0], params[1], obs)
         return a_max * dist.mode(logits)[0], cstate
 
@@ -220,22 +221,28 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
         has_aux=True)
     _v_reset = jax.vmap(env.reset, in_axes=(0, None))
 
-    def v_reset(keys, e_goal, v_max):
-        """Fresh episodes; the cap is per training run, so runs that differ only in v_max
-        (the ablation's conditions) train side by side in one vmapped program."""
-        return _v_reset(keys, e_goal).replace(v_max=jnp.full((keys.shape[0],), v_max, jnp.float32))
+    def v_reset(keys, e_goal, v_max, obs_mask):
+        """Fresh episodes; the cap and the observation mask are per training run, so runs
+        that differ only in them (the ablations' conditions) train side by side in one
+        vmapped program."""
+        n = keys.shape[0]
+        return _v_reset(keys, e_goal).replace(
+            v_max=jnp.full((n,), v_max, jnp.float32),
+            obs_mask=jnp.broadcast_to(jnp.asarray(obs_mask, jnp.float32), (n, 8)))
     v_step = jax.vmap(env.step)
 
-    def init(key, v_max=None) -> TrainState:
-        """A fresh learner; ``v_max`` (traced; inf = no cap) defaults to the env's cap."""
+    def init(key, v_max=None, obs_mask=None) -> TrainState:
+        """A fresh learner; ``v_max`` (traced; inf = no cap) defaults to the env's cap,
+        ``obs_mask`` (traced, (8,)) to all ones."""
         v_max = jnp.asarray(env.v_max if v_max is None else v_max, jnp.float32)
+        obs_mask = jnp.ones(8, jnp.float32) if obs_mask is None else obs_mask
         k_pol, k_val, k_env, key = jax.random.split(key, 4)
         params = ppo_losses.PPONetworkParams(
             policy=nets.policy_network.init(k_pol), value=nets.value_network.init(k_val))
         obs_spec = {"state": specs.Array((env.obs_size,), jnp.dtype("float32")),
                     "privileged_state": specs.Array((env.full_obs_size,), jnp.dtype("float32"))}
         e_goal = curriculum_e_goal(cfg, e_goal_default, 0.0)
-        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal, v_max)
+        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal, v_max, obs_mask)
         return TrainState(
             params=params, opt_state=optimizer.init(params),
             normalizer=running_statistics.init_state(obs_spec), env_state=env_state,
@@ -246,7 +253,8 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
         """Fresh episodes for every env (used on resume: checkpoints hold no env state)."""
         key, k_env = jax.random.split(ts.key)
         e_goal = curriculum_e_goal(cfg, e_goal_default, ts.iteration.astype(jnp.float32) / n_iter)
-        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal, ts.env_state.v_max[0])
+        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal, ts.env_state.v_max[0],
+                            ts.env_state.obs_mask[0])
         return ts.replace(env_state=env_state, ep_return=jnp.zeros(cfg.num_envs, jnp.float32),
                           key=key)
 
@@ -272,7 +280,8 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
                  "ep_count": jnp.sum(finished.astype(jnp.float32)),
                  "fail_count": jnp.sum(nxt.done.astype(jnp.float32)),
                  "reward": jnp.mean(nxt.reward)}
-        fresh = v_reset(jax.random.split(k_reset, cfg.num_envs), e_goal, state.v_max[0])
+        fresh = v_reset(jax.random.split(k_reset, cfg.num_envs), e_goal, state.v_max[0],
+                        state.obs_mask[0])
         nxt = jax.tree_util.tree_map(
             lambda f, n: jnp.where(jnp.reshape(finished, finished.shape + (1,) * (n.ndim - 1)), f, n),
             fresh, nxt)
@@ -336,12 +345,12 @@ def train(env: BallBeamEnv, cfg: TrainConfig, key):
     t = make_trainer(env, cfg)
     ts, metrics = jax.lax.scan(lambda s, _: t.iterate(s), t.init(key), None,
                                length=cfg.num_iterations)
-    return (ts.normalizer, ts.params.policy), metrics
+    return policy_params(ts), metrics
 
 
 def policy_params(ts: TrainState):
-    """What the policy controller needs: (normalizer params, policy params)."""
-    return (ts.normalizer, ts.params.policy)
+    """What the policy controller needs: (normalizer params, policy params, obs mask)."""
+    return (ts.normalizer, ts.params.policy, ts.env_state.obs_mask[..., 0, :])
 
 
 def seed_keys(cfg: TrainConfig):

@@ -19,7 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import results, rpo
-from .config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, TaskConfig, to_dict
+from .config import (OBS_MODES, REPO_ROOT, ConfigError, EnvConfig, EvalConfig, TaskConfig,
+                     obs_mask, to_dict)
 from .env import BallBeamEnv
 from .evaluate import evaluate, summarize
 
@@ -135,6 +136,8 @@ def load_policy(path: Path):
         template = jax.vmap(lambda k: rpo.policy_params(t.init(k)))(
             jax.random.split(jax.random.PRNGKey(0), len(seeds)))
         state = flax.serialization.msgpack_restore(path.read_bytes())
+        if "2" not in state:  # files written before observation masks: the full mask
+            state["2"] = np.ones((len(seeds), 8), np.float32)
         params = flax.serialization.from_state_dict(jax.device_get(template), state)
         params = jax.tree_util.tree_map(jnp.asarray, params)
     except ConfigError:
@@ -176,9 +179,11 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
         policy_path: Optional[Path] = None, curve_path: Optional[Path] = None,
         timeseries_path: Optional[Path] = None, stop_after_calls: Optional[int] = None,
         stop_when_sr: Optional[float] = None, caps: Optional[Sequence[Optional[float]]] = None,
-        table_name: str = "table1", log=print) -> dict:
-    """Train ``num_seeds`` seeds (for each cap in ``caps``: conditions that differ only in
-    the velocity cap) as one vmapped program, evaluate every run, write results.
+        obs: Optional[Sequence[str]] = None, table_name: str = "table1", log=print) -> dict:
+    """Train ``num_seeds`` seeds for each variant as one vmapped program, evaluate every
+    run, write results. A variant is a velocity cap (``caps``) and, with ``obs`` beside it,
+    an actor observation subset: with the env's obs_mode "full", a subset is a 0/1 mask
+    over the full 8 (absent signals read 0, so different subsets share one program).
 
     ``stop_after_calls`` ends the job early (after a checkpoint), as an interruption would.
     ``stop_when_sr`` ends training once every run's quick evaluation reaches that SR (bench).
@@ -192,10 +197,20 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
     tr = rpo.make_trainer(env, train_cfg)
     nets = tr.nets
     caps = [env_cfg.task.v_max] if caps is None else list(caps)
+    obs = [env_cfg.task.obs_mode] * len(caps) if obs is None else list(obs)
+    if len(obs) != len(caps):
+        raise ConfigError(f"{len(obs)} observation subsets for {len(caps)} caps")
+    for o in obs:
+        if o != env_cfg.task.obs_mode and (env_cfg.task.obs_mode != "full" or o not in OBS_MODES):
+            raise ConfigError(f"observation subset {o!r} needs task.obs_mode 'full' "
+                              f"(got {env_cfg.task.obs_mode!r}) and one of {sorted(OBS_MODES)}")
     seeds = [train_cfg.seed + i for i in range(train_cfg.num_seeds)]
     n_runs = len(caps) * len(seeds)
     run_caps = jnp.asarray([np.inf if c is None else c for c in caps for _ in seeds], jnp.float32)
-    meta = {"config": {"env": to_dict(env_cfg), "train": to_dict(train_cfg), "caps": caps},
+    run_masks = jnp.asarray([obs_mask(o) if o != env_cfg.task.obs_mode else np.ones(8, np.float32)
+                             for o in obs for _ in seeds])
+    meta = {"config": {"env": to_dict(env_cfg), "train": to_dict(train_cfg), "caps": caps,
+                       **({"obs": obs} if len(set(obs)) > 1 or obs[0] != env_cfg.task.obs_mode else {})},
             "seeds": seeds}
 
     if checkpoint_dirs(run_dir) and not (resume or fresh):
@@ -212,14 +227,14 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
                "failure_rate": [], "wall_s": []}
     start_call = 0
     if resume:
-        abstract = jax.eval_shape(v_init, keys, run_caps)
+        abstract = jax.eval_shape(v_init, keys, run_caps, run_masks)
         start_call, saved, history = load_checkpoint(run_dir, abstract, meta)
-        ts = v_init(keys, run_caps).replace(**saved)
+        ts = v_init(keys, run_caps, run_masks).replace(**saved)
         ts = jax.jit(jax.vmap(tr.reset_envs))(ts)
         log(f"resumed {run_dir} at call {start_call}/{train_cfg.num_calls} "
             f"({int(np.max(np.asarray(ts.env_steps)))} env steps per seed)")
     else:
-        ts = v_init(keys, run_caps)
+        ts = v_init(keys, run_caps, run_masks)
     ts = shard_runs(ts, n_runs)
     if len(jax.local_devices()) > 1:
         log(f"{n_runs} runs over {len(jax.local_devices())} devices"
@@ -238,9 +253,10 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
                              batch_params=True, v_max=run_caps)
         return [summarize({k: v[s] for k, v in per_ep.items()})["SR"] for s in range(n_runs)]
 
-    log(f"training {n_runs} run(s) ({len(seeds)} seed(s) x caps {caps}) x {train_cfg.num_envs} envs, "
+    what = f"caps {caps}" if len(set(obs)) == 1 else f"variants {list(zip(obs, caps))}"
+    log(f"training {n_runs} run(s) ({len(seeds)} seed(s) x {what}) x {train_cfg.num_envs} envs, "
         f"{train_cfg.num_calls * train_cfg.iterations_per_call * train_cfg.steps_per_iteration:,} "
-        f"env steps each, actor obs '{env_cfg.task.obs_mode}', on {results.device_name()}")
+        f"env steps each, actor obs '{'/'.join(dict.fromkeys(obs))}', on {results.device_name()}")
     compile_s = None
     t_loop = time.time()
     per_call = train_cfg.iterations_per_call * train_cfg.steps_per_iteration * n_runs
@@ -284,10 +300,11 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
     eval_wall = time.time() - t_eval
     steps = history["env_steps"][-1] if history["env_steps"] else 0
     ns = len(seeds)
-    rows = [results.make_row(rl_row_name(env_cfg.task, cap), "rl", env_cfg.task.obs_mode, cap,
+    rows = [results.make_row(row_name(o, cap), "rl", o, cap,
                              seeds, per_run[i * ns:(i + 1) * ns], env_steps_per_seed=steps)
-            for i, cap in enumerate(caps)]
-    prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg, "caps": caps},
+            for i, (o, cap) in enumerate(zip(obs, caps))]
+    prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg, "caps": caps,
+                               "obs": obs},
                               time.time() - t_start, seeds=seeds)
     prov.update({"train_wall_s": round(train_wall, 2), "compile_s": compile_s,
                  "eval_wall_s": round(eval_wall, 2)})

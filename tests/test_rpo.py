@@ -101,9 +101,9 @@ def test_rpo_alpha_perturbs_update_logprob_not_rollout_actions(batch):
 def test_vmapped_seeds_equal_each_seed_alone(rl_env):
     cfg = dataclasses.replace(SMOKE, total_env_steps=2 * SMOKE.steps_per_iteration)
     keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
-    (norm_v, pol_v), m_v = jax.jit(jax.vmap(lambda k: rpo.train(rl_env, cfg, k)))(keys)
+    (norm_v, pol_v, _), m_v = jax.jit(jax.vmap(lambda k: rpo.train(rl_env, cfg, k)))(keys)
     for i in (1,):  # the second seed alone (one more compile is all the suite can afford)
-        (norm, pol), m = jax.jit(lambda k: rpo.train(rl_env, cfg, k))(keys[i])
+        (norm, pol, _), m = jax.jit(lambda k: rpo.train(rl_env, cfg, k))(keys[i])
         for a, b in zip(jax.tree_util.tree_leaves(pol), jax.tree_util.tree_leaves(pol_v)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b)[i], rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(np.asarray(m["reward_per_step"]),
@@ -115,7 +115,7 @@ def test_short_training_improves_reward(rl_env):
     last iterations clearly beats the untrained policy's (which drops the ball)."""
     cfg = dataclasses.replace(rpo.PRESETS["cpu"], num_envs=128, unroll_length=32,
                               total_env_steps=450_000, iterations_per_call=1)
-    (_, _), m = jax.jit(lambda k: rpo.train(rl_env, cfg, k))(jax.random.PRNGKey(0))
+    _, m = jax.jit(lambda k: rpo.train(rl_env, cfg, k))(jax.random.PRNGKey(0))
     r = np.asarray(m["reward_per_step"])
     fail = np.asarray(m["failure_rate"])
     before, after = r[:3].mean(), r[-5:].mean()

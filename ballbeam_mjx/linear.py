@@ -1,0 +1,165 @@
+"""``make lqr``: identify the linear model, design the LQR per cap, evaluate, write table3.
+
+Pipeline (control/lqr.py holds the maths): closed-loop identification rollouts with the
+committed PID gains plus a dither, a least-squares model in the full observation, one
+discrete LQR gain per error weight, the weight picked per cap on TRAINING initial states
+(a seed other than the evaluation seed, the PID search's objective), then every cap's gain
+on the shared evaluation set. Gains go to experiments/configs/lqr_gains.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import results
+from .config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
+from .control import lqr
+from .env import BallBeamEnv
+from .evaluate import evaluate, rollouts, summarize
+
+GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "lqr_gains.json"
+CAPS = (0.1, 0.3, 0.5)
+Q_E_SCALES = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)
+ID_SEED, TUNE_SEED = 7, 54321  # neither is the evaluation seed
+
+
+@dataclasses.dataclass(frozen=True)
+class LQRPreset:
+    id_episodes: int = 256  # identification rollouts
+    id_duration_s: float = 5.0
+    tune_episodes: int = 256  # initial states for picking the error weight
+    dither: float = 0.5  # x a_max
+
+
+PRESETS = {"gpu": LQRPreset(id_episodes=2048, tune_episodes=1000),
+           "cpu": LQRPreset(),
+           "smoke": LQRPreset(id_episodes=16, id_duration_s=1.0, tune_episodes=4)}
+
+
+def full_env(env_cfg: EnvConfig, v_max: Optional[float] = 0.5) -> BallBeamEnv:
+    return BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
+        env_cfg.task, obs_mode="full", v_max=v_max)))
+
+
+def identify(env_cfg: EnvConfig, pid_gains, preset: LQRPreset, id_cap: float = 0.1):
+    """(LinearModel, info): PID (cap-0.1 gains) + dither from starts near the goal, under
+    v_max id_cap; samples where the cap may have clipped the command are left out."""
+    from .control import pid
+    env = full_env(env_cfg, id_cap)
+    ctrl = lqr.dithered(pid.make_controller(env.cfg.task.dt), preset.dither * env.cfg.task.a_max)
+    p_g = env.cfg.task.p_g
+    p_b0 = jax.random.uniform(jax.random.PRNGKey(ID_SEED), (preset.id_episodes,),
+                              minval=p_g - 0.1, maxval=p_g + 0.1)
+    metrics, tr = rollouts(env, ctrl, pid_gains, p_b0, preset.id_duration_s)
+    o, a = lqr.observations_from_traces(tr)
+    valid = (metrics["FR"] == 0)[:, None] & (np.abs(tr["v_rz"]) < 0.99 * id_cap)
+    if valid[:, 3:].sum() < 100:
+        raise ConfigError("LQR identification: too few usable samples (terminated or capped)")
+    model = lqr.fit(o, a, valid)
+    return model, {"episodes": int(preset.id_episodes), "used": int((metrics["FR"] == 0).sum()),
+                   "duration_s": preset.id_duration_s, "dither": preset.dither, "id_cap": id_cap,
+                   "samples": model.samples, "residual_std": model.residual_std.tolist()}
+
+
+def candidates(model: lqr.LinearModel, rw) -> list[tuple[float, np.ndarray]]:
+    out = []
+    for q in Q_E_SCALES:
+        K = lqr.dlqr(model, *lqr.weights(q, rw))
+        if lqr.closed_loop_radius(model, K) < 1.0:
+            out.append((q, K))
+    if not out:
+        raise ConfigError("LQR design: no weight gives a stable identified loop")
+    return out
+
+
+def design(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: LQRPreset, pid_gains, log=print):
+    """Gains per cap: {cap: {"K", "q_e_scale", "score"}}, plus the model and its info."""
+    model, info = identify(env_cfg, pid_gains, preset)
+    log(f"identified on {info['used']}/{info['episodes']} rollouts ({info['samples']} samples); "
+        f"one-step residual std (e, v_b, theta, omega): "
+        + ", ".join(f"{x:.2e}" for x in info["residual_std"]))
+    cands = candidates(model, env_cfg.reward)
+    env = full_env(env_cfg)
+    tune_cfg = dataclasses.replace(eval_cfg, episodes=preset.tune_episodes, seed=TUNE_SEED)
+    Ks = jnp.asarray(np.stack([K for _, K in cands for _ in CAPS]), jnp.float32)
+    caps = jnp.asarray([c for _ in cands for c in CAPS], jnp.float32)
+    per_ep, _ = evaluate(env, lqr.make_controller(), Ks, tune_cfg, batch_params=True, v_max=caps)
+    scores = {}
+    for i, (q, K) in enumerate(cands):
+        for j, cap in enumerate(CAPS):
+            s = summarize({k: v[i * len(CAPS) + j] for k, v in per_ep.items()})
+            scores[(q, cap)] = s["SR"] - s["FR"] - 0.1 * s["CONT_s"]
+    gains = {}
+    for cap in CAPS:
+        q, K = max(cands, key=lambda c: scores[(c[0], cap)])
+        gains[cap] = {"K": [float(x) for x in K], "q_e_scale": q,
+                      "score": scores[(q, cap)],
+                      "closed_loop_radius": lqr.closed_loop_radius(model, K)}
+        log(f"  v_max {cap:g}: q_e x{q:g}, tuning score {scores[(q, cap)]:.2f}, "
+            f"K = [{', '.join(f'{x:.3g}' for x in K)}]")
+    return gains, model, info
+
+
+def load_gains(path: Path = GAINS_PATH) -> dict[float, np.ndarray]:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"no LQR gains file at {path}: run `make lqr` first")
+    try:
+        doc = json.loads(path.read_text())
+        return {float(c): np.asarray(g["K"], np.float32) for c, g in doc["gains"].items()}
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise ConfigError(f"corrupt LQR gains file {path}: {err}") from err
+
+
+def row_name(cap: Optional[float]) -> str:
+    return f"LQR (full obs), v_max {cap:g}"
+
+
+def lqr_rows(env_cfg: EnvConfig, gains: dict[float, np.ndarray], eval_cfg: EvalConfig):
+    """Every cap's gain on the evaluation set in one batched call: (rows, traces)."""
+    caps = sorted(gains)
+    per_ep, tr = evaluate(full_env(env_cfg), lqr.make_controller(),
+                          jnp.asarray(np.stack([gains[c] for c in caps])), eval_cfg,
+                          keep_traces=True, batch_params=True, v_max=np.asarray(caps, np.float32))
+    rows = [results.make_row(row_name(c), "lqr", "full", c, [0],
+                             [summarize({k: v[i] for k, v in per_ep.items()})],
+                             K=[float(x) for x in gains[c]])
+            for i, c in enumerate(caps)]
+    return rows, jax.tree_util.tree_map(np.asarray, tr)
+
+
+def run(preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig, gains_path: Path = GAINS_PATH,
+        table_path: Optional[Path] = None, fig_path: Optional[Path] = None, log=print) -> dict:
+    from .tune import example_episode, load_gains as load_pid_gains
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}: choose one of {sorted(PRESETS)}")
+    table_path = table_path or results.RESULTS_DIR / "table3.json"
+    t0 = time.time()
+    pid_gains = load_pid_gains()[0.1]
+    found, model, info = design(env_cfg, eval_cfg, PRESETS[preset], pid_gains, log)
+    prov = results.provenance({"preset": PRESETS[preset], "env": env_cfg, "eval": eval_cfg,
+                               "q_e_scales": Q_E_SCALES}, time.time() - t0,
+                              seeds=[ID_SEED, TUNE_SEED])
+    results.atomic_write_json(gains_path, {
+        "gains": found, "model": {"A": model.A.tolist(), "B": model.B.tolist()},
+        "identification": info, "preset": preset,
+        "objective": "SR% - FR% - 0.1*CONT_s on training initial states", "provenance": prov})
+    rows, tr = lqr_rows(env_cfg, load_gains(gains_path), eval_cfg)
+    prov = dict(prov, wall_s=round(time.time() - t0, 2))
+    results.write_table(table_path, "table3", rows, eval_cfg, env_cfg.task.p_g, prov)
+    if fig_path is not None:
+        from .plots import timeseries
+        k = example_episode(tr["e"][0])
+        timeseries([(r["name"], jax.tree_util.tree_map(lambda x: x[i, k], tr))
+                    for i, r in enumerate(rows)], env_cfg.task.dt, fig_path,
+                   f"LQR (full observation) on evaluation episode {k}")
+    log(results.format_table(rows))
+    return {"rows": rows, "gains": found}

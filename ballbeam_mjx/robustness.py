@@ -1,0 +1,167 @@
+"""``make robustness``: full-observation RL, the best PID and LQR under perturbations.
+
+Every condition is data, so each controller runs ALL conditions in one compiled program:
+a goal p_g is part of the initial state, a goal switch, a ball impulse, observation noise
+and latency are an evaluate.Disturbance, and the plant changes (ball/beam mass, rope
+length) are the few MJX model fields they touch, stacked over conditions and swapped into
+the model inside the program. The controllers keep their nominal gains and parameters; the
+low-level SE(3) controller is the same (its integrator absorbs load changes). Initial
+states: the evaluation protocol's (fixed seed, ball uniform on [0.05, 0.95] m, at rest).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import results
+from .config import ConfigError, EnvConfig, EvalConfig
+from .env import BallBeamEnv
+from .evaluate import Disturbance, rollout, summarize
+
+
+@dataclasses.dataclass(frozen=True)
+class Condition:
+    name: str
+    physics: tuple = ()  # (field, scale) pairs on PhysicsConfig
+    p_g: Optional[float] = None  # goal (None: the task's)
+    disturbance: tuple = ()  # Disturbance.make keyword pairs; steps at 60 Hz
+
+
+HALF = 300  # 5 s into a 10 s episode
+CONDITIONS = (
+    Condition("nominal"),
+    *(Condition(f"goal {g:g}", p_g=g) for g in (0.2, 0.35, 0.65, 0.8)),
+    Condition("goal switch 0.5->0.3 at 5 s", disturbance=(("switch_step", HALF), ("switch_to", 0.3))),
+    Condition("ball impulse 0.2 m/s at 5 s", disturbance=(("impulse_step", HALF), ("impulse_dv", 0.2))),
+    Condition("ball mass -30%", physics=(("ball_mass", 0.7),)),
+    Condition("ball mass +30%", physics=(("ball_mass", 1.3),)),
+    Condition("beam mass -30%", physics=(("beam_mass", 0.7),)),
+    Condition("beam mass +30%", physics=(("beam_mass", 1.3),)),
+    Condition("rope -20%", physics=(("rope_length", 0.8),)),
+    Condition("rope +20%", physics=(("rope_length", 1.2),)),
+    Condition("obs noise", disturbance=(("noise_scale", 1.0),)),
+    Condition("latency 1 step", disturbance=(("delay", 1),)),
+)
+# The MJX model fields the physics conditions change (checked in tests: nothing else moves).
+MODEL_FIELDS = ("body_mass", "body_inertia", "dof_armature", "qpos0", "body_pos", "tendon_range")
+
+
+def _env(env_cfg: EnvConfig, cond: Condition) -> BallBeamEnv:
+    ph = env_cfg.physics
+    ph = dataclasses.replace(ph, **{f: getattr(ph, f) * s for f, s in cond.physics})
+    task = dataclasses.replace(env_cfg.task, obs_mode="full")
+    return BallBeamEnv(dataclasses.replace(env_cfg, physics=ph, task=task))
+
+
+def stack_conditions(env_cfg: EnvConfig, conds, eval_cfg: EvalConfig):
+    """(template env, model fields [C, ...], initial states [C, E], disturbances [C],
+    noise keys [C, E]) for the conditions."""
+    base = _env(env_cfg, Condition("nominal"))
+    keys = jax.random.split(jax.random.PRNGKey(eval_cfg.seed), eval_cfg.episodes)
+    fields, states, dists = [], [], []
+    for c in conds:
+        env = _env(env_cfg, c)
+        p_g = env.cfg.task.p_g if c.p_g is None else c.p_g
+        if not 0.0 < p_g < env.cfg.physics.beam_length:
+            raise ConfigError(f"robustness condition {c.name!r}: goal {p_g} is off the beam")
+        p_b = jax.vmap(lambda k: env.sample_ball(k, outside_goal=False))(keys)
+        states.append(jax.vmap(lambda p: env.reset_to(p, p_g=p_g))(p_b))
+        fields.append({f: getattr(env.model, f) for f in MODEL_FIELDS})
+        dists.append(Disturbance.make(**dict(c.disturbance)))
+    stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)
+    noise_keys = jax.random.split(jax.random.PRNGKey(eval_cfg.seed + 1), eval_cfg.episodes)
+    noise_keys = jnp.broadcast_to(noise_keys, (len(conds),) + noise_keys.shape)
+    return base, stack(fields), stack(states), stack(dists), noise_keys
+
+
+def evaluate_suite(env_cfg: EnvConfig, controller, params, v_max, eval_cfg: EvalConfig,
+                   conds=CONDITIONS, batch_params: bool = False) -> dict:
+    """Per-episode metrics [params?, conditions, episodes] of one controller, one program."""
+    env, fields, states, dists, keys = stack_conditions(env_cfg, conds, eval_cfg)
+    n_steps = int(round(eval_cfg.duration_s * env.cfg.task.high_level_hz))
+    v_max = jnp.float32(np.inf if v_max is None else v_max)
+
+    def one(p, f, s, d, k):
+        model = env.model.replace(**f)
+        return rollout(env, controller, p, s.replace(v_max=v_max), n_steps, False, eval_cfg,
+                       d, k, model)[0]
+
+    run = jax.vmap(jax.vmap(one, in_axes=(None, None, 0, None, 0)), in_axes=(None, 0, 0, 0, 0))
+    if batch_params:
+        run = jax.vmap(run, in_axes=(0, None, None, None, None))
+    out = jax.jit(run)(params, fields, states, dists, keys)
+    return jax.tree_util.tree_map(np.asarray, out)
+
+
+def controllers(env_cfg: EnvConfig, policy_path: Path, pid_gains_path: Path, lqr_gains_path: Path):
+    """[(label, controller, params, v_max, seeds or None)]: RL (all seeds), PID at 0.1, LQR
+    at the cap of the RL row (0.5)."""
+    from . import linear, trainer, tune
+    from .control import lqr, pid
+    _, rl_ctrl, rl_params, seeds, meta = trainer.load_policy(policy_path)
+    rl_cap = meta["env"]["task"]["v_max"]
+    pid_gains = tune.load_gains(pid_gains_path)
+    if 0.1 not in pid_gains:
+        raise ConfigError(f"{pid_gains_path} has no gains for v_max 0.1")
+    lqr_gains = linear.load_gains(lqr_gains_path)
+    lqr_cap = rl_cap if rl_cap in lqr_gains else max(lqr_gains)
+    return [
+        (trainer.row_name("full", rl_cap), rl_ctrl, rl_params, rl_cap, seeds),
+        ("PID, v_max 0.1", pid.make_controller(env_cfg.task.dt), pid_gains[0.1], 0.1, None),
+        (linear.row_name(lqr_cap), lqr.make_controller(), jnp.asarray(lqr_gains[lqr_cap]),
+         lqr_cap, None),
+    ]
+
+
+def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, table_path: Path, fig_path: Optional[Path],
+        policy_path: Path, pid_gains_path: Path, lqr_gains_path: Path, conds=CONDITIONS,
+        log=print) -> dict:
+    t0 = time.time()
+    rows, sr = [], []
+    for label, ctrl, params, cap, seeds in controllers(env_cfg, policy_path, pid_gains_path,
+                                                      lqr_gains_path):
+        t1 = time.time()
+        per_ep = evaluate_suite(env_cfg, ctrl, params, cap, eval_cfg, conds,
+                                batch_params=seeds is not None)
+        if seeds is None:
+            per_ep = {k: v[None] for k, v in per_ep.items()}
+        log(f"  {label}: {len(conds)} conditions x {eval_cfg.episodes} episodes"
+            f" x {per_ep['SR'].shape[0]} run(s) in {time.time() - t1:.1f} s")
+        sr.append([])
+        for j, c in enumerate(conds):
+            per_seed = [summarize({k: v[s, j] for k, v in per_ep.items()})
+                        for s in range(per_ep["SR"].shape[0])]
+            row = results.make_row(f"{label} | {c.name}", ctrl.name, "full" if ctrl.name != "pid" else "pid",
+                                   cap, seeds or [0], per_seed, condition=c.name,
+                                   controller_label=label)
+            rows.append(row)
+            sr[-1].append(row["SR"]["mean"])
+    prov = results.provenance({"env": env_cfg, "eval": eval_cfg,
+                               "conditions": [dataclasses.asdict(c) for c in conds],
+                               "policy": str(policy_path), "pid_gains": str(pid_gains_path),
+                               "lqr_gains": str(lqr_gains_path)}, time.time() - t0)
+    doc = results.write_table(table_path, "table4", rows, eval_cfg, env_cfg.task.p_g, prov,
+                              replace_all=True)
+    labels = list(dict.fromkeys(r["controller_label"] for r in rows))
+    if fig_path is not None:
+        from .plots import heatmap
+        heatmap(labels, [c.name for c in conds], sr, fig_path,
+                f"Robustness: SR (%) on {eval_cfg.episodes} episodes x {eval_cfg.duration_s:g} s")
+    log(format_grid(labels, [c.name for c in conds], sr))
+    return doc
+
+
+def format_grid(labels, names, sr) -> str:
+    w = max(len(n) for n in names)
+    head = f"{'condition':<{w}}  " + "  ".join(f"{l[:26]:>26}" for l in labels)
+    lines = [head, "-" * len(head)]
+    for j, n in enumerate(names):
+        lines.append(f"{n:<{w}}  " + "  ".join(f"{sr[i][j]:>26.1f}" for i in range(len(labels))))
+    return "\n".join(lines)
