@@ -1,13 +1,16 @@
 """``make report``: experiments/results/REPORT.md from the result JSON files.
 
 Tables I and II side by side with the paper's numbers (SPEC section 6), and for each of
-H1-H3 one sentence whose verdict is computed from our numbers, never written by hand.
+H1-H3 one sentence whose verdict is computed from our numbers, never written by hand;
+then beyond the paper: Table III (LQR on the full state, actor observation subsets) and
+Table IV (robustness), each with computed sentences.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 from typing import Optional
 
@@ -163,6 +166,107 @@ def hypotheses(t1: Optional[dict], t2: Optional[dict]) -> list[str]:
     return out
 
 
+# The observation subsets in the order the ablation adds signals (ablation.OBS_SUBSETS).
+SUBSET_ORDER = ("pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full")
+_LEVEL = {1: "better than", 0: "level with", -1: "worse than"}
+
+
+def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
+    """Computed sentences for Table III: does a linear controller on the full state match
+    full-obs RL (information vs nonlinearity), and which added signal closes the gap."""
+    out = []
+    rows3 = (t3 or {}).get("rows", [])
+    rl_full = next((r for r in (t1 or {}).get("rows", []) if r["controller"] == "rl"
+                    and r["obs"] == "full"), None)
+    subsets = {r["obs"]: r for r in rows3 if r["controller"] == "rl"}
+    rl_full = subsets.get("full", rl_full)
+    lqr = next((r for r in rows3 if r["controller"] == "lqr" and rl_full
+                and r["v_max"] == rl_full["v_max"]), None)
+    if lqr and rl_full:
+        sign, why = compare(lqr, rl_full)
+        meaning = ("so the advantage is the information, not the nonlinearity of the policy"
+                   if sign >= 0 else "so a nonlinear policy adds something beyond the information")
+        out.append(f"**Linear full-state control**: {lqr['name']} is {_LEVEL[sign]} "
+                   f"{rl_full['name']} ({why}), {meaning}.")
+    else:
+        out.append("**Linear full-state control** cannot be judged yet: the LQR row at the "
+                   "full-obs RL cap or the full-obs RL row is missing.")
+    have = [o for o in SUBSET_ORDER if o in subsets]
+    if "full" in have and len(have) > 1:
+        steps = []
+        for a, b in zip(have, have[1:]):
+            sign, why = compare(subsets[b], subsets[a])
+            steps.append(f"{a} -> {b}: {_LEVEL[sign].replace(' than', '').replace(' with', '')} ({why})")
+        first = next(o for o in have if compare(subsets[o], subsets["full"])[0] >= 0)
+        text = (f"**Observation subsets**: the smallest actor input level with the full 8 is "
+                f"`{first}`")
+        if first != have[0]:
+            prev = have[have.index(first) - 1]
+            text += f", so the signal(s) added from `{prev}` to `{first}` carry the advantage"
+        else:
+            text += ", so PID's inputs alone suffice at this cap and training"
+        out.append(text + ". Step by step: " + "; ".join(steps) + ".")
+    else:
+        out.append("**Observation subsets** cannot be judged yet: the RL subset rows are missing.")
+    return out
+
+
+def table3_md(t3: dict) -> str:
+    lines = ["| controller | actor inputs | SR % | SE mm | CONT s | CLIT s | FR % |",
+             "|---|---|---|---|---|---|---|"]
+    for r in t3["rows"]:
+        inputs = ", ".join(r.get("actor_inputs") or (["full 8"] if r["obs"] == "full" else [r["obs"]]))
+        ours = [_fmt(r[k], p) for k, p in zip(KEYS, (1, 3, 3, 3, 1))]
+        lines.append(f"| {r['name']}{' (' + r['source'] + ')' if r.get('source') else ''} | "
+                     f"{inputs} | " + " | ".join(ours) + " |")
+    return "\n".join(lines)
+
+
+def _grid(t4: dict) -> tuple[list, list, dict]:
+    labels = list(dict.fromkeys(r["controller_label"] for r in t4["rows"]))
+    conds = list(dict.fromkeys(r["condition"] for r in t4["rows"]))
+    cell = {(r["controller_label"], r["condition"]): r for r in t4["rows"]}
+    return labels, conds, cell
+
+
+def table4_md(t4: dict) -> str:
+    labels, conds, cell = _grid(t4)
+    lines = ["| condition | " + " | ".join(f"{l}: SR % / CONT s" for l in labels) + " |",
+             "|---|" + "---|" * len(labels)]
+    for c in conds:
+        vals = [(f"{cell[(l, c)]['SR']['mean']:.1f} / {cell[(l, c)]['CONT_s']['mean']:.2f}"
+                 if (l, c) in cell else "–") for l in labels]
+        lines.append(f"| {c} | " + " | ".join(vals) + " |")
+    return "\n".join(lines)
+
+
+def table4_findings(t4: Optional[dict]) -> list[str]:
+    """Computed sentences for Table IV: each controller's mean and worst SR over the
+    conditions, and who wins each condition by :func:`compare`."""
+    if not t4 or not t4.get("rows"):
+        return ["**Robustness** cannot be judged yet: table4.json is missing."]
+    labels, conds, cell = _grid(t4)
+    out = []
+    for l in labels:
+        srs = {c: cell[(l, c)]["SR"]["mean"] for c in conds if (l, c) in cell}
+        worst = min(srs, key=srs.get)
+        out.append(f"**{l}**: mean SR {sum(srs.values()) / len(srs):.1f}% over {len(srs)} "
+                   f"conditions; worst: {worst} ({srs[worst]:.1f}%).")
+    wins = {l: 0 for l in labels}
+    ties = 0
+    for c in conds:
+        here = [cell[(l, c)] for l in labels if (l, c) in cell]
+        best = _best(here)
+        if all(compare(best, r)[0] > 0 for r in here if r is not best):
+            wins[best["controller_label"]] += 1
+        else:
+            ties += 1
+    out.append("**Best per condition**: " + ", ".join(f"{l} {n}" for l, n in wins.items())
+               + f", no clear winner {ties} (of {len(conds)}; SR first, then CONT, "
+               "with the margins of the hypotheses).")
+    return out
+
+
 def _prov_line(doc: dict) -> str:
     p = doc.get("provenance", {})
     return (f"_{p.get('command', '?')} at {str(p.get('git_commit', '?'))[:12]} on {p.get('device', '?')}, "
@@ -188,6 +292,18 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
         parts += ["## Table II: RL with PID-equivalent actor inputs (privileged critic, curriculum)",
                   "", table_md(t2, PAPER_T2), "", _prov_line(t2), ""]
     parts += ["## Hypotheses", ""] + [f"- {s}" for s in hypotheses(t1, t2)] + [""]
+    t3 = _load(results_dir / "table3.json")
+    t4 = _load(results_dir / "table4.json")
+    if t3 or t4:
+        parts += ["## Beyond the paper", ""]
+    if t3:
+        parts += ["### Table III: LQR on the full observation and RL actor observation subsets",
+                  "", table3_md(t3), "", _prov_line(t3), ""]
+        parts += [f"- {s}" for s in table3_findings(t1, t3)] + [""]
+    if t4:
+        parts += ["### Table IV: robustness (SR % / CONT s per condition)", "", table4_md(t4), "",
+                  _prov_line(t4), ""]
+        parts += [f"- {s}" for s in table4_findings(t4)] + [""]
     return "\n".join(parts)
 
 
@@ -205,7 +321,7 @@ def write(results_dir: Path = results.RESULTS_DIR, readme: Optional[Path] = None
             head, rest = old.split(README_START, 1)
             _, tail = rest.split(README_END, 1)
             body = text.split("\n", 3)[3]  # without the report's own title lines
-            body = body.replace("\n## ", "\n### ")  # nested under the README's "Results"
+            body = re.sub(r"\n(#+) ", r"\n#\1 ", body)  # nested under the README's "Results"
             new = f"{head}{README_START}\n{body.strip()}\n{README_END}{tail}"
             results.atomic_write_bytes(Path(readme), new.encode())
     return path

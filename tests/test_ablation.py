@@ -45,13 +45,14 @@ def _row(name, controller, obs, v_max, sr, se=5.0, cont=5.0, std=0.0):
             "SE_mm": stat(se), "CONT_s": stat(cont), "CLIT_s": stat(1.0), "FR": stat(0.0)}
 
 
-def _tables(rl_pid_sr, rl_full_sr=100.0):
+def _tables(rl_pid_sr, rl_full_sr=100.0, rl_pid_cont=5.0):
     t1 = {"rows": [_row("PID, v_max 0.1", "pid", "pid", 0.1, 100.0, se=2.0, cont=2.6),
                    _row("PID, v_max 0.3", "pid", "pid", 0.3, 60.0),
                    _row("PID, v_max 0.5", "pid", "pid", 0.5, 15.0),
                    _row("RL (full obs), v_max 0.5", "rl", "full", 0.5, rl_full_sr, se=1.0, cont=1.5)]}
     caps = (0.1, 0.3, 0.5, None)
-    t2 = {"rows": [_row(f"RL (pid obs), {c}", "rl", "pid", c, s) for c, s in zip(caps, rl_pid_sr)]}
+    t2 = {"rows": [_row(f"RL (pid obs), {c}", "rl", "pid", c, s, se=1.0, cont=rl_pid_cont)
+                   for c, s in zip(caps, rl_pid_sr)]}
     return t1, t2
 
 
@@ -63,7 +64,7 @@ def test_report_verdicts_paper_shape():
 
 def test_report_verdicts_opposite_shape():
     """If RL on PID inputs beat PID and matched full RL, the verdicts flip."""
-    s = report.hypotheses(*_tables((100.0, 95.0, 99.0, 98.0)))
+    s = report.hypotheses(*_tables((100.0, 95.0, 99.0, 98.0), rl_pid_cont=1.5))
     assert "supported" in s[0] and "is supported" in s[1] and "not supported" in s[2]
 
 
