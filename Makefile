@@ -11,7 +11,7 @@ export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 export PYTHONUNBUFFERED := 1
 
 .PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
-	lqr obs-ablation obs-ablation-gpu robustness robustness-gpu notebook report bench bench-gpu clean
+	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu notebook report bench bench-gpu clean
 
 install: $(VENV)/.installed
 
@@ -65,10 +65,14 @@ obs-ablation-gpu:
 obs-ablation: install
 	BALLBEAM_COMMAND="make obs-ablation" $(PY) -m ballbeam_mjx ablation --hypothesis obs $(ARGS)
 
-# RL (committed policy), PID (v_max 0.1) and LQR under 17 perturbations; CPU: 50 episodes
-# into runs/robustness_cpu, GPU: the full protocol into experiments/results.
+# RL (committed policy), PID (v_max 0.1) and LQR under 15 conditions; CPU: 50 episodes
+# into runs/robustness_cpu; robustness-full / -gpu: the full protocol (1000 x 10 s) into
+# experiments/results (evaluation only: about an hour on 2 CPU cores, a minute on a GPU).
 robustness: install
 	BALLBEAM_COMMAND="make robustness" $(PY) -m ballbeam_mjx robustness $(ARGS)
+
+robustness-full: install
+	BALLBEAM_COMMAND="make robustness-full" $(PY) -m ballbeam_mjx robustness --preset full $(ARGS)
 
 robustness-gpu:
 	BALLBEAM_COMMAND="make robustness-gpu" python3 -m ballbeam_mjx robustness --preset gpu $(ARGS)

@@ -110,13 +110,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("robustness", help="RL, PID and LQR under goal changes, impulses, plant "
                                           "changes, noise and latency -> table4.json + heat map")
     _common(p)
-    p.add_argument("--preset", default="auto", help="gpu (1000 episodes), cpu (50), smoke (2, 0.5 s) or auto")
+    p.add_argument("--preset", default="auto", help="full or gpu (1000 episodes x 10 s), cpu (50), smoke (2 x 0.5 s) or auto")
     p.add_argument("--conditions", help="comma-separated subset of condition names (default all)")
     p.add_argument("--policy", help="RL policy file (default experiments/results/policies/rl_full.msgpack)")
     p.add_argument("--pid-gains", help="PID gains file (default experiments/configs/pid_gains.json)")
     p.add_argument("--lqr-gains", help="LQR gains file (default experiments/configs/lqr_gains.json)")
     p.add_argument("--out-dir", help="write table4.json and the heat map here (default: "
-                                      "experiments/results for the gpu preset, runs/robustness_<preset> otherwise)")
+                                      "experiments/results for full and gpu, runs/robustness_<preset> otherwise)")
 
     p = sub.add_parser("report", help="regenerate experiments/results/REPORT.md from the result files")
     _common(p)
@@ -260,7 +260,9 @@ def cmd_lqr(args, s: Settings) -> None:
     linear.run(preset, s.env, s.eval, **kw)
 
 
-ROBUSTNESS_PRESETS = {"gpu": (1000, 10.0), "cpu": (50, 10.0), "smoke": (2, 0.5)}
+# "full" is the evaluation protocol on any device (the gpu preset's size).
+ROBUSTNESS_PRESETS = {"gpu": (1000, 10.0), "full": (1000, 10.0), "cpu": (50, 10.0),
+                      "smoke": (2, 0.5)}
 
 
 def cmd_robustness(args, s: Settings) -> None:
@@ -278,7 +280,7 @@ def cmd_robustness(args, s: Settings) -> None:
             raise ConfigError(f"unknown robustness condition(s) {bad}: choose from {list(known)}")
         conds = tuple(known[n] for n in names)
     out = Path(args.out_dir) if args.out_dir else (
-        results.RESULTS_DIR if preset == "gpu" else trainer.RUNS_DIR / f"robustness_{preset}")
+        results.RESULTS_DIR if preset in ("gpu", "full") else trainer.RUNS_DIR / f"robustness_{preset}")
     robustness.run(s.env, ev, out / "table4.json", out / "robustness_sr.png",
                    Path(args.policy) if args.policy else trainer.POLICY_DIR / "rl_full.msgpack",
                    Path(args.pid_gains) if args.pid_gains else tune.GAINS_PATH,
