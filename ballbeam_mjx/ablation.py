@@ -155,7 +155,9 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
                    "RL with PID-equivalent actor inputs (privileged critic, curriculum), seed 0")
     if bar_path is not None and rows:
         from .plots import obs_bars
+        steps = rows[0].get("env_steps_per_seed")
         obs_bars(rows, bar_path, "RL actor observation subsets (privileged critic), "
-                 f"v_max {rows[0]['v_max']}, {len(rows[0]['seeds'])} seeds")
+                 f"v_max {rows[0]['v_max']}, {len(rows[0]['seeds'])} seeds"
+                 + (f", {steps / 1e6:.1f}M env steps each" if steps else ""))
     log(results.format_table(rows))
     return doc

@@ -179,7 +179,7 @@ def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
     rl_full = next((r for r in (t1 or {}).get("rows", []) if r["controller"] == "rl"
                     and r["obs"] == "full"), None)
     subsets = {r["obs"]: r for r in rows3 if r["controller"] == "rl"}
-    rl_full = subsets.get("full", rl_full)
+    rl_full = rl_full or subsets.get("full")  # Table I's row (the paper's budget) first
     lqr = next((r for r in rows3 if r["controller"] == "lqr" and rl_full
                 and r["v_max"] == rl_full["v_max"]), None)
     if lqr and rl_full:
@@ -212,13 +212,14 @@ def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
 
 
 def table3_md(t3: dict) -> str:
-    lines = ["| controller | actor inputs | SR % | SE mm | CONT s | CLIT s | FR % |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| controller | actor inputs | env steps per seed | SR % | SE mm | CONT s | CLIT s | FR % |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in t3["rows"]:
         inputs = ", ".join(r.get("actor_inputs") or (["full 8"] if r["obs"] == "full" else [r["obs"]]))
         ours = [_fmt(r[k], p) for k, p in zip(KEYS, (1, 3, 3, 3, 1))]
+        steps = f"{r['env_steps_per_seed'] / 1e6:.1f}M" if r.get("env_steps_per_seed") else "–"
         lines.append(f"| {r['name']}{' (' + r['source'] + ')' if r.get('source') else ''} | "
-                     f"{inputs} | " + " | ".join(ours) + " |")
+                     f"{inputs} | {steps} | " + " | ".join(ours) + " |")
     return "\n".join(lines)
 
 
