@@ -217,7 +217,8 @@ def table3_md(t3: dict) -> str:
     for r in t3["rows"]:
         inputs = ", ".join(r.get("actor_inputs") or (["full 8"] if r["obs"] == "full" else [r["obs"]]))
         ours = [_fmt(r[k], p) for k, p in zip(KEYS, (1, 3, 3, 3, 1))]
-        steps = f"{r['env_steps_per_seed'] / 1e6:.1f}M" if r.get("env_steps_per_seed") else "–"
+        n = r.get("env_steps_per_seed")
+        steps = "–" if not n else f"{n / 1e6:.1f}M" if n >= 1e5 else f"{int(n):,}"
         lines.append(f"| {r['name']}{' (' + r['source'] + ')' if r.get('source') else ''} | "
                      f"{inputs} | {steps} | " + " | ".join(ours) + " |")
     return "\n".join(lines)
