@@ -59,11 +59,10 @@ lqr: install
 	BALLBEAM_COMMAND="make lqr" $(PY) -m ballbeam_mjx lqr $(ARGS)
 
 # Which signal carries the advantage: 5 actor observation subsets x 5 seeds, one program.
-# 10M env steps per run (half of Table I's budget; full-obs RL reached SR 100% on the
-# quick evaluation after 10.5M in Table I's log): 25 runs in one program, about 3 minutes
-# on an H200. With --steps 20000000 the full-8 subset is Table I's run and is reused.
+# At Table I's budget (20M env steps per run) the full-8 subset is Table I's run (same config
+# and seeds) and is reused from table1.json, so 4 subsets x 5 seeds train in one program.
 obs-ablation-gpu:
-	BALLBEAM_COMMAND="make obs-ablation-gpu" python3 -m ballbeam_mjx ablation --preset gpu --hypothesis obs --steps 10000000 $(ARGS)
+	BALLBEAM_COMMAND="make obs-ablation-gpu" python3 -m ballbeam_mjx ablation --preset gpu --hypothesis obs $(ARGS)
 
 obs-ablation: install
 	BALLBEAM_COMMAND="make obs-ablation" $(PY) -m ballbeam_mjx ablation --hypothesis obs $(ARGS)
