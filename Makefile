@@ -67,7 +67,7 @@ obs-ablation-gpu:
 obs-ablation: install
 	BALLBEAM_COMMAND="make obs-ablation" $(PY) -m ballbeam_mjx ablation --hypothesis obs $(ARGS)
 
-# RL (committed policy), PID (v_max 0.1) and LQR under 15 conditions; CPU: 50 episodes
+# RL (committed policy), PID (v_max 0.1) and LQR under 16 conditions; CPU: 50 episodes
 # into runs/robustness_cpu; robustness-full / -gpu: the full protocol (1000 x 10 s) into
 # experiments/results (evaluation only: about an hour on 2 CPU cores, a minute on a GPU).
 robustness: install

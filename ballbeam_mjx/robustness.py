@@ -46,7 +46,10 @@ CONDITIONS = (
     Condition("beam mass +30%", physics=(("beam_mass", 1.3),)),
     Condition("rope -20%", physics=(("rope_length", 0.8),)),
     Condition("rope +20%", physics=(("rope_length", 1.2),)),
-    Condition("obs noise", disturbance=(("noise_scale", 1.0),)),
+    # Noise std x NOISE_STD (1 mm on e, 0.01 m/s on v_b, 5 mrad on theta, 0.05 rad/s on
+    # omega); e' and e'' come from the noisy e, so x1 is hard on every differencing law.
+    Condition("obs noise x0.1", disturbance=(("noise_scale", 0.1),)),
+    Condition("obs noise x1", disturbance=(("noise_scale", 1.0),)),
     Condition("latency 1 step", disturbance=(("delay", 1),)),
 )
 # The MJX model fields the physics conditions change (checked in tests: nothing else moves).

@@ -158,3 +158,18 @@ def test_resume_after_interruption_and_policy_file(tmp_path, rl_env):
     with pytest.raises(ConfigError, match="corrupt policy"):
         policy.write_bytes(b"\x00\x01")
         trainer.load_policy(policy)
+
+
+def test_committed_policy_reproduces_the_table1_row():
+    """`make eval` path: the committed 5-seed policy loads and balances every seed's
+    episodes (Table I: SR 100% on all 1000), at the row's cap."""
+    from ballbeam_mjx.results import RESULTS_DIR
+
+    env, ctrl, params, seeds, meta = trainer.load_policy(trainer.POLICY_DIR / "rl_full.msgpack")
+    row = next(r for r in json.loads((RESULTS_DIR / "table1.json").read_text())["rows"]
+               if r["controller"] == "rl")
+    assert seeds == row["seeds"] and env.cfg.task.v_max == row["v_max"]
+    per_ep, _ = evaluate(env, ctrl, params, EvalConfig(episodes=16), batch_params=True)
+    for i in range(len(seeds)):
+        s = summarize({k: v[i] for k, v in per_ep.items()})
+        assert s["SR"] == 100.0 and s["SE_mm"] < 5.0, (seeds[i], s)
