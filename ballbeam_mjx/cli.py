@@ -323,6 +323,8 @@ COMMANDS = {"train": cmd_train, "eval": cmd_eval, "tune-pid": cmd_tune, "bench":
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from .results import git_commit
+    git_commit()  # the commit of the code that runs, read before the work starts
     try:
         settings = _settings(args)
         COMMANDS[args.command](args, settings)

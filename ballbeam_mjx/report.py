@@ -244,7 +244,8 @@ def table4_md(t4: dict) -> str:
 
 def table4_findings(t4: Optional[dict]) -> list[str]:
     """Computed sentences for Table IV: each controller's mean and worst SR over the
-    conditions, and who wins each condition by :func:`compare`."""
+    conditions, and each pair of controllers compared condition by condition with
+    :func:`compare` (SR first, then CONT, with the hypotheses' margins)."""
     if not t4 or not t4.get("rows"):
         return ["**Robustness** cannot be judged yet: table4.json is missing."]
     labels, conds, cell = _grid(t4)
@@ -254,24 +255,22 @@ def table4_findings(t4: Optional[dict]) -> list[str]:
         worst = min(srs, key=srs.get)
         out.append(f"**{l}**: mean SR {sum(srs.values()) / len(srs):.1f}% over {len(srs)} "
                    f"conditions; worst: {worst} ({srs[worst]:.1f}%).")
-    wins = {l: 0 for l in labels}
-    ties = 0
-    for c in conds:
-        here = [cell[(l, c)] for l in labels if (l, c) in cell]
-        best = _best(here)
-        if all(compare(best, r)[0] > 0 for r in here if r is not best):
-            wins[best["controller_label"]] += 1
-        else:
-            ties += 1
-    out.append("**Best per condition**: " + ", ".join(f"{l} {n}" for l, n in wins.items())
-               + f", no clear winner {ties} (of {len(conds)}; SR first, then CONT, "
-               "with the margins of the hypotheses).")
+    for i, la in enumerate(labels):
+        for lb in labels[i + 1:]:
+            both = [c for c in conds if (la, c) in cell and (lb, c) in cell]
+            signs = [compare(cell[(la, c)], cell[(lb, c)])[0] for c in both]
+            worse = [c for c, sg in zip(both, signs) if sg < 0]
+            out.append(f"**{la} vs {lb}**: better in {signs.count(1)}, level in "
+                       f"{signs.count(0)}, worse in {signs.count(-1)} of {len(both)} conditions"
+                       + (f" (worse: {', '.join(worse)})" if worse else "") + ".")
     return out
 
 
 def _prov_line(doc: dict) -> str:
     p = doc.get("provenance", {})
-    return (f"_{p.get('command', '?')} at {str(p.get('git_commit', '?'))[:12]} on {p.get('device', '?')}, "
+    commit = str(p.get("git_commit", "?"))
+    commit = commit[:12] + ("+dirty" if commit.endswith("+dirty") else "")
+    return (f"_{p.get('command', '?')} at {commit} on {p.get('device', '?')}, "
             f"jax {p.get('jax', '?')}, mujoco {p.get('mujoco', '?')}, {p.get('created', '?')}_")
 
 

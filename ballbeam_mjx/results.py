@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime
+import functools
 import json
 import os
 import subprocess
@@ -19,9 +20,11 @@ RESULTS_DIR = REPO_ROOT / "experiments" / "results"
 METRIC_KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
 
 
+@functools.lru_cache(maxsize=None)
 def git_commit() -> str:
-    """HEAD's hash, with '+dirty' if tracked files differ from it. A copy of the tree
-    without .git (the GPU machine) is told its commit through BALLBEAM_GIT_COMMIT."""
+    """HEAD's hash, with '+dirty' if tracked files differ from it, read once per process
+    (the CLI reads it at start: the code that ran, not the tree when a long job ends). A
+    copy of the tree without .git (the GPU machine) is told it through BALLBEAM_GIT_COMMIT."""
     if os.environ.get("BALLBEAM_GIT_COMMIT"):
         return os.environ["BALLBEAM_GIT_COMMIT"]
     try:

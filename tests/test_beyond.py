@@ -193,6 +193,6 @@ def test_table4_sentences_are_computed():
             _r("d", "pid", "pid", 0.1, 62.0, 5.0, n=1, label="PID", cond="rope +20%")]
     s = report.table4_findings({"rows": rows})
     assert "mean SR 80.0%" in s[0] and "worst: rope +20% (60.0%)" in s[0]
-    assert "RL 1, PID 0, no clear winner 1" in s[2]
+    assert "**RL vs PID**: better in 1, level in 1, worse in 0 of 2 conditions." == s[2]
     md = report.table4_md({"rows": rows})
     assert "| rope +20% | 60.0 / 5.00 | 62.0 / 5.00 |" in md
