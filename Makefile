@@ -69,7 +69,7 @@ obs-ablation: install
 
 # RL (committed policy), PID (v_max 0.1) and LQR under 16 conditions; CPU: 50 episodes
 # into runs/robustness_cpu; robustness-full / -gpu: the full protocol (1000 x 10 s) into
-# experiments/results (evaluation only: about an hour on 2 CPU cores, a minute on a GPU).
+# experiments/results (evaluation only: 37 minutes on 2 CPU cores).
 robustness: install
 	BALLBEAM_COMMAND="make robustness" $(PY) -m ballbeam_mjx robustness $(ARGS)
 
