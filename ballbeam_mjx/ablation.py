@@ -17,6 +17,7 @@ Which conditions test which hypothesis (``make ablation H=...``):
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import Optional
@@ -90,7 +91,6 @@ def reference_row(cond: Condition, table_path: Path, env_cfg: EnvConfig,
     """The row for ``cond`` from another table (e.g. Table I's full-obs row) when it was
     trained and evaluated with exactly this configuration (same seeds, so the same keys):
     retraining it would repeat the same run. None when absent or different."""
-    import json
     try:
         rows = json.loads(Path(table_path).read_text())["rows"]
     except (OSError, ValueError, KeyError, TypeError):
@@ -110,6 +110,12 @@ def reference_row(cond: Condition, table_path: Path, env_cfg: EnvConfig,
     return None
 
 
+def _annotate(row: dict, cond: Condition) -> dict:
+    """What an ablation row says beyond the metrics: curriculum, critic, actor inputs."""
+    return dict(row, curriculum=cond.curriculum, critic="privileged (full 8)",
+                actor_inputs=[FULL_OBS_NAMES[i] for i in OBS_MODES[cond.obs]])
+
+
 def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
         table_path: Path, fig_path: Optional[Path], run_root: Path, log=print,
         table_name: str = "table2", bar_path: Optional[Path] = None,
@@ -125,9 +131,8 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
             ref = reference_row(cond, reuse_from, env_cfg, train_cfg, eval_cfg)
             if ref is not None:
                 log(f"== {cond.name}: identical run found in {reuse_from}, reused")
-                reused.append(dict(ref, source=f"{Path(reuse_from).name} (identical config)",
-                                   curriculum=cond.curriculum, critic="privileged (full 8)",
-                                   actor_inputs=[FULL_OBS_NAMES[i] for i in OBS_MODES[cond.obs]]))
+                reused.append(_annotate(dict(ref, source=f"{Path(reuse_from).name} "
+                                                         "(identical config)"), cond))
         names = {r["name"] for r in reused}
         conditions = [c for c in conditions if c.name not in names]
     for (obs, curriculum), conds in groups(conditions).items():
@@ -140,9 +145,7 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
         out = trainer.run(cfg, tcfg, eval_cfg, run_root / f"{sub}_obs", fresh=True, caps=caps,
                           obs=[c.obs for c in conds], log=log)
         for cond, row, example in zip(conds, out["rows"], out["examples"][1]):
-            rows.append(dict(row, name=cond.name, curriculum=curriculum,
-                             critic="privileged (full 8)",
-                             actor_inputs=[FULL_OBS_NAMES[i] for i in OBS_MODES[cond.obs]]))
+            rows.append(_annotate(dict(row, name=cond.name), cond))
             panels.append((cond.name, example))
     prov = results.provenance({"conditions": [dataclasses.asdict(c) for c in conditions],
                                "env": env_cfg, "train": train_cfg, "eval": eval_cfg},

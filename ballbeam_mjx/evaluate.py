@@ -190,11 +190,12 @@ def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: E
     return metrics, traces
 
 
-def initial_states(env: BallBeamEnv, seed: int, episodes: int) -> EnvState:
-    """The fixed set of initial states drawn from ``seed`` (same for every controller)."""
+def initial_states(env: BallBeamEnv, seed: int, episodes: int, p_g=None) -> EnvState:
+    """The fixed set of initial states drawn from ``seed`` (same for every controller);
+    ``p_g`` moves the goal (the same ball positions, another target)."""
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     p_b = jax.vmap(lambda k: env.sample_ball(k, outside_goal=False))(keys)
-    return jax.vmap(env.reset_to)(p_b)
+    return jax.vmap(lambda p: env.reset_to(p, p_g=p_g))(p_b)
 
 
 @functools.lru_cache(maxsize=64)

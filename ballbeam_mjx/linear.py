@@ -10,7 +10,6 @@ on the shared evaluation set. Gains go to experiments/configs/lqr_gains.json.
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 from typing import Optional
@@ -109,14 +108,9 @@ def design(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: LQRPreset, pid_gain
 
 
 def load_gains(path: Path = GAINS_PATH) -> dict[float, np.ndarray]:
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"no LQR gains file at {path}: run `make lqr` first")
-    try:
-        doc = json.loads(path.read_text())
-        return {float(c): np.asarray(g["K"], np.float32) for c, g in doc["gains"].items()}
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise ConfigError(f"corrupt LQR gains file {path}: {err}") from err
+    """Committed gains K per cap, with a clear error if the file is missing or corrupt."""
+    return results.load_per_cap(path, "LQR gains", "make lqr",
+                                lambda g: np.asarray(g["K"], np.float32))
 
 
 def row_name(cap: Optional[float]) -> str:

@@ -32,6 +32,9 @@ KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
 # A difference counts only if it exceeds this many SR points and two standard deviations.
 SR_MARGIN = 5.0
 CONT_MARGIN = 0.10  # and CONT (when SR ties) by this fraction
+# How :func:`compare`'s sign reads in a sentence.
+_LEVEL = {1: "better than", 0: "level with", -1: "worse than"}
+_STEP = {1: "better", 0: "level", -1: "worse"}
 
 
 def _load(path: Path) -> Optional[dict]:
@@ -105,7 +108,7 @@ def compare(a: dict, b: dict) -> tuple[int, str]:
 
 
 def _best(rows) -> Optional[dict]:
-    """The best row by :func:`compare` (SR first, then CONT)."""
+    """The row with the highest SR, then the shortest CONT (ranking, no margins)."""
     rows = [r for r in rows if r]
     return max(rows, key=lambda r: (r["SR"]["mean"], -r["CONT_s"]["mean"]), default=None)
 
@@ -154,7 +157,7 @@ def hypotheses(t1: Optional[dict], t2: Optional[dict]) -> list[str]:
         if best_rlp is not None and best_rlp is not same:
             s2, why2 = compare(rl_full, best_rlp)
             text += (f"; against the best policy on PID's inputs ({best_rlp['name']}) it is "
-                     f"{['worse', 'level', 'better'][s2 + 1]} ({why2})")
+                     f"{_STEP[s2]} ({why2})")
         if best_pid is not None:
             text += (f"; against the best PID ({best_pid['name']}): SE {rl_full['SE_mm']['mean']:.2f} "
                      f"vs {best_pid['SE_mm']['mean']:.2f} mm, CONT {rl_full['CONT_s']['mean']:.2f} "
@@ -168,7 +171,6 @@ def hypotheses(t1: Optional[dict], t2: Optional[dict]) -> list[str]:
 
 # The observation subsets in the order the ablation adds signals (ablation.OBS_SUBSETS).
 SUBSET_ORDER = ("pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full")
-_LEVEL = {1: "better than", 0: "level with", -1: "worse than"}
 
 
 def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
@@ -196,7 +198,7 @@ def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
         steps = []
         for a, b in zip(have, have[1:]):
             sign, why = compare(subsets[b], subsets[a])
-            steps.append(f"{a} -> {b}: {_LEVEL[sign].replace(' than', '').replace(' with', '')} ({why})")
+            steps.append(f"{a} -> {b}: {_STEP[sign]} ({why})")
         first = next(o for o in have if compare(subsets[o], subsets["full"])[0] >= 0)
         text = (f"**Observation subsets**: the smallest actor input level with the full 8 is "
                 f"`{first}`")

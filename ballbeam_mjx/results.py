@@ -14,7 +14,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from .config import REPO_ROOT, EvalConfig, to_dict
+from .config import REPO_ROOT, ConfigError, EvalConfig, to_dict
 
 RESULTS_DIR = REPO_ROOT / "experiments" / "results"
 METRIC_KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
@@ -59,6 +59,19 @@ def provenance(config: Any, wall_s: float, seeds: Optional[Sequence[int]] = None
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "config": to_dict(config),
     }
+
+
+def load_per_cap(path: Path, what: str, command: str, parse) -> dict:
+    """{cap: parse(entry)} from a committed gains file's "gains" mapping, with a one-line
+    error when the file is missing (naming the command that writes it) or corrupt."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"no {what} file at {path}: run `{command}` first")
+    try:
+        doc = json.loads(path.read_text())
+        return {float(cap): parse(g) for cap, g in doc["gains"].items()}
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise ConfigError(f"corrupt {what} file {path}: {err}") from err
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

@@ -23,7 +23,7 @@ import numpy as np
 from . import results
 from .config import ConfigError, EnvConfig, EvalConfig
 from .env import BallBeamEnv
-from .evaluate import Disturbance, rollout, summarize
+from .evaluate import Disturbance, initial_states, rollout, summarize
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,15 +67,13 @@ def stack_conditions(env_cfg: EnvConfig, conds, eval_cfg: EvalConfig):
     """(template env, model fields [C, ...], initial states [C, E], disturbances [C],
     noise keys [C, E]) for the conditions."""
     base = _env(env_cfg, Condition("nominal"))
-    keys = jax.random.split(jax.random.PRNGKey(eval_cfg.seed), eval_cfg.episodes)
     fields, states, dists = [], [], []
     for c in conds:
         env = _env(env_cfg, c)
         p_g = env.cfg.task.p_g if c.p_g is None else c.p_g
         if not 0.0 < p_g < env.cfg.physics.beam_length:
             raise ConfigError(f"robustness condition {c.name!r}: goal {p_g} is off the beam")
-        p_b = jax.vmap(lambda k: env.sample_ball(k, outside_goal=False))(keys)
-        states.append(jax.vmap(lambda p: env.reset_to(p, p_g=p_g))(p_b))
+        states.append(initial_states(env, eval_cfg.seed, eval_cfg.episodes, p_g))
         fields.append({f: getattr(env.model, f) for f in MODEL_FIELDS})
         dists.append(Disturbance.make(**dict(c.disturbance)))
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)

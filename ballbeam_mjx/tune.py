@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import time
 from pathlib import Path
 from typing import Optional
@@ -126,15 +125,8 @@ def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=CAPS,
 
 def load_gains(path: Path = GAINS_PATH) -> dict[float, pid.PIDGains]:
     """Committed gains per cap, with a clear error if the file is missing or corrupt."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"no PID gains file at {path}: run `make tune-pid` first")
-    try:
-        doc = json.loads(path.read_text())
-        return {float(cap): pid.PIDGains.make(g["kp"], g["ti"], g["td"])
-                for cap, g in doc["gains"].items()}
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise ConfigError(f"corrupt PID gains file {path}: {err}") from err
+    return results.load_per_cap(path, "PID gains", "make tune-pid",
+                                lambda g: pid.PIDGains.make(g["kp"], g["ti"], g["td"]))
 
 
 CONTROLLER = functools.lru_cache(maxsize=8)(pid.make_controller)
