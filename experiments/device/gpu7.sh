@@ -3,5 +3,5 @@
 # The robustness suite is evaluation only: make robustness-full on the CPU, or add
 #   BALLBEAM_COMMAND="make robustness-gpu" python3 -m ballbeam_mjx robustness --preset gpu
 source experiments/device/setup.sh
-BALLBEAM_COMMAND="make obs-ablation-gpu" timeout 480 python3 -m ballbeam_mjx ablation --preset gpu --hypothesis obs
+BALLBEAM_COMMAND="make obs-ablation-gpu" timeout 540 python3 -m ballbeam_mjx ablation --preset gpu --hypothesis obs
 cp experiments/results/table3.json experiments/results/obs_ablation.png $OUT/
