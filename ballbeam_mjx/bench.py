@@ -104,7 +104,37 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
     eval_s = time.perf_counter() - t0
     log(f"  {eval_s:.2f} s (first call with compile {eval_first:.1f} s)")
 
+    name = re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
+    if jax.default_backend() == "cpu":
+        name = "cpu"
+    path = Path(out_dir) / f"bench_{name}{'_' + tag if tag else ''}.json"
+
+    def write(complete: bool) -> dict:
+        """Written after every phase, so a run cut off by a time limit keeps what it measured."""
+        best = max(env_rows, key=lambda r: r["steps_per_s"]) if env_rows else None
+        doc = {
+            "complete": complete,
+            "env_steps_per_s": best["steps_per_s"] if best else None,
+            "env_steps_per_s_num_envs": best["num_envs"] if best else None,
+            "env_rows": env_rows,
+            "train_env_steps_per_s": train_rate,
+            "train_num_envs": train_cfg.num_envs,
+            "compile_s": first - t_call,
+            "time_to_solve_s": solve.get(1, {}).get("wall_s"),
+            "time_to_solve_5_seeds_s": solve.get(5, {}).get("wall_s"),
+            "time_to_solve_detail": solve,
+            "eval_s": eval_s,
+            "eval_first_call_s": eval_first,
+            "peak_memory_bytes": peak_memory(),
+            "provenance": results.provenance({"env": env_cfg, "train": train_cfg, "solve": solve_cfg,
+                                              "eval": eval_cfg, "sizes": list(sizes)},
+                                             time.time() - t_start),
+        }
+        results.atomic_write_json(path, doc)
+        return doc
+
     solve = {}
+    write(complete=False)
     if solve_cfg is not None:
         for seeds in (1, 5):
             cfg = dataclasses.replace(solve_cfg, num_seeds=seeds)
@@ -121,30 +151,9 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
                             "env_steps_per_seed": hist["env_steps"][-1] if hist["env_steps"] else 0,
                             "eval_sr_last": hist["eval_sr"][-1] if hist["eval_sr"] else None}
             log(f"  solved={solved} in {wall:.1f} s")
+            write(complete=False)
 
-    best = max(env_rows, key=lambda r: r["steps_per_s"]) if env_rows else None
-    doc = {
-        "env_steps_per_s": best["steps_per_s"] if best else None,
-        "env_steps_per_s_num_envs": best["num_envs"] if best else None,
-        "env_rows": env_rows,
-        "train_env_steps_per_s": train_rate,
-        "train_num_envs": train_cfg.num_envs,
-        "compile_s": first - t_call,
-        "time_to_solve_s": solve.get(1, {}).get("wall_s"),
-        "time_to_solve_5_seeds_s": solve.get(5, {}).get("wall_s"),
-        "time_to_solve_detail": solve,
-        "eval_s": eval_s,
-        "eval_first_call_s": eval_first,
-        "peak_memory_bytes": peak_memory(),
-        "provenance": results.provenance({"env": env_cfg, "train": train_cfg, "solve": solve_cfg,
-                                          "eval": eval_cfg, "sizes": list(sizes)},
-                                         time.time() - t_start),
-    }
-    name = re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
-    if jax.default_backend() == "cpu":
-        name = "cpu"
-    path = Path(out_dir) / f"bench_{name}{'_' + tag if tag else ''}.json"
-    results.atomic_write_json(path, doc)
+    doc = write(complete=True)
     log(f"wrote {path}")
     log(f"{'env steps/s (best)':<28}{doc['env_steps_per_s'] or 0:>16,.0f}")
     log(f"{'train env steps/s':<28}{train_rate:>16,.0f}")
