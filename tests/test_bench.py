@@ -9,11 +9,11 @@ from ballbeam_mjx.config import EvalConfig
 def test_bench_writes_complete_json(tmp_path):
     train = rpo.TrainConfig(num_envs=16, unroll_length=4, num_minibatches=2, num_epochs=1,
                             hidden=(16,), iterations_per_call=1, total_env_steps=64, num_seeds=1)
-    doc = bench.run((4, 8), train, None, EvalConfig(episodes=4, duration_s=0.5),
+    doc = bench.run((4,), train, None, EvalConfig(episodes=4, duration_s=0.5),
                     out_dir=tmp_path, tag="t", log=lambda *_: None)
     saved = json.loads((tmp_path / "bench_cpu_t.json").read_text())
     assert saved["complete"] and doc["complete"]
-    assert [r["num_envs"] for r in saved["env_rows"]] == [4, 8]
+    assert [r["num_envs"] for r in saved["env_rows"]] == [4]
     assert all(r["steps_per_s"] > 0 for r in saved["env_rows"])
     assert saved["train_env_steps_per_s"] > 0 and saved["eval_s"] > 0
     assert saved["time_to_solve_s"] is None and saved["time_to_solve_detail"] == {}

@@ -29,17 +29,23 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-def _run(tmp_path, devices: int) -> dict:
+def _start(tmp_path, devices: int) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO_ROOT),
                XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
-    r = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path / f"run{devices}")],
-                       cwd=REPO_ROOT, capture_output=True, text=True, env=env, timeout=900)
-    assert r.returncode == 0, r.stderr[-2000:]
-    return json.loads(r.stdout.strip().splitlines()[-1])
+    return subprocess.Popen([sys.executable, "-c", SCRIPT, str(tmp_path / f"run{devices}")],
+                            cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+
+
+def _result(proc: subprocess.Popen) -> dict:
+    out, err = proc.communicate(timeout=900)
+    assert proc.returncode == 0, err[-2000:]
+    return json.loads(out.strip().splitlines()[-1])
 
 
 def test_sharded_runs_match_one_device(tmp_path):
-    one, four = _run(tmp_path, 1), _run(tmp_path, 4)
+    procs = [_start(tmp_path, 1), _start(tmp_path, 4)]  # side by side: compiling is mostly serial
+    one, four = (_result(p) for p in procs)
     assert one["devices"] == 1 and four["devices"] == 4
     assert four["n_shards"] == 4  # 2 caps x 2 seeds, one run per device
     for (se1, cl1), (se4, cl4) in zip(one["rows"], four["rows"]):
