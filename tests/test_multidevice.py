@@ -45,7 +45,12 @@ def _result(proc: subprocess.Popen) -> dict:
 
 def test_sharded_runs_match_one_device(tmp_path):
     procs = [_start(tmp_path, 1), _start(tmp_path, 4)]  # side by side: compiling is mostly serial
-    one, four = (_result(p) for p in procs)
+    try:
+        one, four = (_result(p) for p in procs)
+    finally:  # a failed or timed-out run must not leave the other one running
+        for p in procs:
+            p.kill()
+            p.wait()
     assert one["devices"] == 1 and four["devices"] == 4
     assert four["n_shards"] == 4  # 2 caps x 2 seeds, one run per device
     for (se1, cl1), (se4, cl4) in zip(one["rows"], four["rows"]):
