@@ -108,6 +108,7 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
     if jax.default_backend() == "cpu":
         name = "cpu"
     path = Path(out_dir) / f"bench_{name}{'_' + tag if tag else ''}.json"
+    solve = {}  # filled by the time-to-solve runs below
 
     def write(complete: bool) -> dict:
         """Written after every phase, so a run cut off by a time limit keeps what it measured."""
@@ -133,7 +134,6 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         results.atomic_write_json(path, doc)
         return doc
 
-    solve = {}
     write(complete=False)
     if solve_cfg is not None:
         for seeds in (1, 5):
