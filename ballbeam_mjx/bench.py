@@ -70,39 +70,46 @@ def peak_memory() -> Optional[int]:
 
 def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         eval_cfg: EvalConfig = EvalConfig(), env_cfg: EnvConfig = EnvConfig(),
-        out_dir: Path = results.RESULTS_DIR, tag: str = "", log=print) -> dict:
+        out_dir: Path = results.RESULTS_DIR, tag: str = "", solve_only: bool = False,
+        log=print) -> dict:
+    """All phases in order; ``solve_only`` runs just the time-to-solve phase (the other
+    fields stay null), for a short GPU slot where the throughput rows already exist."""
     from . import trainer
     t_start = time.time()
-    env = BallBeamEnv(env_cfg)
-    log("environment throughput")
-    env_rows = env_throughput(env, sizes, log=log)
-
-    log("training throughput")
     rl_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
         env_cfg.task, v_max=0.5)))
-    tr = rpo.make_trainer(rl_env, train_cfg)
-    ts = jax.jit(tr.init)(jax.random.PRNGKey(0))
-    chunk = jax.jit(lambda s: jax.lax.scan(lambda c, _: tr.iterate(c), s, None,
-                                           length=train_cfg.iterations_per_call)[0])
-    t0 = time.perf_counter()
-    ts = jax.block_until_ready(chunk(ts))
-    first = time.perf_counter() - t0
-    t_call = _median_time(chunk, ts, repeats=2)
-    train_rate = train_cfg.iterations_per_call * train_cfg.steps_per_iteration / t_call
-    log(f"  {train_rate:,.0f} env steps/s while training ({train_cfg.num_envs} envs); "
-        f"compile {first - t_call:.1f} s")
+    env_rows, train_rate, compile_s, eval_s, eval_first = [], None, None, None, None
+    if not solve_only:
+        env = BallBeamEnv(env_cfg)
+        log("environment throughput")
+        env_rows = env_throughput(env, sizes, log=log)
 
-    log("evaluation time (1000 episodes x 10 s, PID)")
-    pid_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(env_cfg.task, obs_mode="pid")))
-    gains = pid.PIDGains.make(8.0, 1.0, 1.0)
-    ctrl = pid.make_controller(pid_env.cfg.task.dt)
-    t0 = time.perf_counter()
-    jax.block_until_ready(evaluate(pid_env, ctrl, gains, eval_cfg))
-    eval_first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jax.block_until_ready(evaluate(pid_env, ctrl, gains, eval_cfg))
-    eval_s = time.perf_counter() - t0
-    log(f"  {eval_s:.2f} s (first call with compile {eval_first:.1f} s)")
+        log("training throughput")
+        tr = rpo.make_trainer(rl_env, train_cfg)
+        ts = jax.jit(tr.init)(jax.random.PRNGKey(0))
+        chunk = jax.jit(lambda s: jax.lax.scan(lambda c, _: tr.iterate(c), s, None,
+                                               length=train_cfg.iterations_per_call)[0])
+        t0 = time.perf_counter()
+        ts = jax.block_until_ready(chunk(ts))
+        first = time.perf_counter() - t0
+        t_call = _median_time(chunk, ts, repeats=2)
+        train_rate = train_cfg.iterations_per_call * train_cfg.steps_per_iteration / t_call
+        compile_s = first - t_call
+        log(f"  {train_rate:,.0f} env steps/s while training ({train_cfg.num_envs} envs); "
+            f"compile {compile_s:.1f} s")
+
+        log("evaluation time (1000 episodes x 10 s, PID)")
+        pid_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
+            env_cfg.task, obs_mode="pid")))
+        gains = pid.PIDGains.make(8.0, 1.0, 1.0)
+        ctrl = pid.make_controller(pid_env.cfg.task.dt)
+        t0 = time.perf_counter()
+        jax.block_until_ready(evaluate(pid_env, ctrl, gains, eval_cfg))
+        eval_first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        jax.block_until_ready(evaluate(pid_env, ctrl, gains, eval_cfg))
+        eval_s = time.perf_counter() - t0
+        log(f"  {eval_s:.2f} s (first call with compile {eval_first:.1f} s)")
 
     name = re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
     if jax.default_backend() == "cpu":
@@ -120,7 +127,7 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
             "env_rows": env_rows,
             "train_env_steps_per_s": train_rate,
             "train_num_envs": train_cfg.num_envs,
-            "compile_s": first - t_call,
+            "compile_s": compile_s,
             "time_to_solve_s": solve.get(1, {}).get("wall_s"),
             "time_to_solve_5_seeds_s": solve.get(5, {}).get("wall_s"),
             "time_to_solve_detail": solve,
@@ -128,7 +135,8 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
             "eval_first_call_s": eval_first,
             "peak_memory_bytes": peak_memory(),
             "provenance": results.provenance({"env": env_cfg, "train": train_cfg, "solve": solve_cfg,
-                                              "eval": eval_cfg, "sizes": list(sizes)},
+                                              "eval": eval_cfg, "sizes": list(sizes),
+                                              "solve_only": solve_only},
                                              time.time() - t_start),
         }
         results.atomic_write_json(path, doc)
@@ -155,11 +163,9 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
 
     doc = write(complete=True)
     log(f"wrote {path}")
-    log(f"{'env steps/s (best)':<28}{doc['env_steps_per_s'] or 0:>16,.0f}")
-    log(f"{'train env steps/s':<28}{train_rate:>16,.0f}")
-    log(f"{'compile s':<28}{doc['compile_s']:>16.1f}")
-    log(f"{'eval s (1000 x 10 s)':<28}{eval_s:>16.2f}")
-    for k in ("time_to_solve_s", "time_to_solve_5_seeds_s"):
-        v = doc[k]
-        log(f"{k:<28}{(f'{v:.1f}' if v is not None else 'not solved'):>16}")
+    for k, fmt in (("env_steps_per_s", ",.0f"), ("train_env_steps_per_s", ",.0f"),
+                   ("compile_s", ".1f"), ("eval_s", ".2f"), ("time_to_solve_s", ".1f"),
+                   ("time_to_solve_5_seeds_s", ".1f")):
+        v, solving = doc[k], k.startswith("time_to_solve") and solve_cfg is not None
+        log(f"{k:<28}{(format(v, fmt) if v is not None else 'not solved' if solving else '-'):>16}")
     return doc

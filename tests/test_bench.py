@@ -19,3 +19,15 @@ def test_bench_writes_complete_json(tmp_path):
     assert saved["time_to_solve_s"] is None and saved["time_to_solve_detail"] == {}
     for key in ("command", "git_commit", "device", "wall_s"):
         assert key in saved["provenance"], key
+
+
+def test_bench_solve_only_skips_the_throughput_phases(tmp_path):
+    """A solve-only run leaves the other phases' fields null (never zero) and still writes."""
+    train = rpo.TrainConfig(num_envs=16, hidden=(16,), num_seeds=1)
+    doc = bench.run((4,), train, None, EvalConfig(episodes=4, duration_s=0.5),
+                    out_dir=tmp_path, tag="s", solve_only=True, log=lambda *_: None)
+    saved = json.loads((tmp_path / "bench_cpu_s.json").read_text())
+    assert saved["complete"] and doc["env_rows"] == []
+    for key in ("env_steps_per_s", "train_env_steps_per_s", "compile_s", "eval_s"):
+        assert saved[key] is None, key
+    assert saved["provenance"]["config"]["solve_only"] is True

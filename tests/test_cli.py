@@ -29,6 +29,7 @@ def cli(*args):
     (["train", "--preset", "huge"], "unknown preset"),
     (["eval", "--pid-gains", "/nonexistent/gains.json"], "no PID gains file"),
     (["train", "--preset", "smoke", "--resume", "--run-dir", "/nonexistent/run"], "no checkpoint"),
+    (["bench", "--preset", "cpu", "--solve-only"], "--solve-only needs the gpu preset"),
     (["frobnicate"], "invalid choice"),
 ])
 def test_bad_input_is_one_line_and_nonzero(args, needle):
