@@ -24,6 +24,9 @@ from .env import BallBeamEnv
 from .evaluate import evaluate
 
 
+SOLVE_SEEDS = (1, 5)  # time to solve: one seed, then this many vmapped seeds
+
+
 def _median_time(fn, *args, repeats: int = 3) -> float:
     times = []
     for _ in range(repeats):
@@ -116,6 +119,9 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         name = "cpu"
     path = Path(out_dir) / f"bench_{name}{'_' + tag if tag else ''}.json"
     solve = {}  # filled by the time-to-solve runs below
+    # The throughput phases use PRNGKey(0); the time-to-solve runs use the solve config's
+    # seed and the 4 after it (trainer.run's seeds for num_seeds = 5).
+    seeds = [0] if solve_cfg is None else [solve_cfg.seed + i for i in range(max(SOLVE_SEEDS))]
 
     def write(complete: bool) -> dict:
         """Written after every phase, so a run cut off by a time limit keeps what it measured."""
@@ -137,27 +143,27 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
             "provenance": results.provenance({"env": env_cfg, "train": train_cfg, "solve": solve_cfg,
                                               "eval": eval_cfg, "sizes": list(sizes),
                                               "solve_only": solve_only},
-                                             time.time() - t_start),
+                                             time.time() - t_start, seeds=seeds),
         }
         results.atomic_write_json(path, doc)
         return doc
 
     write(complete=False)
     if solve_cfg is not None:
-        for seeds in (1, 5):
-            cfg = dataclasses.replace(solve_cfg, num_seeds=seeds)
-            log(f"time to solve, {seeds} seed(s)")
+        for n in SOLVE_SEEDS:
+            cfg = dataclasses.replace(solve_cfg, num_seeds=n)
+            log(f"time to solve, {n} seed(s)")
             t0 = time.time()
-            out = trainer.run(rl_env.cfg, cfg, eval_cfg, Path("runs") / f"bench_solve_{seeds}",
+            out = trainer.run(rl_env.cfg, cfg, eval_cfg, Path("runs") / f"bench_solve_{n}",
                               fresh=True, stop_when_sr=100.0, log=log)
             wall = time.time() - t0
             hist = out["history"]
             solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= 100.0
-            solve[seeds] = {"wall_s": wall if solved else None, "solved": solved,
-                            "compile_s": out["compile_s"],
-                            "wall_without_compile_s": (wall - out["compile_s"]) if solved else None,
-                            "env_steps_per_seed": hist["env_steps"][-1] if hist["env_steps"] else 0,
-                            "eval_sr_last": hist["eval_sr"][-1] if hist["eval_sr"] else None}
+            solve[n] = {"wall_s": wall if solved else None, "solved": solved,
+                        "seeds": seeds[:n], "compile_s": out["compile_s"],
+                        "wall_without_compile_s": (wall - out["compile_s"]) if solved else None,
+                        "env_steps_per_seed": hist["env_steps"][-1] if hist["env_steps"] else 0,
+                        "eval_sr_last": hist["eval_sr"][-1] if hist["eval_sr"] else None}
             log(f"  solved={solved} in {wall:.1f} s")
             write(complete=False)
 

@@ -19,6 +19,7 @@ def test_bench_writes_complete_json(tmp_path):
     assert saved["time_to_solve_s"] is None and saved["time_to_solve_detail"] == {}
     for key in ("command", "git_commit", "device", "wall_s"):
         assert key in saved["provenance"], key
+    assert saved["provenance"]["seeds"] == [0]
 
 
 def test_bench_solve_only_skips_the_throughput_phases(tmp_path):
