@@ -103,8 +103,7 @@ def reference_row(cond: Condition, table_path: Path, env_cfg: EnvConfig,
          "eval": eval_cfg}))
     for row in rows:
         got = (row.get("provenance") or {}).get("config") or {}
-        if (row.get("name") == cond.name and row.get("seeds") == [train_cfg.seed + i for i in
-                                                                  range(train_cfg.num_seeds)]
+        if (row.get("name") == cond.name and row.get("seeds") == train_cfg.seeds
                 and _training_config({k: got.get(k) for k in want}) == want):
             return row
     return None

@@ -119,9 +119,9 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         name = "cpu"
     path = Path(out_dir) / f"bench_{name}{'_' + tag if tag else ''}.json"
     solve = {}  # filled by the time-to-solve runs below
-    # The throughput phases use PRNGKey(0); the time-to-solve runs use the solve config's
-    # seed and the 4 after it (trainer.run's seeds for num_seeds = 5).
-    seeds = [0] if solve_cfg is None else [solve_cfg.seed + i for i in range(max(SOLVE_SEEDS))]
+    # The throughput phases use PRNGKey(0); the time-to-solve runs use the solve config's seeds.
+    seeds = list(dict.fromkeys(([] if solve_only else [0]) + (
+        [] if solve_cfg is None else dataclasses.replace(solve_cfg, num_seeds=max(SOLVE_SEEDS)).seeds)))
 
     def write(complete: bool) -> dict:
         """Written after every phase, so a run cut off by a time limit keeps what it measured."""
@@ -160,7 +160,7 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
             hist = out["history"]
             solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= 100.0
             solve[n] = {"wall_s": wall if solved else None, "solved": solved,
-                        "seeds": seeds[:n], "compile_s": out["compile_s"],
+                        "seeds": cfg.seeds, "compile_s": out["compile_s"],
                         "wall_without_compile_s": (wall - out["compile_s"]) if solved else None,
                         "env_steps_per_seed": hist["env_steps"][-1] if hist["env_steps"] else 0,
                         "eval_sr_last": hist["eval_sr"][-1] if hist["eval_sr"] else None}

@@ -72,6 +72,11 @@ class TrainConfig:
         return max(1, math.ceil(self.total_env_steps / per_call))
 
     @property
+    def seeds(self) -> list[int]:
+        """The runs' seeds: ``seed`` and the ``num_seeds - 1`` after it."""
+        return [self.seed + i for i in range(self.num_seeds)]
+
+    @property
     def num_iterations(self) -> int:
         return self.num_calls * self.iterations_per_call
 
@@ -354,4 +359,4 @@ def policy_params(ts: TrainState):
 
 
 def seed_keys(cfg: TrainConfig):
-    return jax.vmap(lambda i: jax.random.PRNGKey(cfg.seed + i))(jnp.arange(cfg.num_seeds))
+    return jax.vmap(jax.random.PRNGKey)(jnp.asarray(cfg.seeds))

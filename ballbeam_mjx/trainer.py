@@ -204,7 +204,7 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
         if o != env_cfg.task.obs_mode and (env_cfg.task.obs_mode != "full" or o not in OBS_MODES):
             raise ConfigError(f"observation subset {o!r} needs task.obs_mode 'full' "
                               f"(got {env_cfg.task.obs_mode!r}) and one of {sorted(OBS_MODES)}")
-    seeds = [train_cfg.seed + i for i in range(train_cfg.num_seeds)]
+    seeds = train_cfg.seeds
     n_runs = len(caps) * len(seeds)
     run_caps = jnp.asarray([np.inf if c is None else c for c in caps for _ in seeds], jnp.float32)
     run_masks = jnp.asarray([obs_mask(o) if o != env_cfg.task.obs_mode else np.ones(8, np.float32)
