@@ -195,18 +195,27 @@ def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
                    "full-obs RL cap or the full-obs RL row is missing.")
     have = [o for o in SUBSET_ORDER if o in subsets]
     if "full" in have and len(have) > 1:
-        steps = []
+        steps, gains = [], []
         for a, b in zip(have, have[1:]):
             sign, why = compare(subsets[b], subsets[a])
             steps.append(f"{a} -> {b}: {_STEP[sign]} ({why})")
+            if sign > 0:
+                gains.append(f"`{a}` -> `{b}`")
         first = next(o for o in have if compare(subsets[o], subsets["full"])[0] >= 0)
         text = (f"**Observation subsets**: the smallest actor input level with the full 8 is "
                 f"`{first}`")
-        if first != have[0]:
-            prev = have[have.index(first) - 1]
-            text += f", so the signal(s) added from `{prev}` to `{first}` carry the advantage"
-        else:
+        if first == have[0]:
             text += ", so PID's inputs alone suffice at this cap and training"
+        else:
+            # Pairwise judgements with margins are not transitive: name the steps that are
+            # clear gains, and say so when the step into `first` is itself within noise.
+            prev = have[have.index(first) - 1]
+            into_first = compare(subsets[first], subsets[prev])[0]
+            text += ("; the clear gain(s): " + ", ".join(gains)) if gains else \
+                "; no single step is a clear gain (the gap closes within noise step by step)"
+            if into_first <= 0:
+                text += (f"; the step `{prev}` -> `{first}` is itself {_STEP[into_first]}, so "
+                         f"`{prev}` misses the full 8 by a margin within noise of that step")
         out.append(text + ". Step by step: " + "; ".join(steps) + ".")
     else:
         out.append("**Observation subsets** cannot be judged yet: the RL subset rows are missing.")
@@ -221,7 +230,7 @@ def table3_md(t3: dict) -> str:
         ours = [_fmt(r[k], p) for k, p in zip(KEYS, (1, 3, 3, 3, 1))]
         n = r.get("env_steps_per_seed")
         steps = "–" if not n else f"{n / 1e6:.1f}M" if n >= 1e5 else f"{int(n):,}"
-        lines.append(f"| {r['name']}{' (' + r['source'] + ')' if r.get('source') else ''} | "
+        lines.append(f"| {r['name']}{', from ' + r['source'] if r.get('source') else ''} | "
                      f"{inputs} | {steps} | " + " | ".join(ours) + " |")
     return "\n".join(lines)
 

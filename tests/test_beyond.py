@@ -180,7 +180,19 @@ def _t3(lqr_sr, lqr_cont):
 def test_table3_sentences_are_computed():
     s = report.table3_findings(None, _t3(100.0, 1.55))
     assert "level with" in s[0] and "information, not the nonlinearity" in s[0]
-    assert "`pid+vz+beam`" in s[1] and "from `pid+vz` to `pid+vz+beam`" in s[1]
+    assert "is `pid+vz+beam`" in s[1] and "clear gain(s): `pid+vz` -> `pid+vz+beam`." in s[1]
+    assert "itself" not in s[1]
+    # Margins are not transitive: pid+vz is worse than full, pid+vz+beam level with full, but
+    # pid+vz -> pid+vz+beam is level too. The sentence must name the real gain and say so.
+    t3 = _t3(100.0, 1.55)
+    cont = {"pid": 2.5, "pid+vz": 1.38, "pid+vz+beam": 1.30, "pid+vz+beam+vb": 1.30, "full": 1.24}
+    for r in t3["rows"]:
+        if r["controller"] == "rl":
+            r["SR"]["mean"] = 83.0 if r["obs"] == "pid" else 100.0
+            r["CONT_s"]["mean"] = cont[r["obs"]]
+    s = report.table3_findings(None, t3)
+    assert "is `pid+vz+beam`" in s[1] and "clear gain(s): `pid` -> `pid+vz`;" in s[1]
+    assert "`pid+vz` -> `pid+vz+beam` is itself level" in s[1]
     s = report.table3_findings(None, _t3(50.0, 6.0))
     assert "worse than" in s[0] and "nonlinear policy adds" in s[0]
     assert all("cannot be judged" in x for x in report.table3_findings(None, None))
