@@ -156,15 +156,28 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
             t0 = time.time()
             out = trainer.run(rl_env.cfg, cfg, eval_cfg, Path("runs") / f"bench_solve_{n}",
                               fresh=True, stop_when_sr=100.0, log=log)
-            wall = time.time() - t0
+            wall_all = time.time() - t0
             hist = out["history"]
             solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= 100.0
-            solve[n] = {"wall_s": wall if solved else None, "solved": solved,
+            # The clock stops when every run first has SR 100%: at the end of the solving
+            # call's evaluation (wall_s counts from trainer.run's start, compile included).
+            # The final evaluation with traces, the checkpoint and the plots come after.
+            wall = hist["wall_s"][-1] if solved else None
+            tr_s, ev_s = hist["train_call_s"], hist["eval_call_s"]
+            solve[n] = {"wall_s": wall, "solved": solved,
                         "seeds": cfg.seeds, "compile_s": out["compile_s"],
                         "wall_without_compile_s": (wall - out["compile_s"]) if solved else None,
+                        "calls": len(tr_s), "training_s": sum(tr_s[1:]),
+                        "evaluations_s": sum(ev_s), "eval_call_median_s": float(np.median(ev_s[1:] or ev_s)),
+                        "other_s": (wall - sum(tr_s) - sum(ev_s)) if solved else None,
+                        "after_solve_s": (wall_all - wall) if solved else None,
+                        "train_call_s": tr_s, "eval_call_s": ev_s,
                         "env_steps_per_seed": hist["env_steps"][-1] if hist["env_steps"] else 0,
                         "eval_sr_last": hist["eval_sr"][-1] if hist["eval_sr"] else None}
-            log(f"  solved={solved} in {wall:.1f} s")
+            log(f"  solved={solved} in {wall if solved else wall_all:.1f} s (compile "
+                f"{out['compile_s']:.1f} s, training {sum(tr_s[1:]):.1f} s, {len(ev_s)} "
+                f"evaluations {sum(ev_s):.1f} s; final evaluation and files after it "
+                f"{wall_all - (wall or wall_all):.1f} s)")
             write(complete=False)
 
     doc = write(complete=True)

@@ -224,11 +224,13 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
     v_init = jax.jit(jax.vmap(tr.init))
     keys = jnp.concatenate([rpo.seed_keys(train_cfg)] * len(caps))
     history = {"env_steps": [], "reward_per_step": [], "episode_return": [], "eval_sr": [],
-               "failure_rate": [], "wall_s": []}
+               "failure_rate": [], "wall_s": [], "train_call_s": [], "eval_call_s": []}
     start_call = 0
     if resume:
         abstract = jax.eval_shape(v_init, keys, run_caps, run_masks)
         start_call, saved, history = load_checkpoint(run_dir, abstract, meta)
+        for k in ("train_call_s", "eval_call_s"):  # absent from older checkpoints
+            history.setdefault(k, [])
         ts = v_init(keys, run_caps, run_masks).replace(**saved)
         ts = jax.jit(jax.vmap(tr.reset_envs))(ts)
         log(f"resumed {run_dir} at call {start_call}/{train_cfg.num_calls} "
@@ -267,7 +269,9 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
         dt_call = time.time() - t0
         if compile_s is None:
             compile_s = dt_call
-        sr = quick_eval(ts)
+        t1 = time.time()
+        sr = quick_eval(ts)  # Python floats: blocks until the evaluation is done
+        dt_eval = time.time() - t1
         m = {k: np.asarray(v)[:, -1] for k, v in metrics.items()}
         history["env_steps"].append(float(np.asarray(ts.env_steps)[0]))
         history["reward_per_step"].append([float(x) for x in np.asarray(metrics["reward_per_step"]).mean(1)])
@@ -275,6 +279,8 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
         history["failure_rate"].append([float(x) for x in m["failure_rate"]])
         history["eval_sr"].append([float(x) for x in sr])
         history["wall_s"].append(time.time() - t_start)
+        history["train_call_s"].append(dt_call)  # the first call includes the compile
+        history["eval_call_s"].append(dt_eval)  # the first includes the evaluator's compile
         log(f"[{call + 1:>4}/{train_cfg.num_calls}] steps {history['env_steps'][-1]:>12,.0f}"
             f"  {per_call / dt_call:>10,.0f} steps/s  reward/step {np.mean(history['reward_per_step'][-1]):7.3f}"
             f"  ep return {np.mean(m['episode_return']):8.2f}  fail {100 * np.mean(m['failure_rate']):5.1f}%"

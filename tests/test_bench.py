@@ -1,6 +1,7 @@
 """The bench writes its JSON with the fields the issue fixes, and marks it complete."""
 
 import json
+import time
 
 from ballbeam_mjx import bench, rpo
 from ballbeam_mjx.config import EvalConfig
@@ -32,3 +33,33 @@ def test_bench_solve_only_skips_the_throughput_phases(tmp_path):
     for key in ("env_steps_per_s", "train_env_steps_per_s", "compile_s", "eval_s"):
         assert saved[key] is None, key
     assert saved["provenance"]["config"]["solve_only"] is True
+
+
+def test_time_to_solve_stops_at_the_solving_evaluation(tmp_path, monkeypatch):
+    """The clock stops when the solving call's evaluation ends (the trainer's wall_s), not
+    after the final evaluation and files that follow; the per-call split is recorded."""
+    from ballbeam_mjx import trainer
+
+    def fake_run(env_cfg, cfg, eval_cfg, run_dir, **kw):
+        t0 = time.time()
+        time.sleep(0.05)
+        n = cfg.num_seeds
+        hist = {"wall_s": [0.02, time.time() - t0], "train_call_s": [0.01, 0.004],
+                "eval_call_s": [0.003, 0.002], "env_steps": [10.0, 20.0],
+                "eval_sr": [[50.0] * n, [100.0] * n]}
+        time.sleep(0.2)  # the final evaluation, checkpoint and plots
+        return {"history": hist, "compile_s": 0.01}
+
+    monkeypatch.setattr(trainer, "run", fake_run)
+    train = rpo.TrainConfig(num_envs=16, hidden=(16,), num_seeds=1)
+    bench.run((4,), train, train, EvalConfig(episodes=4, duration_s=0.5), out_dir=tmp_path,
+              tag="f", solve_only=True, log=lambda *_: None)
+    saved = json.loads((tmp_path / "bench_cpu_f.json").read_text())
+    for n in ("1", "5"):
+        d = saved["time_to_solve_detail"][n]
+        assert d["solved"] and 0.05 <= d["wall_s"] < 0.2, d
+        assert d["after_solve_s"] >= 0.2 and d["calls"] == 2
+        assert abs(d["training_s"] - 0.004) < 1e-9 and abs(d["evaluations_s"] - 0.005) < 1e-9
+        assert abs(d["other_s"] - (d["wall_s"] - 0.014 - 0.005)) < 1e-9
+    assert saved["time_to_solve_s"] == saved["time_to_solve_detail"]["1"]["wall_s"]
+    assert len(saved["time_to_solve_detail"]["5"]["seeds"]) == 5

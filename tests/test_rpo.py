@@ -137,6 +137,8 @@ def test_resume_after_interruption_and_policy_file(tmp_path, rl_env):
     out = trainer.run(**kw, resume=True, policy_path=policy, table=tmp_path / "t.json")
     assert out["history"]["env_steps"][-1] == cfg.num_iterations * cfg.steps_per_iteration
     assert len(out["history"]["env_steps"]) == cfg.num_calls  # history carried over
+    for k in ("train_call_s", "eval_call_s"):  # measured per call, carried over too
+        assert len(out["history"][k]) == cfg.num_calls and min(out["history"][k]) > 0
     row = json.loads((tmp_path / "t.json").read_text())["rows"][0]
     assert row["controller"] == "rl" and row["seeds"] == [0]
 
