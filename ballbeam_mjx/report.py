@@ -202,8 +202,8 @@ def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
             if sign > 0:
                 gains.append(f"`{a}` -> `{b}`")
         first = next(o for o in have if compare(subsets[o], subsets["full"])[0] >= 0)
-        text = (f"**Observation subsets**: the smallest actor input level with the full 8 is "
-                f"`{first}`")
+        text = (f"**Observation subsets**: the smallest actor input set that is level with "
+                f"the full 8 is `{first}`")
         if first == have[0]:
             text += ", so PID's inputs alone suffice at this cap and training"
         else:
@@ -213,9 +213,12 @@ def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
             into_first = compare(subsets[first], subsets[prev])[0]
             text += ("; the clear gain(s): " + ", ".join(gains)) if gains else \
                 "; no single step is a clear gain (the gap closes within noise step by step)"
-            if into_first <= 0:
-                text += (f"; the step `{prev}` -> `{first}` is itself {_STEP[into_first]}, so "
-                         f"`{prev}` misses the full 8 by a margin within noise of that step")
+            if into_first == 0:
+                text += (f"; the step `{prev}` -> `{first}` is itself level, so `{prev}` "
+                         f"misses the full 8 by a margin within noise of that step")
+            elif into_first < 0:
+                text += (f"; the step `{prev}` -> `{first}` is itself worse, so these "
+                         f"levels are within noise of each other, not ordered")
         out.append(text + ". Step by step: " + "; ".join(steps) + ".")
     else:
         out.append("**Observation subsets** cannot be judged yet: the RL subset rows are missing.")
