@@ -174,10 +174,11 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
                         "train_call_s": tr_s, "eval_call_s": ev_s,
                         "env_steps_per_seed": hist["env_steps"][-1] if hist["env_steps"] else 0,
                         "eval_sr_last": hist["eval_sr"][-1] if hist["eval_sr"] else None}
+            d = solve[n]
             log(f"  solved={solved} in {wall if solved else wall_all:.1f} s (compile "
-                f"{out['compile_s']:.1f} s, training {sum(tr_s[1:]):.1f} s, {len(ev_s)} "
-                f"evaluations {sum(ev_s):.1f} s; final evaluation and files after it "
-                f"{wall_all - (wall or wall_all):.1f} s)")
+                f"{d['compile_s']:.1f} s, training {d['training_s']:.1f} s, {d['calls']} "
+                f"evaluations {d['evaluations_s']:.1f} s; final evaluation and files after it "
+                f"{d['after_solve_s'] or 0.0:.1f} s)")
             write(complete=False)
 
     doc = write(complete=True)

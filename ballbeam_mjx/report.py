@@ -195,12 +195,11 @@ def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
                    "full-obs RL cap or the full-obs RL row is missing.")
     have = [o for o in SUBSET_ORDER if o in subsets]
     if "full" in have and len(have) > 1:
-        steps, gains = [], []
+        steps, into = [], {}  # into[b]: the sign of the step that adds b's signals
         for a, b in zip(have, have[1:]):
-            sign, why = compare(subsets[b], subsets[a])
-            steps.append(f"{a} -> {b}: {_STEP[sign]} ({why})")
-            if sign > 0:
-                gains.append(f"`{a}` -> `{b}`")
+            into[b], why = compare(subsets[b], subsets[a])
+            steps.append(f"{a} -> {b}: {_STEP[into[b]]} ({why})")
+        gains = [f"`{a}` -> `{b}`" for a, b in zip(have, have[1:]) if into[b] > 0]
         first = next(o for o in have if compare(subsets[o], subsets["full"])[0] >= 0)
         text = (f"**Observation subsets**: the smallest actor input set that is level with "
                 f"the full 8 is `{first}`")
@@ -210,7 +209,7 @@ def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
             # Pairwise judgements with margins are not transitive: name the steps that are
             # clear gains, and say so when the step into `first` is itself within noise.
             prev = have[have.index(first) - 1]
-            into_first = compare(subsets[first], subsets[prev])[0]
+            into_first = into[first]
             text += ("; the clear gain(s): " + ", ".join(gains)) if gains else \
                 "; no single step is a clear gain (the gap closes within noise step by step)"
             if into_first == 0:
