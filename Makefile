@@ -21,8 +21,11 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e ".[test]"
 	touch $@
 
+# Two worker processes, one test file each at a time: most of the suite is single-threaded
+# XLA compiles, so two overlap on 2 cores (about 11 minutes instead of 13).
+TEST_WORKERS ?= 2
 test: install
-	$(PY) -m pytest -q tests $(ARGS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests $(ARGS)
 
 # The main job: CPU-sized by default (minutes on 2 cores), GPU preset when a GPU is present.
 # Starts over unless ARGS has --resume (make train ARGS=--resume continues an interrupted run).
