@@ -22,7 +22,7 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 # Two worker processes, one test file each at a time: most of the suite is single-threaded
-# XLA compiles, so two overlap on 2 cores (a clean clone: 8 min 43 s with setup, 114 tests in 7 min 56 s, instead of about 14 min).
+# XLA compiles, so two overlap on 2 cores (about 9 instead of 14 minutes on a clean clone).
 TEST_WORKERS ?= 2
 test: install
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests $(ARGS)
