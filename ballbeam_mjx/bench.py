@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import results, rpo
-from .config import EnvConfig, EvalConfig
+from .config import ConfigError, EnvConfig, EvalConfig
 from .control import pid
 from .env import BallBeamEnv
 from .evaluate import evaluate
@@ -74,15 +74,19 @@ def peak_memory() -> Optional[int]:
 def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         eval_cfg: EvalConfig = EvalConfig(), env_cfg: EnvConfig = EnvConfig(),
         out_dir: Path = results.RESULTS_DIR, tag: str = "", solve_only: bool = False,
-        log=print) -> dict:
+        eval_only: bool = False, overlap_compile: Optional[bool] = None, log=print) -> dict:
     """All phases in order; ``solve_only`` runs just the time-to-solve phase (the other
-    fields stay null), for a short GPU slot where the throughput rows already exist."""
+    fields stay null), for a short GPU slot where the throughput rows already exist;
+    ``eval_only`` just the evaluation timing (to compare XLA flags, say).
+    ``overlap_compile`` goes to trainer.run (None: its default, on for an accelerator)."""
+    if solve_only and eval_only:
+        raise ConfigError("choose at most one of --solve-only and --eval-only")
     from . import trainer
     t_start = time.time()
     rl_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
         env_cfg.task, v_max=0.5)))
     env_rows, train_rate, compile_s, eval_s, eval_first = [], None, None, None, None
-    if not solve_only:
+    if not (solve_only or eval_only):
         env = BallBeamEnv(env_cfg)
         log("environment throughput")
         env_rows = env_throughput(env, sizes, log=log)
@@ -101,6 +105,7 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         log(f"  {train_rate:,.0f} env steps/s while training ({train_cfg.num_envs} envs); "
             f"compile {compile_s:.1f} s")
 
+    if not solve_only:
         log("evaluation time (1000 episodes x 10 s, PID)")
         pid_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
             env_cfg.task, obs_mode="pid")))
@@ -109,9 +114,9 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         t0 = time.perf_counter()
         jax.block_until_ready(evaluate(pid_env, ctrl, gains, eval_cfg))
         eval_first = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        jax.block_until_ready(evaluate(pid_env, ctrl, gains, eval_cfg))
-        eval_s = time.perf_counter() - t0
+        # Median of 3 calls on an accelerator; one on the CPU, where a call takes 20-40 s.
+        eval_s = _median_time(evaluate, pid_env, ctrl, gains, eval_cfg,
+                              repeats=1 if jax.default_backend() == "cpu" else 3)
         log(f"  {eval_s:.2f} s (first call with compile {eval_first:.1f} s)")
 
     name = re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
@@ -120,7 +125,9 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
     path = Path(out_dir) / f"bench_{name}{'_' + tag if tag else ''}.json"
     solve = {}  # filled by the time-to-solve runs below
     # The throughput phases use PRNGKey(0); the time-to-solve runs use the solve config's seeds.
-    seeds = list(dict.fromkeys(([] if solve_only else [0]) + (
+    if eval_only:
+        solve_cfg = None
+    seeds = list(dict.fromkeys(([] if solve_only or eval_only else [0]) + (
         [] if solve_cfg is None else dataclasses.replace(solve_cfg, num_seeds=max(SOLVE_SEEDS)).seeds)))
 
     def write(complete: bool) -> dict:
@@ -142,7 +149,9 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
             "peak_memory_bytes": peak_memory(),
             "provenance": results.provenance({"env": env_cfg, "train": train_cfg, "solve": solve_cfg,
                                               "eval": eval_cfg, "sizes": list(sizes),
-                                              "solve_only": solve_only},
+                                              "solve_only": solve_only,
+                                              "eval_only": eval_only,
+                                              "overlap_compile": overlap_compile},
                                              time.time() - t_start, seeds=seeds),
         }
         results.atomic_write_json(path, doc)
@@ -155,7 +164,8 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
             log(f"time to solve, {n} seed(s)")
             t0 = time.time()
             out = trainer.run(rl_env.cfg, cfg, eval_cfg, Path("runs") / f"bench_solve_{n}",
-                              fresh=True, stop_when_sr=100.0, log=log)
+                              fresh=True, stop_when_sr=100.0, overlap_compile=overlap_compile,
+                              log=log)
             wall_all = time.time() - t0
             hist = out["history"]
             solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= 100.0

@@ -126,8 +126,13 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu or auto")
     p.add_argument("--no-solve", action="store_true", help="skip the time-to-solve runs")
+    p.add_argument("--eval-only", action="store_true",
+                   help="only the evaluation timing (JSON tag 'eval' unless --tag)")
     p.add_argument("--solve-only", action="store_true",
                    help="only the time-to-solve runs (gpu preset; JSON tag 'solve' unless --tag)")
+    p.add_argument("--overlap-compile", choices=("auto", "on", "off"), default="auto",
+                   help="time to solve: compile the evaluator beside the first training call "
+                        "(auto: on for an accelerator)")
     p.add_argument("--tag", default="", help="suffix of the JSON file name (a variant's label)")
     return parser
 
@@ -314,12 +319,15 @@ def cmd_bench(args, s: Settings) -> None:
                                     checkpoint_every=1000)
     if args.tag and not args.tag.replace("_", "").replace("-", "").isalnum():
         raise ConfigError(f"--tag must be letters, digits, '-' or '_', got {args.tag!r}")
+    if args.solve_only and args.eval_only:
+        raise ConfigError("choose at most one of --solve-only and --eval-only")
     if args.solve_only and solve is None:
         raise ConfigError("--solve-only needs the gpu preset and no --no-solve "
                           "(time to solve is measured on the GPU only)")
-    tag = args.tag or ("solve" if args.solve_only else "")
+    tag = args.tag or ("solve" if args.solve_only else "eval" if args.eval_only else "")
     bench.run(BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=tag,
-              solve_only=args.solve_only)
+              solve_only=args.solve_only, eval_only=args.eval_only,
+              overlap_compile={"auto": None, "on": True, "off": False}[args.overlap_compile])
 
 
 COMMANDS = {"train": cmd_train, "eval": cmd_eval, "tune-pid": cmd_tune, "bench": cmd_bench,

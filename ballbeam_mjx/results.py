@@ -54,6 +54,7 @@ def provenance(config: Any, wall_s: float, seeds: Optional[Sequence[int]] = None
         "device": device_name(),
         "jax": jax.__version__,
         "mujoco": mujoco.__version__,
+        "xla_flags": os.environ.get("XLA_FLAGS"),  # compiler options change timings
         "seeds": list(seeds) if seeds is not None else None,
         "wall_s": round(float(wall_s), 3),
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

@@ -6,6 +6,7 @@ The training maths is in rpo.py; this module is the loop a person watches.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import shutil
@@ -179,7 +180,8 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
         policy_path: Optional[Path] = None, curve_path: Optional[Path] = None,
         timeseries_path: Optional[Path] = None, stop_after_calls: Optional[int] = None,
         stop_when_sr: Optional[float] = None, caps: Optional[Sequence[Optional[float]]] = None,
-        obs: Optional[Sequence[str]] = None, table_name: str = "table1", log=print) -> dict:
+        obs: Optional[Sequence[str]] = None, table_name: str = "table1",
+        overlap_compile: Optional[bool] = None, log=print) -> dict:
     """Train ``num_seeds`` seeds for each variant as one vmapped program, evaluate every
     run, write results. A variant is a velocity cap (``caps``) and, with ``obs`` beside it,
     an actor observation subset: with the env's obs_mode "full", a subset is a 0/1 mask
@@ -187,6 +189,8 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
 
     ``stop_after_calls`` ends the job early (after a checkpoint), as an interruption would.
     ``stop_when_sr`` ends training once every run's quick evaluation reaches that SR (bench).
+    ``overlap_compile`` compiles the quick evaluator beside the first training call (default:
+    on an accelerator only; on 2 CPU cores the two compiles compete and it was slower).
     Returns rows (one per cap), history, provenance, and one example trajectory per cap.
     """
     t_start = time.time()
@@ -262,6 +266,16 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
     compile_s = None
     t_loop = time.time()
     per_call = train_cfg.iterations_per_call * train_cfg.steps_per_iteration * n_runs
+    # The evaluator compiles (and runs once, result unused) in a second thread while the
+    # first training call compiles: the two programs are independent and XLA compiles
+    # without the GIL, so the first call can cost about the larger compile, not the sum.
+    if overlap_compile is None:
+        overlap_compile = jax.default_backend() != "cpu"
+    warm_eval = None
+    if overlap_compile and start_call < train_cfg.num_calls:
+        pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+        warm_eval = pool.submit(quick_eval, ts)
+        pool.shutdown(wait=False)
     for call in range(start_call, train_cfg.num_calls):
         t0 = time.time()
         ts, metrics = chunk(ts)
@@ -270,6 +284,9 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig, ru
         if compile_s is None:
             compile_s = dt_call
         t1 = time.time()
+        if warm_eval is not None:
+            warm_eval.result()  # re-raises what the warm-up raised
+            warm_eval = None
         sr = quick_eval(ts)  # Python floats: blocks until the evaluation is done
         dt_eval = time.time() - t1
         m = {k: np.asarray(v)[:, -1] for k, v in metrics.items()}

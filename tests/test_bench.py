@@ -35,6 +35,19 @@ def test_bench_solve_only_skips_the_throughput_phases(tmp_path):
     assert saved["provenance"]["config"]["solve_only"] is True
 
 
+def test_bench_eval_only_times_just_the_evaluation(tmp_path):
+    """An eval-only run (for comparing compiler flags) fills eval_s alone, and the
+    provenance records the XLA flags it ran under."""
+    train = rpo.TrainConfig(num_envs=16, hidden=(16,), num_seeds=1)
+    bench.run((4,), train, train, EvalConfig(episodes=4, duration_s=0.5), out_dir=tmp_path,
+              tag="e", eval_only=True, log=lambda *_: None)
+    saved = json.loads((tmp_path / "bench_cpu_e.json").read_text())
+    assert saved["complete"] and saved["eval_s"] > 0 and saved["env_rows"] == []
+    assert saved["train_env_steps_per_s"] is None and saved["time_to_solve_detail"] == {}
+    assert saved["provenance"]["config"]["eval_only"] is True
+    assert "xla_flags" in saved["provenance"]
+
+
 def test_time_to_solve_stops_at_the_solving_evaluation(tmp_path, monkeypatch):
     """The clock stops when the solving call's evaluation ends (the trainer's wall_s), not
     after the final evaluation and files that follow; the per-call split is recorded."""

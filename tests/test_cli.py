@@ -30,6 +30,8 @@ def cli(*args):
     (["eval", "--pid-gains", "/nonexistent/gains.json"], "no PID gains file"),
     (["train", "--preset", "smoke", "--resume", "--run-dir", "/nonexistent/run"], "no checkpoint"),
     (["bench", "--preset", "cpu", "--solve-only"], "--solve-only needs the gpu preset"),
+    (["bench", "--preset", "gpu", "--solve-only", "--eval-only"], "at most one of"),
+    (["bench", "--overlap-compile", "maybe"], "invalid choice"),
     (["frobnicate"], "invalid choice"),
 ])
 def test_bad_input_is_one_line_and_nonzero(args, needle):

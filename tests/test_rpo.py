@@ -129,8 +129,10 @@ def test_resume_after_interruption_and_policy_file(tmp_path, rl_env):
                               eval_episodes=TINY_EVAL.episodes)
     kw = dict(env_cfg=rl_env.cfg, train_cfg=cfg, eval_cfg=TINY_EVAL, run_dir=run_dir,
               log=lambda *a: None)
-    out = trainer.run(**kw, fresh=True, stop_after_calls=1)
+    # The first run compiles its evaluator in a second thread (the accelerator default).
+    out = trainer.run(**kw, fresh=True, stop_after_calls=1, overlap_compile=True)
     assert out["stopped"] and len(trainer.checkpoint_dirs(run_dir)) == 1
+    assert 0.0 <= out["history"]["eval_sr"][0][0] <= 100.0
     with pytest.raises(ConfigError, match="--resume"):
         trainer.run(**kw)  # would silently overwrite: refused
     policy = tmp_path / "policy.msgpack"
