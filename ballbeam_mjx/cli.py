@@ -319,8 +319,6 @@ def cmd_bench(args, s: Settings) -> None:
                                     checkpoint_every=1000)
     if args.tag and not args.tag.replace("_", "").replace("-", "").isalnum():
         raise ConfigError(f"--tag must be letters, digits, '-' or '_', got {args.tag!r}")
-    if args.solve_only and args.eval_only:
-        raise ConfigError("choose at most one of --solve-only and --eval-only")
     if args.solve_only and solve is None:
         raise ConfigError("--solve-only needs the gpu preset and no --no-solve "
                           "(time to solve is measured on the GPU only)")
