@@ -14,6 +14,7 @@ from typing import Optional
 
 from .config import (OBS_MODES, ConfigError, EnvConfig, EvalConfig, GeometricConfig,
                      PhysicsConfig, RewardConfig, TaskConfig, apply_overrides)
+from .constants import RL_V_MAX
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,41 +60,56 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, help="evaluation episodes (default 1000)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m ballbeam_mjx",
-                     description="Drone ball-balancing in MuJoCo-MJX: PID, SE(3) control, RPO.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
+def _parse_train(sub) -> None:
     p = sub.add_parser("train", help="train RPO (seeds vmapped), evaluate, print the Table I line")
     _common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto (gpu if one is present)")
     p.add_argument("--obs", choices=sorted(OBS_MODES), help="actor observation (default full)")
-    p.add_argument("--v-max", type=_v_max, default=_UNSET, help="velocity cap in m/s, or 'none'")
+    p.add_argument("--v-max", type=_v_max, default=_UNSET,
+                   help=f"velocity cap in m/s, or 'none' (default {RL_V_MAX})")
     p.add_argument("--steps", type=int, help="env steps per seed")
     p.add_argument("--seeds", type=int, help="number of seeds (vmapped)")
-    p.add_argument("--run-dir", help="checkpoint folder (default runs/train_<preset>)")
+    p.add_argument("--run-dir", help="checkpoints, TensorBoard events and (without "
+                                     "--write-results) results (default runs/train_<preset>_rl_<obs>)")
+    p.add_argument("--logdir", help="TensorBoard event files (default <run-dir>/tensorboard)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
-    p.add_argument("--fresh", action="store_true", help="discard old checkpoints in --run-dir")
+    p.add_argument("--fresh", action="store_true",
+                   help="start over: remove the run directory's checkpoints and results")
     p.add_argument("--write-results", action="store_true",
                    help="write the RL row into experiments/results/table1.json, the policy "
                         "file and the figures (the committed results)")
     p.add_argument("--stop-after-calls", type=int, help=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_train)
 
+
+def _parse_eval(sub) -> None:
     p = sub.add_parser("eval", help="evaluate the committed PID gains (and RL policy) on the evaluation set")
     _common(p)
     p.add_argument("--pid-gains", help="PID gains file (default experiments/configs/pid_gains.json)")
     p.add_argument("--policy", help="policy file (default experiments/results/policies/rl_full.msgpack if present)")
     p.add_argument("--no-policy", action="store_true", help="PID rows only")
+    p.set_defaults(func=cmd_eval)
 
+
+def _parse_design(sub) -> None:
     p = sub.add_parser("tune-pid", help="search PID gains per velocity cap, write gains, Table I PID rows, figure")
     _common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
     p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
+    p.set_defaults(func=cmd_tune)
+    p = sub.add_parser("lqr", help="identify a linear model, design LQR per cap, write table3.json rows")
+    _common(p)
+    p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
+    p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
+    p.set_defaults(func=cmd_lqr)
+
+
+def _parse_ablation(sub) -> None:
     p = sub.add_parser("ablation", help="train the Table II conditions (RL on PID inputs), write table2.json")
     _common(p)
     p.add_argument("--hypothesis", default="all",
                    help="H1, H2, H3 or all (Table II), or obs: the observation-subset "
-                        "ablation (table3.json, beyond the paper); see ablation.py")
+                        "ablation (table3.json, beyond the paper); see experiments/ablation.py")
     p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
     p.add_argument("--steps", type=int, help="env steps per seed")
     p.add_argument("--seeds", type=int, help="seeds per condition (vmapped)")
@@ -101,12 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
                                       "for the gpu preset, runs/ablation_<preset> otherwise)")
     p.add_argument("--no-reuse", action="store_true",
                    help="obs: train the full-obs subset even when table1.json holds the identical run")
+    p.set_defaults(func=cmd_ablation)
 
-    p = sub.add_parser("lqr", help="identify a linear model, design LQR per cap, write table3.json rows")
-    _common(p)
-    p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
-    p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
 
+def _parse_robustness(sub) -> None:
     p = sub.add_parser("robustness", help="RL, PID and LQR under goal changes, impulses, plant "
                                           "changes, noise and latency -> table4.json + heat map")
     _common(p)
@@ -117,23 +131,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lqr-gains", help="LQR gains file (default experiments/configs/lqr_gains.json)")
     p.add_argument("--out-dir", help="write table4.json and the heat map here (default: "
                                       "experiments/results for full and gpu, runs/robustness_<preset> otherwise)")
+    p.set_defaults(func=cmd_robustness)
 
+
+def _parse_report_bench(sub) -> None:
     p = sub.add_parser("report", help="regenerate experiments/results/REPORT.md from the result files")
     _common(p)
     p.add_argument("--results-dir", help="folder with table1.json/table2.json (default experiments/results)")
-
+    p.set_defaults(func=cmd_report)
     p = sub.add_parser("bench", help="throughput, compile time, time to solve, eval time, memory -> JSON")
     _common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu or auto")
     p.add_argument("--no-solve", action="store_true", help="skip the time-to-solve runs")
     p.add_argument("--eval-only", action="store_true",
-                   help="only the evaluation timing (JSON tag 'eval' unless --tag)")
+                   help="only the evaluation timing (phase 'eval' unless --tag)")
     p.add_argument("--solve-only", action="store_true",
-                   help="only the time-to-solve runs (gpu preset; JSON tag 'solve' unless --tag)")
+                   help="only the time-to-solve runs (gpu preset; phase 'solve' unless --tag)")
     p.add_argument("--overlap-compile", choices=("auto", "on", "off"), default="auto",
                    help="time to solve: compile the evaluator beside the first training call "
                         "(auto: on for an accelerator)")
-    p.add_argument("--tag", default="", help="suffix of the JSON file name (a variant's label)")
+    p.add_argument("--tag", default="", help="the phase's name in the device's bench file "
+                                             "(default 'default')")
+    p.set_defaults(func=cmd_bench)
+
+
+# Commands defined beside what they run: each module has add_parser(sub, common).
+PLUGINS: tuple[str, ...] = ()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="python -m ballbeam_mjx",
+                     description="Drone ball-balancing in MuJoCo-MJX: PID, SE(3) control, RPO.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in (_parse_train, _parse_eval, _parse_design, _parse_ablation, _parse_robustness,
+                _parse_report_bench):
+        add(sub)
+    import importlib
+    for name in PLUGINS:
+        importlib.import_module(name, __package__).add_parser(sub, _common)
     return parser
 
 
@@ -159,144 +194,138 @@ def _settings(args) -> Settings:
     return s
 
 
-def _preset(name: str, known) -> str:
-    if name == "auto":
-        import jax
-        name = "gpu" if jax.default_backend() == "gpu" else "cpu"
-    if name not in known:
-        raise ConfigError(f"unknown preset {name!r}: choose one of {sorted(known)} or auto")
-    return name
-
-
-def cmd_train(args, s: Settings) -> None:
-    from . import results, rpo, trainer
-    if args.resume and args.fresh:
-        raise ConfigError("--resume and --fresh exclude each other: continue a run or start over")
-    preset = _preset(args.preset, rpo.PRESETS)
-    cfg = rpo.PRESETS[preset]
-    task = s.task
-    if args.v_max is _UNSET and not any(o.startswith("task.v_max") for o in args.overrides):
-        task = dataclasses.replace(task, v_max=RL_DEFAULT_V_MAX)
-    env_cfg = dataclasses.replace(s.env, task=task).validate()
+def _train_cfg(args, preset: str):
+    """The preset's TrainConfig with --steps, --seeds and --set train.* applied."""
+    from .experiments import presets
+    cfg = presets.TRAIN[preset]
     if args.steps is not None:
         cfg = dataclasses.replace(cfg, total_env_steps=args.steps)
     if args.seeds is not None:
         cfg = dataclasses.replace(cfg, num_seeds=args.seeds)
-    cfg = apply_overrides(cfg, [o[len("train."):] for o in args.train_overrides]).validate()
-    name = f"rl_{task.obs_mode}"
-    run_dir = Path(args.run_dir) if args.run_dir else trainer.RUNS_DIR / f"train_{preset}_{name}"
-    write = args.write_results
-    out = trainer.run(
-        env_cfg, cfg, s.eval, run_dir, resume=args.resume, fresh=args.fresh,
-        table=results.RESULTS_DIR / "table1.json" if write else run_dir / "table1.json",
-        policy_path=(trainer.POLICY_DIR if write else run_dir) / f"{name}.msgpack",
-        curve_path=(results.RESULTS_DIR if write else run_dir) / f"{name}_learning_curve.png",
-        timeseries_path=(results.RESULTS_DIR / "rl_timeseries.png") if write else run_dir / "rl_timeseries.png",
-        stop_after_calls=args.stop_after_calls)
-    if out.get("stopped"):
+    return apply_overrides(cfg, [o[len("train."):] for o in args.train_overrides]).validate()
+
+
+def cmd_train(args, s: Settings) -> None:
+    from . import results, training
+    from .experiments import presets, train
+    if args.resume and args.fresh:
+        raise ConfigError("--resume and --fresh exclude each other: continue a run or start over")
+    preset = presets.pick(args.preset, presets.TRAIN)
+    cap = args.v_max
+    if cap is _UNSET:  # --set task.v_max=... also sets the cap; else the RL row's
+        cap = s.task.v_max if any(o.startswith("task.v_max") for o in args.overrides) else RL_V_MAX
+    variant = training.Variant(obs=args.obs or s.task.obs_mode, v_max=cap)
+    training.env_config(s.env, [variant])  # a bad cap or observation fails here, at once
+    name = f"rl_{variant.obs}"
+    run_dir = Path(args.run_dir) if args.run_dir else results.RUNS_DIR / f"train_{preset}_{name}"
+    home = results.RESULTS_DIR if args.write_results else run_dir
+    where = train.Outputs(table=home / "table1.json",
+                          policy=(results.POLICY_DIR if args.write_results else run_dir) / f"{name}.msgpack",
+                          curve=home / f"{name}_learning_curve.png", timeseries=home / "rl_timeseries.png")
+    out = train.run(s.env, _train_cfg(args, preset), variant, s.eval, run_dir, where,
+                    resume=args.resume, fresh=args.fresh, stop_after_calls=args.stop_after_calls,
+                    logdir=Path(args.logdir) if args.logdir else None)
+    if out["stopped"]:
         return
     prov = out["provenance"]
     print(f"done: {prov['wall_s']:.0f} s in all (training {prov['train_wall_s']:.0f} s, first call "
           f"with compile {prov['compile_s']:.0f} s, evaluation {prov['eval_wall_s']:.0f} s); "
-          f"results in {'experiments/results' if write else run_dir}")
-
-
-# The velocity cap of the full-observation RL row (Table I). The paper does not say
-# whether its RL had one; PID fails at this cap, so beating PID here is not a cap effect.
-RL_DEFAULT_V_MAX = 0.5
+          f"results in {home}")
 
 
 def cmd_eval(args, s: Settings) -> None:
-    from . import results, trainer, tune
-    gains = tune.load_gains(Path(args.pid_gains) if args.pid_gains else tune.GAINS_PATH)
-    rows, _ = tune.pid_rows(s.env, gains, s.eval)
-    policy = Path(args.policy) if args.policy else trainer.POLICY_DIR / "rl_full.msgpack"
+    from . import results
+    from .evaluate import evaluate, summarize
+    from .experiments import pid_search
+    from .policy import load_policy
+    gains = pid_search.load_gains(Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH)
+    rows, _ = pid_search.pid_rows(s.env, gains, s.eval)
+    policy = Path(args.policy) if args.policy else results.POLICY_DIR / "rl_full.msgpack"
     if not args.no_policy and (args.policy or policy.exists()):
-        from .evaluate import evaluate, summarize
-        env, ctrl, params, seeds, meta = trainer.load_policy(policy)
+        env, ctrl, params, seeds, meta = load_policy(policy)
         per_ep, _ = evaluate(env, ctrl, params, s.eval, batch_params=True)
         per_seed = [summarize({k: v[i] for k, v in per_ep.items()}) for i in range(len(seeds))]
-        rows.insert(0, results.make_row(trainer.rl_row_name(env.cfg.task), "rl",
-                                        env.cfg.task.obs_mode, env.cfg.task.v_max, seeds, per_seed))
+        task = env.cfg.task
+        rows.insert(0, results.make_row(results.row_name("rl", task.v_max, task.obs_mode), "rl",
+                                        task.obs_mode, task.v_max, seeds, per_seed))
     print(f"evaluation set: {s.eval.episodes} episodes x {s.eval.duration_s:g} s, seed {s.eval.seed}, "
           f"p_g = {s.task.p_g} m")
     print(results.format_table(rows))
 
 
+def _out_paths(args, names: dict) -> dict:
+    """{keyword: --out-dir/file} for the names, or {} without --out-dir."""
+    return {k: Path(args.out_dir) / f for k, f in names.items()} if args.out_dir else {}
+
+
 def cmd_tune(args, s: Settings) -> None:
-    from . import tune
-    preset = _preset(args.preset, tune.PRESETS)
-    kw = {}
-    if args.out_dir:
-        out = Path(args.out_dir)
-        kw = dict(gains_path=out / "pid_gains.json", table_path=out / "table1.json",
-                  fig_path=out / "pid_timeseries.png")
-    tune.run(preset, s.env, s.eval, **kw)
+    from .experiments import pid_search, presets
+    preset = presets.pick(args.preset, presets.PID_SEARCH)
+    kw = _out_paths(args, {"gains_path": "pid_gains.json", "table_path": "table1.json",
+                           "fig_path": "pid_timeseries.png"})
+    pid_search.run(presets.PID_SEARCH[preset], preset, s.env, s.eval, **kw)
+
+
+def cmd_lqr(args, s: Settings) -> None:
+    from . import results
+    from .experiments import lqr, presets
+    preset = presets.pick(args.preset, presets.LQR)
+    kw = _out_paths(args, {"gains_path": "lqr_gains.json", "table_path": "table3.json",
+                           "fig_path": "lqr_timeseries.png"})
+    kw.setdefault("fig_path", results.RESULTS_DIR / "lqr_timeseries.png")
+    lqr.run(presets.LQR[preset], preset, s.env, s.eval, **kw)
 
 
 def cmd_ablation(args, s: Settings) -> None:
-    from . import ablation, results, rpo, trainer
+    from . import results
+    from .experiments import ablation, presets
     conditions = ablation.conditions_for(args.hypothesis)
-    preset = _preset(args.preset, rpo.PRESETS)
-    cfg = rpo.PRESETS[preset]
-    if args.steps is not None:
-        cfg = dataclasses.replace(cfg, total_env_steps=args.steps)
-    if args.seeds is not None:
-        cfg = dataclasses.replace(cfg, num_seeds=args.seeds)
-    cfg = apply_overrides(cfg, [o[len("train."):] for o in args.train_overrides]).validate()
+    preset = presets.pick(args.preset, presets.TRAIN)
+    cfg = _train_cfg(args, preset)
     out = Path(args.out_dir) if args.out_dir else (
-        results.RESULTS_DIR if preset == "gpu" else trainer.RUNS_DIR / f"ablation_{preset}")
+        results.RESULTS_DIR if preset == "gpu" else results.RUNS_DIR / f"ablation_{preset}")
     if args.hypothesis == "obs":
         ablation.run(conditions, s.env, cfg, s.eval, out / "table3.json", None,
-                     trainer.RUNS_DIR / f"obs_ablation_{preset}", table_name="table3",
+                     results.RUNS_DIR / f"obs_ablation_{preset}", table_name="table3",
                      bar_path=out / "obs_ablation.png",
                      reuse_from=None if args.no_reuse else results.RESULTS_DIR / "table1.json")
     else:
         ablation.run(conditions, s.env, cfg, s.eval, out / "table2.json",
-                     out / "ablation_timeseries.png", trainer.RUNS_DIR / f"ablation_{preset}")
+                     out / "ablation_timeseries.png", results.RUNS_DIR / f"ablation_{preset}")
 
 
-def cmd_lqr(args, s: Settings) -> None:
-    from . import linear, results
-    preset = _preset(args.preset, linear.PRESETS)
-    kw = {"fig_path": results.RESULTS_DIR / "lqr_timeseries.png"}
-    if args.out_dir:
-        out = Path(args.out_dir)
-        kw = dict(gains_path=out / "lqr_gains.json", table_path=out / "table3.json",
-                  fig_path=out / "lqr_timeseries.png")
-    linear.run(preset, s.env, s.eval, **kw)
-
-
-# "full" is the evaluation protocol on any device (the gpu preset's size).
-ROBUSTNESS_PRESETS = {"gpu": (1000, 10.0), "full": (1000, 10.0), "cpu": (50, 10.0),
-                      "smoke": (2, 0.5)}
+def _conditions(text: Optional[str]):
+    from .experiments import robustness
+    if not text:
+        return robustness.CONDITIONS
+    known = {c.name: c for c in robustness.CONDITIONS}
+    names = [n.strip() for n in text.split(",")]
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise ConfigError(f"unknown robustness condition(s) {bad}: choose from {list(known)}")
+    return tuple(known[n] for n in names)
 
 
 def cmd_robustness(args, s: Settings) -> None:
-    from . import linear, results, robustness, trainer, tune
-    preset = _preset(args.preset, ROBUSTNESS_PRESETS)
-    episodes, duration = ROBUSTNESS_PRESETS[preset]
+    from . import results
+    from .experiments import lqr, pid_search, presets, robustness
+    preset = presets.pick(args.preset, presets.ROBUSTNESS)
+    episodes, duration = presets.ROBUSTNESS[preset]
     ev = dataclasses.replace(s.eval, duration_s=duration,
                              episodes=episodes if args.episodes is None else args.episodes)
-    conds = robustness.CONDITIONS
-    if args.conditions:
-        known = {c.name: c for c in conds}
-        names = [n.strip() for n in args.conditions.split(",")]
-        bad = [n for n in names if n not in known]
-        if bad:
-            raise ConfigError(f"unknown robustness condition(s) {bad}: choose from {list(known)}")
-        conds = tuple(known[n] for n in names)
     out = Path(args.out_dir) if args.out_dir else (
-        results.RESULTS_DIR if preset in ("gpu", "full") else trainer.RUNS_DIR / f"robustness_{preset}")
+        results.RESULTS_DIR if preset in ("gpu", "full") else results.RUNS_DIR / f"robustness_{preset}")
     robustness.run(s.env, ev, out / "table4.json", out / "robustness_sr.png",
-                   Path(args.policy) if args.policy else trainer.POLICY_DIR / "rl_full.msgpack",
-                   Path(args.pid_gains) if args.pid_gains else tune.GAINS_PATH,
-                   Path(args.lqr_gains) if args.lqr_gains else linear.GAINS_PATH, conds)
+                   Path(args.policy) if args.policy else results.POLICY_DIR / "rl_full.msgpack",
+                   Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH,
+                   Path(args.lqr_gains) if args.lqr_gains else lqr.GAINS_PATH,
+                   _conditions(args.conditions))
 
 
 def cmd_report(args, s: Settings) -> None:
-    from . import report, results
+    from . import results
     from .config import REPO_ROOT
+    from .experiments import report
     if args.results_dir:
         path = report.write(Path(args.results_dir))
     else:  # the committed results also refresh the README's tables
@@ -304,14 +333,10 @@ def cmd_report(args, s: Settings) -> None:
     print(path.read_text())
 
 
-BENCH_SIZES = {"cpu": (256, 1024, 4096),
-               "gpu": (256, 1024, 4096, 16384, 65536, 262144, 524288)}
-
-
 def cmd_bench(args, s: Settings) -> None:
-    from . import bench, rpo
-    preset = _preset(args.preset, BENCH_SIZES)
-    train_cfg = rpo.PRESETS[preset]
+    from .experiments import bench, presets
+    preset = presets.pick(args.preset, presets.BENCH_SIZES)
+    train_cfg = presets.TRAIN[preset]
     solve = None
     if preset == "gpu" and not args.no_solve:
         solve = dataclasses.replace(train_cfg, eval_episodes=s.eval.episodes,
@@ -323,14 +348,9 @@ def cmd_bench(args, s: Settings) -> None:
         raise ConfigError("--solve-only needs the gpu preset and no --no-solve "
                           "(time to solve is measured on the GPU only)")
     tag = args.tag or ("solve" if args.solve_only else "eval" if args.eval_only else "")
-    bench.run(BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=tag,
+    bench.run(presets.BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=tag,
               solve_only=args.solve_only, eval_only=args.eval_only,
               overlap_compile={"auto": None, "on": True, "off": False}[args.overlap_compile])
-
-
-COMMANDS = {"train": cmd_train, "eval": cmd_eval, "tune-pid": cmd_tune, "bench": cmd_bench,
-            "ablation": cmd_ablation, "report": cmd_report, "lqr": cmd_lqr,
-            "robustness": cmd_robustness}
 
 
 def main(argv=None) -> int:
@@ -340,7 +360,7 @@ def main(argv=None) -> int:
     git_commit()  # the commit of the code that runs, read before the work starts
     try:
         settings = _settings(args)
-        COMMANDS[args.command](args, settings)
+        args.func(args, settings)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

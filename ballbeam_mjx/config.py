@@ -13,6 +13,8 @@ import math
 from pathlib import Path
 from typing import Any, Optional
 
+from .constants import EVAL_SEED, PID_CAPS
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_MJCF = REPO_ROOT / "assets" / "mjcf" / "drone_ballbeam.xml"
 
@@ -102,7 +104,7 @@ class TaskConfig:
     p_g: float = 0.5  # m, goal position on the beam
     high_level_hz: float = 60.0
     low_level_hz: float = 180.0
-    v_max: Optional[float] = 0.1  # m/s velocity cap; None = no cap
+    v_max: Optional[float] = PID_CAPS[0]  # m/s velocity cap; None = no cap
     a_max: float = 0.05  # m/s per 60 Hz step: the bound on |a| for every controller
     velocity_mode: str = "integrated"  # "integrated" (v_k = v_{k-1} + a) or "measured"
     obs_mode: str = "full"  # actor observation: "full" (8) or "pid" ([e, e', e''])
@@ -201,7 +203,7 @@ class EvalConfig:
 
     episodes: int = 1000
     duration_s: float = 10.0
-    seed: int = 12345
+    seed: int = EVAL_SEED
     success_tol: float = 0.01  # m, SR threshold on |e| at the end
     settle_tol: float = 0.02  # m, CONT/CLIT zone
 
@@ -226,7 +228,13 @@ class EnvConfig:
 
 
 def to_dict(cfg: Any) -> Any:
-    """A JSON-ready dict of a (nested) config dataclass."""
+    """A JSON-ready dict of a (nested) config dataclass. Paths inside the repository are
+    written relative to it, so result files do not depend on where it was cloned."""
+    if isinstance(cfg, (str, Path)) and Path(cfg).is_absolute():
+        try:
+            return Path(cfg).relative_to(REPO_ROOT).as_posix()
+        except ValueError:
+            return str(cfg)
     if dataclasses.is_dataclass(cfg):
         return {f.name: to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
     if isinstance(cfg, dict):

@@ -16,7 +16,9 @@ import numpy as np
 
 from .config import REPO_ROOT, ConfigError, EvalConfig, to_dict
 
-RESULTS_DIR = REPO_ROOT / "experiments" / "results"
+RESULTS_DIR = REPO_ROOT / "experiments" / "results"  # the committed results
+POLICY_DIR = RESULTS_DIR / "policies"  # the committed policy files behind the RL rows
+RUNS_DIR = REPO_ROOT / "runs"  # checkpoints and results of uncommitted runs
 METRIC_KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
 
 
@@ -107,6 +109,14 @@ def _json_default(x):
 def stat(per_seed: Sequence[float]) -> dict:
     values = [float(v) for v in per_seed]
     return {"mean": float(np.mean(values)), "std": float(np.std(values)), "per_seed": values}
+
+
+def row_name(controller: str, v_max: Optional[float], obs: Optional[str] = None) -> str:
+    """The table name of a row: 'PID, v_max 0.1', 'LQR (full obs), v_max 0.5',
+    'RL (pid obs), no cap'. Tables, the report and the reuse check match rows by it."""
+    cap = "no cap" if v_max is None else f"v_max {v_max:g}"
+    label = {"pid": "PID", "lqr": "LQR", "rl": "RL"}[controller]
+    return f"{label} ({obs} obs), {cap}" if obs else f"{label}, {cap}"
 
 
 def make_row(name: str, controller: str, obs: str, v_max: Optional[float], seeds: Sequence[int],

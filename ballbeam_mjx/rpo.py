@@ -36,7 +36,7 @@ from .env import BallBeamEnv, EnvState
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """RPO hyperparameters. ``PRESETS`` below holds the CPU and GPU defaults."""
+    """RPO hyperparameters; experiments/presets.py holds the CPU, GPU and smoke sizes."""
 
     num_envs: int = 4096
     unroll_length: int = 32
@@ -96,21 +96,6 @@ class TrainConfig:
                 if len(item) != 2 or not (0 <= item[0] <= 1) or not item[1] > 0:
                     raise ConfigError(f"train.curriculum entries are (progress in [0,1], e_goal > 0), got {item!r}")
         return self
-
-
-PRESETS = {
-    # 2 CPU cores: a few minutes.
-    "cpu": TrainConfig(num_envs=256, unroll_length=32, num_minibatches=4, num_epochs=4,
-                       total_env_steps=1_500_000, num_seeds=1, iterations_per_call=20,
-                       eval_episodes=64, checkpoint_every=2),
-    # One H100/H200: the paper's 5 seeds in one program.
-    "gpu": TrainConfig(),
-    # Tests.
-    "smoke": TrainConfig(num_envs=16, unroll_length=8, num_minibatches=2, num_epochs=1,
-                         total_env_steps=256, num_seeds=1, iterations_per_call=1,
-                         eval_episodes=4, checkpoint_every=1),
-}
-PAPER_CURRICULUM = ((0.0, 0.3), (1.0 / 3.0, 0.15), (2.0 / 3.0, 0.05))
 
 
 # ---- networks --------------------------------------------------------------------------
@@ -208,7 +193,6 @@ class Trainer(NamedTuple):
     nets: ppo_networks.PPONetworks
     init: Callable  # key -> TrainState
     iterate: Callable  # TrainState -> (TrainState, metrics): one collect-and-update iteration
-    reset_envs: Callable  # (TrainState without envs) -> TrainState with fresh episodes
 
 
 def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
@@ -253,15 +237,6 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
             normalizer=running_statistics.init_state(obs_spec), env_state=env_state,
             ep_return=jnp.zeros(cfg.num_envs, jnp.float32), key=key,
             iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.float32))
-
-    def reset_envs(ts: TrainState) -> TrainState:
-        """Fresh episodes for every env (used on resume: checkpoints hold no env state)."""
-        key, k_env = jax.random.split(ts.key)
-        e_goal = curriculum_e_goal(cfg, e_goal_default, ts.iteration.astype(jnp.float32) / n_iter)
-        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal, ts.env_state.v_max[0],
-                            ts.env_state.obs_mask[0])
-        return ts.replace(env_state=env_state, ep_return=jnp.zeros(cfg.num_envs, jnp.float32),
-                          key=key)
 
     def env_step(carry, _):
         state, ep_return, key, normalizer, policy_params, e_goal = carry
@@ -339,7 +314,7 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
                         env_steps=ts.env_steps + jnp.float32(cfg.steps_per_iteration))
         return ts, metrics
 
-    return Trainer(nets=nets, init=init, iterate=iterate, reset_envs=reset_envs)
+    return Trainer(nets=nets, init=init, iterate=iterate)
 
 
 def train(env: BallBeamEnv, cfg: TrainConfig, key):

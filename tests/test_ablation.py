@@ -7,7 +7,9 @@ import json
 
 import pytest
 
-from ballbeam_mjx import ablation, report
+from ballbeam_mjx import training
+from ballbeam_mjx.constants import RL_V_MAX
+from ballbeam_mjx.experiments import ablation, report
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import ConfigError
 
@@ -32,11 +34,11 @@ def test_ablation_smoke_pipeline(tmp_path):
 def test_hypothesis_subsets():
     assert {c.v_max for c in ablation.conditions_for("H1")} == {0.1, 0.3, 0.5}
     assert len(ablation.conditions_for("H2")) == 4
-    assert [c.v_max for c in ablation.conditions_for("H3")] == [ablation.RL_FULL_V_MAX]
+    assert [c.v_max for c in ablation.conditions_for("H3")] == [RL_V_MAX]
     with pytest.raises(ConfigError):
         ablation.conditions_for("H4")
     # Same-obs conditions train together: one vmapped program for all of Table II.
-    assert len(ablation.groups(ablation.TABLE2)) == 1
+    assert len(training.groups(ablation.TABLE2)) == 1
 
 
 def _row(name, controller, obs, v_max, sr, se=5.0, cont=5.0, std=0.0):

@@ -3,7 +3,8 @@
 import json
 import time
 
-from ballbeam_mjx import bench, rpo
+from ballbeam_mjx import rpo
+from ballbeam_mjx.experiments import bench
 from ballbeam_mjx.config import EvalConfig
 
 
@@ -12,7 +13,7 @@ def test_bench_writes_complete_json(tmp_path):
                             hidden=(16,), iterations_per_call=1, total_env_steps=64, num_seeds=1)
     doc = bench.run((4,), train, None, EvalConfig(episodes=4, duration_s=0.5),
                     out_dir=tmp_path, tag="t", log=lambda *_: None)
-    saved = json.loads((tmp_path / "bench_cpu_t.json").read_text())
+    saved = json.loads((tmp_path / "bench_cpu.json").read_text())["phases"]["t"]
     assert saved["complete"] and doc["complete"]
     assert [r["num_envs"] for r in saved["env_rows"]] == [4]
     assert all(r["steps_per_s"] > 0 for r in saved["env_rows"])
@@ -28,7 +29,7 @@ def test_bench_solve_only_skips_the_throughput_phases(tmp_path):
     train = rpo.TrainConfig(num_envs=16, hidden=(16,), num_seeds=1)
     doc = bench.run((4,), train, None, EvalConfig(episodes=4, duration_s=0.5),
                     out_dir=tmp_path, tag="s", solve_only=True, log=lambda *_: None)
-    saved = json.loads((tmp_path / "bench_cpu_s.json").read_text())
+    saved = json.loads((tmp_path / "bench_cpu.json").read_text())["phases"]["s"]
     assert saved["complete"] and doc["env_rows"] == []
     for key in ("env_steps_per_s", "train_env_steps_per_s", "compile_s", "eval_s"):
         assert saved[key] is None, key
@@ -41,7 +42,7 @@ def test_bench_eval_only_times_just_the_evaluation(tmp_path):
     train = rpo.TrainConfig(num_envs=16, hidden=(16,), num_seeds=1)
     bench.run((4,), train, train, EvalConfig(episodes=4, duration_s=0.5), out_dir=tmp_path,
               tag="e", eval_only=True, log=lambda *_: None)
-    saved = json.loads((tmp_path / "bench_cpu_e.json").read_text())
+    saved = json.loads((tmp_path / "bench_cpu.json").read_text())["phases"]["e"]
     assert saved["complete"] and saved["eval_s"] > 0 and saved["env_rows"] == []
     assert saved["train_env_steps_per_s"] is None and saved["time_to_solve_detail"] == {}
     assert saved["provenance"]["config"]["eval_only"] is True
@@ -51,9 +52,7 @@ def test_bench_eval_only_times_just_the_evaluation(tmp_path):
 def test_time_to_solve_stops_at_the_solving_evaluation(tmp_path, monkeypatch):
     """The clock stops when the solving call's evaluation ends (the trainer's wall_s), not
     after the final evaluation and files that follow; the per-call split is recorded."""
-    from ballbeam_mjx import trainer
-
-    def fake_run(env_cfg, cfg, eval_cfg, run_dir, **kw):
+    def fake_run(env_cfg, cfg, variants, eval_cfg, loop, log=print):
         t0 = time.time()
         time.sleep(0.05)
         n = cfg.num_seeds
@@ -63,11 +62,11 @@ def test_time_to_solve_stops_at_the_solving_evaluation(tmp_path, monkeypatch):
         time.sleep(0.2)  # the final evaluation, checkpoint and plots
         return {"history": hist, "compile_s": 0.01}
 
-    monkeypatch.setattr(trainer, "run", fake_run)
+    monkeypatch.setattr(bench, "train_and_evaluate", fake_run)
     train = rpo.TrainConfig(num_envs=16, hidden=(16,), num_seeds=1)
     bench.run((4,), train, train, EvalConfig(episodes=4, duration_s=0.5), out_dir=tmp_path,
               tag="f", solve_only=True, log=lambda *_: None)
-    saved = json.loads((tmp_path / "bench_cpu_f.json").read_text())
+    saved = json.loads((tmp_path / "bench_cpu.json").read_text())["phases"]["f"]
     for n in ("1", "5"):
         d = saved["time_to_solve_detail"][n]
         assert d["solved"] and 0.05 <= d["wall_s"] < 0.2, d
@@ -76,3 +75,12 @@ def test_time_to_solve_stops_at_the_solving_evaluation(tmp_path, monkeypatch):
         assert abs(d["other_s"] - (d["wall_s"] - 0.014 - 0.005)) < 1e-9
     assert saved["time_to_solve_s"] == saved["time_to_solve_detail"]["1"]["wall_s"]
     assert len(saved["time_to_solve_detail"]["5"]["seeds"]) == 5
+
+
+def test_one_bench_file_per_device_keeps_every_phase(tmp_path):
+    path = tmp_path / "bench_cpu.json"
+    bench.write_phase(path, "b", {"eval_s": 2.0})
+    whole = bench.write_phase(path, "a", {"eval_s": 1.0})
+    assert json.loads(path.read_text()) == whole
+    assert whole["phases"] == {"a": {"eval_s": 1.0}, "b": {"eval_s": 2.0}}
+    assert whole["device"].startswith("cpu")

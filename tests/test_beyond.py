@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from ballbeam_mjx import ablation, report, robustness, rpo
+from ballbeam_mjx import training
+from ballbeam_mjx.experiments import ablation, presets, report, robustness
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import OBS_MODES, EnvConfig, EvalConfig, obs_mask, to_dict
 from ballbeam_mjx.control import lqr, pid
@@ -32,16 +33,15 @@ def test_obs_mask_zeroes_the_absent_signals(env, mode):
 
 
 def test_obs_subsets_share_one_program():
-    groups = ablation.groups(ablation.OBS_SUBSETS)
-    assert list(groups) == [("full", None)]
-    assert [c.obs for c in groups[("full", None)]] == [
-        "pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full"]
+    groups = training.groups(ablation.OBS_SUBSETS)
+    assert len(groups) == 1 and training.env_config(EnvConfig(), groups[0]).task.obs_mode == "full"
+    assert [c.obs for c in groups[0]] == ["pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full"]
 
 
 def test_reference_row_only_for_an_identical_run(tmp_path):
     """The full-8 subset is Table I's run when every training setting matches."""
     cond = ablation.OBS_SUBSETS[-1]
-    env_cfg, train_cfg, ev = EnvConfig(), rpo.PRESETS["gpu"], EvalConfig()
+    env_cfg, train_cfg, ev = EnvConfig(), presets.TRAIN["gpu"], EvalConfig()
     rl_env = dataclasses.replace(env_cfg, task=dataclasses.replace(
         env_cfg.task, v_max=0.5, obs_mode="full", init_outside_goal=False))
     cfg = to_dict({"env": rl_env, "train": train_cfg, "eval": ev, "caps": [0.5]})

@@ -14,14 +14,16 @@ from ballbeam_mjx.config import REPO_ROOT
 SCRIPT = textwrap.dedent("""
     import dataclasses, json, sys
     import jax
-    from ballbeam_mjx import rpo, trainer
-    from ballbeam_mjx.config import EnvConfig, EvalConfig, TaskConfig
-    cfg = dataclasses.replace(rpo.PRESETS["smoke"], num_seeds=2, eval_episodes=4,
-                              total_env_steps=2 * rpo.PRESETS["smoke"].steps_per_iteration)
-    env_cfg = EnvConfig(task=TaskConfig(obs_mode="pid"))
-    out = trainer.run(env_cfg, cfg, EvalConfig(episodes=4, duration_s=0.5), sys.argv[1],
-                      fresh=True, caps=[0.1, 0.5], log=lambda *a: None)
-    sharding = jax.tree_util.tree_leaves(out["ts"].params)[0].sharding
+    from ballbeam_mjx import training
+    from ballbeam_mjx.config import EnvConfig, EvalConfig
+    from ballbeam_mjx.experiments import presets, train
+    smoke = presets.TRAIN["smoke"]
+    cfg = dataclasses.replace(smoke, num_seeds=2, eval_episodes=4,
+                              total_env_steps=2 * smoke.steps_per_iteration)
+    variants = [training.Variant("pid", 0.1), training.Variant("pid", 0.5)]
+    out = train.train_and_evaluate(EnvConfig(), cfg, variants, EvalConfig(episodes=4, duration_s=0.5),
+                                   training.Loop(run_dir=sys.argv[1]), log=lambda *a: None)
+    sharding = jax.tree_util.tree_leaves(out["result"].ts.params)[0].sharding
     print(json.dumps({"devices": jax.device_count(),
                       "n_shards": len(sharding.device_set),
                       "rows": [[r["SE_mm"]["per_seed"], r["CLIT_s"]["per_seed"]] for r in out["rows"]],

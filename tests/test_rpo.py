@@ -1,5 +1,5 @@
 """The RPO trainer: loss equivalence with Brax's PPO, a learning signal, vmapped seeds,
-checkpoints and resume, and the exported policy going through the shared evaluation."""
+and the committed policy going through the shared evaluation."""
 
 from __future__ import annotations
 
@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 from brax.training.agents.ppo import losses as ppo_losses
 
-from ballbeam_mjx import rpo, trainer
-from ballbeam_mjx.config import ConfigError, EnvConfig, EvalConfig, TaskConfig
+from ballbeam_mjx import rpo
+from ballbeam_mjx.experiments import presets
+from ballbeam_mjx.policy import load_policy
+from ballbeam_mjx.config import EnvConfig, EvalConfig, TaskConfig
 from ballbeam_mjx.env import BallBeamEnv
 from ballbeam_mjx.evaluate import evaluate, summarize
 
-SMOKE = rpo.PRESETS["smoke"]
-TINY_EVAL = EvalConfig(episodes=4, duration_s=0.5)
+SMOKE = presets.TRAIN["smoke"]
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +114,7 @@ def test_vmapped_seeds_equal_each_seed_alone(rl_env):
 def test_short_training_improves_reward(rl_env):
     """A learning signal on 2 CPU cores in about a minute: the mean reward per step of the
     last iterations clearly beats the untrained policy's (which drops the ball)."""
-    cfg = dataclasses.replace(rpo.PRESETS["cpu"], num_envs=128, unroll_length=32,
+    cfg = dataclasses.replace(presets.TRAIN["cpu"], num_envs=128, unroll_length=32,
                               total_env_steps=450_000, iterations_per_call=1)
     _, m = jax.jit(lambda k: rpo.train(rl_env, cfg, k))(jax.random.PRNGKey(0))
     r = np.asarray(m["reward_per_step"])
@@ -123,53 +124,12 @@ def test_short_training_improves_reward(rl_env):
     assert fail[-5:].mean() < 0.5 * fail[:3].mean(), (fail[:3], fail[-5:])
 
 
-def test_resume_after_interruption_and_policy_file(tmp_path, rl_env):
-    run_dir = tmp_path / "run"
-    cfg = dataclasses.replace(SMOKE, total_env_steps=3 * SMOKE.steps_per_iteration,
-                              eval_episodes=TINY_EVAL.episodes)
-    kw = dict(env_cfg=rl_env.cfg, train_cfg=cfg, eval_cfg=TINY_EVAL, run_dir=run_dir,
-              log=lambda *a: None)
-    # The first run compiles its evaluator in a second thread (the accelerator default).
-    out = trainer.run(**kw, fresh=True, stop_after_calls=1, overlap_compile=True)
-    assert out["stopped"] and len(trainer.checkpoint_dirs(run_dir)) == 1
-    assert 0.0 <= out["history"]["eval_sr"][0][0] <= 100.0
-    with pytest.raises(ConfigError, match="--resume"):
-        trainer.run(**kw)  # would silently overwrite: refused
-    policy = tmp_path / "policy.msgpack"
-    out = trainer.run(**kw, resume=True, policy_path=policy, table=tmp_path / "t.json")
-    assert out["history"]["env_steps"][-1] == cfg.num_iterations * cfg.steps_per_iteration
-    assert len(out["history"]["env_steps"]) == cfg.num_calls  # history carried over
-    for k in ("train_call_s", "eval_call_s"):  # measured per call, carried over too
-        assert len(out["history"][k]) == cfg.num_calls and min(out["history"][k]) > 0
-    row = json.loads((tmp_path / "t.json").read_text())["rows"][0]
-    assert row["controller"] == "rl" and row["seeds"] == [0]
-
-    # The exported policy goes through the same evaluation path as PID and gives the row.
-    env, ctrl, params, seeds, _ = trainer.load_policy(policy)
-    per_ep, _ = evaluate(env, ctrl, params, TINY_EVAL, batch_params=True)
-    assert summarize({k: v[0] for k, v in per_ep.items()})["SE_mm"] == pytest.approx(
-        row["SE_mm"]["mean"], rel=1e-5)
-
-    # Corrupt and missing checkpoints: clear errors.
-    newest = trainer.checkpoint_dirs(run_dir)[-1]
-    for f in newest.rglob("*"):
-        if f.is_file() and f.stat().st_size > 0:
-            f.write_bytes(b"garbage")
-    with pytest.raises(ConfigError, match="corrupt"):
-        trainer.run(**kw, resume=True)
-    with pytest.raises(ConfigError, match="no checkpoint"):
-        trainer.run(**dict(kw, run_dir=tmp_path / "empty"), resume=True)
-    with pytest.raises(ConfigError, match="corrupt policy"):
-        policy.write_bytes(b"\x00\x01")
-        trainer.load_policy(policy)
-
-
 def test_committed_policy_reproduces_the_table1_row():
     """`make eval` path: the committed 5-seed policy loads and balances every seed's
     episodes (Table I: SR 100% on all 1000), at the row's cap."""
-    from ballbeam_mjx.results import RESULTS_DIR
+    from ballbeam_mjx.results import POLICY_DIR, RESULTS_DIR
 
-    env, ctrl, params, seeds, meta = trainer.load_policy(trainer.POLICY_DIR / "rl_full.msgpack")
+    env, ctrl, params, seeds, meta = load_policy(POLICY_DIR / "rl_full.msgpack")
     row = next(r for r in json.loads((RESULTS_DIR / "table1.json").read_text())["rows"]
                if r["controller"] == "rl")
     assert seeds == row["seeds"] and env.cfg.task.v_max == row["v_max"]

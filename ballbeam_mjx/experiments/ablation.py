@@ -22,31 +22,17 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from . import results, rpo, trainer
-from .config import FULL_OBS_NAMES, OBS_MODES, ConfigError, EnvConfig, EvalConfig
+from .. import results, rpo, training
+from ..config import FULL_OBS_NAMES, OBS_MODES, ConfigError, EnvConfig, EvalConfig
+from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, RL_V_MAX
+from ..training import Variant
+from .train import clear_run, train_and_evaluate
 
-RL_FULL_V_MAX = 0.5  # the cap of the Table I full-observation RL row (cli.RL_DEFAULT_V_MAX)
-
-
-@dataclasses.dataclass(frozen=True)
-class Condition:
-    """One row of an ablation: what the actor sees, the cap, the curriculum."""
-
-    obs: str  # actor observation mode (critic: always the full 8)
-    v_max: Optional[float]
-    curriculum: Optional[tuple[tuple[float, float], ...]] = rpo.PAPER_CURRICULUM
-
-    @property
-    def name(self) -> str:
-        return trainer.row_name(self.obs, self.v_max)
-
-
-TABLE2 = (Condition("pid", 0.1), Condition("pid", 0.3), Condition("pid", 0.5),
-          Condition("pid", None))
+TABLE2 = tuple(Variant("pid", cap, PAPER_CURRICULUM) for cap in ABLATION_CAPS)
 # Beyond the paper (issue 5, table3.json): which signal carries the advantage? PID's inputs,
 # then + v_rz, + theta and omega, + v_b, then the full 8 (adds a_prev), all at the Table I
 # row's cap and training (no curriculum), one vmapped program (subsets as masks).
-OBS_SUBSETS = tuple(Condition(o, RL_FULL_V_MAX, None)
+OBS_SUBSETS = tuple(Variant(o, RL_V_MAX, None)
                     for o in ("pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full"))
 HYPOTHESES = {
     "H1": TABLE2[:3],
@@ -55,7 +41,7 @@ HYPOTHESES = {
 }
 
 
-def conditions_for(h: Optional[str]) -> tuple[Condition, ...]:
+def conditions_for(h: Optional[str]) -> tuple[Variant, ...]:
     if h in (None, "", "all"):
         return TABLE2
     if h == "obs":
@@ -63,17 +49,6 @@ def conditions_for(h: Optional[str]) -> tuple[Condition, ...]:
     if h not in HYPOTHESES:
         raise ConfigError(f"unknown hypothesis {h!r}: choose H1, H2, H3, all or obs")
     return HYPOTHESES[h]
-
-
-def groups(conditions) -> dict:
-    """Conditions with the same curriculum train together, one vmapped program each: the
-    caps are per-run data, and so are the observations (masks over the full 8) when they
-    differ. Key: (the env's obs_mode, curriculum)."""
-    by_curriculum: dict = {}
-    for c in conditions:
-        by_curriculum.setdefault(c.curriculum, []).append(c)
-    return {(conds[0].obs if len({c.obs for c in conds}) == 1 else "full", cur): conds
-            for cur, conds in by_curriculum.items()}
 
 
 # Config entries that do not change what a run learns or how it is evaluated.
@@ -86,7 +61,7 @@ def _training_config(cfg):
     return cfg
 
 
-def reference_row(cond: Condition, table_path: Path, env_cfg: EnvConfig,
+def reference_row(cond: Variant, table_path: Path, env_cfg: EnvConfig,
                   train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig) -> Optional[dict]:
     """The row for ``cond`` from another table (e.g. Table I's full-obs row) when it was
     trained and evaluated with exactly this configuration (same seeds, so the same keys):
@@ -95,12 +70,9 @@ def reference_row(cond: Condition, table_path: Path, env_cfg: EnvConfig,
         rows = json.loads(Path(table_path).read_text())["rows"]
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    cfg = dataclasses.replace(env_cfg, task=dataclasses.replace(
-        env_cfg.task, obs_mode=cond.obs, v_max=cond.v_max,
-        init_outside_goal=cond.curriculum is not None))
     want = _training_config(results.to_dict(
-        {"env": cfg, "train": dataclasses.replace(train_cfg, curriculum=cond.curriculum),
-         "eval": eval_cfg}))
+        {"env": training.env_config(env_cfg, [cond]),
+         "train": dataclasses.replace(train_cfg, curriculum=cond.curriculum), "eval": eval_cfg}))
     for row in rows:
         got = (row.get("provenance") or {}).get("config") or {}
         if (row.get("name") == cond.name and row.get("seeds") == train_cfg.seeds
@@ -109,7 +81,7 @@ def reference_row(cond: Condition, table_path: Path, env_cfg: EnvConfig,
     return None
 
 
-def _annotate(row: dict, cond: Condition) -> dict:
+def _annotate(row: dict, cond: Variant) -> dict:
     """What an ablation row says beyond the metrics: curriculum, critic, actor inputs."""
     return dict(row, curriculum=cond.curriculum, critic="privileged (full 8)",
                 actor_inputs=[FULL_OBS_NAMES[i] for i in OBS_MODES[cond.obs]])
@@ -119,38 +91,48 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
         table_path: Path, fig_path: Optional[Path], run_root: Path, log=print,
         table_name: str = "table2", bar_path: Optional[Path] = None,
         reuse_from: Optional[Path] = None) -> dict:
-    """Train every condition's seeds (same-obs conditions side by side, vmapped), evaluate
-    on the shared evaluation set, merge rows into ``table_path``, draw Fig. 4-style series.
-    With ``reuse_from``, a condition whose identical run is already a row there is copied
-    (marked with ``source``) instead of trained again."""
+    """Train every condition's seeds (same-curriculum conditions side by side, vmapped),
+    evaluate on the shared evaluation set, merge rows into ``table_path``, draw Fig. 4-style
+    series. With ``reuse_from``, a condition whose identical run is already a row there is
+    copied (marked with ``source``) instead of trained again."""
     t0 = time.time()
     rows, panels, reused = [], [], []
     if reuse_from is not None:
-        for cond in conditions:
-            ref = reference_row(cond, reuse_from, env_cfg, train_cfg, eval_cfg)
-            if ref is not None:
-                log(f"== {cond.name}: identical run found in {reuse_from}, reused")
-                reused.append(_annotate(dict(ref, source=f"{Path(reuse_from).name} "
-                                                         "(identical config)"), cond))
+        reused = _reused(conditions, reuse_from, env_cfg, train_cfg, eval_cfg, log)
         names = {r["name"] for r in reused}
         conditions = [c for c in conditions if c.name not in names]
-    for (obs, curriculum), conds in groups(conditions).items():
-        caps = [c.v_max for c in conds]
-        log(f"== RL, {[(c.obs, c.v_max) for c in conds]}, curriculum {curriculum}")
-        cfg = dataclasses.replace(env_cfg, task=dataclasses.replace(
-            env_cfg.task, obs_mode=obs, init_outside_goal=curriculum is not None))
-        tcfg = dataclasses.replace(train_cfg, curriculum=curriculum)
-        sub = obs if len({c.obs for c in conds}) == 1 else "subsets"
-        out = trainer.run(cfg, tcfg, eval_cfg, run_root / f"{sub}_obs", fresh=True, caps=caps,
-                          obs=[c.obs for c in conds], log=log)
-        for cond, row, example in zip(conds, out["rows"], out["examples"][1]):
-            rows.append(_annotate(dict(row, name=cond.name), cond))
+    for group in training.groups(conditions):
+        log(f"== RL, {[(c.obs, c.v_max) for c in group]}, curriculum {group[0].curriculum}")
+        sub = group[0].obs if len({c.obs for c in group}) == 1 else "subsets"
+        run_dir = Path(run_root) / f"{sub}_obs"
+        clear_run(run_dir)
+        out = train_and_evaluate(env_cfg, train_cfg, group, eval_cfg,
+                                 training.Loop(run_dir=run_dir), log=log)
+        for cond, row, example in zip(group, out["rows"], out["examples"]):
+            rows.append(_annotate(row, cond))
             panels.append((cond.name, example))
-    prov = results.provenance({"conditions": [dataclasses.asdict(c) for c in conditions],
-                               "env": env_cfg, "train": train_cfg, "eval": eval_cfg},
+    prov = results.provenance({"conditions": list(conditions), "env": env_cfg,
+                               "train": train_cfg, "eval": eval_cfg},
                               time.time() - t0, seeds=rows[0]["seeds"] if rows else [])
     rows = rows + reused  # reused rows keep the provenance of the run that produced them
     doc = results.write_table(table_path, table_name, rows, eval_cfg, env_cfg.task.p_g, prov)
+    _figures(rows, panels, env_cfg, fig_path, bar_path)
+    log(results.format_table(rows))
+    return doc
+
+
+def _reused(conditions, reuse_from: Path, env_cfg, train_cfg, eval_cfg, log) -> list[dict]:
+    out = []
+    for cond in conditions:
+        ref = reference_row(cond, reuse_from, env_cfg, train_cfg, eval_cfg)
+        if ref is not None:
+            log(f"== {cond.name}: identical run found in {reuse_from}, reused")
+            out.append(_annotate(dict(ref, source=f"{Path(reuse_from).name} (identical config)"),
+                                 cond))
+    return out
+
+
+def _figures(rows, panels, env_cfg, fig_path, bar_path) -> None:
     if fig_path is not None and panels:
         from .plots import timeseries
         timeseries(panels, env_cfg.task.dt, fig_path,
@@ -161,5 +143,3 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
         obs_bars(rows, bar_path, "RL actor observation subsets (privileged critic), "
                  f"v_max {rows[0]['v_max']}, {len(rows[0]['seeds'])} seeds"
                  + (f", {steps / 1e6:.1f}M env steps each" if steps else ""))
-    log(results.format_table(rows))
-    return doc

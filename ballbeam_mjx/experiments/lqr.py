@@ -18,44 +18,40 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import results
-from .config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
-from .control import lqr
-from .env import BallBeamEnv
-from .evaluate import evaluate, rollouts, summarize
+from .. import results
+from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
+from ..constants import LQR_ID_SEED, LQR_TUNE_SEED, PID_CAPS, RL_V_MAX
+from ..control import lqr
+from ..env import BallBeamEnv
+from ..evaluate import evaluate, rollouts, summarize
 
 GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "lqr_gains.json"
-CAPS = (0.1, 0.3, 0.5)
 Q_E_SCALES = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)
-ID_SEED, TUNE_SEED = 7, 54321  # neither is the evaluation seed
 
 
 @dataclasses.dataclass(frozen=True)
 class LQRPreset:
+    """The design's data sizes; experiments/presets.py holds the GPU, CPU and smoke sizes."""
+
     id_episodes: int = 256  # identification rollouts
     id_duration_s: float = 5.0
     tune_episodes: int = 256  # initial states for picking the error weight
     dither: float = 0.5  # x a_max
 
 
-PRESETS = {"gpu": LQRPreset(id_episodes=2048, tune_episodes=1000),
-           "cpu": LQRPreset(),
-           "smoke": LQRPreset(id_episodes=16, id_duration_s=1.0, tune_episodes=4)}
-
-
-def full_env(env_cfg: EnvConfig, v_max: Optional[float] = 0.5) -> BallBeamEnv:
+def full_env(env_cfg: EnvConfig, v_max: Optional[float] = RL_V_MAX) -> BallBeamEnv:
     return BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
         env_cfg.task, obs_mode="full", v_max=v_max)))
 
 
-def identify(env_cfg: EnvConfig, pid_gains, preset: LQRPreset, id_cap: float = 0.1):
+def identify(env_cfg: EnvConfig, pid_gains, preset: LQRPreset, id_cap: float = PID_CAPS[0]):
     """(LinearModel, info): PID (cap-0.1 gains) + dither from starts near the goal, under
     v_max id_cap; samples where the cap may have clipped the command are left out."""
-    from .control import pid
+    from ..control import pid
     env = full_env(env_cfg, id_cap)
     ctrl = lqr.dithered(pid.make_controller(env.cfg.task.dt), preset.dither * env.cfg.task.a_max)
     p_g = env.cfg.task.p_g
-    p_b0 = jax.random.uniform(jax.random.PRNGKey(ID_SEED), (preset.id_episodes,),
+    p_b0 = jax.random.uniform(jax.random.PRNGKey(LQR_ID_SEED), (preset.id_episodes,),
                               minval=p_g - 0.1, maxval=p_g + 0.1)
     metrics, tr = rollouts(env, ctrl, pid_gains, p_b0, preset.id_duration_s)
     o, a = lqr.observations_from_traces(tr)
@@ -87,17 +83,17 @@ def design(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: LQRPreset, pid_gain
         + ", ".join(f"{x:.2e}" for x in info["residual_std"]))
     cands = candidates(model, env_cfg.reward)
     env = full_env(env_cfg)
-    tune_cfg = dataclasses.replace(eval_cfg, episodes=preset.tune_episodes, seed=TUNE_SEED)
-    Ks = jnp.asarray(np.stack([K for _, K in cands for _ in CAPS]), jnp.float32)
-    caps = jnp.asarray([c for _ in cands for c in CAPS], jnp.float32)
+    tune_cfg = dataclasses.replace(eval_cfg, episodes=preset.tune_episodes, seed=LQR_TUNE_SEED)
+    Ks = jnp.asarray(np.stack([K for _, K in cands for _ in PID_CAPS]), jnp.float32)
+    caps = jnp.asarray([c for _ in cands for c in PID_CAPS], jnp.float32)
     per_ep, _ = evaluate(env, lqr.make_controller(), Ks, tune_cfg, batch_params=True, v_max=caps)
     scores = {}
     for i, (q, K) in enumerate(cands):
-        for j, cap in enumerate(CAPS):
-            s = summarize({k: v[i * len(CAPS) + j] for k, v in per_ep.items()})
+        for j, cap in enumerate(PID_CAPS):
+            s = summarize({k: v[i * len(PID_CAPS) + j] for k, v in per_ep.items()})
             scores[(q, cap)] = s["SR"] - s["FR"] - 0.1 * s["CONT_s"]
     gains = {}
-    for cap in CAPS:
+    for cap in PID_CAPS:
         q, K = max(cands, key=lambda c: scores[(c[0], cap)])
         gains[cap] = {"K": [float(x) for x in K], "q_e_scale": q,
                       "score": scores[(q, cap)],
@@ -113,35 +109,32 @@ def load_gains(path: Path = GAINS_PATH) -> dict[float, np.ndarray]:
                                 lambda g: np.asarray(g["K"], np.float32))
 
 
-def row_name(cap: Optional[float]) -> str:
-    return f"LQR (full obs), v_max {cap:g}"
-
-
 def lqr_rows(env_cfg: EnvConfig, gains: dict[float, np.ndarray], eval_cfg: EvalConfig):
     """Every cap's gain on the evaluation set in one batched call: (rows, traces)."""
     caps = sorted(gains)
     per_ep, tr = evaluate(full_env(env_cfg), lqr.make_controller(),
                           jnp.asarray(np.stack([gains[c] for c in caps])), eval_cfg,
                           keep_traces=True, batch_params=True, v_max=np.asarray(caps, np.float32))
-    rows = [results.make_row(row_name(c), "lqr", "full", c, [0],
+    rows = [results.make_row(results.row_name("lqr", c, "full"), "lqr", "full", c, [0],
                              [summarize({k: v[i] for k, v in per_ep.items()})],
                              K=[float(x) for x in gains[c]])
             for i, c in enumerate(caps)]
     return rows, jax.tree_util.tree_map(np.asarray, tr)
 
 
-def run(preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig, gains_path: Path = GAINS_PATH,
-        table_path: Optional[Path] = None, fig_path: Optional[Path] = None, log=print) -> dict:
-    from .tune import example_episode, load_gains as load_pid_gains
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown preset {preset!r}: choose one of {sorted(PRESETS)}")
+def run(preset_cfg: LQRPreset, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig,
+        gains_path: Path = GAINS_PATH, table_path: Optional[Path] = None,
+        fig_path: Optional[Path] = None, log=print) -> dict:
+    """``make lqr``: design (``preset`` names ``preset_cfg`` in the gains file), commit the
+    gains as config, then their Table III rows on the evaluation set and the figure."""
+    from .pid_search import example_episode, load_gains as load_pid_gains
     table_path = table_path or results.RESULTS_DIR / "table3.json"
     t0 = time.time()
-    pid_gains = load_pid_gains()[0.1]
-    found, model, info = design(env_cfg, eval_cfg, PRESETS[preset], pid_gains, log)
-    prov = results.provenance({"preset": PRESETS[preset], "env": env_cfg, "eval": eval_cfg,
+    pid_gains = load_pid_gains()[PID_CAPS[0]]
+    found, model, info = design(env_cfg, eval_cfg, preset_cfg, pid_gains, log)
+    prov = results.provenance({"preset": preset_cfg, "env": env_cfg, "eval": eval_cfg,
                                "q_e_scales": Q_E_SCALES}, time.time() - t0,
-                              seeds=[ID_SEED, TUNE_SEED])
+                              seeds=[LQR_ID_SEED, LQR_TUNE_SEED])
     results.atomic_write_json(gains_path, {
         "gains": found, "model": {"A": model.A.tolist(), "B": model.B.tolist()},
         "identification": info, "preset": preset,

@@ -22,19 +22,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
-from .control import pid
-from .env import BallBeamEnv
-from .evaluate import evaluate, summarize
-from . import results
+from .. import results
+from ..config import REPO_ROOT, EnvConfig, EvalConfig
+from ..constants import PID_CAPS, PID_SEARCH_SEEDS
+from ..control import pid
+from ..env import BallBeamEnv
+from ..evaluate import evaluate, summarize
 
-CAPS = (0.1, 0.3, 0.5)
 GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "pid_gains.json"
-SEARCH_SEEDS = (1001, 1002)  # training initial states of stage 1 and stage 2 (eval seed: 12345)
 
 
 @dataclasses.dataclass(frozen=True)
 class SearchConfig:
+    """The search's size and box; experiments/presets.py holds the GPU, CPU and smoke sizes."""
+
     candidates: int = 4096
     episodes_stage1: int = 128
     finalists: int = 64
@@ -44,16 +45,6 @@ class SearchConfig:
     ti_range: tuple[float, float] = (0.1, 30.0)  # s
     td_range: tuple[float, float] = (0.02, 4.0)  # s
     seed: int = 0
-
-
-PRESETS = {
-    "gpu": SearchConfig(candidates=2048, episodes_stage1=64, finalists=32, episodes_stage2=1000,
-                       chunk=1024),
-    "cpu": SearchConfig(candidates=48, episodes_stage1=16, finalists=4, episodes_stage2=64,
-                        chunk=48),
-    "smoke": SearchConfig(candidates=4, episodes_stage1=2, finalists=2, episodes_stage2=2,
-                          chunk=4),
-}
 
 
 def score(summary: dict) -> float:
@@ -92,7 +83,7 @@ def _score_many(env: BallBeamEnv, gains: pid.PIDGains, caps: np.ndarray, seed: i
     return np.asarray(out)
 
 
-def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=CAPS,
+def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_CAPS,
            log=print) -> dict:
     """Two-stage search for every cap at once (one compiled program for all caps)."""
     cand = candidates(cfg)
@@ -100,7 +91,7 @@ def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=CAPS,
     tile = lambda g, k: jax.tree_util.tree_map(lambda x: jnp.tile(x, k), g)
     t0 = time.time()
     caps1 = np.repeat(np.asarray(caps, np.float32), n)
-    s1 = _score_many(env, tile(cand, len(caps)), caps1, SEARCH_SEEDS[0], cfg.episodes_stage1,
+    s1 = _score_many(env, tile(cand, len(caps)), caps1, PID_SEARCH_SEEDS[0], cfg.episodes_stage1,
                      eval_cfg, cfg.chunk).reshape(len(caps), n)
     log(f"  stage 1: {n} candidates x {len(caps)} caps x {cfg.episodes_stage1} episodes "
         f"in {time.time() - t0:.1f} s")
@@ -108,7 +99,7 @@ def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=CAPS,
     fin = jax.tree_util.tree_map(lambda x: x[top.ravel()], cand)
     caps2 = np.repeat(np.asarray(caps, np.float32), cfg.finalists)
     t1 = time.time()
-    s2 = _score_many(env, fin, caps2, SEARCH_SEEDS[1], cfg.episodes_stage2, eval_cfg,
+    s2 = _score_many(env, fin, caps2, PID_SEARCH_SEEDS[1], cfg.episodes_stage2, eval_cfg,
                      min(cfg.chunk, caps2.shape[0])).reshape(len(caps), cfg.finalists)
     log(f"  stage 2: {cfg.finalists} finalists x {len(caps)} caps x {cfg.episodes_stage2} "
         f"episodes in {time.time() - t1:.1f} s")
@@ -149,7 +140,7 @@ def pid_rows(env_cfg: EnvConfig, gains: dict[float, pid.PIDGains], eval_cfg: Eva
     for i, cap in enumerate(caps):
         g = gains[cap]
         rows.append(results.make_row(
-            f"PID, v_max {cap:g}", "pid", "pid", cap, [0],
+            results.row_name("pid", cap), "pid", "pid", cap, [0],
             [summarize({k: v[i] for k, v in per_ep.items()})],
             gains={"kp": float(g.kp), "ti": float(g.ti), "td": float(g.td)}))
         traces[cap] = jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tr)
@@ -162,31 +153,29 @@ def example_episode(e) -> int:
     return int(np.argmax(np.abs(np.asarray(e)[:, 0])))
 
 
-def run(preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig, gains_path: Path = GAINS_PATH,
-        table_path: Optional[Path] = None, fig_path: Optional[Path] = None, log=print) -> dict:
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown preset {preset!r}: choose one of {sorted(PRESETS)}")
-    cfg = PRESETS[preset]
+def run(cfg: SearchConfig, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig,
+        gains_path: Path = GAINS_PATH, table_path: Optional[Path] = None,
+        fig_path: Optional[Path] = None, log=print) -> dict:
+    """``make tune-pid``: search (``preset`` names ``cfg`` in the gains file), commit the
+    winners as config, then their Table I rows on the evaluation set and the figure."""
     table_path = table_path or results.RESULTS_DIR / "table1.json"
     fig_path = fig_path or results.RESULTS_DIR / "pid_timeseries.png"
     t0 = time.time()
-    log(f"PID search over v_max in {CAPS} m/s ({preset} preset)")
-    found = search(pid_env(env_cfg), cfg, eval_cfg, CAPS, log)
-    search_wall = time.time() - t0
-    prov = results.provenance({"search": cfg, "env": env_cfg, "eval": eval_cfg}, search_wall,
-                              seeds=list(SEARCH_SEEDS))
+    log(f"PID search over v_max in {PID_CAPS} m/s ({preset} preset)")
+    found = search(pid_env(env_cfg), cfg, eval_cfg, PID_CAPS, log)
+    prov = results.provenance({"search": cfg, "env": env_cfg, "eval": eval_cfg},
+                              time.time() - t0, seeds=list(PID_SEARCH_SEEDS))
     results.atomic_write_json(gains_path, {
         "gains": found, "objective": "SR% - FR% - 0.1*CONT_s on training initial states",
         "preset": preset, "provenance": prov})
-    gains = load_gains(gains_path)
-    rows, traces = pid_rows(env_cfg, gains, eval_cfg)
+    rows, traces = pid_rows(env_cfg, load_gains(gains_path), eval_cfg)
     prov = results.provenance({"search": cfg, "env": env_cfg, "eval": eval_cfg},
                               time.time() - t0, seeds=[0])
     results.write_table(table_path, "table1", rows, eval_cfg, env_cfg.task.p_g, prov)
-    k = example_episode(traces[CAPS[0]]["e"])
+    k = example_episode(traces[PID_CAPS[0]]["e"])
     from .plots import timeseries
     timeseries([(f"PID, |v_rz| <= {cap:g} m/s", jax.tree_util.tree_map(lambda x: x[k], traces[cap]))
                 for cap in sorted(traces)], env_cfg.task.dt, fig_path,
-               f"PID on evaluation episode {k} (p_b0 = {traces[CAPS[0]]['e'][k, 0] + env_cfg.task.p_g:.3f} m)")
+               f"PID on evaluation episode {k} (p_b0 = {traces[PID_CAPS[0]]['e'][k, 0] + env_cfg.task.p_g:.3f} m)")
     log(results.format_table(rows))
     return {"rows": rows, "gains": found}

@@ -14,7 +14,8 @@ import re
 from pathlib import Path
 from typing import Optional
 
-from . import results
+from .. import results
+from ..constants import PID_CAPS
 
 PAPER_T1 = {  # controller -> (SR, SE mm, CONT s, CLIT s); RL rows as (mean, std)
     "RL (full obs)": ((100, 0), (1.290, 0.535), (1.702, 0.117), (1.383, 0.027)),
@@ -120,7 +121,7 @@ def hypotheses(t1: Optional[dict], t2: Optional[dict]) -> list[str]:
     map): the best RL policy on PID's inputs (any cap) vs the best PID. H3 (information):
     full-observation RL vs RL on PID's inputs at the same cap, everything else equal."""
     out = []
-    caps = (0.1, 0.3, 0.5)
+    caps = PID_CAPS
     pid = {c: _row(t1, "pid", "pid", c) for c in caps}
     rlp = {c: _row(t2, "rl", "pid", c) for c in caps + (None,)}
     rl_full = next((r for r in (t1 or {}).get("rows", []) if r["controller"] == "rl" and r["obs"] == "full"), None)

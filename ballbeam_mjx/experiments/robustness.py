@@ -20,10 +20,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import results
-from .config import ConfigError, EnvConfig, EvalConfig
-from .env import BallBeamEnv
-from .evaluate import Disturbance, initial_states, rollout, summarize
+from .. import results
+from ..config import ConfigError, EnvConfig, EvalConfig
+from ..constants import PID_CAPS
+from ..env import BallBeamEnv
+from ..evaluate import Disturbance, initial_states, rollout, summarize
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,22 +103,25 @@ def evaluate_suite(env_cfg: EnvConfig, controller, params, v_max, eval_cfg: Eval
 
 
 def controllers(env_cfg: EnvConfig, policy_path: Path, pid_gains_path: Path, lqr_gains_path: Path):
-    """[(label, controller, params, v_max, seeds or None)]: RL (all seeds), PID at 0.1, LQR
-    at the cap of the RL row (0.5)."""
-    from . import linear, trainer, tune
-    from .control import lqr, pid
-    _, rl_ctrl, rl_params, seeds, meta = trainer.load_policy(policy_path)
+    """[(label, controller, params, v_max, seeds or None)]: RL (all seeds), PID at the
+    tightest cap (the only one where it balances), LQR at the cap of the RL row."""
+    from ..control import lqr, pid
+    from ..policy import load_policy
+    from . import lqr as lqr_design, pid_search
+    _, rl_ctrl, rl_params, seeds, meta = load_policy(policy_path)
     rl_cap = meta["env"]["task"]["v_max"]
-    pid_gains = tune.load_gains(pid_gains_path)
-    if 0.1 not in pid_gains:
-        raise ConfigError(f"{pid_gains_path} has no gains for v_max 0.1")
-    lqr_gains = linear.load_gains(lqr_gains_path)
+    pid_gains = pid_search.load_gains(pid_gains_path)
+    pid_cap = PID_CAPS[0]
+    if pid_cap not in pid_gains:
+        raise ConfigError(f"{pid_gains_path} has no gains for v_max {pid_cap:g}")
+    lqr_gains = lqr_design.load_gains(lqr_gains_path)
     lqr_cap = rl_cap if rl_cap in lqr_gains else max(lqr_gains)
     return [
-        (trainer.row_name("full", rl_cap), rl_ctrl, rl_params, rl_cap, seeds),
-        ("PID, v_max 0.1", pid.make_controller(env_cfg.task.dt), pid_gains[0.1], 0.1, None),
-        (linear.row_name(lqr_cap), lqr.make_controller(), jnp.asarray(lqr_gains[lqr_cap]),
-         lqr_cap, None),
+        (results.row_name("rl", rl_cap, "full"), rl_ctrl, rl_params, rl_cap, seeds),
+        (results.row_name("pid", pid_cap), pid.make_controller(env_cfg.task.dt),
+         pid_gains[pid_cap], pid_cap, None),
+        (results.row_name("lqr", lqr_cap, "full"), lqr.make_controller(),
+         jnp.asarray(lqr_gains[lqr_cap]), lqr_cap, None),
     ]
 
 

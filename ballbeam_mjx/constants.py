@@ -1,0 +1,24 @@
+"""The paper's constants in one place: velocity caps, the RL row's cap, the curriculum,
+and the seeds that keep training, tuning and evaluation data apart.
+
+Plain numbers only (no imports from the package), so configs, the library and the
+experiments can all read them. Every pipeline's presets are in experiments/presets.py.
+"""
+
+# Velocity caps |v_rz| <= v_max (m/s) of the paper's PID rows (Table I) and of its
+# ablation (Table II, which adds "no cap", written None).
+PID_CAPS = (0.1, 0.3, 0.5)
+ABLATION_CAPS = PID_CAPS + (None,)
+
+# The cap of the full-observation RL row (Table I). The paper does not say whether its RL
+# had one; PID fails at this cap, so beating PID here is not a cap effect.
+RL_V_MAX = 0.5
+
+# The paper's e_goal curriculum for the ablation: (training progress, e_goal in m).
+PAPER_CURRICULUM = ((0.0, 0.3), (1.0 / 3.0, 0.15), (2.0 / 3.0, 0.05))
+
+# Seeds. The evaluation set is drawn from EVAL_SEED and nothing else touches it; the PID
+# search and the LQR design tune on initial states drawn from their own seeds.
+EVAL_SEED = 12345
+PID_SEARCH_SEEDS = (1001, 1002)  # stage 1, stage 2
+LQR_ID_SEED, LQR_TUNE_SEED = 7, 54321  # identification rollouts, weight selection

@@ -1,0 +1,235 @@
+"""``make bench``: throughput, compile time, time to solve, evaluation time, peak memory.
+
+Writes one file per device, experiments/results/bench_<device>.json, with every measured
+phase under ``phases`` (``--tag`` names it; top-level keys of a phase fixed by the issue,
+rows per batch size beside them), and prints a short table. Timings are medians of repeated
+calls after warm-up; compile time is reported separately.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import time
+from pathlib import Path
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import results, rpo, training
+from ..config import ConfigError, EnvConfig, EvalConfig
+from ..constants import RL_V_MAX
+from ..control import pid
+from ..env import BallBeamEnv
+from ..evaluate import evaluate
+from .train import clear_run, train_and_evaluate
+
+
+SOLVE_SEEDS = (1, 5)  # time to solve: one seed, then this many vmapped seeds
+
+
+def _median_time(fn, *args, repeats: int = 3) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def env_throughput(env: BallBeamEnv, sizes, steps: int = 60, log=print) -> list[dict]:
+    """High-level steps/s (each = 3 controller steps + physics) for each batch size."""
+    rows = []
+    v_step = jax.vmap(env.step)
+
+    @jax.jit
+    def run(state):
+        def body(s, _):
+            return v_step(s, jnp.zeros(s.t.shape, jnp.float32)), None
+        return jax.lax.scan(body, state, None, length=steps)[0]
+
+    for n in sizes:
+        try:
+            state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+            t0 = time.perf_counter()
+            state = jax.block_until_ready(run(state))
+            first = time.perf_counter() - t0
+            t = _median_time(run, state)
+        except Exception as err:  # out of memory: stop growing
+            log(f"  env batch {n}: failed ({type(err).__name__}); stopping here")
+            break
+        rows.append({"num_envs": n, "steps_per_s": n * steps / t, "call_s": t,
+                     "first_call_s": first})
+        log(f"  env batch {n:>8}: {n * steps / t:>14,.0f} high-level steps/s")
+    return rows
+
+
+def peak_memory() -> Optional[int]:
+    try:
+        stats = jax.devices()[0].memory_stats()
+        return int(stats["peak_bytes_in_use"]) if stats else None
+    except Exception:
+        return None
+
+
+def _throughput(env_cfg: EnvConfig, rl_env: BallBeamEnv, sizes, train_cfg: rpo.TrainConfig, log):
+    """(env rows, training env steps/s, training compile s)."""
+    log("environment throughput")
+    env_rows = env_throughput(BallBeamEnv(env_cfg), sizes, log=log)
+    log("training throughput")
+    tr = rpo.make_trainer(rl_env, train_cfg)
+    ts = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    chunk = jax.jit(lambda s: jax.lax.scan(lambda c, _: tr.iterate(c), s, None,
+                                           length=train_cfg.iterations_per_call)[0])
+    t0 = time.perf_counter()
+    ts = jax.block_until_ready(chunk(ts))
+    first = time.perf_counter() - t0
+    t_call = _median_time(chunk, ts, repeats=2)
+    rate = train_cfg.iterations_per_call * train_cfg.steps_per_iteration / t_call
+    log(f"  {rate:,.0f} env steps/s while training ({train_cfg.num_envs} envs); "
+        f"compile {first - t_call:.1f} s")
+    return env_rows, rate, first - t_call
+
+
+def _eval_time(env_cfg: EnvConfig, eval_cfg: EvalConfig, log):
+    """(median s, first call s) of the evaluation protocol with a PID."""
+    log("evaluation time (1000 episodes x 10 s, PID)")
+    pid_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
+        env_cfg.task, obs_mode="pid")))
+    gains = pid.PIDGains.make(8.0, 1.0, 1.0)
+    ctrl = pid.make_controller(pid_env.cfg.task.dt)
+    t0 = time.perf_counter()
+    jax.block_until_ready(evaluate(pid_env, ctrl, gains, eval_cfg))
+    first = time.perf_counter() - t0
+    # Median of 3 calls on an accelerator; one on the CPU, where a call takes 20-40 s.
+    t = _median_time(evaluate, pid_env, ctrl, gains, eval_cfg,
+                     repeats=1 if jax.default_backend() == "cpu" else 3)
+    log(f"  {t:.2f} s (first call with compile {first:.1f} s)")
+    return t, first
+
+
+def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
+                  overlap_compile: Optional[bool], log) -> dict:
+    """Train the Table I variant until every seed's monitoring SR is 100%. The clock stops
+    at the end of the solving call's evaluation (the loop's wall_s, compile included);
+    the final evaluation and files after it are ``after_solve_s``."""
+    t0 = time.time()
+    loop = training.Loop(run_dir=Path("runs") / f"bench_solve_{cfg.num_seeds}",
+                         stop_when_sr=100.0, overlap_compile=overlap_compile)
+    clear_run(loop.run_dir)
+    out = train_and_evaluate(env_cfg, cfg, [training.Variant("full", RL_V_MAX)], eval_cfg,
+                             loop, log=log)
+    wall_all, hist = time.time() - t0, out["history"]
+    solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= 100.0
+    wall = hist["wall_s"][-1] if solved else None
+    tr_s, ev_s = hist["train_call_s"], hist["eval_call_s"]
+    d = {"wall_s": wall, "solved": solved, "seeds": cfg.seeds, "compile_s": out["compile_s"],
+         "wall_without_compile_s": (wall - out["compile_s"]) if solved else None,
+         "calls": len(tr_s), "training_s": sum(tr_s[1:]), "evaluations_s": sum(ev_s),
+         "eval_call_median_s": float(np.median(ev_s[1:] or ev_s)),
+         "other_s": (wall - sum(tr_s) - sum(ev_s)) if solved else None,
+         "after_solve_s": (wall_all - wall) if solved else None,
+         "train_call_s": tr_s, "eval_call_s": ev_s,
+         "env_steps_per_seed": hist["env_steps"][-1] if hist["env_steps"] else 0,
+         "eval_sr_last": hist["eval_sr"][-1] if hist["eval_sr"] else None}
+    log(f"  solved={solved} in {wall if solved else wall_all:.1f} s (compile "
+        f"{d['compile_s']:.1f} s, training {d['training_s']:.1f} s, {d['calls']} "
+        f"evaluations {d['evaluations_s']:.1f} s; final evaluation and files after it "
+        f"{d['after_solve_s'] or 0.0:.1f} s)")
+    return d
+
+
+def bench_path(out_dir: Path) -> Path:
+    """The device's bench file: one per device, every measured phase in it."""
+    name = re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
+    return Path(out_dir) / f"bench_{'cpu' if jax.default_backend() == 'cpu' else name}.json"
+
+
+def write_phase(path: Path, tag: str, doc: dict) -> dict:
+    """Merge one phase's document into the device's bench file under ``phases[tag]``."""
+    try:
+        whole = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        whole = {}
+    phases = dict(whole.get("phases", {}), **{tag: doc})
+    whole = {"device": results.device_name(), "phases": dict(sorted(phases.items()))}
+    results.atomic_write_json(path, whole)
+    return whole
+
+
+def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
+        eval_cfg: EvalConfig = EvalConfig(), env_cfg: EnvConfig = EnvConfig(),
+        out_dir: Path = results.RESULTS_DIR, tag: str = "", solve_only: bool = False,
+        eval_only: bool = False, overlap_compile: Optional[bool] = None, log=print) -> dict:
+    """All phases in order into ``phases[tag or "default"]`` of the device's bench file;
+    ``solve_only`` runs just the time-to-solve phase (the other fields stay null), for a
+    short GPU slot; ``eval_only`` just the evaluation timing (to compare XLA flags, say).
+    ``overlap_compile`` goes to the training loop (None: on for an accelerator)."""
+    if solve_only and eval_only:
+        raise ConfigError("choose at most one of --solve-only and --eval-only")
+    t_start = time.time()
+    rl_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
+        env_cfg.task, v_max=RL_V_MAX)))
+    m = dict(env_rows=[], train_rate=None, compile_s=None, eval_s=None, eval_first=None)
+    if not (solve_only or eval_only):
+        m["env_rows"], m["train_rate"], m["compile_s"] = _throughput(env_cfg, rl_env, sizes,
+                                                                     train_cfg, log)
+    if not solve_only:
+        m["eval_s"], m["eval_first"] = _eval_time(env_cfg, eval_cfg, log)
+    solve_cfg = None if eval_only else solve_cfg
+    path, tag = bench_path(out_dir), tag or "default"
+    # The throughput phases use PRNGKey(0); the time-to-solve runs use the solve config's seeds.
+    seeds = list(dict.fromkeys(([] if solve_only or eval_only else [0]) + (
+        [] if solve_cfg is None else dataclasses.replace(solve_cfg, num_seeds=max(SOLVE_SEEDS)).seeds)))
+    config = {"env": env_cfg, "train": train_cfg, "solve": solve_cfg, "eval": eval_cfg,
+              "sizes": list(sizes), "solve_only": solve_only, "eval_only": eval_only,
+              "overlap_compile": overlap_compile}
+    solve: dict = {}
+
+    def write(complete: bool) -> dict:
+        """Written after every phase, so a run cut off by a time limit keeps what it measured."""
+        prov = results.provenance(config, time.time() - t_start, seeds=seeds)
+        return write_phase(path, tag, _document(m, solve, train_cfg, complete, prov))["phases"][tag]
+
+    write(complete=False)
+    for n in (SOLVE_SEEDS if solve_cfg is not None else ()):
+        log(f"time to solve, {n} seed(s)")
+        solve[n] = time_to_solve(rl_env.cfg, dataclasses.replace(solve_cfg, num_seeds=n),
+                                 eval_cfg, overlap_compile, log)
+        write(complete=False)
+    doc = write(complete=True)
+    log(f"wrote {path} (phase {tag!r})")
+    _summary(doc, solve_cfg is not None, log)
+    return doc
+
+
+def _document(m: dict, solve: dict, train_cfg: rpo.TrainConfig, complete: bool, prov: dict) -> dict:
+    best = max(m["env_rows"], key=lambda r: r["steps_per_s"]) if m["env_rows"] else None
+    return {
+        "complete": complete,
+        "env_steps_per_s": best["steps_per_s"] if best else None,
+        "env_steps_per_s_num_envs": best["num_envs"] if best else None,
+        "env_rows": m["env_rows"],
+        "train_env_steps_per_s": m["train_rate"],
+        "train_num_envs": train_cfg.num_envs,
+        "compile_s": m["compile_s"],
+        "time_to_solve_s": solve.get(1, {}).get("wall_s"),
+        "time_to_solve_5_seeds_s": solve.get(5, {}).get("wall_s"),
+        "time_to_solve_detail": solve,
+        "eval_s": m["eval_s"],
+        "eval_first_call_s": m["eval_first"],
+        "peak_memory_bytes": peak_memory(),
+        "provenance": prov,
+    }
+
+
+def _summary(doc: dict, solving: bool, log) -> None:
+    for k, fmt in (("env_steps_per_s", ",.0f"), ("train_env_steps_per_s", ",.0f"),
+                   ("compile_s", ".1f"), ("eval_s", ".2f"), ("time_to_solve_s", ".1f"),
+                   ("time_to_solve_5_seeds_s", ".1f")):
+        v = doc[k]
+        missing = "not solved" if solving and k.startswith("time_to_solve") else "-"
+        log(f"{k:<28}{(format(v, fmt) if v is not None else missing):>16}")

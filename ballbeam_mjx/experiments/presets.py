@@ -1,0 +1,56 @@
+"""Every pipeline's presets in one place: how big each run is on a GPU, on 2 CPU cores,
+and in the tests (smoke). The paper's own constants (caps, the RL cap, the curriculum,
+seeds) are in ballbeam_mjx/constants.py.
+
+``auto`` picks "gpu" when an accelerator is present and "cpu" otherwise.
+"""
+
+from __future__ import annotations
+
+from ..config import ConfigError
+from ..rpo import TrainConfig
+from .lqr import LQRPreset
+from .pid_search import SearchConfig
+
+TRAIN = {
+    # 2 CPU cores: a few minutes.
+    "cpu": TrainConfig(num_envs=256, unroll_length=32, num_minibatches=4, num_epochs=4,
+                       total_env_steps=1_500_000, num_seeds=1, iterations_per_call=20,
+                       eval_episodes=64, checkpoint_every=2),
+    # One H100/H200: the paper's 5 seeds in one program.
+    "gpu": TrainConfig(),
+    # Tests.
+    "smoke": TrainConfig(num_envs=16, unroll_length=8, num_minibatches=2, num_epochs=1,
+                         total_env_steps=256, num_seeds=1, iterations_per_call=1,
+                         eval_episodes=4, checkpoint_every=1),
+}
+
+PID_SEARCH = {
+    "gpu": SearchConfig(candidates=2048, episodes_stage1=64, finalists=32, episodes_stage2=1000,
+                        chunk=1024),
+    "cpu": SearchConfig(candidates=48, episodes_stage1=16, finalists=4, episodes_stage2=64,
+                        chunk=48),
+    "smoke": SearchConfig(candidates=4, episodes_stage1=2, finalists=2, episodes_stage2=2,
+                          chunk=4),
+}
+
+LQR = {"gpu": LQRPreset(id_episodes=2048, tune_episodes=1000),
+       "cpu": LQRPreset(),
+       "smoke": LQRPreset(id_episodes=16, id_duration_s=1.0, tune_episodes=4)}
+
+# Robustness: (episodes, seconds). "full" is the evaluation protocol on any device.
+ROBUSTNESS = {"gpu": (1000, 10.0), "full": (1000, 10.0), "cpu": (50, 10.0), "smoke": (2, 0.5)}
+
+# Bench: env batch sizes of the throughput rows.
+BENCH_SIZES = {"cpu": (256, 1024, 4096),
+               "gpu": (256, 1024, 4096, 16384, 65536, 262144, 524288)}
+
+
+def pick(name: str, known: dict) -> str:
+    """The preset name: ``auto`` resolved by the backend; an unknown name is an error."""
+    if name == "auto":
+        import jax
+        name = "gpu" if jax.default_backend() == "gpu" else "cpu"
+    if name not in known:
+        raise ConfigError(f"unknown preset {name!r}: choose one of {sorted(known)} or auto")
+    return name

@@ -1,0 +1,151 @@
+"""The training job (``make train``, ``make train-gpu``) and training-then-evaluation for
+the ablations: the library's loop (training.train) with progress lines and TensorBoard,
+then every run on the evaluation set, then the table row, policy file and figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+import jax
+import numpy as np
+
+from .. import checkpoint, results, rpo, training
+from ..config import EnvConfig, EvalConfig
+from ..evaluate import evaluate, summarize
+from ..policy import export_policy
+from ..tensorboard import TensorBoard
+
+# What a run directory holds besides its checkpoints; --fresh removes these too.
+RUN_OUTPUTS = ("table1.json", "*.msgpack", "rl_*.json", "*.png", "tensorboard")
+
+
+def progress_printer(cfg: rpo.TrainConfig, n_runs: int, log=print) -> Callable:
+    """The progress line of each jitted call (a ``training.train`` progress_fn)."""
+    per_call = cfg.iterations_per_call * cfg.steps_per_iteration * n_runs
+
+    def show(call, metrics, sr, history):
+        m = {k: np.asarray(v)[:, -1] for k, v in metrics.items()}
+        log(f"[{call:>4}/{cfg.num_calls}] steps {history['env_steps'][-1]:>12,.0f}"
+            f"  {per_call / history['train_call_s'][-1]:>10,.0f} steps/s"
+            f"  reward/step {np.mean(history['reward_per_step'][-1]):7.3f}"
+            f"  ep return {np.mean(m['episode_return']):8.2f}"
+            f"  fail {100 * np.mean(m['failure_rate']):5.1f}%  e_goal {float(m['e_goal'][0]):.2f}"
+            f"  eval SR {np.mean(sr):5.1f}% (per run {' '.join(f'{x:.0f}' for x in sr)})")
+
+    return show
+
+
+def _fan_out(*fns) -> Callable:
+    return lambda *args: [f(*args) for f in fns]
+
+
+def evaluate_runs(res: training.TrainResult, eval_cfg: EvalConfig):
+    """Every run on the evaluation set at once: (rows per variant, example episode index,
+    one example trace per variant, wall seconds)."""
+    from .pid_search import example_episode
+    t0 = time.time()
+    per_ep, traces = evaluate(res.env, res.controller, res.params, eval_cfg, keep_traces=True,
+                              batch_params=True, v_max=res.runs.caps)
+    per_run = [summarize({k: v[s] for k, v in per_ep.items()}) for s in range(res.runs.n)]
+    ns, steps = len(res.runs.seeds), res.history["env_steps"][-1] if res.history["env_steps"] else 0
+    rows = [results.make_row(v.name, "rl", v.obs, v.v_max, res.runs.seeds,
+                             per_run[i * ns:(i + 1) * ns], env_steps_per_seed=steps)
+            for i, v in enumerate(res.runs.variants)]
+    traces = jax.tree_util.tree_map(np.asarray, traces)
+    k = example_episode(traces["e"][0])
+    examples = [jax.tree_util.tree_map(lambda x: x[i * ns, k], traces)
+                for i in range(len(res.runs.variants))]
+    return rows, k, examples, time.time() - t0
+
+
+def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
+                       variants: Sequence[training.Variant], eval_cfg: EvalConfig,
+                       loop: training.Loop = training.Loop(), logdir: Optional[Path] = None,
+                       log=print) -> dict:
+    """Train one group of variants, evaluate every run; nothing is written but checkpoints
+    and TensorBoard events. Returns rows, history, provenance, examples, the result."""
+    t0 = time.time()
+    n_runs = len(variants) * train_cfg.num_seeds
+    log(f"training {n_runs} run(s) ({train_cfg.num_seeds} seed(s) x "
+        f"{[(v.obs, v.v_max) for v in variants]}) x {train_cfg.num_envs} envs, "
+        f"{train_cfg.num_calls * train_cfg.iterations_per_call * train_cfg.steps_per_iteration:,}"
+        f" env steps each, on {results.device_name()}")
+    fns = [progress_printer(train_cfg, n_runs, log)]
+    board = TensorBoard(logdir, train_cfg.iterations_per_call) if logdir is not None else None
+    fns += [board] if board is not None else []
+    monitor = dataclasses.replace(eval_cfg, episodes=train_cfg.eval_episodes)
+    try:
+        res = training.train(env_cfg, train_cfg, variants, monitor, _fan_out(*fns), loop)
+    finally:
+        if board is not None:
+            board.close()
+    out = {"result": res, "history": res.history, "compile_s": res.compile_s, "stopped": res.stopped}
+    if res.stopped:
+        log("stopping early as asked; continue with --resume")
+        return out
+    rows, k, examples, eval_wall = evaluate_runs(res, eval_cfg)
+    prov = results.provenance({"env": res.env.cfg, "train": res.cfg, "eval": eval_cfg,
+                               "variants": list(variants)}, time.time() - t0, seeds=res.runs.seeds)
+    prov.update({"train_wall_s": round(res.train_wall_s, 2), "compile_s": res.compile_s,
+                 "eval_wall_s": round(eval_wall, 2)})
+    log(results.format_table(rows))
+    return dict(out, rows=rows, provenance=prov, example_index=k, examples=examples)
+
+
+def clear_run(run_dir: Path) -> None:
+    """``--fresh``: the run directory's checkpoints and the results an earlier run left."""
+    import shutil
+    run_dir = Path(run_dir)
+    checkpoint.clear(run_dir)
+    for pattern in RUN_OUTPUTS:
+        for p in run_dir.glob(pattern):
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+
+
+@dataclasses.dataclass(frozen=True)
+class Outputs:
+    """Where the job writes (None: not written)."""
+
+    table: Optional[Path] = None
+    policy: Optional[Path] = None
+    curve: Optional[Path] = None
+    timeseries: Optional[Path] = None
+
+
+def write_outputs(out: dict, eval_cfg: EvalConfig, where: Outputs, table_name: str = "table1") -> None:
+    """The table rows, the policy file and the figures of a finished run."""
+    from . import plots
+    res, rows, prov = out["result"], out["rows"], out["provenance"]
+    if where.table is not None:
+        results.write_table(where.table, table_name, rows, eval_cfg, res.env.cfg.task.p_g, prov)
+    if where.policy is not None:
+        export_policy(where.policy, res.env.cfg, res.cfg, res.params, res.runs.seeds, prov)
+    hist = res.history
+    if where.curve is not None and hist["env_steps"]:
+        plots.learning_curve(hist["env_steps"], np.asarray(hist["reward_per_step"]),
+                             np.asarray(hist["eval_sr"]), where.curve,
+                             f"RPO, {rows[0]['name']}, {res.runs.n} run(s)")
+    if where.timeseries is not None:
+        plots.timeseries([(f"{r['name']}, seed {res.runs.seeds[0]}", ex)
+                          for r, ex in zip(rows, out["examples"])], res.env.cfg.task.dt,
+                         where.timeseries, f"RL policy on evaluation episode {out['example_index']}")
+
+
+def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, variant: training.Variant,
+        eval_cfg: EvalConfig, run_dir: Path, where: Outputs, resume: bool = False,
+        fresh: bool = False, stop_after_calls: Optional[int] = None,
+        logdir: Optional[Path] = None, log=print) -> dict:
+    """The ``make train`` job: one variant's seeds, then its row, policy and figures.
+    TensorBoard events go to ``logdir`` (default: the run directory's tensorboard/)."""
+    if fresh:
+        clear_run(run_dir)
+    loop = training.Loop(run_dir=run_dir, resume=resume, stop_after_calls=stop_after_calls)
+    out = train_and_evaluate(env_cfg, train_cfg, [variant], eval_cfg, loop,
+                             logdir=logdir or Path(run_dir) / "tensorboard", log=log)
+    if not out["stopped"]:
+        write_outputs(out, eval_cfg, where)
+    return out

@@ -1,0 +1,226 @@
+"""The training loop: every run (variants x seeds) in one vmapped program, a monitoring
+evaluation after each jitted call, a progress callback, checkpoints and exact resume.
+
+In the Brax style, :func:`train` takes the env config, the training config, the runs and
+a progress callback, and returns the trained state and the history; writing tables,
+policy files and plots is the caller's job (experiments/train.py). The training maths
+(networks, RPO loss, one iteration) is rpo.py's.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any, Callable, NamedTuple, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import checkpoint, results, rpo
+from .config import OBS_MODES, ConfigError, EnvConfig, EvalConfig, obs_mask, to_dict
+from .constants import RL_V_MAX
+from .env import BallBeamEnv
+from .evaluate import evaluate, summarize
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One training condition, a table row: what the actor sees, the velocity cap, the
+    e_goal curriculum. The critic always sees the full 8 (privileged)."""
+
+    obs: str = "full"  # actor observation mode (config.OBS_MODES)
+    v_max: Optional[float] = RL_V_MAX  # None: no cap
+    curriculum: Optional[tuple[tuple[float, float], ...]] = None  # ((progress, e_goal), ...)
+
+    @property
+    def name(self) -> str:
+        return results.row_name("rl", self.v_max, self.obs)
+
+
+def groups(variants: Sequence[Variant]) -> list[tuple[Variant, ...]]:
+    """Variants that can share one program: the same curriculum (caps and observation
+    masks are per-run data). Order of first appearance."""
+    by_curriculum: dict = {}
+    for v in variants:
+        by_curriculum.setdefault(v.curriculum, []).append(v)
+    return [tuple(vs) for vs in by_curriculum.values()]
+
+
+def env_config(env_cfg: EnvConfig, variants: Sequence[Variant]) -> EnvConfig:
+    """The env that ``variants`` (one group) train in: their actor observation when they
+    share one, else the full 8 with per-run masks; their cap when they share one (the
+    policy file's default); with a curriculum, episodes start outside the goal."""
+    obs = {v.obs for v in variants}
+    if len({v.curriculum for v in variants}) != 1:
+        raise ConfigError("variants with different curricula train in separate programs")
+    for o in obs:
+        if o not in OBS_MODES:
+            raise ConfigError(f"unknown actor observation {o!r}: choose one of {sorted(OBS_MODES)}")
+    caps = {v.v_max for v in variants}
+    task = dataclasses.replace(env_cfg.task, obs_mode=obs.pop() if len(obs) == 1 else "full",
+                               init_outside_goal=variants[0].curriculum is not None,
+                               v_max=caps.pop() if len(caps) == 1 else env_cfg.task.v_max)
+    return dataclasses.replace(env_cfg, task=task).validate()
+
+
+class Runs(NamedTuple):
+    """Per-run data of one program, run = variant-major, seed-minor."""
+
+    variants: tuple[Variant, ...]
+    seeds: list[int]
+    keys: jnp.ndarray  # [runs, 2]
+    caps: jnp.ndarray  # [runs] float32, inf = no cap
+    masks: jnp.ndarray  # [runs, 8]
+
+    @property
+    def n(self) -> int:
+        return len(self.variants) * len(self.seeds)
+
+
+def make_runs(env: BallBeamEnv, cfg: rpo.TrainConfig, variants: Sequence[Variant]) -> Runs:
+    own = env.cfg.task.obs_mode
+    caps = [np.inf if v.v_max is None else v.v_max for v in variants for _ in cfg.seeds]
+    masks = [np.ones(8, np.float32) if v.obs == own else obs_mask(v.obs)
+             for v in variants for _ in cfg.seeds]
+    return Runs(tuple(variants), cfg.seeds, jnp.concatenate([rpo.seed_keys(cfg)] * len(variants)),
+                jnp.asarray(caps, jnp.float32), jnp.asarray(np.stack(masks)))
+
+
+def shard_runs(tree, n_runs: int):
+    """Spread the independent runs (the leading axis of every leaf) over all local devices
+    with a 1-D mesh; jit then partitions the vmapped program with no communication. One
+    device, or a run count the devices do not divide: left as is."""
+    devices = jax.local_devices()
+    if len(devices) < 2 or n_runs % len(devices):
+        return tree
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    sharding = NamedSharding(Mesh(np.asarray(devices), ("runs",)), PartitionSpec("runs"))
+    return jax.tree_util.tree_map(
+        lambda x: jax.device_put(x, sharding)
+        if isinstance(x, jax.Array) and x.ndim and x.shape[0] == n_runs else x, tree)
+
+
+HISTORY_KEYS = ("env_steps", "reward_per_step", "episode_return", "eval_sr", "failure_rate",
+                "wall_s", "train_call_s", "eval_call_s")
+
+
+class TrainResult(NamedTuple):
+    ts: Any  # the final TrainState, batched over runs
+    history: dict  # per call: HISTORY_KEYS, per-run lists
+    env: BallBeamEnv  # the env the runs trained in (env.cfg: what was trained)
+    cfg: rpo.TrainConfig  # the training config as run (with the variants' curriculum)
+    runs: Runs
+    controller: Any  # the policy as a Controller (params: rpo.policy_params(ts))
+    compile_s: Optional[float]  # the first call of this process, compile included
+    train_wall_s: float
+    stopped: bool  # ended early by stop_after_calls (a checkpoint holds the state)
+
+    @property
+    def params(self):
+        return rpo.policy_params(self.ts)
+
+
+@dataclasses.dataclass(frozen=True)
+class Loop:
+    """How the loop runs, not what it learns: where checkpoints go, when it stops."""
+
+    run_dir: Optional[Path] = None  # checkpoints (None: none written)
+    resume: bool = False  # continue from the newest checkpoint in run_dir
+    stop_when_sr: Optional[float] = None  # end once every run's monitoring SR reaches it
+    stop_after_calls: Optional[int] = None  # end after this many calls (an interruption)
+    overlap_compile: Optional[bool] = None  # compile the monitor beside the first call
+    # (default: on an accelerator; on 2 CPU cores the two compiles compete)
+
+
+def _monitor(env, controller, cfg: EvalConfig, caps) -> Callable:
+    """Monitoring SR per run on ``cfg``'s episodes (a list of Python floats)."""
+    n = caps.shape[0]
+
+    def sr(ts):
+        per_ep, _ = evaluate(env, controller, rpo.policy_params(ts), cfg, batch_params=True,
+                             v_max=caps)
+        return [summarize({k: v[s] for k, v in per_ep.items()})["SR"] for s in range(n)]
+
+    return sr
+
+
+def _start(tr: rpo.Trainer, runs: Runs, loop: Loop, meta: dict):
+    """(first call, state, history): fresh, or restored from the newest checkpoint."""
+    v_init = jax.jit(jax.vmap(tr.init))
+    if not loop.resume:
+        return 0, v_init(runs.keys, runs.caps, runs.masks), {k: [] for k in HISTORY_KEYS}
+    abstract = jax.eval_shape(v_init, runs.keys, runs.caps, runs.masks)
+    return checkpoint.restore(loop.run_dir, abstract, meta)
+
+
+def _record(history: dict, ts, metrics, sr, t_start: float, dt_call: float, dt_eval: float):
+    last = {k: np.asarray(v)[:, -1] for k, v in metrics.items()}
+    history["env_steps"].append(float(np.asarray(ts.env_steps)[0]))
+    history["reward_per_step"].append(
+        [float(x) for x in np.asarray(metrics["reward_per_step"]).mean(1)])
+    history["episode_return"].append([float(x) for x in last["episode_return"]])
+    history["failure_rate"].append([float(x) for x in last["failure_rate"]])
+    history["eval_sr"].append([float(x) for x in sr])
+    history["wall_s"].append(time.time() - t_start)
+    history["train_call_s"].append(dt_call)  # the first call includes the compile
+    history["eval_call_s"].append(dt_eval)  # the first includes the monitor's compile
+
+
+def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
+          monitor_cfg: EvalConfig, progress_fn: Optional[Callable] = None,
+          loop: Loop = Loop()) -> TrainResult:
+    """Train ``cfg.num_seeds`` seeds of every variant (one group, see :func:`groups`) as
+    one vmapped program. After each jitted call of ``cfg.iterations_per_call`` iterations
+    the policy is evaluated on ``monitor_cfg`` and ``progress_fn(call, metrics, sr,
+    history)`` is called (metrics: per run and iteration); checkpoints every
+    ``cfg.checkpoint_every`` calls and at the end."""
+    t_start = time.time()
+    cfg = dataclasses.replace(cfg, curriculum=variants[0].curriculum).validate()
+    env = BallBeamEnv(env_config(env_cfg, variants))
+    tr = rpo.make_trainer(env, cfg)
+    runs = make_runs(env, cfg, variants)
+    meta = {"config": {"env": to_dict(env.cfg), "train": to_dict(cfg),
+                       "variants": to_dict(list(variants))}, "seeds": runs.seeds}
+    if loop.resume and loop.run_dir is None:
+        raise ConfigError("resume needs a run directory")
+    if not loop.resume and loop.run_dir is not None and checkpoint.steps(loop.run_dir):
+        raise ConfigError(f"{loop.run_dir} already holds checkpoints: pass --resume to "
+                          "continue that run or --fresh to start over")
+    start, ts, history = _start(tr, runs, loop, meta)
+    ts = shard_runs(ts, runs.n)
+    chunk = jax.jit(jax.vmap(lambda s: jax.lax.scan(lambda c, _: tr.iterate(c), s, None,
+                                                    length=cfg.iterations_per_call)))
+    controller = rpo.make_policy_controller(env, tr.nets)
+    monitor = _monitor(env, controller, monitor_cfg, runs.caps)
+    overlap = (jax.default_backend() != "cpu") if loop.overlap_compile is None else loop.overlap_compile
+    # The monitor compiles (and runs once, result unused) in a second thread while the
+    # first training call compiles: XLA compiles without the GIL, so the first call can
+    # cost about the larger compile, not the sum.
+    warm = (concurrent.futures.ThreadPoolExecutor(1).submit(monitor, ts)
+            if overlap and start < cfg.num_calls else None)
+    compile_s, t_loop, stopped = None, time.time(), False
+    for call in range(start, cfg.num_calls):
+        t0 = time.time()
+        ts, metrics = jax.block_until_ready(chunk(ts))
+        dt_call, t1 = time.time() - t0, time.time()
+        compile_s = dt_call if compile_s is None else compile_s
+        if warm is not None:
+            warm.result()  # re-raises what the warm-up raised
+            warm = None
+        sr = monitor(ts)  # Python floats: blocks until the evaluation is done
+        _record(history, ts, metrics, sr, t_start, dt_call, time.time() - t1)
+        if progress_fn is not None:
+            progress_fn(call + 1, metrics, sr, history)
+        solved = loop.stop_when_sr is not None and min(sr) >= loop.stop_when_sr
+        last = call + 1 == cfg.num_calls or solved
+        stopped = (loop.stop_after_calls is not None and not last
+                   and call + 1 - start >= loop.stop_after_calls)
+        if loop.run_dir is not None and (last or stopped or (call + 1) % cfg.checkpoint_every == 0):
+            checkpoint.save(loop.run_dir, call + 1, ts, history, meta)
+        if solved or stopped:
+            break
+    return TrainResult(ts, history, env, cfg, runs, controller, compile_s,
+                       time.time() - t_loop, stopped)
