@@ -6,11 +6,3 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
-# copy_out_while_running GLOB: copy the files matching GLOB to $OUT every 3 s, so a command
-# cut off by the device limit (shorter than the script's own timeout when budget is low)
-# still brings back a phase-by-phase JSON. The final cp after the run stays.
-# The loop holds no pipe (a `| tee` would otherwise wait for it) and ends with the script.
-copy_out_while_running() {
-  (while sleep 3; do cp $1 "$OUT"/ 2>/dev/null; done) </dev/null >/dev/null 2>&1 &
-  trap "kill $! 2>/dev/null" EXIT
-}

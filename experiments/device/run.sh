@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# experiments/device/run.sh TARGET [MAKE_VAR=VALUE ...]: one make target on the GPU machine.
+#   e.g. experiments/device/run.sh ablation-gpu H=all
+#        experiments/device/run.sh bench-gpu ARGS="--solve-only --tag solve"
+# Sets up the carried wheels (setup.sh), runs `make TARGET` under a time limit a little
+# shorter than the device's, logs to experiments/logs/TARGET.log, and packs every file the
+# run wrote under experiments/ into $OUT/TARGET.tar (with the log), so even a run cut off by
+# the limit brings back what it wrote. Unpack here with `tar -xf TARGET.tar`.
+set -u
+target=${1:?usage: experiments/device/run.sh TARGET [MAKE_VAR=VALUE ...]}
+shift
+source experiments/device/setup.sh
+export BALLBEAM_GIT_COMMIT=${BALLBEAM_GIT_COMMIT:-unknown}
+mkdir -p experiments/logs
+stamp=$(mktemp)
+log=experiments/logs/$target.log
+timeout "${RUN_LIMIT_S:-560}" make --no-print-directory "$target" "$@" 2>&1 | tee "$log"
+status=${PIPESTATUS[0]}
+find experiments -type f -newer "$stamp" -print0 | tar -cf "${OUT:-.}/$target.tar" --null -T -
+echo "run.sh: make $target exited $status; $(tar -tf "${OUT:-.}/$target.tar" | wc -l) file(s) in $target.tar"
+exit "$status"
