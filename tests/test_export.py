@@ -1,0 +1,111 @@
+"""Deployment export: the ONNX graph (run by ONNX Runtime) and the numpy reference on the
+.npz give the JAX policy's actions, normaliser and observation mask included."""
+
+from __future__ import annotations
+
+import argparse
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import onnx
+import pytest
+
+from ballbeam_mjx import export, trainer
+from ballbeam_mjx.config import ConfigError
+
+TOL = 1e-6  # the issue's bound on |action - JAX action|, float32
+
+
+@pytest.fixture(scope="module")
+def policy():
+    """(env, controller, seed-0 params) of the committed policy file."""
+    env, ctrl, params, seeds, _ = trainer.load_policy(export.default_policy_path())
+    return env, ctrl, jax.tree_util.tree_map(lambda x: x[0], params)
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+    """The files the `export` command writes (through its own parser), for seed index 0."""
+    out = tmp_path_factory.mktemp("export")
+    parser = argparse.ArgumentParser()
+    export.add_parser(parser.add_subparsers(), lambda p: p.add_argument("--set", default=[]))
+    args = parser.parse_args(["export", "--out-dir", str(out)])
+    args.func(args, None)
+    (npz,) = out.glob("*.npz")
+    (onnx_path,) = out.glob("*.onnx")
+    return dict(np.load(npz, allow_pickle=False)), onnx_path
+
+
+def real_states(env, ctrl, params) -> np.ndarray:
+    """Full observations along the policy's own closed-loop rollouts (4 starts x 60 steps)."""
+    def run(p_b):
+        def body(state, _):
+            nxt = env.step(state, ctrl.act(params, None, state.full_obs)[0])
+            return nxt, nxt.full_obs
+        return jax.lax.scan(body, env.reset_to(p_b), None, length=60)[1]
+    starts = jnp.asarray([0.08, 0.3, 0.7, 0.92], jnp.float32)
+    return np.asarray(jax.jit(jax.vmap(run))(starts)).reshape(-1, 8)
+
+
+@pytest.fixture(scope="module")
+def observations(policy, written):
+    """1000 observations: 240 visited states plus 760 spread 3 training stds wide."""
+    obs = np.concatenate([real_states(*policy), export.check_observations(written[0], 760, 1)])
+    assert obs.shape == (1000, 8) and obs.dtype == np.float32
+    return obs
+
+
+def test_onnx_and_numpy_equal_jax(policy, written, observations):
+    env, ctrl, params = policy
+    p, onnx_path = written
+    ref = np.asarray(export.jax_policy(ctrl, params)(observations))
+    assert np.abs(ref).max() > 0.5 * env.cfg.task.a_max  # actions reach well into the range
+    assert np.std(ref) > 0.1 * env.cfg.task.a_max  # and are not saturated at one value
+    model = onnx.load(onnx_path)
+    onnx.checker.check_model(model, full_check=True)
+    got_onnx = export.onnx_policy(model.SerializeToString())(observations)
+    got_np = export.numpy_policy(p, observations)
+    assert got_onnx.shape == got_np.shape == (1000, 1)
+    np.testing.assert_allclose(got_onnx[:, 0], ref, rtol=0, atol=TOL)
+    np.testing.assert_allclose(got_np[:, 0], ref, rtol=0, atol=TOL)
+    # one observation, no batch axis
+    np.testing.assert_allclose(export.numpy_policy(p, observations[7]), ref[7:8], rtol=0, atol=TOL)
+
+
+def test_mask_goes_with_the_export(policy, observations):
+    """A policy trained on a masked subset: the exported files zero the same inputs."""
+    env, ctrl, params = policy
+    mask = jnp.asarray([1, 1, 1, 0, 1, 1, 0, 1], jnp.float32)
+    masked = (params[0], params[1], mask)
+    p = export.policy_arrays(env, masked)
+    ref = np.asarray(export.jax_policy(ctrl, masked)(observations))
+    assert np.abs(ref - np.asarray(export.jax_policy(ctrl, params)(observations))).max() > 1e-3
+    got_onnx = export.onnx_policy(export.onnx_model(p).SerializeToString())(observations)
+    np.testing.assert_allclose(got_onnx[:, 0], ref, rtol=0, atol=TOL)
+    np.testing.assert_allclose(export.numpy_policy(p, observations)[:, 0], ref, rtol=0, atol=TOL)
+
+
+def test_subset_indices_select_the_same_inputs(written, observations):
+    """An actor on 4 of the 8 inputs (obs_indices): ONNX's Gather and numpy's indexing agree,
+    and the inputs left out do not move the action."""
+    full, _ = written
+    idx = np.asarray([0, 1, 2, 6])
+    p = {**full, "obs_indices": idx, "obs_mean": full["obs_mean"][idx],
+         "obs_std": full["obs_std"][idx], "kernel_0": full["kernel_0"][idx]}
+    got_onnx = export.onnx_policy(export.onnx_model(p).SerializeToString())(observations)
+    np.testing.assert_allclose(got_onnx, export.numpy_policy(p, observations), rtol=0, atol=TOL)
+    moved = observations.copy()
+    moved[:, [3, 4, 5, 7]] += 1.0
+    np.testing.assert_array_equal(export.numpy_policy(p, moved),
+                                  export.numpy_policy(p, observations))
+
+
+def test_bad_input_is_one_line(tmp_path):
+    with pytest.raises(ConfigError) as err:
+        export.export(tmp_path / "missing.msgpack", 0, tmp_path)
+    assert "missing.msgpack" in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(ConfigError) as err:
+        export.export(export.default_policy_path(), 99, tmp_path)
+    assert "--seed-index" in str(err.value) and "\n" not in str(err.value)
+    assert not list(tmp_path.iterdir())  # nothing written
