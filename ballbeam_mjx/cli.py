@@ -284,7 +284,7 @@ def cmd_ablation(args, s: Settings) -> None:
     cfg = _train_cfg(args, preset)
     out = Path(args.out_dir) if args.out_dir else (
         results.RESULTS_DIR if preset == "gpu" else results.RUNS_DIR / f"ablation_{preset}")
-    if args.hypothesis == "obs":
+    if args.hypothesis in ("obs", "H3"):  # identically trained subsets: Table III
         ablation.run(conditions, s.env, cfg, s.eval, out / "table3.json", None,
                      results.RUNS_DIR / f"obs_ablation_{preset}", table_name="table3",
                      bar_path=out / "obs_ablation.png",

@@ -44,11 +44,12 @@ class PhysicsConfig:
     tau_down: float = 0.025  # s, rotor lag when spinning down
     gravity: float = 9.81  # m/s^2
     physics_dt: float = 1.0 / 180.0  # s, MuJoCo timestep (<= the low-level period)
-    # Constraint solver (Newton) caps; MuJoCo's defaults. With one rope constraint it
-    # converges in a few iterations: 4/4 gave identical trajectories and 2x CPU speed
-    # (experiments/results/PERF.md), but the committed results used these defaults.
-    solver_iterations: int = 100
-    ls_iterations: int = 50
+    # Constraint solver (Newton) caps. With one rope constraint Newton converges in a few
+    # iterations: 4/4 gives the same trajectories as MuJoCo's defaults (100/50, still an
+    # option: --set physics.solver_iterations=100 --set physics.ls_iterations=50) at about
+    # twice the speed (tests/test_physics.py holds the equivalence; PERF.md the speed).
+    solver_iterations: int = 4
+    ls_iterations: int = 4
 
     @property
     def max_thrust(self) -> float:

@@ -20,5 +20,6 @@ PAPER_CURRICULUM = ((0.0, 0.3), (1.0 / 3.0, 0.15), (2.0 / 3.0, 0.05))
 # Seeds. The evaluation set is drawn from EVAL_SEED and nothing else touches it; the PID
 # search and the LQR design tune on initial states drawn from their own seeds.
 EVAL_SEED = 12345
+MONITOR_SEED = 24680  # the monitoring evaluation during training: never the evaluation set
 PID_SEARCH_SEEDS = (1001, 1002)  # stage 1, stage 2
 LQR_ID_SEED, LQR_TUNE_SEED = 7, 54321  # identification rollouts, weight selection

@@ -106,16 +106,34 @@ def _json_default(x):
     raise TypeError(f"not JSON serialisable: {type(x)}")
 
 
+BOOTSTRAP_RESAMPLES = 10_000
+BOOTSTRAP_SEED = 0  # fixed: the interval of the same values is always the same
+
+
 def stat(per_seed: Sequence[float]) -> dict:
-    values = [float(v) for v in per_seed]
-    return {"mean": float(np.mean(values)), "std": float(np.std(values)), "per_seed": values}
+    """Mean, sample std (ddof = 1) and a 95% bootstrap interval of the mean over seeds.
+
+    The seeds are the samples (each seed's value is its mean over the evaluation set).
+    The interval is the percentile bootstrap of the mean, resampling seeds with
+    replacement; one run (PID, LQR) has std 0 and the point as its interval."""
+    values = np.asarray([float(v) for v in per_seed])
+    mean = float(values.mean())
+    if len(values) < 2:
+        return {"mean": mean, "std": 0.0, "ci95": [mean, mean], "per_seed": values.tolist()}
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    means = values[rng.integers(0, len(values), (BOOTSTRAP_RESAMPLES, len(values)))].mean(1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return {"mean": mean, "std": float(values.std(ddof=1)), "ci95": [float(lo), float(hi)],
+            "per_seed": values.tolist()}
 
 
-def row_name(controller: str, v_max: Optional[float], obs: Optional[str] = None) -> str:
+def row_name(controller: str, v_max: Optional[float], obs: Optional[str] = None,
+             actor: str = "mlp") -> str:
     """The table name of a row: 'PID, v_max 0.1', 'LQR (full obs), v_max 0.5',
-    'RL (pid obs), no cap'. Tables, the report and the reuse check match rows by it."""
+    'RL (pid obs), no cap', 'RL linear (pid obs), v_max 0.1' (the linear actor). Tables,
+    the report and the reuse check match rows by it."""
     cap = "no cap" if v_max is None else f"v_max {v_max:g}"
-    label = {"pid": "PID", "lqr": "LQR", "rl": "RL"}[controller]
+    label = {"pid": "PID", "lqr": "LQR", "rl": "RL" if actor == "mlp" else f"RL {actor}"}[controller]
     return f"{label} ({obs} obs), {cap}" if obs else f"{label}, {cap}"
 
 

@@ -60,6 +60,9 @@ class TrainConfig:
     eval_episodes: int = 256  # quick evaluation at each progress line
     curriculum: Optional[tuple[tuple[float, float], ...]] = None  # ((progress, e_goal), ...)
     checkpoint_every: int = 5  # calls
+    # Actor heads the networks carry: ("mlp",) alone, or with "linear" (a linear map of the
+    # actor inputs, clipped: an RL-tuned incremental PID); each run picks one (its flag).
+    actors: tuple[str, ...] = ("mlp",)
 
     @property
     def steps_per_iteration(self) -> int:
@@ -91,6 +94,8 @@ class TrainConfig:
             raise ConfigError(f"train.rpo_alpha must be >= 0, got {self.rpo_alpha}")
         if not self.init_noise_std > 0:
             raise ConfigError(f"train.init_noise_std must be positive, got {self.init_noise_std}")
+        if not self.actors or set(self.actors) - set(ACTORS):
+            raise ConfigError(f"train.actors must be a non-empty subset of {ACTORS}, got {self.actors!r}")
         if self.curriculum is not None:
             for item in self.curriculum:
                 if len(item) != 2 or not (0 <= item[0] <= 1) or not item[1] > 0:
@@ -98,9 +103,15 @@ class TrainConfig:
         return self
 
 
+ACTORS = ("mlp", "linear")
+LINEAR_EDGE = 1.0 - 1e-4  # the linear head's clip, inside tanh's range (see linear_head)
+
+
 # ---- networks --------------------------------------------------------------------------
 def make_networks(env: BallBeamEnv, cfg: TrainConfig) -> ppo_networks.PPONetworks:
-    """Actor on the task's observation, critic on the full 8 (privileged), tanh actions."""
+    """Actor on the task's observation, critic on the full 8 (privileged), tanh actions.
+    With a "linear" actor among ``cfg.actors``, the policy carries both heads and a per-run
+    flag that picks one (:func:`with_linear_head`)."""
     obs_size = {"state": (env.obs_size,), "privileged_state": (env.full_obs_size,)}
     nets = ppo_networks.make_ppo_networks(
         obs_size, 1, preprocess_observations_fn=running_statistics.normalize,
@@ -111,7 +122,50 @@ def make_networks(env: BallBeamEnv, cfg: TrainConfig) -> ppo_networks.PPONetwork
     # sets the initial exploration so it does not swing the beam off at once.
     dist = distribution.NormalTanhDistribution(
         event_size=1, var_scale=cfg.init_noise_std / math.log(2.0))
-    return nets.replace(parametric_action_distribution=dist)
+    nets = nets.replace(parametric_action_distribution=dist)
+    if "linear" in cfg.actors:
+        nets = nets.replace(policy_network=with_linear_head(nets.policy_network, env.obs_size))
+    return nets
+
+
+def with_linear_head(mlp: brax_networks.FeedForwardNetwork, obs_size: int):
+    """The MLP policy plus a linear head u = w . x_hat + b on the normalised actor inputs
+    x_hat, and a flag ``use_linear`` (0/1, never trained) that picks the head per run, so
+    linear and MLP actors train side by side in one vmapped program.
+
+    The linear head's Gaussian mean is atanh(clip(u, +-LINEAR_EDGE)): after the tanh of
+    the shared tanh-normal distribution its deterministic action is a_max clip(u, +-1),
+    i.e. clip(w' [e, e', e''] + b', +-a_max), the incremental PID's law and saturation
+    (the normaliser is affine, so u is affine in the raw inputs). Its exploration scale
+    is one learned number. The unused head gets zero gradients and does not move."""
+
+    def init(key):
+        return {"mlp": mlp.init(key), "use_linear": jnp.zeros((), jnp.float32),
+                "linear": {"w": jnp.zeros((obs_size, 1), jnp.float32),
+                           "b": jnp.zeros((1,), jnp.float32),
+                           "scale": jnp.zeros((1,), jnp.float32)}}
+
+    def apply(normalizer_params, params, obs):
+        lin = params["linear"]
+        x = running_statistics.normalize(obs["state"], normalizer_params["state"])
+        u = jnp.clip(x @ lin["w"] + lin["b"], -LINEAR_EDGE, LINEAR_EDGE)
+        linear = jnp.concatenate([jnp.arctanh(u), jnp.broadcast_to(lin["scale"], u.shape)], -1)
+        flag = jax.lax.stop_gradient(params["use_linear"])
+        return flag * linear + (1.0 - flag) * mlp.apply(normalizer_params, params["mlp"], obs)
+
+    return brax_networks.FeedForwardNetwork(init=init, apply=apply)
+
+
+def learned_pid(params, dt: float, a_max: float) -> dict:
+    """The linear head as incremental-PID gains: with raw coefficients c on [e, e', e'']
+    (w over the normaliser's std, times a_max), a = c_e e + c_de e' + c_dde e'', so
+    Kp = c_de, Ti = Kp dt / c_e, Td = c_dde dt / Kp (control/pid.py's law). ``params``:
+    one run's (normalizer, policy params, mask) on PID's inputs."""
+    normalizer, policy, _ = params
+    c = [float(x) for x in a_max * policy["linear"]["w"][:, 0] / normalizer.std["state"]]
+    kp = c[1]
+    ratio = lambda num, den: num / den if den != 0 else float("inf")
+    return {"kp": kp, "ti": ratio(kp * dt, c[0]), "td": ratio(c[2] * dt, kp)}
 
 
 def observation(state: EnvState) -> dict:
@@ -220,14 +274,18 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
             obs_mask=jnp.broadcast_to(jnp.asarray(obs_mask, jnp.float32), (n, 8)))
     v_step = jax.vmap(env.step)
 
-    def init(key, v_max=None, obs_mask=None) -> TrainState:
+    def init(key, v_max=None, obs_mask=None, use_linear=None) -> TrainState:
         """A fresh learner; ``v_max`` (traced; inf = no cap) defaults to the env's cap,
-        ``obs_mask`` (traced, (8,)) to all ones."""
+        ``obs_mask`` (traced, (8,)) to all ones, ``use_linear`` (traced 0/1, with a
+        linear head among the actors) to the first actor's."""
         v_max = jnp.asarray(env.v_max if v_max is None else v_max, jnp.float32)
         obs_mask = jnp.ones(8, jnp.float32) if obs_mask is None else obs_mask
         k_pol, k_val, k_env, key = jax.random.split(key, 4)
-        params = ppo_losses.PPONetworkParams(
-            policy=nets.policy_network.init(k_pol), value=nets.value_network.init(k_val))
+        policy = nets.policy_network.init(k_pol)
+        if "linear" in cfg.actors:
+            flag = float(cfg.actors[0] == "linear") if use_linear is None else use_linear
+            policy = dict(policy, use_linear=jnp.asarray(flag, jnp.float32))
+        params = ppo_losses.PPONetworkParams(policy=policy, value=nets.value_network.init(k_val))
         obs_spec = {"state": specs.Array((env.obs_size,), jnp.dtype("float32")),
                     "privileged_state": specs.Array((env.full_obs_size,), jnp.dtype("float32"))}
         e_goal = curriculum_e_goal(cfg, e_goal_default, 0.0)

@@ -34,10 +34,11 @@ class Variant:
     obs: str = "full"  # actor observation mode (config.OBS_MODES)
     v_max: Optional[float] = RL_V_MAX  # None: no cap
     curriculum: Optional[tuple[tuple[float, float], ...]] = None  # ((progress, e_goal), ...)
+    actor: str = "mlp"  # "mlp", or "linear": clip(w . inputs + b), an RL-tuned PID on "pid"
 
     @property
     def name(self) -> str:
-        return results.row_name("rl", self.v_max, self.obs)
+        return results.row_name("rl", self.v_max, self.obs, self.actor)
 
 
 def groups(variants: Sequence[Variant]) -> list[tuple[Variant, ...]]:
@@ -74,6 +75,7 @@ class Runs(NamedTuple):
     keys: jnp.ndarray  # [runs, 2]
     caps: jnp.ndarray  # [runs] float32, inf = no cap
     masks: jnp.ndarray  # [runs, 8]
+    linear: jnp.ndarray  # [runs] float32 1 = the linear actor head
 
     @property
     def n(self) -> int:
@@ -85,8 +87,19 @@ def make_runs(env: BallBeamEnv, cfg: rpo.TrainConfig, variants: Sequence[Variant
     caps = [np.inf if v.v_max is None else v.v_max for v in variants for _ in cfg.seeds]
     masks = [np.ones(8, np.float32) if v.obs == own else obs_mask(v.obs)
              for v in variants for _ in cfg.seeds]
+    linear = [float(v.actor == "linear") for v in variants for _ in cfg.seeds]
     return Runs(tuple(variants), cfg.seeds, jnp.concatenate([rpo.seed_keys(cfg)] * len(variants)),
-                jnp.asarray(caps, jnp.float32), jnp.asarray(np.stack(masks)))
+                jnp.asarray(caps, jnp.float32), jnp.asarray(np.stack(masks)),
+                jnp.asarray(linear, jnp.float32))
+
+
+def actors(variants: Sequence[Variant]) -> tuple[str, ...]:
+    """The actor heads a program needs, in rpo.ACTORS order (("mlp",) keeps the plain
+    MLP policy, and its policy files, as they were)."""
+    want = {v.actor for v in variants}
+    if want - set(rpo.ACTORS):
+        raise ConfigError(f"unknown actor(s) {sorted(want - set(rpo.ACTORS))}: choose from {rpo.ACTORS}")
+    return tuple(a for a in rpo.ACTORS if a in want)
 
 
 def shard_runs(tree, n_runs: int):
@@ -150,9 +163,10 @@ def _monitor(env, controller, cfg: EvalConfig, caps) -> Callable:
 def _start(tr: rpo.Trainer, runs: Runs, loop: Loop, meta: dict):
     """(first call, state, history): fresh, or restored from the newest checkpoint."""
     v_init = jax.jit(jax.vmap(tr.init))
+    args = (runs.keys, runs.caps, runs.masks, runs.linear)
     if not loop.resume:
-        return 0, v_init(runs.keys, runs.caps, runs.masks), {k: [] for k in HISTORY_KEYS}
-    abstract = jax.eval_shape(v_init, runs.keys, runs.caps, runs.masks)
+        return 0, v_init(*args), {k: [] for k in HISTORY_KEYS}
+    abstract = jax.eval_shape(v_init, *args)
     return checkpoint.restore(loop.run_dir, abstract, meta)
 
 
@@ -178,7 +192,8 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
     history)`` is called (metrics: per run and iteration); checkpoints every
     ``cfg.checkpoint_every`` calls and at the end."""
     t_start = time.time()
-    cfg = dataclasses.replace(cfg, curriculum=variants[0].curriculum).validate()
+    cfg = dataclasses.replace(cfg, curriculum=variants[0].curriculum,
+                              actors=actors(variants)).validate()
     env = BallBeamEnv(env_config(env_cfg, variants))
     tr = rpo.make_trainer(env, cfg)
     runs = make_runs(env, cfg, variants)

@@ -32,44 +32,73 @@ def test_ablation_smoke_pipeline(tmp_path):
 
 
 def test_hypothesis_subsets():
-    assert {c.v_max for c in ablation.conditions_for("H1")} == {0.1, 0.3, 0.5}
-    assert len(ablation.conditions_for("H2")) == 4
-    assert [c.v_max for c in ablation.conditions_for("H3")] == [RL_V_MAX]
+    assert {(c.v_max, c.actor) for c in ablation.conditions_for("H1")} == {
+        (0.1, "linear"), (0.3, "linear"), (0.5, "linear")}
+    h2 = ablation.conditions_for("H2")
+    assert len(h2) == 8 and {c.actor for c in h2} == {"mlp", "linear"}
+    assert {c.obs for c in ablation.conditions_for("H3")} == {"pid", "full"}
+    assert {c.curriculum for c in ablation.conditions_for("H3")} == {None}  # trained alike
     with pytest.raises(ConfigError):
         ablation.conditions_for("H4")
-    # Same-obs conditions train together: one vmapped program for all of Table II.
+    # MLP and linear actors on the same inputs train together: one program for Table II.
     assert len(training.groups(ablation.TABLE2)) == 1
+    assert training.actors(ablation.TABLE2) == ("mlp", "linear")
 
 
-def _row(name, controller, obs, v_max, sr, se=5.0, cont=5.0, std=0.0):
-    stat = lambda m: {"mean": m, "std": std, "per_seed": [m] * (5 if controller == "rl" else 1)}
+def _row(name, controller, obs, v_max, sr, se=5.0, cont=5.0, spread=0.0, actor="mlp"):
+    n = 5 if controller == "rl" else 1
+    stat = lambda m: {"mean": m, "per_seed": [m + spread * (i - 2) for i in range(n)]
+                      if n > 1 else [m]}
     return {"name": name, "controller": controller, "obs": obs, "v_max": v_max, "SR": stat(sr),
-            "SE_mm": stat(se), "CONT_s": stat(cont), "CLIT_s": stat(1.0), "FR": stat(0.0)}
+            "SE_mm": stat(se), "CONT_s": stat(cont), "CLIT_s": stat(1.0), "FR": stat(0.0),
+            "actor": actor}
 
 
-def _tables(rl_pid_sr, rl_full_sr=100.0, rl_pid_cont=5.0):
-    t1 = {"rows": [_row("PID, v_max 0.1", "pid", "pid", 0.1, 100.0, se=2.0, cont=2.6),
-                   _row("PID, v_max 0.3", "pid", "pid", 0.3, 60.0),
-                   _row("PID, v_max 0.5", "pid", "pid", 0.5, 15.0),
-                   _row("RL (full obs), v_max 0.5", "rl", "full", 0.5, rl_full_sr, se=1.0, cont=1.5)]}
-    caps = (0.1, 0.3, 0.5, None)
-    t2 = {"rows": [_row(f"RL (pid obs), {c}", "rl", "pid", c, s, se=1.0, cont=rl_pid_cont)
-                   for c, s in zip(caps, rl_pid_sr)]}
-    return t1, t2
+CAPS = (0.1, 0.3, 0.5, None)
+PID_SR = (100.0, 60.0, 15.0)
+
+
+def _tables(linear_sr, mlp_sr, subsets_sr=(80.0, 100.0), cont=5.0):
+    """Table I (PID per cap), Table II (MLP and linear on PID's inputs per cap), Table III
+    (the `pid` and `full` subsets, identically trained)."""
+    t1 = {"rows": [_row(f"PID, v_max {c}", "pid", "pid", c, s, cont=2.6)
+                   for c, s in zip(CAPS, PID_SR)]
+          + [_row("RL (full obs), v_max 0.5", "rl", "full", 0.5, 100.0, cont=1.5)]}
+    t2 = {"rows": [_row(f"RL (pid obs), {c}", "rl", "pid", c, s, cont=cont)
+                   for c, s in zip(CAPS, mlp_sr)]
+          + [_row(f"RL linear (pid obs), {c}", "rl", "pid", c, s, cont=cont, actor="linear")
+             for c, s in zip(CAPS, linear_sr)]}
+    t3 = {"rows": [_row(f"RL ({o} obs), v_max 0.5", "rl", o, 0.5, s, cont=1.5)
+                   for o, s in zip(("pid", "full"), subsets_sr)]}
+    return t1, t2, t3
 
 
 def test_report_verdicts_paper_shape():
-    """The paper's outcome: RL on PID inputs no better than PID -> H1, H2 refuted, H3 supported."""
-    s = report.hypotheses(*_tables((90.0, 36.0, 7.0, 2.0)))
-    assert "refuted" in s[0] and "refuted" in s[1] and "is supported" in s[2]
+    """The paper's outcome: neither tuning nor the nonlinear map helps, information does."""
+    s = report.hypotheses(*_tables(linear_sr=(100.0, 60.0, 15.0, 2.0),
+                                   mlp_sr=(100.0, 60.0, 15.0, 2.0)))
+    assert "is not supported" in s[0] and "is not supported" in s[1] and "is supported" in s[2]
 
 
 def test_report_verdicts_opposite_shape():
-    """If RL on PID inputs beat PID and matched full RL, the verdicts flip."""
-    s = report.hypotheses(*_tables((100.0, 95.0, 99.0, 98.0), rl_pid_cont=1.5))
-    assert "supported" in s[0] and "is supported" in s[1] and "not supported" in s[2]
+    """Tuning helps at every cap, the MLP beats the linear at every cap, information not."""
+    s = report.hypotheses(*_tables(linear_sr=(100.0, 90.0, 60.0, 20.0),
+                                   mlp_sr=(100.0, 100.0, 95.0, 90.0), subsets_sr=(100.0, 100.0),
+                                   cont=1.0))
+    assert "**H1** (" in s[0] and ") is supported" in s[0]
+    assert ") is mixed (holds at v_max 0.3, v_max 0.5, no cap; not at v_max 0.1)" in s[1]
+    assert "is not supported (level)" in s[2]
+
+
+def test_overlapping_intervals_are_level():
+    """A big mean difference whose seed intervals overlap is no verdict either way."""
+    t1, t2, t3 = _tables(linear_sr=(100.0, 60.0, 15.0, 2.0), mlp_sr=(100.0, 60.0, 15.0, 2.0))
+    wide = _row("RL (pid obs), v_max 0.3", "rl", "pid", 0.3, 75.0, spread=20.0)
+    narrow = _row("RL linear (pid obs), v_max 0.3", "rl", "pid", 0.3, 60.0, actor="linear")
+    assert report.compare(wide, narrow)[0] == 0
+    assert report.compare(dict(wide, SR=narrow["SR"] | {"per_seed": [75.0] * 5}), narrow)[0] == 1
 
 
 def test_report_without_tables_says_so():
-    s = report.hypotheses(None, None)
+    s = report.hypotheses(None, None, None)
     assert all("cannot be judged yet" in x for x in s)

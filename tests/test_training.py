@@ -125,3 +125,22 @@ def test_damaged_newest_checkpoint_falls_back_with_a_warning(tmp_path):
 
 def jax_add(tree, x):
     return {k: v + x if v.size else v for k, v in tree.items()}
+
+
+def test_monitoring_uses_its_own_seed(monkeypatch):
+    """The evaluation seed is touched only by the final evaluation."""
+    from ballbeam_mjx.constants import EVAL_SEED, MONITOR_SEED
+    from ballbeam_mjx.experiments import train
+
+    seen = {}
+
+    def fake_train(env_cfg, cfg, variants, monitor_cfg, progress_fn=None, loop=None):
+        seen["monitor"] = monitor_cfg
+        raise ConfigError("stop here")
+
+    monkeypatch.setattr(training, "train", fake_train)
+    with pytest.raises(ConfigError, match="stop here"):
+        train.train_and_evaluate(EnvConfig(), presets.TRAIN["smoke"], [training.Variant()],
+                                 EvalConfig(), log=lambda *a: None)
+    assert MONITOR_SEED != EVAL_SEED and seen["monitor"].seed == MONITOR_SEED
+    assert seen["monitor"].episodes == presets.TRAIN["smoke"].eval_episodes

@@ -6,12 +6,14 @@ The paper's claim: RL beats PID because it sees more (H3), not because it tunes 
 each velocity cap, and compare with PID (Table I) and with the full-observation RL row.
 
 Which conditions test which hypothesis (``make ablation H=...``):
-  H1  RL on PID inputs at PID's caps (0.1, 0.3, 0.5): if gradient-based tuning were the
-      advantage, these would beat the searched PID gains at the same cap.
-  H2  RL on PID inputs at every cap including none: a nonlinear map of the same inputs;
-      if nonlinearity were the advantage, some cap would approach the full-obs RL row.
-  H3  RL on PID inputs vs RL on the full observation at the same cap (0.5): only the
-      information differs.
+  H1  the linear actor on PID's inputs at PID's caps (0.1, 0.3, 0.5), an RL-tuned
+      incremental PID: if gradient-based tuning were the advantage, it would beat the
+      searched PID gains at the same cap.
+  H2  the MLP and the linear actor on PID's inputs at every cap including none, trained
+      identically: if the nonlinear map were the advantage, the MLP would beat the linear.
+  H3  PID's inputs vs the full observation, trained identically (Table III's subsets,
+      ``H=obs``): only the information differs. Table II's MLP row at the RL cap vs Table
+      I's full-observation row is the paper's comparison, which also differs in curriculum.
 """
 
 from __future__ import annotations
@@ -28,16 +30,20 @@ from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, RL_V_MAX
 from ..training import Variant
 from .train import clear_run, train_and_evaluate
 
-TABLE2 = tuple(Variant("pid", cap, PAPER_CURRICULUM) for cap in ABLATION_CAPS)
+# Table II: the paper's MLP actor on PID's inputs, and beside it (same program, same
+# training) the linear actor clip(w . [e, e', e''] + b): an RL-tuned incremental PID.
+TABLE2_MLP = tuple(Variant("pid", cap, PAPER_CURRICULUM) for cap in ABLATION_CAPS)
+TABLE2_LINEAR = tuple(Variant("pid", cap, PAPER_CURRICULUM, "linear") for cap in ABLATION_CAPS)
+TABLE2 = TABLE2_MLP + TABLE2_LINEAR
 # Beyond the paper (issue 5, table3.json): which signal carries the advantage? PID's inputs,
 # then + v_rz, + theta and omega, + v_b, then the full 8 (adds a_prev), all at the Table I
 # row's cap and training (no curriculum), one vmapped program (subsets as masks).
 OBS_SUBSETS = tuple(Variant(o, RL_V_MAX, None)
                     for o in ("pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full"))
 HYPOTHESES = {
-    "H1": TABLE2[:3],
-    "H2": TABLE2,
-    "H3": (TABLE2[2],),  # compared with the Table I full-obs row at the same cap
+    "H1": TABLE2_LINEAR[:3],  # the linear actor vs the searched PID at PID's caps
+    "H2": TABLE2,  # the MLP vs the linear actor on the same inputs, every cap
+    "H3": tuple(v for v in OBS_SUBSETS if v.obs in ("pid", "full")),  # Table III's pair
 }
 
 

@@ -9,13 +9,12 @@ Table IV (robustness), each with computed sentences.
 from __future__ import annotations
 
 import json
-import math
 import re
 from pathlib import Path
 from typing import Optional
 
 from .. import results
-from ..constants import PID_CAPS
+from ..constants import ABLATION_CAPS, PID_CAPS
 
 PAPER_T1 = {  # controller -> (SR, SE mm, CONT s, CLIT s); RL rows as (mean, std)
     "RL (full obs)": ((100, 0), (1.290, 0.535), (1.702, 0.117), (1.383, 0.027)),
@@ -30,7 +29,7 @@ PAPER_T2 = {
     "RL (pid obs), no cap": ((2.120, 0.801), (257.910, 33.050), (10.011, 0.004), (1.733, 0.192)),
 }
 KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
-# A difference counts only if it exceeds this many SR points and two standard deviations.
+# A difference counts only if it exceeds this many SR points and the 95% intervals are apart.
 SR_MARGIN = 5.0
 CONT_MARGIN = 0.10  # and CONT (when SR ties) by this fraction
 # How :func:`compare`'s sign reads in a sentence.
@@ -47,7 +46,7 @@ def _load(path: Path) -> Optional[dict]:
 
 def _fmt(stat: dict, prec: int) -> str:
     if len(stat["per_seed"]) > 1:
-        return f"{stat['mean']:.{prec}f} ± {stat['std']:.{prec}f}"
+        return f"{stat['mean']:.{prec}f} ± {results.stat(stat['per_seed'])['std']:.{prec}f}"
     return f"{stat['mean']:.{prec}f}"
 
 
@@ -86,88 +85,128 @@ def _row(doc: Optional[dict], controller: str, obs: str, v_max) -> Optional[dict
     return None
 
 
-def _sigma(a: dict, b: dict, key: str) -> float:
-    """Two standard errors of the difference of two rows' means (seeds are the samples;
-    a one-run row, PID or LQR, counts as exact)."""
-    se = lambda st: st["std"] / math.sqrt(len(st["per_seed"])) if len(st["per_seed"]) > 1 else 0.0
-    return 2.0 * math.hypot(se(a[key]), se(b[key]))
+def _stat(row: dict, key: str) -> dict:
+    """A row's statistic recomputed from its per-seed values (results.stat: sample std,
+    bootstrap interval), so every table reads with one convention whatever wrote it."""
+    return results.stat(row[key]["per_seed"])
+
+
+def _apart(a: dict, b: dict, key: str) -> bool:
+    """The 95% intervals of the two rows' means over seeds do not overlap."""
+    (lo_a, hi_a), (lo_b, hi_b) = _stat(a, key)["ci95"], _stat(b, key)["ci95"]
+    return hi_a < lo_b or hi_b < lo_a
 
 
 def compare(a: dict, b: dict) -> tuple[int, str]:
-    """(+1 a better, -1 b better, 0 tie, why). SR decides if it differs by more than
-    SR_MARGIN points and two standard errors; otherwise CONT does, if it differs by more
-    than CONT_MARGIN of the larger one and two standard errors."""
-    d = a["SR"]["mean"] - b["SR"]["mean"]
-    if abs(d) > max(SR_MARGIN, _sigma(a, b, "SR")):
-        return (1 if d > 0 else -1), f"SR {a['SR']['mean']:.1f} vs {b['SR']['mean']:.1f}%"
-    ca, cb = a["CONT_s"]["mean"], b["CONT_s"]["mean"]
-    why = (f"SR {a['SR']['mean']:.1f} vs {b['SR']['mean']:.1f}%, "
-           f"CONT {ca:.2f} vs {cb:.2f} s")
-    if abs(ca - cb) > max(CONT_MARGIN * max(ca, cb), _sigma(a, b, "CONT_s")):
-        return (1 if ca < cb else -1), why
+    """(+1 a better, -1 b better, 0 level, why). SR decides if the means differ by more
+    than SR_MARGIN points and the 95% intervals do not overlap; otherwise CONT does, if it
+    differs by more than CONT_MARGIN of the larger one and the intervals do not overlap.
+    A one-run row (PID, LQR) is its point; the interval is over training seeds."""
+    sa, sb = _stat(a, "SR"), _stat(b, "SR")
+    d = sa["mean"] - sb["mean"]
+    ci = lambda st, p: ("" if st["ci95"][0] == st["ci95"][1] else
+                        f" [{st['ci95'][0]:.{p}f}, {st['ci95'][1]:.{p}f}]")
+    why = f"SR {sa['mean']:.1f}{ci(sa, 1)} vs {sb['mean']:.1f}{ci(sb, 1)}%"
+    if abs(d) > SR_MARGIN and _apart(a, b, "SR"):
+        return (1 if d > 0 else -1), why
+    ca, cb = _stat(a, "CONT_s"), _stat(b, "CONT_s")
+    why += f", CONT {ca['mean']:.2f}{ci(ca, 2)} vs {cb['mean']:.2f}{ci(cb, 2)} s"
+    if (abs(ca["mean"] - cb["mean"]) > CONT_MARGIN * max(ca["mean"], cb["mean"])
+            and _apart(a, b, "CONT_s")):
+        return (1 if ca["mean"] < cb["mean"] else -1), why
     return 0, why
 
 
-def _best(rows) -> Optional[dict]:
-    """The row with the highest SR, then the shortest CONT (ranking, no margins)."""
-    rows = [r for r in rows if r]
-    return max(rows, key=lambda r: (r["SR"]["mean"], -r["CONT_s"]["mean"]), default=None)
+def _cap(c) -> str:
+    return "no cap" if c is None else f"v_max {c:g}"
 
 
-def hypotheses(t1: Optional[dict], t2: Optional[dict]) -> list[str]:
-    """One computed sentence per hypothesis (or why it cannot be judged yet).
+def _rl(doc: Optional[dict], obs: str, v_max, actor: str) -> Optional[dict]:
+    """An RL row by actor inputs, cap and actor ("mlp" for rows written before the key)."""
+    for r in (doc or {}).get("rows", []):
+        if (r["controller"] == "rl" and r["obs"] == obs and r["v_max"] == v_max
+                and r.get("actor", "mlp") == actor):
+            return r
+    return None
 
-    H1 (tuning): RL on PID's inputs vs the searched PID at the same cap. H2 (nonlinear
-    map): the best RL policy on PID's inputs (any cap) vs the best PID. H3 (information):
-    full-observation RL vs RL on PID's inputs at the same cap, everything else equal."""
+
+def per_cap_verdict(claim: str, label: str, pairs: dict) -> str:
+    """One hypothesis judged cap by cap: ``pairs`` maps cap -> (row a, row b), and the
+    claim holds at a cap when a beats b there. Supported (every cap), not supported (no
+    cap) or mixed (listed per cap)."""
+    res = {c: compare(a, b) for c, (a, b) in pairs.items()}
+    wins = [c for c in res if res[c][0] > 0]
+    verdict = ("supported" if len(wins) == len(res) else "not supported" if not wins
+               else "mixed (holds at " + ", ".join(_cap(c) for c in wins) + "; not at "
+               + ", ".join(_cap(c) for c in res if c not in wins) + ")")
+    detail = "; ".join(f"{_cap(c)}: {_LEVEL[res[c][0]]} ({res[c][1]})" for c in res)
+    return f"**{label}** ({claim}) is {verdict}. Per cap, {detail}."
+
+
+def _learned_gains(rows) -> str:
+    """The linear actor's learned incremental-PID gains, mean over seeds, per cap."""
+    parts = []
+    for r in rows:
+        g = r.get("learned_pid")
+        if g:
+            mean = {k: sum(v) / len(v) for k, v in g.items()}
+            parts.append(f"{_cap(r['v_max'])}: Kp {mean['kp']:.3g}, Ti {mean['ti']:.3g} s, "
+                         f"Td {mean['td']:.3g} s")
+    return ("Its learned gains (mean over seeds): " + "; ".join(parts) + ".") if parts else ""
+
+
+def hypotheses(t1: Optional[dict], t2: Optional[dict], t3: Optional[dict] = None) -> list[str]:
+    """One computed verdict per hypothesis, cap by cap (or why it cannot be judged yet).
+
+    H1 (tuning): the RL-trained linear actor on PID's inputs (an RL-tuned incremental PID)
+    vs the searched PID, per cap. H2 (nonlinear map): the MLP actor vs the linear actor on
+    the same inputs, same training, per cap. H3 (information): Table III's identically
+    trained `pid` subset vs the full 8; Table II's comparison (the paper's setting) is
+    reported beside it, with the difference in curriculum named."""
+    pid = {c: _row(t1, "pid", "pid", c) for c in PID_CAPS}
+    lin = {c: _rl(t2, "pid", c, "linear") for c in ABLATION_CAPS}
+    mlp = {c: _rl(t2, "pid", c, "mlp") for c in ABLATION_CAPS}
     out = []
-    caps = PID_CAPS
-    pid = {c: _row(t1, "pid", "pid", c) for c in caps}
-    rlp = {c: _row(t2, "rl", "pid", c) for c in caps + (None,)}
-    rl_full = next((r for r in (t1 or {}).get("rows", []) if r["controller"] == "rl" and r["obs"] == "full"), None)
-
-    if all(pid.values()) and all(rlp[c] for c in caps):
-        res = {c: compare(rlp[c], pid[c]) for c in caps}
-        wins = [c for c in caps if res[c][0] > 0]
-        detail = "; ".join(f"v_max {c:g}: {res[c][1]}" for c in caps)
-        verdict = ("supported: RL on PID's inputs beats the searched PID gains at cap(s) "
-                   + ", ".join(f"{c:g}" for c in wins)) if wins else \
-            "refuted: RL on PID's inputs beats the searched PID gains at no cap"
-        out.append(f"**H1** (RL finds better control parameters than PID tuning) is {verdict} "
-                   f"(RL vs PID, {detail}).")
+    if all(pid.values()) and all(lin[c] for c in PID_CAPS):
+        out.append(per_cap_verdict("RL finds better control parameters than PID tuning", "H1",
+                                   {c: (lin[c], pid[c]) for c in PID_CAPS}) + " Compared: the "
+                   "linear actor a = clip(w·[e, e', e''] + b) trained by RPO vs the searched PID "
+                   "gains, each at the same cap. " + _learned_gains(lin[c] for c in PID_CAPS))
     else:
-        out.append("**H1** cannot be judged yet: Table I PID rows or Table II rows are missing.")
-
-    best_rlp, best_pid = _best(rlp.values()), _best(pid.values())
-    if best_rlp and best_pid:
-        sign, why = compare(best_rlp, best_pid)
-        verdict = "supported" if sign > 0 else "refuted"
-        out.append(f"**H2** (a nonlinear map of the same inputs is the advantage) is {verdict}: "
-                   f"the best policy on PID's inputs ({best_rlp['name']}) "
-                   f"{'beats' if sign > 0 else 'does not beat'} the best PID ({best_pid['name']}): {why}.")
+        out.append("**H1** cannot be judged yet: it needs Table I's PID rows and Table II's "
+                   "linear-actor rows (`make ablation-gpu`).")
+    both = [c for c in ABLATION_CAPS if lin[c] and mlp[c]]
+    if both:
+        out.append(per_cap_verdict("a nonlinear map of the same inputs is the advantage", "H2",
+                                   {c: (mlp[c], lin[c]) for c in both}) + " Compared: the MLP "
+                   "and the linear actor on PID's inputs, same RPO, critic, curriculum, budget "
+                   "and seeds.")
     else:
-        out.append("**H2** cannot be judged yet: Table II or the PID rows are missing.")
-
-    same = _row(t2, "rl", "pid", rl_full["v_max"]) if rl_full else None
-    if rl_full and same:
-        sign, why = compare(rl_full, same)
-        verdict = "supported" if sign > 0 else "not supported"
-        text = (f"**H3** (the richer observation is the advantage) is {verdict}: at the same cap "
-                f"({rl_full['v_max']}) and training, the full observation "
-                f"{'beats' if sign > 0 else 'does not beat'} PID's inputs ({why})")
-        if best_rlp is not None and best_rlp is not same:
-            s2, why2 = compare(rl_full, best_rlp)
-            text += (f"; against the best policy on PID's inputs ({best_rlp['name']}) it is "
-                     f"{_STEP[s2]} ({why2})")
-        if best_pid is not None:
-            text += (f"; against the best PID ({best_pid['name']}): SE {rl_full['SE_mm']['mean']:.2f} "
-                     f"vs {best_pid['SE_mm']['mean']:.2f} mm, CONT {rl_full['CONT_s']['mean']:.2f} "
-                     f"vs {best_pid['CONT_s']['mean']:.2f} s")
-        out.append(text + ".")
-    else:
-        out.append("**H3** cannot be judged yet: the full-observation RL row or the same-cap "
-                   "Table II row is missing.")
+        out.append("**H2** cannot be judged yet: it needs Table II's MLP and linear-actor rows "
+                   "at the same caps (`make ablation-gpu`).")
+    out.append(_h3(t1, t2, t3))
     return out
+
+
+def _h3(t1, t2, t3) -> str:
+    subsets = {r["obs"]: r for r in (t3 or {}).get("rows", []) if r["controller"] == "rl"}
+    if "pid" not in subsets or "full" not in subsets:
+        return ("**H3** cannot be judged yet: it needs Table III's `pid` and `full` observation "
+                "subsets (`make obs-ablation-gpu`).")
+    full, part = subsets["full"], subsets["pid"]
+    sign, why = compare(full, part)
+    verdict = {1: "supported", 0: "not supported (level)", -1: "not supported"}[sign]
+    text = (f"**H3** (the richer observation is the advantage) is {verdict}: trained "
+            f"identically ({_cap(full['v_max'])}, no curriculum, same budget and seeds), the "
+            f"full 8 is {_LEVEL[sign]} PID's inputs ({why})")
+    rl_full = _rl(t1, "full", full["v_max"], "mlp")
+    same = _rl(t2, "pid", full["v_max"], "mlp")
+    if rl_full and same:
+        s2, why2 = compare(rl_full, same)
+        text += (f". In the paper's setting (Table I's full-observation row without a "
+                 f"curriculum vs Table II's row on PID's inputs with one, so the two differ in "
+                 f"curriculum too) the full observation is {_LEVEL[s2]} ({why2})")
+    return text + "."
 
 
 # The observation subsets in the order the ablation adds signals (ablation.OBS_SUBSETS).
@@ -294,8 +333,12 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
     parts = ["# Results report", "",
              "Generated by `make report` from the JSON files in this folder; do not edit by hand.",
              "Evaluation: 1000 episodes of 10 s from a fixed seed, p_g = 0.5 m; RL rows are "
-             "mean ± std over training seeds. FR is the early-termination rate (the paper's "
-             "hidden column). Paper numbers: SPEC section 6 (Isaac Lab physics; ours is MuJoCo-MJX).",
+             "mean ± sample std (ddof 1) over training seeds. Verdicts compare 95% intervals of "
+             "the mean over seeds (percentile bootstrap, 10,000 resamples of the seeds); a "
+             "difference counts when the means differ by more than "
+             f"{SR_MARGIN:g} SR points (or CONT by {100 * CONT_MARGIN:g}%) and the intervals do "
+             "not overlap. FR is the early-termination rate (the paper's hidden column). Paper "
+             "numbers: SPEC section 6 (Isaac Lab physics; ours is MuJoCo-MJX).",
              ""]
     if t1:
         made = {}
@@ -306,8 +349,8 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
     if t2:
         parts += ["## Table II: RL with PID-equivalent actor inputs (privileged critic, curriculum)",
                   "", table_md(t2, PAPER_T2), "", _prov_line(t2), ""]
-    parts += ["## Hypotheses", ""] + [f"- {s}" for s in hypotheses(t1, t2)] + [""]
     t3 = _load(results_dir / "table3.json")
+    parts += ["## Hypotheses", ""] + [f"- {s}" for s in hypotheses(t1, t2, t3)] + [""]
     t4 = _load(results_dir / "table4.json")
     if t3 or t4:
         parts += ["## Beyond the paper", ""]

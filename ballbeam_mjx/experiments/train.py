@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import checkpoint, results, rpo, training
 from ..config import EnvConfig, EvalConfig
+from ..constants import MONITOR_SEED
 from ..evaluate import evaluate, summarize
 from ..policy import export_policy
 from ..tensorboard import TensorBoard
@@ -39,8 +40,24 @@ def progress_printer(cfg: rpo.TrainConfig, n_runs: int, log=print) -> Callable:
     return show
 
 
+def monitor_config(eval_cfg: EvalConfig, train_cfg: rpo.TrainConfig) -> EvalConfig:
+    """The monitoring evaluation after each call: the protocol's length, the training
+    config's episode count, its own seed (the evaluation set is for the final result)."""
+    return dataclasses.replace(eval_cfg, episodes=train_cfg.eval_episodes, seed=MONITOR_SEED)
+
+
 def _fan_out(*fns) -> Callable:
     return lambda *args: [f(*args) for f in fns]
+
+
+def _learned(res: training.TrainResult, variant: int, ns: int) -> dict:
+    """A linear actor's learned incremental-PID gains per seed (``learned_pid``)."""
+    if res.runs.variants[variant].actor != "linear":
+        return {}
+    task = res.env.cfg.task
+    per_seed = [rpo.learned_pid(jax.tree_util.tree_map(lambda x: x[variant * ns + s], res.params),
+                                task.dt, task.a_max) for s in range(ns)]
+    return {"learned_pid": {k: [g[k] for g in per_seed] for k in ("kp", "ti", "td")}}
 
 
 def evaluate_runs(res: training.TrainResult, eval_cfg: EvalConfig):
@@ -53,7 +70,8 @@ def evaluate_runs(res: training.TrainResult, eval_cfg: EvalConfig):
     per_run = [summarize({k: v[s] for k, v in per_ep.items()}) for s in range(res.runs.n)]
     ns, steps = len(res.runs.seeds), res.history["env_steps"][-1] if res.history["env_steps"] else 0
     rows = [results.make_row(v.name, "rl", v.obs, v.v_max, res.runs.seeds,
-                             per_run[i * ns:(i + 1) * ns], env_steps_per_seed=steps)
+                             per_run[i * ns:(i + 1) * ns], env_steps_per_seed=steps,
+                             actor=v.actor, **_learned(res, i, ns))
             for i, v in enumerate(res.runs.variants)]
     traces = jax.tree_util.tree_map(np.asarray, traces)
     k = example_episode(traces["e"][0])
@@ -77,7 +95,7 @@ def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
     fns = [progress_printer(train_cfg, n_runs, log)]
     board = TensorBoard(logdir, train_cfg.iterations_per_call) if logdir is not None else None
     fns += [board] if board is not None else []
-    monitor = dataclasses.replace(eval_cfg, episodes=train_cfg.eval_episodes)
+    monitor = monitor_config(eval_cfg, train_cfg)
     try:
         res = training.train(env_cfg, train_cfg, variants, monitor, _fan_out(*fns), loop)
     finally:

@@ -1,0 +1,59 @@
+"""Solver caps 4/4 (the default) against MuJoCo's defaults 100/50: with one rope
+constraint Newton converges in a few iterations, so 10 s rollouts of the PID and of the
+committed policy stay together and the metrics agree on a small evaluation set."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from ballbeam_mjx.config import EnvConfig, EvalConfig, PhysicsConfig
+from ballbeam_mjx.env import BallBeamEnv
+from ballbeam_mjx.evaluate import evaluate
+from ballbeam_mjx.experiments import pid_search
+from ballbeam_mjx.policy import load_policy
+from ballbeam_mjx.results import POLICY_DIR
+
+EVAL = EvalConfig(episodes=6, duration_s=10.0)
+MUJOCO_DEFAULTS = {"solver_iterations": 100, "ls_iterations": 50}
+# Trajectory tolerance: 0.5 mm on the ball, 1 mrad on the beam over 10 s (the success
+# threshold is 10 mm; sensor noise x1 in Table IV is 1 mm and 5 mrad).
+TOL_E, TOL_THETA = 5e-4, 1e-3
+
+
+def _with_caps(env: BallBeamEnv, caps: dict) -> BallBeamEnv:
+    return BallBeamEnv(dataclasses.replace(
+        env.cfg, physics=dataclasses.replace(env.cfg.physics, **caps)))
+
+
+def _compare(env: BallBeamEnv, ctrl, params, batch: bool):
+    env_fast = _with_caps(env, {"solver_iterations": 4, "ls_iterations": 4})
+    env_slow = _with_caps(env, MUJOCO_DEFAULTS)
+    (m_fast, tr_fast), (m_slow, tr_slow) = (
+        jax.device_get(evaluate(e, ctrl, params, EVAL, keep_traces=True, batch_params=batch))
+        for e in (env_fast, env_slow))
+    assert np.max(np.abs(tr_fast["e"] - tr_slow["e"])) < TOL_E
+    assert np.max(np.abs(tr_fast["theta"] - tr_slow["theta"])) < TOL_THETA
+    for key in ("SR", "FR"):
+        np.testing.assert_array_equal(m_fast[key], m_slow[key])
+    for key in ("CONT_s", "CLIT_s"):  # at most one 60 Hz step apart
+        assert np.max(np.abs(m_fast[key] - m_slow[key])) <= 1.0 / 60 + 1e-6
+
+
+def test_default_caps_are_4_4():
+    assert (PhysicsConfig().solver_iterations, PhysicsConfig().ls_iterations) == (4, 4)
+
+
+def test_pid_rollouts_agree_under_both_caps():
+    env = pid_search.pid_env(EnvConfig())
+    gains = pid_search.load_gains()[0.1]
+    _compare(env, pid_search.CONTROLLER(env.cfg.task.dt), gains, batch=False)
+
+
+def test_policy_rollouts_agree_under_both_caps():
+    env, ctrl, params, seeds, _ = load_policy(POLICY_DIR / "rl_full.msgpack")
+    first = jax.tree_util.tree_map(lambda x: x[:1], params)
+    _compare(env, ctrl, first, batch=True)
