@@ -16,12 +16,25 @@
     <flag contact="disable"/>
   </option>
 
+  <!-- Rendering only (ballbeam_mjx/render.py): offscreen buffer up to 1280x720, a sky,
+       a small shadow map (software GL on a CPU draws a 4096 one at a few frames a second) -->
+  <visual>
+    <global offwidth="1280" offheight="720"/>
+    <quality shadowsize="1024"/>
+  </visual>
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.9 0.93 1" rgb2="0.5 0.6 0.75"
+             width="64" height="64"/>
+  </asset>
+
   <default>
     <geom contype="0" conaffinity="0"/>
   </default>
 
   <worldbody>
     <light pos="0.5 -1 3" dir="0 0.3 -1"/>
+    <!-- Cameras (rendering only; ballbeam_mjx/render.py): the whole system from the side -->
+    <camera name="side" pos="0.55 -1.15 1.3" xyaxes="1 0 0 0 0.087 0.996" fovy="45"/>
     <geom name="floor" type="plane" size="2 2 0.01" rgba="0.9 0.9 0.9 1"/>
     <geom name="pivot_post" type="cylinder" fromto="0 0 0 0 0 0.99" size="0.01" rgba="0.3 0.3 0.3 1" mass="0"/>
 
@@ -32,6 +45,8 @@
       <body name="ball" pos="0 0 0.025">
         <joint name="ball_slide" type="slide" axis="1 0 0" armature="0.02"/>
         <geom name="ball_geom" type="sphere" size="0.02" mass="0.05" rgba="0.8 0.1 0.1 1"/>
+        <!-- follows the ball (its position, not the beam's tilt) -->
+        <camera name="track" mode="trackcom" pos="0 -0.45 0.08" xyaxes="1 0 0 0 0.17 1" fovy="45"/>
       </body>
     </body>
 
