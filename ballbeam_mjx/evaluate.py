@@ -128,10 +128,12 @@ def _measured(full_obs, prev_e, key, scale):
 
 def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: EnvState,
             n_steps: int, keep_traces: bool = False, eval_cfg: EvalConfig = EvalConfig(),
-            disturbance: Optional[Disturbance] = None, key=None, model=None):
+            disturbance: Optional[Disturbance] = None, key=None, model=None,
+            keep_qpos: bool = False):
     """Roll one episode out for n_steps high-level steps; the state freezes at termination.
 
-    Returns (per-episode metrics, traces or None). Traces hold TRACE_KEYS at t_0..t_T.
+    Returns (per-episode metrics, traces or None). Traces hold TRACE_KEYS at t_0..t_T, and
+    with ``keep_qpos`` also "qpos" [T+1, nq] (for rendering, ballbeam_mjx/render.py).
     vmap it over initial states (episodes) and/or params (candidate gains, seeds).
     ``disturbance`` (with ``key`` for the noise) perturbs the episode; ``model`` replaces
     the MJX model (robustness suite). Without them this is the nominal protocol.
@@ -144,7 +146,8 @@ def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: E
     def record(state: EnvState, a):
         return {"e": state.full_obs[0], "a": a, "v_rz": state.v_cmd, "theta": state.full_obs[4],
                 "omega": state.full_obs[5], "v_b": state.full_obs[3],
-                "v_drone": state.data.qvel[dz], "tension": state.tension}
+                "v_drone": state.data.qvel[dz], "tension": state.tension,
+                **({"qpos": state.data.qpos} if keep_qpos else {})}
 
     def perturb(state: EnvState, k):
         """Goal switch (the error the controller sees jumps with it) and ball impulse."""
@@ -235,15 +238,17 @@ def evaluate(env: BallBeamEnv, controller: Controller, params: Any,
 
 
 def rollouts(env: BallBeamEnv, controller: Controller, params: Any, p_b0, duration_s: float = 10.0,
-             v_max=None, eval_cfg: EvalConfig = EvalConfig()):
+             v_max=None, eval_cfg: EvalConfig = EvalConfig(), keep_qpos: bool = False):
     """Chosen initial ball positions through the same rollout: (metrics, traces) per start.
 
-    For notebooks and figures; ``v_max`` overrides the env's cap (inf = none).
+    For notebooks and figures; ``v_max`` overrides the env's cap (inf = none); ``keep_qpos``
+    adds a "qpos" trace [starts, T+1, nq] (the video, ballbeam_mjx/render.py).
     """
     n_steps = int(round(duration_s * env.cfg.task.high_level_hz))
     v_max = env.v_max if v_max is None else v_max
     init = jax.vmap(env.reset_to)(jnp.asarray(p_b0, jnp.float32))
     init = init.replace(v_max=jnp.full(init.t.shape, v_max, jnp.float32))
-    run = jax.jit(jax.vmap(lambda s: rollout(env, controller, params, s, n_steps, True, eval_cfg)))
+    run = jax.jit(jax.vmap(lambda s: rollout(env, controller, params, s, n_steps, True, eval_cfg,
+                                             keep_qpos=keep_qpos)))
     metrics, traces = run(init)
     return jax.tree_util.tree_map(np.asarray, metrics), jax.tree_util.tree_map(np.asarray, traces)
