@@ -11,7 +11,8 @@ export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 export PYTHONUNBUFFERED := 1
 
 .PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
-	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu notebook report bench bench-gpu clean
+	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu notebook report bench bench-gpu \
+	video gl clean
 
 install: $(VENV)/.installed
 
@@ -19,7 +20,19 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[test]"
+	@$(PY) -c "from ballbeam_mjx import render; render.check_gl()" 2>/dev/null || $(MAKE) --no-print-directory gl
 	touch $@
+
+# Headless rendering (make video, tests/test_render.py) needs EGL: Mesa's, with its software
+# driver on a machine without a GPU. Installed from Debian only when no GL context can be made.
+GL_PACKAGES := libegl1 libgl1-mesa-dri
+gl:
+	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing headless OpenGL (EGL): $(GL_PACKAGES)"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	    --no-install-recommends $(GL_PACKAGES)) >.apt-gl.log 2>&1 || { cat .apt-gl.log; exit 1; }; \
+	  rm -f .apt-gl.log; \
+	else echo "warning: no headless OpenGL: rendering needs apt-get install $(GL_PACKAGES)"; fi
 
 # Two worker processes, one test file each at a time: most of the suite is single-threaded
 # XLA compiles, so two overlap on 2 cores (about 9 instead of 14 minutes on a clean clone).
@@ -94,6 +107,12 @@ bench: install
 
 bench-gpu:
 	BALLBEAM_COMMAND="make bench-gpu" python3 -m ballbeam_mjx bench --preset gpu $(ARGS)
+
+# RL (committed policy) and PID (v_max 0.1) from the same start, side by side, e(t) under
+# the frames: experiments/results/rl_vs_pid.mp4 and .gif (a few minutes on 2 CPU cores).
+video: install
+	$(PY) -m ballbeam_mjx render --controller rl,pid --start 0.15 --seconds 10 \
+	  --out experiments/results/rl_vs_pid.mp4 $(ARGS)
 
 clean:
 	rm -rf runs .cache
