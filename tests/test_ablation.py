@@ -8,7 +8,6 @@ import json
 import pytest
 
 from ballbeam_mjx import training
-from ballbeam_mjx.constants import RL_V_MAX
 from ballbeam_mjx.experiments import ablation, report
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import ConfigError

@@ -8,7 +8,6 @@ import dataclasses
 
 import jax
 import numpy as np
-import pytest
 
 from ballbeam_mjx.config import EnvConfig, EvalConfig, PhysicsConfig
 from ballbeam_mjx.env import BallBeamEnv
