@@ -113,15 +113,15 @@ def test_rollout_keeps_qpos_and_video_files(env, pid_pick, tmp_path):
                                atol=1e-6)
     np.testing.assert_array_equal(tr["qpos"][0], np.asarray(state0.data.qpos))
     assert np.ptp(tr["qpos"][:, env.idx.drone_qpos + 2]) > 0  # the drone moves
-    video = render.panel(env, pid_pick.label, tr, 2, "side", 64, 96, 0.02)
-    assert video.shape[0] == 16
-    mp4 = render.write_mp4(tmp_path / "pid.mp4", video, fps=30)
-    gif = render.write_gif(mp4.with_suffix(".gif"), video[::3], fps=10)
+    clip = render.panel(env, pid_pick.label, tr, 2, "side", 64, 96, 0.02)
+    assert clip.shape[0] == 16
+    mp4 = render.write_mp4(tmp_path / "pid.mp4", clip, fps=30)
+    gif = render.write_gif(mp4.with_suffix(".gif"), clip[::3], fps=10)
     reader = imageio_ffmpeg.read_frames(str(mp4))
     meta = next(reader)
-    assert meta["size"] == (96, video.shape[1] + video.shape[1] % 2) and len(list(reader)) == 16
+    assert meta["size"] == (96, clip.shape[1] + clip.shape[1] % 2) and len(list(reader)) == 16
     with Image.open(gif) as g:
-        assert g.n_frames == 6 and g.size == (72, int(video.shape[1] * 0.75))
+        assert g.n_frames == 6 and g.size == (72, int(clip.shape[1] * 0.75))
     assert not list(tmp_path.glob(".*tmp*"))
 
 
