@@ -14,7 +14,7 @@ export PYTHONUNBUFFERED := 1
 RECORD = $@$(if $(ARGS), ARGS='$(ARGS)')
 
 .PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
-	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu notebook report bench bench-gpu \
+	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu sensing sensing-full notebook report bench bench-gpu \
 	video gl clean
 
 install: $(VENV)/.installed
@@ -116,6 +116,17 @@ robustness-full: install
 
 robustness-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx robustness --preset gpu $(ARGS)
+
+# Table V (issue 26, CPU part): the filtered PID searched under noise x1 and LQG designed,
+# then PID, filtered PID, LQR, LQG and the committed RL policy at noise x0/x0.3/x1/x3 and
+# x1 + latency. CPU: 50 episodes into runs/sensing_cpu; sensing-full: the protocol
+# (1000 x 10 s) into experiments/results (gains to experiments/configs). ARGS=--reuse-gains
+# evaluates the gains already there without searching.
+sensing: install
+	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx sensing $(ARGS)
+
+sensing-full: install
+	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx sensing --preset full $(ARGS)
 
 notebook: install
 	$(PY) -m pip install -q -e ".[test,notebook]"

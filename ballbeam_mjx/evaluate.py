@@ -15,6 +15,7 @@ A terminated episode counts as out of the zone from its termination on.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any, Optional
 
@@ -23,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import sensing
 from .config import EvalConfig
 from .control.base import Controller
 from .env import BallBeamEnv, EnvState
@@ -90,9 +92,6 @@ def summarize(per_episode: dict) -> dict:
 
 
 TRACE_KEYS = ("e", "a", "v_rz", "theta", "omega", "v_b", "v_drone", "tension")
-# Observation noise at noise_scale 1: e (m), v_b (m/s), theta (rad), omega (rad/s): about a
-# 1 mm position sensor, an encoder on the hinge and their differentiated rates.
-NOISE_STD = (1e-3, 0.01, 0.005, 0.05)
 
 
 @flax.struct.dataclass
@@ -104,7 +103,7 @@ class Disturbance:
     switch_to: jnp.ndarray
     impulse_step: jnp.ndarray  # int32: the ball's velocity jumps by impulse_dv here
     impulse_dv: jnp.ndarray
-    noise_scale: jnp.ndarray  # Gaussian observation noise, times NOISE_STD
+    noise_scale: jnp.ndarray  # Gaussian observation noise, times sensing.NOISE_STD
     delay: jnp.ndarray  # int32 0 or 1: the controller sees the previous step's observation
 
     @classmethod
@@ -115,33 +114,41 @@ class Disturbance:
                    f(noise_scale), i(delay))
 
 
-def _measured(full_obs, prev_e, key, scale):
-    """The full observation through noisy sensors: noise on e, v_b, theta, omega; e' and
-    e'' from the noisy e (as a real differentiator would see it); v_rz, a_prev exact."""
-    z = jax.random.normal(key, (4,)) * jnp.asarray(NOISE_STD, jnp.float32) * scale
-    e = full_obs[0] + z[0]
-    de, dde = e - prev_e[0], e - 2.0 * prev_e[0] + prev_e[1]
-    noisy = jnp.stack([e, de, dde, full_obs[3] + z[1], full_obs[4] + z[2], full_obs[5] + z[3],
-                       full_obs[6], full_obs[7]])
-    return jnp.where(scale > 0, noisy, full_obs)
+def perturb(env: BallBeamEnv, controller: Controller, params: Any, dist: Disturbance, k,
+            state: EnvState, sens: sensing.SensorState, cstate):
+    """The disturbances due at step k: a goal switch and a ball impulse.
+
+    The switch is bumpless: every stored error (the env's e_{k-1} and e_{k-2}, the sensors'
+    previous noisy e's, the controller's own history) moves with the goal, as if the new
+    goal had always held, so e' and e'' go on measuring the ball's motion instead of
+    jumping by the goal change. Returns (state, sensor state, controller state)."""
+    p_g = jnp.where(k == dist.switch_step, dist.switch_to, state.p_g)
+    shift = state.p_g - p_g  # e = p_b - p_g: every stored e moves by this
+    state = state.replace(p_g=p_g, full_obs=state.full_obs.at[0].add(shift),
+                          e1=state.e1 + shift, e2=state.e2 + shift)
+    kick = jnp.where(k == dist.impulse_step, dist.impulse_dv, 0.0)
+    qvel = state.data.qvel.at[env.idx.ball_dof].add(kick)
+    state = state.replace(data=state.data.replace(qvel=qvel))
+    return state, sensing.shift_goal(sens, shift), controller.retarget(params, cstate, shift)
 
 
 def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: EnvState,
             n_steps: int, keep_traces: bool = False, eval_cfg: EvalConfig = EvalConfig(),
             disturbance: Optional[Disturbance] = None, key=None, model=None,
-            keep_qpos: bool = False):
+            keep_qpos: bool = False, history: int = 0):
     """Roll one episode out for n_steps high-level steps; the state freezes at termination.
 
     Returns (per-episode metrics, traces or None). Traces hold TRACE_KEYS at t_0..t_T, and
     with ``keep_qpos`` also "qpos" [T+1, nq] (for rendering, ballbeam_mjx/render.py).
     vmap it over initial states (episodes) and/or params (candidate gains, seeds).
-    ``disturbance`` (with ``key`` for the noise) perturbs the episode; ``model`` replaces
-    the MJX model (robustness suite). Without them this is the nominal protocol.
+    ``disturbance`` (with ``key`` for the noise) perturbs the episode and puts the
+    observation through the sensing pipeline (ballbeam_mjx/sensing.py; ``history`` > 0:
+    the controller sees the last ``history`` observations, newest first); ``model``
+    replaces the MJX model (robustness suite). Without them this is the nominal protocol.
     """
     dt = env.cfg.task.dt
     dz = env.idx.drone_dof + 2
-    bd = env.idx.ball_dof
-    dist = disturbance
+    dist = Disturbance.make() if disturbance is None and history > 0 else disturbance
 
     def record(state: EnvState, a):
         return {"e": state.full_obs[0], "a": a, "v_rz": state.v_cmd, "theta": state.full_obs[4],
@@ -149,24 +156,12 @@ def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: E
                 "v_drone": state.data.qvel[dz], "tension": state.tension,
                 **({"qpos": state.data.qpos} if keep_qpos else {})}
 
-    def perturb(state: EnvState, k):
-        """Goal switch (the error the controller sees jumps with it) and ball impulse."""
-        switch = k == dist.switch_step
-        p_g = jnp.where(switch, dist.switch_to, state.p_g)
-        state = state.replace(p_g=p_g, full_obs=state.full_obs.at[0].add(state.p_g - p_g))
-        kick = jnp.where(k == dist.impulse_step, dist.impulse_dv, 0.0)
-        return state.replace(data=state.data.replace(qvel=state.data.qvel.at[bd].add(kick)))
-
     def body(carry, k):
-        state, cstate, acc, aux = carry
+        state, cstate, acc, sens = carry
         obs_in = state.full_obs
         if dist is not None:
-            state = perturb(state, k - 1)
-            prev_e, prev_seen, kk = aux
-            kk, k_noise = jax.random.split(kk)
-            seen = _measured(state.full_obs, prev_e, k_noise, dist.noise_scale)
-            obs_in = jnp.where(dist.delay > 0, prev_seen, seen)
-            aux = (jnp.stack([seen[0], prev_e[0]]), seen, kk)
+            state, sens, cstate = perturb(env, controller, params, dist, k - 1, state, sens, cstate)
+            obs_in, sens = sensing.observe(sens, state.full_obs, dist.noise_scale, dist.delay)
         action, cstate_new = controller.act(params, cstate, obs_in)
         nxt = env.step(state, action, model)
         nxt = jax.tree_util.tree_map(lambda old, new: jnp.where(state.done, old, new), state, nxt)
@@ -174,18 +169,17 @@ def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: E
             lambda old, new: jnp.where(state.done, old, new), cstate, cstate_new)
         acc = metric_update(acc, k, jnp.abs(nxt.full_obs[0]), nxt.done, eval_cfg.settle_tol)
         out = record(nxt, jnp.where(state.done, 0.0, nxt.a_prev)) if keep_traces else None
-        return (nxt, cstate_new, acc, aux), out
+        return (nxt, cstate_new, acc, sens), out
 
     acc = metric_update(metric_init(), 0, jnp.abs(init_state.full_obs[0]), init_state.done,
                         eval_cfg.settle_tol)
     cstate = controller.init(params, init_state.full_obs)
-    aux = ()
+    sens = ()
     if dist is not None:
-        e0 = init_state.full_obs[0]
-        aux = (jnp.stack([e0, e0]), init_state.full_obs,
-               jax.random.PRNGKey(0) if key is None else key)
+        sens = sensing.init(init_state.full_obs, jax.random.PRNGKey(0) if key is None else key,
+                            history)
     ks = jnp.arange(1, n_steps + 1, dtype=jnp.int32)
-    (final, _, acc, _), traces = jax.lax.scan(body, (init_state, cstate, acc, aux), ks)
+    (final, _, acc, _), traces = jax.lax.scan(body, (init_state, cstate, acc, sens), ks)
     metrics = metric_finish(acc, n_steps, dt, eval_cfg)
     if keep_traces:
         first = record(init_state, jnp.zeros((), jnp.float32))
@@ -203,10 +197,19 @@ def initial_states(env: BallBeamEnv, seed: int, episodes: int, p_g=None) -> EnvS
 
 @functools.lru_cache(maxsize=64)
 def make_evaluator(env: BallBeamEnv, controller: Controller, cfg: EvalConfig,
-                   keep_traces: bool = False, batch_params: bool = False):
+                   keep_traces: bool = False, batch_params: bool = False,
+                   disturbed: bool = False):
     """The jitted evaluation ``fn(params, v_max)`` on the fixed evaluation set (cached: one
-    compile per env/controller/protocol, however often it is called)."""
+    compile per env/controller/protocol, however often it is called). ``disturbed``:
+    ``fn(params, v_max, disturbance)``, every episode with its own noise key
+    (sensing.noise_keys of the set's seed: the same draws for every controller)."""
     cfg.validate()
+    if disturbed:
+        program = _disturbed_program(env, controller, dataclasses.replace(cfg, seed=0),
+                                     keep_traces, batch_params)
+        states = initial_states(env, cfg.seed, cfg.episodes)
+        keys = sensing.noise_keys(cfg.seed, cfg.episodes)
+        return lambda params, v_max, dist: program(params, v_max, dist, states, keys)
     n_steps = int(round(cfg.duration_s * env.cfg.task.high_level_hz))
 
     def one(p, v_max, s):
@@ -219,12 +222,31 @@ def make_evaluator(env: BallBeamEnv, controller: Controller, cfg: EvalConfig,
                                               initial_states(env, cfg.seed, cfg.episodes)))
 
 
+@functools.lru_cache(maxsize=16)
+def _disturbed_program(env: BallBeamEnv, controller: Controller, cfg: EvalConfig,
+                       keep_traces: bool, batch_params: bool):
+    """jit(fn(params, v_max, disturbance, initial states, noise keys)): the states are an
+    argument, so sets of one size from different seeds (the search's two stages) share
+    one compile."""
+    n_steps = int(round(cfg.duration_s * env.cfg.task.high_level_hz))
+
+    def one(p, v_max, d, s, k):
+        return rollout(env, controller, p, s.replace(v_max=v_max), n_steps, keep_traces, cfg,
+                       d, k)
+
+    run = jax.vmap(one, in_axes=(None, None, None, 0, 0))
+    if batch_params:
+        run = jax.vmap(run, in_axes=(0, 0, None, None, None))
+    return jax.jit(run)
+
+
 def evaluate(env: BallBeamEnv, controller: Controller, params: Any,
              cfg: EvalConfig = EvalConfig(), keep_traces: bool = False,
-             batch_params: bool = False, v_max=None):
+             batch_params: bool = False, v_max=None, disturbance: Optional[Disturbance] = None):
     """Evaluate on the fixed evaluation set. With ``batch_params`` the leading axis of
     ``params`` (and of ``v_max``, if given) indexes independent runs (seeds, candidates,
     caps): all run at once. ``v_max`` overrides the env's velocity cap (inf = none).
+    ``disturbance`` (one for all runs) perturbs every episode, e.g. sensor noise.
 
     Returns (per-episode metrics [params?, episodes], traces or None).
     """
@@ -234,7 +256,10 @@ def evaluate(env: BallBeamEnv, controller: Controller, params: Any,
     if batch_params and v_max.ndim == 0:
         n = jax.tree_util.tree_leaves(params)[0].shape[0]
         v_max = jnp.full((n,), v_max)
-    return make_evaluator(env, controller, cfg, keep_traces, batch_params)(params, v_max)
+    if disturbance is None:
+        return make_evaluator(env, controller, cfg, keep_traces, batch_params)(params, v_max)
+    return make_evaluator(env, controller, cfg, keep_traces, batch_params, True)(
+        params, v_max, disturbance)
 
 
 def rollouts(env: BallBeamEnv, controller: Controller, params: Any, p_b0, duration_s: float = 10.0,

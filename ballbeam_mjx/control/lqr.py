@@ -13,18 +13,23 @@ a stabilising PID with a random dither for excitation) gives the best linear pre
 o_{k+1} = A o_k + B a_{k+1} in the observed signals, with the exact rows for the signals
 that are bookkeeping (e', e'', v_rz, a_prev). The gain is then a_k = -K o_k, clipped to
 +-a_max and integrated under the cap v_max by the environment, like PID and RL.
+
+LQG (issue 26) is the same gain on a steady-state Kalman estimate of the observation
+vector, on the same identified model, with the sensors' noise model as measurement noise
+and the identification's one-step residuals as process noise.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
-from ..config import RewardConfig
+from ..config import ConfigError, RewardConfig
 from .base import Controller
 
 DYNAMIC_ROWS = (0, 3, 4, 5)  # e, v_b, theta, omega: fitted; the rest follow exactly
@@ -107,6 +112,88 @@ def make_controller() -> Controller:
     return Controller(name="lqr", init=init, act=act)
 
 
+# ---- LQG: the LQR gain on a steady-state Kalman estimate (issue 26) ---------------------------
+MEASURED = (0, 3, 4, 5, 6, 7)  # e, v_b, theta, omega (noisy sensors); v_rz, a_prev (exact)
+# v_rz and a_prev are known exactly, but the model's rows for them are wrong whenever the
+# cap or the clip acts: a process noise of about one increment and a measurement noise
+# 1e4 times smaller make the filter take them as measured (gain 1 - 1e-8).
+EXACT_STD = 1e-6
+BOOKKEEPING_STD = 1e-2
+COV_FLOOR = 1e-20  # on the process covariance's diagonal: keeps the Riccati equation regular
+
+
+@flax.struct.dataclass
+class LQGParams:
+    K: jnp.ndarray  # (8,) the LQR gain, a = -K x_hat
+    A: jnp.ndarray  # (8, 8) the identified model the filter predicts with
+    B: jnp.ndarray  # (8,)
+    L: jnp.ndarray  # (8, 6) steady-state Kalman gain on the MEASURED channels
+
+
+def kalman_gain(A: np.ndarray, C: np.ndarray, Qw: np.ndarray, Rv: np.ndarray):
+    """Steady-state Kalman filter of x_k+1 = A x_k + B u_k + w, y_k = C x_k + v (w ~ Qw,
+    v ~ Rv), in predict-then-correct form: (L, P) with P the prior covariance from the
+    filter's Riccati equation and x_hat = x_pred + L (y - C x_pred)."""
+    P = scipy.linalg.solve_discrete_are(A.T, C.T, Qw, Rv)
+    L = P @ C.T @ np.linalg.inv(C @ P @ C.T + Rv)
+    return L, P
+
+
+def kalman_update(A, B, L, C, x_prev, u_prev, y):
+    """One filter step: predict from the last estimate and the applied input, correct with
+    the measurement (numpy or jax arrays)."""
+    x_pred = A @ x_prev + B * u_prev
+    return x_pred + L @ (y - C @ x_pred)
+
+
+def noise_covariances(model: LinearModel, noise_scale: float = 1.0):
+    """(Qw, Rv) of the identified model in the full observation: process noise from the
+    identification's one-step residuals (the e residual enters e, e' and e'' alike, as
+    they are differences of e), measurement noise from the sensors' noise model."""
+    from ..sensing import NOISE_STD
+    if not noise_scale > 0:
+        raise ConfigError(f"LQG: the design noise scale must be positive (zero noise is LQR), "
+                          f"got {noise_scale}")
+    G = np.zeros((8, 4))
+    G[[0, 1, 2], 0] = 1.0
+    G[3, 1] = G[4, 2] = G[5, 3] = 1.0
+    Qw = G @ np.diag(np.asarray(model.residual_std, np.float64) ** 2) @ G.T
+    Qw[6, 6] = Qw[7, 7] = BOOKKEEPING_STD**2
+    Qw += COV_FLOOR * np.eye(8)
+    std = np.r_[noise_scale * np.asarray(NOISE_STD, np.float64), EXACT_STD, EXACT_STD]
+    return Qw, np.diag(std**2)
+
+
+def measurement_matrix() -> np.ndarray:
+    return np.eye(8)[list(MEASURED)]
+
+
+def lqg_params(model: LinearModel, K: np.ndarray, noise_scale: float = 1.0) -> LQGParams:
+    """The LQG of gain K designed for the sensors at ``noise_scale`` x NOISE_STD."""
+    L, _ = kalman_gain(model.A, measurement_matrix(), *noise_covariances(model, noise_scale))
+    f = lambda x: jnp.asarray(x, jnp.float32)
+    return LQGParams(K=f(K), A=f(model.A), B=f(model.B), L=f(L))
+
+
+def make_lqg_controller() -> Controller:
+    """LQG as a Controller: params LQGParams, state the estimate x_hat (8,). The filter
+    predicts with the increment the drone reports as applied (a_prev, after the clip),
+    and starts on the initial observation (the system at rest there)."""
+    C = jnp.asarray(measurement_matrix(), jnp.float32)
+
+    def init(params, full_obs):
+        return jnp.asarray(full_obs, jnp.float32)
+
+    def act(params, x_prev, full_obs):
+        x = kalman_update(params.A, params.B, params.L, C, x_prev, full_obs[7], C @ full_obs)
+        return -jnp.dot(params.K, x), x
+
+    def retarget(params, x, shift):
+        return x.at[0].add(shift)
+
+    return Controller(name="lqg", init=init, act=act, retarget=retarget)
+
+
 def dithered(base: Controller, amplitude: float) -> Controller:
     """``base`` plus uniform noise in +-amplitude on every action: excitation for the
     identification rollouts (the key comes from the episode's initial error)."""
@@ -121,4 +208,7 @@ def dithered(base: Controller, amplitude: float) -> Controller:
         a, inner = base.act(params, inner, full_obs)
         return a + amplitude * jax.random.uniform(k, (), minval=-1.0, maxval=1.0), (inner, key)
 
-    return Controller(name=f"{base.name}+dither", init=init, act=act)
+    def retarget(params, cstate, shift):
+        return base.retarget(params, cstate[0], shift), cstate[1]
+
+    return Controller(name=f"{base.name}+dither", init=init, act=act, retarget=retarget)

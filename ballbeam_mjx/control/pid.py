@@ -5,6 +5,11 @@
 Summed over steps this is a positional PID on the velocity command, which is why the
 environment integrates increments into v_rz. The controller keeps its own error history
 (e_{k-1}, e_{k-2}), initialised to e_0, so a ball at rest is first moved by the Ti term.
+
+Under sensor noise the D term (Kp Td / dt times a second difference of the noisy e) is
+mostly noise; :func:`make_filtered_controller` is the textbook remedy, a first-order
+low-pass on the derivative (and optionally on e), which is the plain law at zero filter
+time constants.
 """
 
 from __future__ import annotations
@@ -61,4 +66,66 @@ def make_controller(dt: float) -> Controller:
     def act(params, hist, full_obs):
         return increment(params, full_obs[0], hist, dt)
 
-    return Controller(name="pid", init=init, act=act)
+    def retarget(params, hist, shift):
+        return PIDHistory(e1=hist.e1 + shift, e2=hist.e2 + shift)
+
+    return Controller(name="pid", init=init, act=act, retarget=retarget)
+
+
+# ---- PID with a filtered derivative (issue 26) -----------------------------------------------
+@flax.struct.dataclass
+class FilteredPIDGains:
+    """PID gains plus two filter time constants: ``tf`` on the D term and ``te`` on e
+    (0: no filter). The textbook choice is tf = Td / N with N of 2..20."""
+
+    kp: jnp.ndarray
+    ti: jnp.ndarray  # s
+    td: jnp.ndarray  # s
+    tf: jnp.ndarray  # s, first-order low-pass on the derivative
+    te: jnp.ndarray  # s, first-order low-pass on e (ahead of all three terms)
+
+    @classmethod
+    def make(cls, kp, ti, td, tf, te=0.0) -> "FilteredPIDGains":
+        f = lambda x: jnp.asarray(x, jnp.float32)
+        return cls(kp=f(kp), ti=f(ti), td=f(td), tf=f(tf), te=f(te))
+
+
+@flax.struct.dataclass
+class FilteredPIDState:
+    ef: jnp.ndarray  # filtered e at k-1
+    d: jnp.ndarray  # filtered derivative D_{k-1} (m/s)
+
+
+def filtered_increment(gains: FilteredPIDGains, e, st: FilteredPIDState, dt: float):
+    """One step of the incremental PID with filtered derivative: returns (a_k, new state).
+
+    The positional law u = Kp (e_f + (1/Ti) int e_f + Td D) with the D filter
+    Tf dD/dt + D = de_f/dt and the e filter Te de_f/dt + e_f = e, both by backward Euler:
+
+        e_f,k = e_k + Te / (Te + dt) (e_f,k-1 - e_k)
+        D_k   = (Tf D_k-1 + (e_f,k - e_f,k-1)) / (Tf + dt)
+        a_k   = u_k - u_k-1 = Kp (e_f,k - e_f,k-1) + Kp dt/Ti e_f,k + Kp Td (D_k - D_k-1)
+
+    At Tf = Te = 0 this is exactly the plain incremental law (e_f = e, D_k = e'_k / dt, so
+    D_k - D_k-1 = e''_k / dt); the forms are chosen so that tiny constants stay within
+    rounding of it (Kp Td / dt amplifies an ulp of e several hundred times)."""
+    ef = e + gains.te / (gains.te + dt) * (st.ef - e)
+    d = (gains.tf * st.d + (ef - st.ef)) / (gains.tf + dt)
+    a = gains.kp * (ef - st.ef) + gains.kp * dt / gains.ti * ef + gains.kp * gains.td * (d - st.d)
+    return a, FilteredPIDState(ef=ef, d=d)
+
+
+def make_filtered_controller(dt: float) -> Controller:
+    """PID with filtered derivative as a Controller: params FilteredPIDGains; reads e only.
+    It starts at rest on e_0 (filtered e = e_0, derivative 0), like the plain PID."""
+
+    def init(params, full_obs):
+        return FilteredPIDState(ef=full_obs[0], d=jnp.zeros_like(full_obs[0]))
+
+    def act(params, st, full_obs):
+        return filtered_increment(params, full_obs[0], st, dt)
+
+    def retarget(params, st, shift):
+        return st.replace(ef=st.ef + shift)
+
+    return Controller(name="pid_filtered", init=init, act=act, retarget=retarget)

@@ -10,6 +10,7 @@ on the shared evaluation set. Gains go to experiments/configs/lqr_gains.json.
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import Optional
@@ -107,6 +108,22 @@ def load_gains(path: Path = GAINS_PATH) -> dict[float, np.ndarray]:
     """Committed gains K per cap, with a clear error if the file is missing or corrupt."""
     return results.load_per_cap(path, "LQR gains", "make lqr",
                                 lambda g: np.asarray(g["K"], np.float32))
+
+
+def load_model(path: Path = GAINS_PATH) -> lqr.LinearModel:
+    """The identified model of a gains file (A, B and the one-step residual std), for LQG."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"no LQR gains file at {path}: run `make lqr` first")
+    try:
+        doc = json.loads(path.read_text())
+        info = doc["identification"]
+        return lqr.LinearModel(A=np.asarray(doc["model"]["A"], np.float64),
+                               B=np.asarray(doc["model"]["B"], np.float64),
+                               residual_std=np.asarray(info["residual_std"], np.float64),
+                               samples=int(info["samples"]))
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise ConfigError(f"corrupt LQR gains file {path}: {err}") from err
 
 
 def lqr_rows(env_cfg: EnvConfig, gains: dict[float, np.ndarray], eval_cfg: EvalConfig):

@@ -67,32 +67,38 @@ def _stack(gains_list) -> pid.PIDGains:
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *gains_list)
 
 
-def _score_many(env: BallBeamEnv, gains: pid.PIDGains, caps: np.ndarray, seed: int,
-                episodes: int, eval_cfg: EvalConfig, chunk: int) -> np.ndarray:
+def _score_many(env: BallBeamEnv, gains, caps: np.ndarray, seed: int, episodes: int,
+                eval_cfg: EvalConfig, chunk: int, ctrl, disturbance=None) -> np.ndarray:
     """Score of every (gains, cap) pair on training initial states, in chunks of one shape."""
-    ctrl = CONTROLLER(env.cfg.task.dt)
     cfg = dataclasses.replace(eval_cfg, seed=seed, episodes=episodes)
     n = caps.shape[0]
     out = []
     for start in range(0, n, chunk):
         idx = np.minimum(np.arange(start, start + chunk), n - 1)  # pad with the last one
         part = jax.tree_util.tree_map(lambda x: x[idx], gains)
-        m = jax.device_get(evaluate(env, ctrl, part, cfg, batch_params=True, v_max=caps[idx])[0])
+        m = jax.device_get(evaluate(env, ctrl, part, cfg, batch_params=True, v_max=caps[idx],
+                                    disturbance=disturbance)[0])
         for i in range(min(chunk, n - start)):
             out.append(score(summarize({k: v[i] for k, v in m.items()})))
     return np.asarray(out)
 
 
 def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_CAPS,
-           log=print) -> dict:
-    """Two-stage search for every cap at once (one compiled program for all caps)."""
-    cand = candidates(cfg)
-    n = cfg.candidates
+           log=print, cand=None, controller=None, disturbance=None) -> dict:
+    """Two-stage search for every cap at once (one compiled program for all caps).
+
+    Any gain pytree searches the same way: ``cand`` (a stacked gains dataclass, default the
+    PID box of ``cfg``) through ``controller`` (default the PID), every episode under
+    ``disturbance`` if given (e.g. sensor noise). Returns per cap the winner's fields and
+    its stage-1 and stage-2 scores."""
+    cand = candidates(cfg) if cand is None else cand
+    ctrl = CONTROLLER(env.cfg.task.dt) if controller is None else controller
+    n = jax.tree_util.tree_leaves(cand)[0].shape[0]
     tile = lambda g, k: jax.tree_util.tree_map(lambda x: jnp.tile(x, k), g)
     t0 = time.time()
     caps1 = np.repeat(np.asarray(caps, np.float32), n)
     s1 = _score_many(env, tile(cand, len(caps)), caps1, PID_SEARCH_SEEDS[0], cfg.episodes_stage1,
-                     eval_cfg, cfg.chunk).reshape(len(caps), n)
+                     eval_cfg, cfg.chunk, ctrl, disturbance).reshape(len(caps), n)
     log(f"  stage 1: {n} candidates x {len(caps)} caps x {cfg.episodes_stage1} episodes "
         f"in {time.time() - t0:.1f} s")
     top = np.argsort(-s1, axis=1)[:, :cfg.finalists]  # [caps, finalists]
@@ -100,17 +106,18 @@ def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_C
     caps2 = np.repeat(np.asarray(caps, np.float32), cfg.finalists)
     t1 = time.time()
     s2 = _score_many(env, fin, caps2, PID_SEARCH_SEEDS[1], cfg.episodes_stage2, eval_cfg,
-                     min(cfg.chunk, caps2.shape[0])).reshape(len(caps), cfg.finalists)
+                     min(cfg.chunk, caps2.shape[0]), ctrl, disturbance).reshape(len(caps), cfg.finalists)
     log(f"  stage 2: {cfg.finalists} finalists x {len(caps)} caps x {cfg.episodes_stage2} "
         f"episodes in {time.time() - t1:.1f} s")
     found = {}
     for c, cap in enumerate(caps):
         b = int(np.argmax(s2[c]))
         j = c * cfg.finalists + b
-        found[f"{cap:g}"] = {"kp": float(fin.kp[j]), "ti": float(fin.ti[j]), "td": float(fin.td[j]),
-                             "train_score": float(s2[c, b]), "stage1_score": float(s1[c, top[c, b]])}
-        log(f"  v_max {cap:g}: Kp={fin.kp[j]:.3f} Ti={fin.ti[j]:.3f} s Td={fin.td[j]:.3f} s "
-            f"(train score {s2[c, b]:.2f})")
+        winner = {f.name: float(getattr(fin, f.name)[j]) for f in dataclasses.fields(fin)}
+        found[f"{cap:g}"] = dict(winner, train_score=float(s2[c, b]),
+                                 stage1_score=float(s1[c, top[c, b]]))
+        log(f"  v_max {cap:g}: " + " ".join(f"{k}={v:.4g}" for k, v in winner.items())
+            + f" (train score {s2[c, b]:.2f})")
     return found
 
 

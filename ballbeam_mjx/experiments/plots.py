@@ -88,3 +88,29 @@ def heatmap(controllers: Sequence[str], conditions: Sequence[str], sr, path: Pat
     fig.colorbar(im, ax=ax, label="SR (%)")
     ax.set_title(title, fontsize=10)
     _save(fig, path)
+
+
+def noise_sr(controllers: Sequence[str], conditions: Sequence[tuple[str, float, int]], sr,
+             path: Path, title: str) -> None:
+    """SR (%) against the noise scale, one line per controller; conditions with latency
+    are open markers at their noise scale (not on the line)."""
+    sr = np.asarray(sr, float)
+    plain = [j for j, (_, _, d) in enumerate(conditions) if d == 0]
+    lagged = [j for j, (_, _, d) in enumerate(conditions) if d != 0]
+    levels = sorted({conditions[j][1] for j in plain + lagged})
+    pos = {x: i for i, x in enumerate(levels)}  # evenly spaced: 0, 0.3, 1, 3 are not linear
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for i, label in enumerate(controllers):
+        color = f"C{i % 10}"
+        ax.plot([pos[conditions[j][1]] for j in plain], sr[i, plain], "o-", color=color,
+                label=label, lw=1.4, ms=4)
+        for j in lagged:
+            ax.plot(pos[conditions[j][1]] + 0.08, sr[i, j], "o", mfc="none", color=color, ms=6)
+    ax.set_xticks(range(len(levels)), [f"x{x:g}" for x in levels])
+    ax.set_xlabel("sensor noise (x NOISE_STD); open markers: the same with 1 step of latency")
+    ax.set_ylabel("SR (%)")
+    ax.set_ylim(-3, 103)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    ax.set_title(title, fontsize=10)
+    _save(fig, path)

@@ -11,6 +11,7 @@ from ..config import ConfigError
 from ..rpo import TrainConfig
 from .lqr import LQRPreset
 from .pid_search import SearchConfig
+from .sensing import SensingPreset
 
 TRAIN = {
     # 2 CPU cores: a few minutes.
@@ -40,6 +41,21 @@ LQR = {"gpu": LQRPreset(id_episodes=2048, tune_episodes=1000),
 
 # Robustness: (episodes, seconds). "full" is the evaluation protocol on any device.
 ROBUSTNESS = {"gpu": (1000, 10.0), "full": (1000, 10.0), "cpu": (50, 10.0), "smoke": (2, 0.5)}
+
+# Sensing (Table V): the filtered PID's search (smaller than tune-pid's: every episode is
+# noisy, 10 s, and the CPU runs it) and the evaluation. "full" is the evaluation protocol.
+_SENSING_FULL = SensingPreset(search=SearchConfig(candidates=256, episodes_stage1=32, finalists=16,
+                                                  episodes_stage2=256, chunk=256))
+SENSING = {
+    "full": _SENSING_FULL, "gpu": _SENSING_FULL,
+    # 2 CPU cores: a few minutes.
+    "cpu": SensingPreset(search=SearchConfig(candidates=64, episodes_stage1=16, finalists=8,
+                                             episodes_stage2=64, chunk=64), episodes=50),
+    # Both search stages of one shape (3 finalists x 3 caps >= chunk): one compile.
+    "smoke": SensingPreset(search=SearchConfig(candidates=8, episodes_stage1=2, finalists=3,
+                                               episodes_stage2=2, chunk=8),
+                           episodes=2, duration_s=0.5),
+}
 
 # Bench: env batch sizes of the throughput rows.
 BENCH_SIZES = {"cpu": (256, 1024, 4096),

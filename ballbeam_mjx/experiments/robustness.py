@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import results
+from .. import results, sensing
 from ..config import ConfigError, EnvConfig, EvalConfig
 from ..constants import PID_CAPS
 from ..env import BallBeamEnv
@@ -47,7 +47,7 @@ CONDITIONS = (
     Condition("beam mass +30%", physics=(("beam_mass", 1.3),)),
     Condition("rope -20%", physics=(("rope_length", 0.8),)),
     Condition("rope +20%", physics=(("rope_length", 1.2),)),
-    # Noise std x NOISE_STD (1 mm on e, 0.01 m/s on v_b, 5 mrad on theta, 0.05 rad/s on
+    # Noise std x sensing.NOISE_STD (1 mm on e, 0.01 m/s on v_b, 5 mrad on theta, 0.05 rad/s on
     # omega); e' and e'' come from the noisy e, so x1 is hard on every differencing law.
     Condition("obs noise x0.1", disturbance=(("noise_scale", 0.1),)),
     Condition("obs noise x1", disturbance=(("noise_scale", 1.0),)),
@@ -78,7 +78,7 @@ def stack_conditions(env_cfg: EnvConfig, conds, eval_cfg: EvalConfig):
         fields.append({f: getattr(env.model, f) for f in MODEL_FIELDS})
         dists.append(Disturbance.make(**dict(c.disturbance)))
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)
-    noise_keys = jax.random.split(jax.random.PRNGKey(eval_cfg.seed + 1), eval_cfg.episodes)
+    noise_keys = sensing.noise_keys(eval_cfg.seed, eval_cfg.episodes)
     noise_keys = jnp.broadcast_to(noise_keys, (len(conds),) + noise_keys.shape)
     return base, stack(fields), stack(states), stack(dists), noise_keys
 

@@ -1,0 +1,295 @@
+"""``make sensing``: Table V, controllers designed for sensor noise (issue 26, CPU part).
+
+Design, on TRAINING initial states under the sensors at noise x1 (sensing.NOISE_STD):
+- PID with a filtered derivative (control/pid.py): (Kp, Ti, Td, Tf, Te) by the PID gain
+  search (pid_search.search, the same two stages and objective), per cap; the committed
+  PID gains, unfiltered and with the textbook Tf = Td / 10, are candidates too, so the
+  search cannot do worse than them on its own data;
+- LQG (control/lqr.py): Table III's LQR gain per cap on a steady-state Kalman filter of
+  the identified model (experiments/configs/lqr_gains.json), measurement noise from the
+  noise model at x1, process noise from the identification's one-step residuals.
+
+Evaluation: every controller (PID as committed, filtered PID, LQR, LQG, the committed
+full-observation RL policy) at noise x0, x0.3, x1, x3 and x1 with one step of latency, on
+the evaluation set, the same noise draws for every controller (sensing.noise_keys), SR on
+the true e. All controllers and conditions run in ONE compiled program: the controllers
+are members of a :func:`bank` indexed by data.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import results, sensing
+from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
+from ..constants import PID_CAPS
+from ..control import lqr, pid
+from ..control.base import Controller
+from ..env import BallBeamEnv
+from ..evaluate import Disturbance, initial_states, rollout, summarize
+from . import lqr as lqr_design, pid_search
+
+FILTERED_GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "pid_filtered_gains.json"
+DESIGN_NOISE = 1.0  # the noise scale both designs are made for
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseCondition:
+    name: str
+    noise: float  # x sensing.NOISE_STD
+    delay: int = 0  # steps of latency (0 or 1)
+
+
+CONDITIONS = (NoiseCondition("noise x0", 0.0), NoiseCondition("noise x0.3", 0.3),
+              NoiseCondition("noise x1", 1.0), NoiseCondition("noise x3", 3.0),
+              NoiseCondition("noise x1 + latency 1 step", 1.0, 1))
+
+
+@dataclasses.dataclass(frozen=True)
+class SensingPreset:
+    """Sizes of the design and the evaluation; experiments/presets.py holds them."""
+
+    search: pid_search.SearchConfig  # the filtered PID's search (its kp/ti/td box)
+    episodes: int = 1000  # evaluation episodes
+    duration_s: float = 10.0  # of every episode, design and evaluation
+    tf_range: tuple[float, float] = (0.003, 1.0)  # s, D filter time constant
+    te_range: tuple[float, float] = (0.001, 0.3)  # s, e filter (0.001 << dt: practically off)
+
+
+# ---- design ----------------------------------------------------------------------------------
+def filtered_candidates(preset: SensingPreset, seeds: Sequence[pid.PIDGains]) -> pid.FilteredPIDGains:
+    """Log-uniform draws in the search box, after the given PID gains unfiltered and with
+    Tf = Td / 10 (the textbook N = 10)."""
+    cfg = preset.search
+    first = [(g.kp, g.ti, g.td, tf, 0.0) for g in seeds for tf in (0.0, float(g.td) / 10)]
+    n = cfg.candidates - len(first)
+    if n < 0:
+        raise ConfigError(f"sensing search: {cfg.candidates} candidates < {len(first)} seeded ones")
+    rng = np.random.default_rng(cfg.seed)
+    logu = lambda lo_hi: np.exp(rng.uniform(np.log(lo_hi[0]), np.log(lo_hi[1]), n))
+    drawn = [logu(r) for r in (cfg.kp_range, cfg.ti_range, cfg.td_range, preset.tf_range,
+                               preset.te_range)]
+    cols = [np.r_[[float(f[i]) for f in first], drawn[i]] for i in range(5)]
+    return pid.FilteredPIDGains.make(*cols)
+
+
+def design_filtered_pid(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset,
+                        pid_gains: dict, log=print) -> dict:
+    """The search's winners per cap (as pid_search.search returns them)."""
+    env = pid_search.pid_env(env_cfg)
+    cand = filtered_candidates(preset, [pid_gains[c] for c in sorted(pid_gains)])
+    cfg = dataclasses.replace(eval_cfg, duration_s=preset.duration_s)
+    return pid_search.search(env, preset.search, cfg, PID_CAPS, log, cand=cand,
+                             controller=pid.make_filtered_controller(env.cfg.task.dt),
+                             disturbance=Disturbance.make(noise_scale=DESIGN_NOISE))
+
+
+def load_filtered_gains(path: Path = FILTERED_GAINS_PATH) -> dict[float, pid.FilteredPIDGains]:
+    return results.load_per_cap(path, "filtered PID gains", "make sensing", lambda g: (
+        pid.FilteredPIDGains.make(g["kp"], g["ti"], g["td"], g["tf"], g["te"])))
+
+
+# ---- one program for every controller ---------------------------------------------------------
+def bank(members: Sequence[Controller]) -> Controller:
+    """One controller that is any of ``members``: params (index, (params of each member)).
+    Every member steps on the same observation and keeps its own state; the indexed one's
+    action is applied (members' states may only depend on the applied action through the
+    observation, as all here do). So different controllers vmap as data: one compile."""
+
+    def init(params, obs):
+        return tuple(m.init(p, obs) for m, p in zip(members, params[1]))
+
+    def act(params, cstate, obs):
+        outs = [m.act(p, s, obs) for m, p, s in zip(members, params[1], cstate)]
+        a = jnp.stack([jnp.reshape(o[0], ()) for o in outs])[params[0]]
+        return a, tuple(o[1] for o in outs)
+
+    def retarget(params, cstate, shift):
+        return tuple(m.retarget(p, s, shift) for m, p, s in zip(members, params[1], cstate))
+
+    return Controller(name="bank", init=init, act=act, retarget=retarget)
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    label: str  # the row name before " | condition"
+    kind: str  # "pid", "pid_filtered", "lqr", "lqg" or "rl"
+    obs: str
+    v_max: Optional[float]
+    params: object
+    seed: int = 0
+    extra: tuple = ()  # (key, value) pairs for the row
+
+
+KINDS = ("pid", "pid_filtered", "lqr", "lqg", "rl")
+
+
+def controllers(env_cfg: EnvConfig, fpid: dict, policy_path: Path, pid_gains_path: Path,
+                lqr_gains_path: Path) -> tuple[list[Run], list[Controller]]:
+    """(runs, bank members): Table IV's three unchanged (robustness.controllers: PID at
+    v_max 0.1, LQR and RL at the RL cap; one run per RL seed), then the filtered PID and
+    LQG at every cap they were designed for."""
+    from . import robustness
+    old = robustness.controllers(env_cfg, policy_path, pid_gains_path, lqr_gains_path)
+    (rl_label, rl_ctrl, rl_params, rl_cap, seeds), (pid_label, pid_ctrl, g, pid_cap, _), \
+        (lqr_label, lqr_ctrl, K, lqr_cap, _) = old
+    gains = lambda x: (("gains", {f.name: float(getattr(x, f.name)) for f in dataclasses.fields(x)}),)
+    out = [Run(pid_label, "pid", "pid", pid_cap, g, extra=gains(g))]
+    out += [Run(results.row_name("pid_filtered", c), "pid_filtered", "pid", c, fpid[c],
+                extra=gains(fpid[c])) for c in sorted(fpid)]
+    out.append(Run(lqr_label, "lqr", "full", lqr_cap, K))
+    model, Ks = lqr_design.load_model(lqr_gains_path), lqr_design.load_gains(lqr_gains_path)
+    out += [Run(results.row_name("lqg", c, "full"), "lqg", "full", c,
+                lqr.lqg_params(model, Ks[c], DESIGN_NOISE), extra=(("design_noise", DESIGN_NOISE),))
+            for c in sorted(Ks)]
+    out += [Run(rl_label, "rl", "full", rl_cap, jax.tree_util.tree_map(lambda x: x[i], rl_params),
+                seed=s) for i, s in enumerate(seeds)]
+    dt = env_cfg.task.dt
+    members = [pid_ctrl, pid.make_filtered_controller(dt), lqr_ctrl, lqr.make_lqg_controller(),
+               rl_ctrl]
+    return out, members
+
+
+def bank_params(runs: Sequence[Run]):
+    """(index, params of every kind) per run, stacked over runs; a kind a run does not use
+    holds the first run of that kind's params (valid numbers, never applied)."""
+    first = {}
+    for r in runs:
+        first.setdefault(r.kind, r.params)
+    missing = [k for k in KINDS if k not in first]
+    if missing:
+        raise ConfigError(f"sensing: no controller of kind(s) {missing}")
+    per_run = [(jnp.int32(KINDS.index(r.kind)),
+                tuple(r.params if k == r.kind else first[k] for k in KINDS)) for r in runs]
+    return jax.tree_util.tree_map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *per_run)
+
+
+def evaluate_grid(env: BallBeamEnv, ctrl: Controller, params, caps, conds, eval_cfg: EvalConfig):
+    """Per-episode metrics [runs, conditions, episodes], one compiled program: the same
+    initial states and noise keys for every run and condition."""
+    n_steps = int(round(eval_cfg.duration_s * env.cfg.task.high_level_hz))
+    states = initial_states(env, eval_cfg.seed, eval_cfg.episodes)
+    keys = sensing.noise_keys(eval_cfg.seed, eval_cfg.episodes)
+    dists = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[
+        Disturbance.make(noise_scale=c.noise, delay=c.delay) for c in conds])
+
+    def one(p, cap, d, s, k):
+        return rollout(env, ctrl, p, s.replace(v_max=cap), n_steps, False, eval_cfg, d, k)[0]
+
+    run = jax.vmap(one, in_axes=(None, None, None, 0, 0))
+    run = jax.vmap(run, in_axes=(None, None, 0, None, None))
+    run = jax.vmap(run, in_axes=(0, 0, None, None, None))
+    caps = jnp.asarray([np.inf if c is None else c for c in caps], jnp.float32)
+    out = jax.jit(run)(params, caps, dists, states, keys)
+    return jax.tree_util.tree_map(np.asarray, out)
+
+
+def table_rows(runs: Sequence[Run], per_ep: dict, conds) -> list[dict]:
+    """One row per controller and condition; the RL seeds of a label make one row."""
+    rows = []
+    for label in dict.fromkeys(r.label for r in runs):
+        idx = [i for i, r in enumerate(runs) if r.label == label]
+        r0 = runs[idx[0]]
+        for j, c in enumerate(conds):
+            per_seed = [summarize({k: v[i, j] for k, v in per_ep.items()}) for i in idx]
+            rows.append(results.make_row(
+                f"{label} | {c.name}", r0.kind, r0.obs, r0.v_max, [runs[i].seed for i in idx],
+                per_seed, noise=c.noise, delay=c.delay, condition=c.name,
+                controller_label=label, **dict(r0.extra)))
+    return rows
+
+
+@dataclasses.dataclass(frozen=True)
+class Outputs:
+    table: Path
+    figure: Optional[Path]
+    gains: Path  # the filtered PID's gains (written by the design, read by the evaluation)
+
+
+def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_name: str,
+        out: Outputs, policy_path: Path, pid_gains_path: Path, lqr_gains_path: Path,
+        reuse_gains: bool = False, conds=CONDITIONS, log=print) -> dict:
+    """Design (unless ``reuse_gains``: the gains file at out.gains), then Table V."""
+    t0 = time.time()
+    design_cfg = dataclasses.replace(eval_cfg, duration_s=preset.duration_s)
+    if not reuse_gains:
+        log(f"filtered PID search under noise x{DESIGN_NOISE:g} ({preset_name} preset)")
+        found = design_filtered_pid(env_cfg, design_cfg, preset, pid_search.load_gains(pid_gains_path), log)
+        prov = results.provenance({"preset": preset, "env": env_cfg, "eval": design_cfg,
+                                   "design_noise": DESIGN_NOISE}, time.time() - t0,
+                                  seeds=list(pid_search.PID_SEARCH_SEEDS))
+        results.atomic_write_json(out.gains, {
+            "gains": found, "objective": "SR% - FR% - 0.1*CONT_s on training initial states "
+                                         f"under noise x{DESIGN_NOISE:g}",
+            "design_noise": DESIGN_NOISE, "preset": preset_name, "provenance": prov})
+    runs, members = controllers(env_cfg, load_filtered_gains(out.gains), policy_path,
+                                pid_gains_path, lqr_gains_path)
+    t1 = time.time()
+    per_ep = evaluate_grid(lqr_design.full_env(env_cfg), bank(members), bank_params(runs),
+                           [r.v_max for r in runs], conds, eval_cfg)
+    log(f"  {len(runs)} runs x {len(conds)} conditions x {eval_cfg.episodes} episodes "
+        f"in {time.time() - t1:.1f} s")
+    rows = table_rows(runs, per_ep, conds)
+    prov = results.provenance({"env": env_cfg, "eval": eval_cfg, "preset": preset,
+                               "conditions": [dataclasses.asdict(c) for c in conds],
+                               "policy": str(policy_path), "pid_gains": str(pid_gains_path),
+                               "lqr_gains": str(lqr_gains_path), "filtered_gains": str(out.gains)},
+                              time.time() - t0, seeds=[eval_cfg.seed])
+    doc = results.write_table(out.table, "table5", rows, eval_cfg, env_cfg.task.p_g, prov,
+                              replace_all=True)
+    labels = list(dict.fromkeys(r["controller_label"] for r in rows))
+    sr = [[r["SR"]["mean"] for r in rows if r["controller_label"] == l] for l in labels]
+    if out.figure is not None:
+        from .plots import noise_sr
+        noise_sr(labels, [(c.name, c.noise, c.delay) for c in conds], sr, out.figure,
+                 f"SR under sensor noise: {eval_cfg.episodes} episodes x {eval_cfg.duration_s:g} s")
+    from .robustness import format_grid
+    log(format_grid(labels, [c.name for c in conds], sr))
+    return doc
+
+
+# ---- command ---------------------------------------------------------------------------------
+def add_parser(sub, common) -> None:
+    p = sub.add_parser("sensing", help="Table V: PID, filtered PID, LQR, LQG and RL under sensor "
+                                       "noise and latency -> table5.json + noise_sr.png")
+    common(p)
+    p.add_argument("--preset", default="cpu",
+                   help="full (1000 episodes x 10 s; gpu: the same), cpu (default) or smoke")
+    p.add_argument("--policy", help="RL policy file (default experiments/results/policies/rl_full.msgpack)")
+    p.add_argument("--pid-gains", help="PID gains file (default experiments/configs/pid_gains.json)")
+    p.add_argument("--lqr-gains", help="LQR gains and model (default experiments/configs/lqr_gains.json)")
+    p.add_argument("--reuse-gains", action="store_true",
+                   help="skip the filtered PID search: evaluate the gains file already there")
+    p.add_argument("--out-dir", help="write table5.json, noise_sr.png and pid_filtered_gains.json "
+                                     "here (default: experiments/results and experiments/configs "
+                                     "for full and gpu, runs/sensing_<preset> otherwise)")
+    p.set_defaults(func=cmd_sensing)
+
+
+def cmd_sensing(args, s) -> None:
+    from . import presets
+    name = presets.pick(args.preset, presets.SENSING)
+    preset = presets.SENSING[name]
+    ev = dataclasses.replace(s.eval, duration_s=preset.duration_s,
+                             episodes=preset.episodes if args.episodes is None else args.episodes)
+    if args.out_dir:
+        d = Path(args.out_dir)
+        out = Outputs(d / "table5.json", d / "noise_sr.png", d / "pid_filtered_gains.json")
+    elif name in ("full", "gpu"):
+        out = Outputs(results.RESULTS_DIR / "table5.json", results.RESULTS_DIR / "noise_sr.png",
+                      FILTERED_GAINS_PATH)
+    else:
+        d = results.RUNS_DIR / f"sensing_{name}"
+        out = Outputs(d / "table5.json", d / "noise_sr.png", d / "pid_filtered_gains.json")
+    run(s.env, ev, preset, name, out,
+        Path(args.policy) if args.policy else results.POLICY_DIR / "rl_full.msgpack",
+        Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH,
+        Path(args.lqr_gains) if args.lqr_gains else lqr_design.GAINS_PATH,
+        reuse_gains=args.reuse_gains)

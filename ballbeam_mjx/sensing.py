@@ -1,0 +1,97 @@
+"""What a controller sees: the true full observation through sensors (issue 26).
+
+One pure function, :func:`observe`, turns the simulator's true full observation
+o = [e, e', e'', v_b, theta, omega, v_rz, a_prev] into the controller's input, in four
+composable stages:
+
+1. Gaussian noise on the measured signals e, v_b, theta, omega (std ``NOISE_STD`` times a
+   scale, the single definition of the noise model for evaluation and training);
+2. e' and e'' differenced from the NOISY e, as a real differentiator sees them (v_rz and
+   a_prev are the drone's own command and increment: exact);
+3. an optional one-step delay (the controller sees the previous step's measurement);
+4. an optional history of the last K seen observations, frames NEWEST FIRST
+   (frame 0 is the current one), filled with the initial observation at episode start.
+
+A small state pytree (:class:`SensorState`) carries the previous noisy e's, the delayed
+observation, the history and the PRNG key, so the pipeline jits and vmaps (one state per
+episode) and serves evaluate.rollout and training alike. Noise scale and delay are traced
+arguments, so one compiled program serves every noise level.
+
+With scale 0 the measurement is the true observation bit for bit (e' and e'' the
+environment's own), so a noiseless disturbed rollout equals the nominal one.
+"""
+
+from __future__ import annotations
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+# Observation noise at scale 1: e (m), v_b (m/s), theta (rad), omega (rad/s): about a 1 mm
+# position sensor, an encoder on the hinge and their differentiated rates.
+NOISE_STD = (1e-3, 0.01, 0.005, 0.05)
+NOISY = (0, 3, 4, 5)  # the full-observation indices NOISE_STD applies to
+OBS_SIZE = 8
+
+
+@flax.struct.dataclass
+class SensorState:
+    prev_e: jnp.ndarray  # (2,) the last two measured e's: e_{k-1}, e_{k-2}
+    prev_seen: jnp.ndarray  # (8,) the last step's measurement (what a delayed sensor shows)
+    frames: jnp.ndarray  # (K, 8) the last K observations the controller saw, newest first
+    key: jnp.ndarray  # PRNG key of the noise
+
+
+def init(full_obs0, key, history: int = 0) -> SensorState:
+    """The state at episode start: an error history at rest on e_0, the initial observation
+    as the delayed measurement and in every history frame."""
+    full_obs0 = jnp.asarray(full_obs0, jnp.float32)
+    e0 = full_obs0[0]
+    return SensorState(prev_e=jnp.stack([e0, e0]), prev_seen=full_obs0,
+                       frames=jnp.broadcast_to(full_obs0, (history, OBS_SIZE)), key=key)
+
+
+def restart(state: SensorState, full_obs0, done=True) -> SensorState:
+    """A new episode where ``done`` (the key chain continues): for auto-resetting training
+    envs, ``restart(s, reset_state.full_obs, done)`` under vmap."""
+    fresh = init(full_obs0, state.key, state.frames.shape[0])
+    return jax.tree_util.tree_map(lambda f, s: jnp.where(done, f, s), fresh, state)
+
+
+def measure(full_obs, prev_e, key, scale):
+    """The full observation through noisy sensors: noise on e, v_b, theta, omega; e' and
+    e'' from the noisy e and the previous noisy e's; v_rz, a_prev exact."""
+    z = jax.random.normal(key, (4,)) * jnp.asarray(NOISE_STD, jnp.float32) * scale
+    e = full_obs[0] + z[0]
+    de, dde = e - prev_e[0], e - 2.0 * prev_e[0] + prev_e[1]
+    noisy = jnp.stack([e, de, dde, full_obs[3] + z[1], full_obs[4] + z[2], full_obs[5] + z[3],
+                       full_obs[6], full_obs[7]])
+    return jnp.where(scale > 0, noisy, full_obs)
+
+
+def observe(state: SensorState, full_obs, scale, delay=0):
+    """One step of the pipeline: (what the controller sees, new state).
+
+    ``scale`` multiplies NOISE_STD (0: exact); ``delay`` > 0 shows the previous step's
+    measurement. The result is the (8,) observation, or with K history frames the (K, 8)
+    stack of the last K, newest first."""
+    key, k_noise = jax.random.split(state.key)
+    seen = measure(full_obs, state.prev_e, k_noise, scale)
+    obs = jnp.where(jnp.asarray(delay) > 0, state.prev_seen, seen)
+    frames = jnp.concatenate([obs[None], state.frames[:-1]])[:state.frames.shape[0]]
+    new = SensorState(prev_e=jnp.stack([seen[0], state.prev_e[0]]), prev_seen=seen,
+                      frames=frames, key=key)
+    return (frames if frames.shape[0] else obs), new
+
+
+def shift_goal(state: SensorState, shift) -> SensorState:
+    """A goal change moves every stored e by ``shift`` (old goal - new goal), as if the new
+    goal had always held: e' and e'' keep measuring the ball's motion (a bumpless switch)."""
+    return state.replace(prev_e=state.prev_e + shift, prev_seen=state.prev_seen.at[0].add(shift),
+                         frames=state.frames.at[:, 0].add(shift))
+
+
+def noise_keys(seed: int, episodes: int) -> jnp.ndarray:
+    """The per-episode noise keys of an evaluation set drawn from ``seed``: the same draws
+    for every controller (and disjoint from the initial states' own key)."""
+    return jax.random.split(jax.random.PRNGKey(seed + 1), episodes)
