@@ -100,12 +100,14 @@ def noise_sr(controllers: Sequence[str], conditions: Sequence[tuple[str, float, 
     levels = sorted({conditions[j][1] for j in plain + lagged})
     pos = {x: i for i, x in enumerate(levels)}  # evenly spaced: 0, 0.3, 1, 3 are not linear
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    markers = "osD^vP*Xh<>"
     for i, label in enumerate(controllers):
-        color = f"C{i % 10}"
-        ax.plot([pos[conditions[j][1]] for j in plain], sr[i, plain], "o-", color=color,
-                label=label, lw=1.4, ms=4)
+        # decreasing sizes and varied markers: lines on top of each other stay visible
+        color, mk, ms = f"C{i % 10}", markers[i % len(markers)], max(9 - 0.6 * i, 3)
+        ax.plot([pos[conditions[j][1]] for j in plain], sr[i, plain], mk, ls="-", color=color,
+                label=label, lw=1.2, ms=ms, mfc=color)
         for j in lagged:
-            ax.plot(pos[conditions[j][1]] + 0.08, sr[i, j], "o", mfc="none", color=color, ms=6)
+            ax.plot(pos[conditions[j][1]] + 0.12, sr[i, j], mk, mfc="none", color=color, ms=ms)
     ax.set_xticks(range(len(levels)), [f"x{x:g}" for x in levels])
     ax.set_xlabel("sensor noise (x NOISE_STD); open markers: the same with 1 step of latency")
     ax.set_ylabel("SR (%)")
