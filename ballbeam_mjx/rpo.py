@@ -147,7 +147,8 @@ def with_linear_head(mlp: brax_networks.FeedForwardNetwork, obs_size: int):
 
     def apply(normalizer_params, params, obs):
         lin = params["linear"]
-        x = running_statistics.normalize(obs["state"], normalizer_params["state"])
+        x = running_statistics.normalize(
+            obs["state"], brax_networks.normalizer_select(normalizer_params, "state"))
         u = jnp.clip(x @ lin["w"] + lin["b"], -LINEAR_EDGE, LINEAR_EDGE)
         linear = jnp.concatenate([jnp.arctanh(u), jnp.broadcast_to(lin["scale"], u.shape)], -1)
         flag = jax.lax.stop_gradient(params["use_linear"])

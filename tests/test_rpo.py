@@ -137,3 +137,59 @@ def test_committed_policy_reproduces_the_table1_row():
     for i in range(len(seeds)):
         s = summarize({k: v[i] for k, v in per_ep.items()})
         assert s["SR"] == 100.0 and s["SE_mm"] < 5.0, (seeds[i], s)
+
+
+# ---- the linear actor (H1 vs H2) -------------------------------------------------------------
+def _linear_params(nets, env, gains, mu, sigma):
+    """Policy params whose linear head is the incremental PID with ``gains`` (raw inputs)."""
+    from brax.training.acme import running_statistics
+    kp, ti, td = gains
+    dt, a_max = env.cfg.task.dt, env.cfg.task.a_max
+    c = np.array([kp * dt / ti, kp, kp * td / dt])  # on [e, e', e'']
+    w = c * sigma / a_max
+    policy = nets.policy_network.init(jax.random.PRNGKey(0))
+    policy = dict(policy, use_linear=jnp.float32(1.0),
+                  linear=dict(policy["linear"], w=jnp.asarray(w[:, None], jnp.float32),
+                              b=jnp.asarray([np.sum(w * mu / sigma)], jnp.float32)))
+    norm = running_statistics.init_state(
+        {"state": jnp.zeros(3), "privileged_state": jnp.zeros(8)})
+    norm = norm.replace(mean=dict(norm.mean, state=jnp.asarray(mu, jnp.float32)),
+                        std=dict(norm.std, state=jnp.asarray(sigma, jnp.float32)))
+    return norm, policy
+
+
+def test_linear_actor_is_the_clipped_incremental_pid():
+    from ballbeam_mjx.control import pid
+    env = BallBeamEnv(EnvConfig(task=TaskConfig(obs_mode="pid")))
+    cfg = dataclasses.replace(SMOKE, actors=("mlp", "linear"))
+    nets = rpo.make_networks(env, cfg)
+    gains, mu, sigma = (8.0, 1.5, 0.4), np.array([0.01, 0.001, 0.0]), np.array([0.2, 0.01, 0.002])
+    norm, policy = _linear_params(nets, env, gains, mu, sigma)
+    ctrl = rpo.make_policy_controller(env, nets)
+    rng = np.random.default_rng(0)
+    g = pid.PIDGains.make(*gains)
+    for scale in (1e-3, 1.0):  # inside the linear range, and mostly saturated
+        for _ in range(8):
+            e, e1, e2 = rng.normal(0, scale, 3)
+            full = jnp.asarray([e, e - e1, e - 2 * e1 + e2, 0, 0, 0, 0, 0], jnp.float32)
+            a, _ = ctrl.act((norm, policy, jnp.ones(8)), None, full)
+            want, _ = pid.increment(g, e, pid.PIDHistory(e1=e1, e2=e2), env.cfg.task.dt)
+            want = np.clip(float(want), -env.cfg.task.a_max, env.cfg.task.a_max)
+            assert abs(float(a) - want) <= 1e-4 * env.cfg.task.a_max + 1e-5 * abs(want), (scale, a, want)
+    learned = rpo.learned_pid((norm, policy, jnp.ones(8)), env.cfg.task.dt, env.cfg.task.a_max)
+    np.testing.assert_allclose([learned["kp"], learned["ti"], learned["td"]], gains, rtol=1e-5)
+
+
+def test_linear_and_mlp_runs_share_a_program_and_keep_their_heads(rl_env):
+    env = BallBeamEnv(EnvConfig(task=TaskConfig(obs_mode="pid")))
+    cfg = dataclasses.replace(SMOKE, actors=("mlp", "linear"))
+    t = rpo.make_trainer(env, cfg)
+    keys = jnp.stack([jax.random.PRNGKey(0)] * 2)
+    ts0 = jax.jit(jax.vmap(t.init))(keys, jnp.full(2, 0.1), jnp.ones((2, 8)), jnp.asarray([0.0, 1.0]))
+    ts1, _ = jax.jit(jax.vmap(t.iterate))(ts0)
+    p0, p1 = ts0.params.policy, ts1.params.policy
+    np.testing.assert_array_equal(p1["use_linear"], [0.0, 1.0])  # never trained
+    same = lambda a, b, i: all(np.array_equal(np.asarray(x)[i], np.asarray(y)[i]) for x, y in
+                               zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+    assert same(p0["linear"], p1["linear"], 0) and not same(p0["linear"], p1["linear"], 1)
+    assert same(p0["mlp"], p1["mlp"], 1) and not same(p0["mlp"], p1["mlp"], 0)
