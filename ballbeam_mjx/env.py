@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from .config import OBS_MODES, EnvConfig
+from .config import OBS_MODES, EnvConfig, RewardConfig
 from .control import geometric
 from .model import load_mjmodel, static_rope_tension
 
@@ -164,15 +164,8 @@ class BallBeamEnv:
 
         L = self.cfg.physics.beam_length
         done = (jnp.abs(theta) > task.theta_max) | (p_b < 0.0) | (p_b > L)
-        ae = jnp.abs(e)
-        r_object = -rw.k1 * e**2 - rw.k2 * v_b**2
-        r_control = -rw.k3 * v_cmd**2 - rw.k4 * a**2
-        r_failure = jnp.where(done, -rw.k5, 0.0)
-        r_goal = jnp.where(
-            ae < state.e_goal,
-            (rw.c - (rw.c - rw.c_min) / state.e_goal * ae) * jnp.exp(-rw.k6 * jnp.abs(v_b)),
-            0.0)
-        reward = r_object + r_control + r_failure + r_goal
+        r = reward_terms(rw, e, v_b, v_cmd, a, done, state.e_goal)
+        reward = r["r_object"] + r["r_control"] + r["r_failure"] + r["r_goal"]
         return state.replace(
             data=data, geo=geo_state, v_cmd=v_cmd, a_prev=a, e1=e, e2=state.e1,
             obs=(full * state.obs_mask)[self.obs_idx], full_obs=full, reward=reward.astype(jnp.float32), done=done,
@@ -181,6 +174,21 @@ class BallBeamEnv:
     def with_config(self, **sections) -> "BallBeamEnv":
         """A new env with some config sections replaced (e.g. task=...)."""
         return BallBeamEnv(dataclasses.replace(self.cfg, **sections))
+
+
+def reward_terms(rw: RewardConfig, e, v_b, v_cmd, a, done, e_goal) -> dict:
+    """The four reward terms of SPEC section 3, apart, so trainers can log each one
+    (the reward is their sum, in this order: r_object + r_control + r_failure + r_goal)."""
+    ae = jnp.abs(e)
+    return {
+        "r_object": -rw.k1 * e**2 - rw.k2 * v_b**2,
+        "r_control": -rw.k3 * v_cmd**2 - rw.k4 * a**2,
+        "r_failure": jnp.where(done, -rw.k5, 0.0),
+        "r_goal": jnp.where(
+            ae < e_goal,
+            (rw.c - (rw.c - rw.c_min) / e_goal * ae) * jnp.exp(-rw.k6 * jnp.abs(v_b)),
+            0.0),
+    }
 
 
 def rope_tension(data: mjx.Data) -> jnp.ndarray:

@@ -1,0 +1,269 @@
+"""``brax-ppo``: stock Brax PPO (``brax.training.agents.ppo.train.train``) on the Brax adapter,
+evaluated on the project's protocol, as a Table I row "Brax PPO (stock), v_max 0.5".
+
+What differs from the RL row (rpo.py): the trainer only. The networks are the same
+(actor on the full 8, critic on the full 8, 256 x 256, tanh-normal with the same initial
+exploration std), and so are the hyperparameters and the batch per iteration
+(4096 envs x 32 steps at Table I's budget). What stock PPO does its own way: no RPO
+perturbation, Brax's AutoResetWrapper replays each env's first initial state (num_envs
+fixed starts instead of fresh draws), and its TrainingState is pmapped, so seeds run one
+after another instead of vmapped together.
+
+If ``ppo.train`` fails (``jax.device_put_replicated`` is gone in jax >= 0.10, SPEC section 7),
+the command stops with a ConfigError naming the error, so the failure can be reported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import results
+from .brax_env import BraxBallBeam
+from .config import ConfigError, EnvConfig, EvalConfig, apply_overrides
+from .control.base import Controller
+from .evaluate import evaluate, summarize
+
+NAME = "brax-ppo"
+RL_V_MAX = 0.5  # the Table I RL row's cap (constants.RL_V_MAX on main)
+RUNS_DIR = results.REPO_ROOT / "runs"
+
+
+@dataclasses.dataclass(frozen=True)
+class BraxPPOConfig:
+    """Arguments of stock ``ppo.train`` (per seed), mirroring rpo.TrainConfig's defaults.
+
+    One training step collects ``batch_size * num_minibatches`` unrolls of ``unroll_length``
+    steps; with batch_size * num_minibatches = num_envs that is one unroll per env, as in
+    rpo.py's iteration."""
+
+    num_timesteps: int = 20_971_520  # per seed: Table I's budget, the RL row's exact 160 x 4096 x 32
+    num_envs: int = 4096
+    unroll_length: int = 32
+    batch_size: int = 256
+    num_minibatches: int = 16
+    num_updates_per_batch: int = 4
+    episode_length: Optional[int] = None  # None: the task's (5 s = 300 steps)
+    learning_rate: float = 3e-4
+    entropy_cost: float = 1e-3
+    discounting: float = 0.99
+    gae_lambda: float = 0.95
+    clipping_epsilon: float = 0.2
+    reward_scaling: float = 0.1
+    max_grad_norm: float = 1.0
+    init_noise_std: float = 0.3  # initial std of the pre-tanh Gaussian (rpo.py's)
+    hidden: tuple[int, ...] = (256, 256)
+    # ppo.train's epochs (pmapped calls; it calls this num_evals - 1). One: its second call
+    # compiles the epoch again (measured on the CPU: 38 s, the third call none), and the
+    # training-metrics logger prints progress lines from inside the epoch anyway.
+    num_epochs: int = 1
+    num_seeds: int = 5
+    seed: int = 0
+
+    @property
+    def seeds(self) -> list[int]:
+        return [self.seed + i for i in range(self.num_seeds)]
+
+    @property
+    def steps_per_training_step(self) -> int:
+        return self.batch_size * self.num_minibatches * self.unroll_length
+
+    @property
+    def env_steps(self) -> int:
+        """What ppo.train runs: whole training steps per epoch, at least num_timesteps."""
+        per_epoch = math.ceil(self.num_timesteps / (self.num_epochs * self.steps_per_training_step))
+        return self.num_epochs * per_epoch * self.steps_per_training_step
+
+    def validate(self) -> "BraxPPOConfig":
+        for name in ("num_timesteps", "num_envs", "unroll_length", "batch_size",
+                     "num_minibatches", "num_updates_per_batch", "num_epochs", "num_seeds"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train.{name} must be >= 1, got {getattr(self, name)}")
+        if (self.batch_size * self.num_minibatches) % self.num_envs:
+            raise ConfigError("train.batch_size * train.num_minibatches must be a multiple of "
+                              "train.num_envs (ppo.train's rule)")
+        if not self.init_noise_std > 0:
+            raise ConfigError(f"train.init_noise_std must be positive, got {self.init_noise_std}")
+        return self
+
+
+PRESETS = {
+    # Table I's budget: 20M env steps per seed, 5 seeds (one H100/H200).
+    "gpu": BraxPPOConfig(),
+    # 2 CPU cores, 1 seed: the batch and the env steps of rpo.PRESETS["cpu"] (the RL row's
+    # CPU run), so the two trainers compare at the same budget.
+    "cpu": BraxPPOConfig(num_timesteps=1_638_400, num_envs=256, batch_size=64,
+                         num_minibatches=4, num_seeds=1),
+    # Tests and a check that the command runs end to end.
+    "smoke": BraxPPOConfig(num_timesteps=160, num_envs=8, unroll_length=5, batch_size=8,
+                           num_minibatches=2, num_updates_per_batch=1, episode_length=10,
+                           hidden=(32, 32), num_seeds=1),
+}
+BUDGETS = {
+    "gpu": "Table I budget: 20M env steps per seed (20,971,520, as the RL row), 5 seeds",
+    "cpu": "CPU budget (2 cores): 1.64M env steps, 1 seed (as RPO's CPU run); not Table I's budget",
+    "smoke": "smoke: a few hundred env steps; not a result",
+}
+
+
+def network_factory(hidden: tuple[int, ...], init_noise_std: float) -> Callable:
+    """``ppo.train``'s ``network_factory``: actor on "state", critic on "privileged_state",
+    tanh-normal; the initial std set as rpo.make_networks does (Brax's tanh-normal std is
+    softplus(raw) + 0.001 with raw ~ 0 at init)."""
+    from brax.training import distribution
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    def make(observation_size, action_size, preprocess_observations_fn):
+        nets = ppo_networks.make_ppo_networks(
+            observation_size, action_size, preprocess_observations_fn=preprocess_observations_fn,
+            policy_hidden_layer_sizes=hidden, value_hidden_layer_sizes=hidden,
+            policy_obs_key="state", value_obs_key="privileged_state",
+            distribution_type="tanh_normal")
+        dist = distribution.NormalTanhDistribution(
+            event_size=action_size, var_scale=init_noise_std / math.log(2.0))
+        return nets.replace(parametric_action_distribution=dist)
+
+    return make
+
+
+def train_seed(benv: BraxBallBeam, cfg: BraxPPOConfig, seed: int, log=print):
+    """Stock ``ppo.train`` on the adapter, unchanged: (make_policy, params, metrics, history).
+
+    Brax's own evaluator is off (``run_evals=False``: the project's protocol evaluates the
+    result); ``log_training_metrics`` reports the training episodes' reward terms instead.
+    Any exception from ``ppo.train`` becomes a ConfigError with its first line."""
+    from brax.training.agents.ppo import train as ppo_train
+    history: list[dict] = []
+    t0 = time.time()
+
+    def progress(step, metrics):
+        row = {"env_steps": int(step), "wall_s": round(time.time() - t0, 2),
+               **{k: float(np.mean(v)) for k, v in metrics.items()}}
+        history.append(row)
+        if "episode/sum_reward" in row:
+            fail = max(0.0, -row.get("episode/r_failure", 0.0) / benv.env.cfg.reward.k5)
+            log(f"seed {seed} steps {step:>11,}  ep return {row['episode/sum_reward']:8.2f}"
+                f"  fail {100 * fail:5.1f}%  {row.get('episode/sps', 0.0):>9,.0f} steps/s")
+
+    episode_length = cfg.episode_length or benv.env.cfg.task.episode_steps
+    try:
+        make_policy, params, metrics = ppo_train.train(
+            benv, num_timesteps=cfg.num_timesteps, num_envs=cfg.num_envs,
+            episode_length=episode_length, unroll_length=cfg.unroll_length,
+            batch_size=cfg.batch_size, num_minibatches=cfg.num_minibatches,
+            num_updates_per_batch=cfg.num_updates_per_batch, learning_rate=cfg.learning_rate,
+            entropy_cost=cfg.entropy_cost, discounting=cfg.discounting,
+            gae_lambda=cfg.gae_lambda, clipping_epsilon=cfg.clipping_epsilon,
+            reward_scaling=cfg.reward_scaling, max_grad_norm=cfg.max_grad_norm,
+            normalize_observations=True,
+            network_factory=network_factory(cfg.hidden, cfg.init_noise_std),
+            seed=seed, num_evals=cfg.num_epochs + 1, run_evals=False,
+            log_training_metrics=True,
+            training_metrics_steps=max(cfg.env_steps // 20, cfg.steps_per_training_step),
+            progress_fn=progress)
+    except Exception as err:  # report the trainer's failure as one line, e.g. on new jax
+        first = (str(err).strip().splitlines() or [""])[0]
+        raise ConfigError(f"stock brax ppo.train failed on jax {jax.__version__} "
+                          f"({jax.default_backend()}): {type(err).__name__}: {first}") from err
+    return make_policy, params, metrics, history
+
+
+def policy_controller(benv: BraxBallBeam, make_policy) -> Controller:
+    """The trained policy as a Controller (as rpo.make_policy_controller): params are ppo.train's
+    (normalizer, policy, value); action = a_max * the deterministic (tanh of the mean) action."""
+    obs_idx, a_max = benv.env.obs_idx, benv.env.cfg.task.a_max
+
+    def init(params, full_obs):
+        return jnp.zeros((), jnp.float32)
+
+    def act(params, cstate, full_obs):
+        obs = {"state": full_obs[obs_idx], "privileged_state": full_obs}
+        action, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))
+        return a_max * action[0], cstate
+
+    return Controller(name="brax_ppo", init=init, act=act)
+
+
+def row_name(v_max: Optional[float]) -> str:
+    return f"Brax PPO (stock), {'no cap' if v_max is None else f'v_max {v_max:g}'}"
+
+
+def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: Path,
+        budget: str, log=print) -> dict:
+    """Train every seed with stock ppo.train, evaluate them together on the fixed evaluation
+    set, merge the row into ``out_dir/table1.json`` and write the training history beside it."""
+    t_start = time.time()
+    cfg.validate()
+    eval_cfg.validate()
+    benv = BraxBallBeam(env_cfg.validate())
+    task = env_cfg.task
+    log(f"stock brax ppo.train: {cfg.num_seeds} seed(s) x {cfg.env_steps:,} env steps, "
+        f"{cfg.num_envs} envs, v_max {task.v_max}, on {results.device_name()} (jax {jax.__version__})")
+    trained, histories = [], {}
+    for seed in cfg.seeds:
+        make_policy, params, _, history = train_seed(benv, cfg, seed, log)
+        trained.append(params)
+        histories[str(seed)] = history
+    train_wall = time.time() - t_start
+
+    t_eval = time.time()
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trained)
+    per_ep, _ = evaluate(benv.env, policy_controller(benv, make_policy), stacked, eval_cfg,
+                         batch_params=True)
+    per_seed = [summarize({k: np.asarray(v)[i] for k, v in per_ep.items()})
+                for i in range(cfg.num_seeds)]
+    eval_wall = time.time() - t_eval
+
+    row = results.make_row(row_name(task.v_max), "rl", task.obs_mode, task.v_max, cfg.seeds,
+                           per_seed, actor="mlp", trainer="brax ppo.train",
+                           env_steps_per_seed=cfg.env_steps, budget=budget)
+    prov = results.provenance({"env": env_cfg, "train": cfg, "eval": eval_cfg},
+                              time.time() - t_start, seeds=cfg.seeds)
+    prov.update({"train_wall_s": round(train_wall, 2), "eval_wall_s": round(eval_wall, 2)})
+    out_dir = Path(out_dir)
+    results.write_table(out_dir / "table1.json", "table1", [row], eval_cfg, task.p_g, prov)
+    results.atomic_write_json(out_dir / "brax_ppo_history.json",
+                              {"provenance": prov, "history": histories})
+    log(results.format_table([row]))
+    log(f"done: {prov['wall_s']:.0f} s (training {train_wall:.0f} s, evaluation "
+        f"{eval_wall:.0f} s); row in {out_dir / 'table1.json'}")
+    return {"row": row, "history": histories, "provenance": prov}
+
+
+# ---- CLI (wired into cli.py by the lead) --------------------------------------------------
+def add_parser(sub, common) -> None:
+    p = sub.add_parser(NAME, help="train stock Brax PPO on the Brax adapter, evaluate, "
+                                  "write the 'Brax PPO (stock)' row of table1.json")
+    common(p)
+    p.add_argument("--preset", default="cpu", choices=sorted(PRESETS),
+                   help="gpu: Table I's budget (20M env steps x 5 seeds); cpu: ~10 min on 2 "
+                        "cores, 1 seed; smoke: seconds of training, to check the command")
+    p.add_argument("--out-dir", help="folder of table1.json and brax_ppo_history.json "
+                                     "(default runs/brax_ppo_<preset>)")
+    p.set_defaults(func=cmd_brax_ppo)
+
+
+def cmd_brax_ppo(args, settings) -> None:
+    """Full observation, v_max 0.5 (Table I's RL row) unless --set task.v_max/obs_mode say
+    otherwise; --set train.FIELD=VALUE edits the preset (BraxPPOConfig's fields)."""
+    if args.preset not in PRESETS:
+        raise ConfigError(f"unknown preset {args.preset!r}: choose one of {sorted(PRESETS)}")
+    cfg = PRESETS[args.preset]
+    train_overrides = [o[len("train."):] for o in getattr(args, "train_overrides", [])]
+    cfg = apply_overrides(cfg, train_overrides).validate()
+    task = settings.task
+    if not any(o.startswith("task.v_max") for o in args.overrides):
+        task = dataclasses.replace(task, v_max=RL_V_MAX)
+    env_cfg = dataclasses.replace(settings.env, task=task).validate()
+    out_dir = Path(args.out_dir) if args.out_dir else RUNS_DIR / f"brax_ppo_{args.preset}"
+    budget = BUDGETS[args.preset] if not train_overrides else (
+        f"{args.preset} preset with {', '.join(train_overrides)}: {cfg.env_steps:,} env steps "
+        f"per seed, {cfg.num_seeds} seed(s)")
+    run(env_cfg, cfg, settings.eval, out_dir, budget)

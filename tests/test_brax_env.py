@@ -1,0 +1,124 @@
+"""The Brax adapter: its step is BallBeamEnv.step, Brax's training wrappers reset the
+controller memory with the physics, and stock ``brax...ppo.train`` trains on it."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.wrappers import training as brax_wrappers
+
+from ballbeam_mjx import experiments_brax_ppo as brax_ppo
+from ballbeam_mjx.brax_env import REWARD_TERMS, BraxBallBeam
+from ballbeam_mjx.config import ConfigError, EnvConfig, TaskConfig
+
+EPISODE = 3  # truncation after 3 steps in the wrapper test
+
+
+@pytest.fixture(scope="module")
+def benv():
+    return BraxBallBeam(EnvConfig(task=TaskConfig(v_max=0.5)))
+
+
+def test_interface(benv):
+    assert benv.action_size == 1
+    assert benv.backend == "mjx"
+    assert benv.observation_size == {"state": (8,), "privileged_state": (8,)}
+    s = benv.reset(jax.random.PRNGKey(0))
+    ref = benv.env.reset(jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(s.obs["state"], ref.obs)
+    np.testing.assert_array_equal(s.obs["privileged_state"], ref.full_obs)
+    assert set(s.metrics) == set(REWARD_TERMS)
+    assert set(s.info["controller"]) == {"v_cmd", "a_prev", "e1", "e2", "geo"}
+    assert s.done.dtype == jnp.float32
+
+
+def test_wrapped_step_is_ballbeam_step_and_autoreset_resets_memory(benv):
+    """Through VmapWrapper/EpisodeWrapper/AutoResetWrapper (brax's ``wrap``): while the
+    episode runs, obs, reward and done are BallBeamEnv.step's on the same state with
+    a = a_max * action; at truncation (which the env never sees) the velocity command and
+    the SE(3) controller's state return to the episode's first ones with the physics."""
+    env = benv.env
+    w = brax_wrappers.wrap(benv, episode_length=EPISODE)
+    a_max = jnp.float32(env.cfg.task.a_max)
+
+    @jax.jit
+    def both(ws, action):
+        return w.step(ws, action), jax.vmap(env.step)(ws.pipeline_state, a_max * action[:, 0])
+
+    ws = w.reset(jax.random.split(jax.random.PRNGKey(1), 2))
+    first = ws.pipeline_state
+    actions = [[1.0, -0.5], [0.25, 2.0], [1.0, 1.0], [-1.0, 0.5]]  # 2.0: clipped to a_max
+    for k, a in enumerate(actions, start=1):
+        nxt, ref = both(ws, jnp.asarray(a, jnp.float32)[:, None])
+        np.testing.assert_array_equal(nxt.reward, ref.reward)
+        terms = sum(nxt.metrics[t] for t in REWARD_TERMS)
+        np.testing.assert_allclose(terms, ref.reward, rtol=1e-6, atol=1e-6)
+        np.testing.assert_array_equal(nxt.info["controller"]["v_cmd"], ref.v_cmd)
+        np.testing.assert_array_equal(ref.a_prev, np.clip(a_max * np.float32(a), -a_max, a_max))
+        if k % EPISODE:  # running: the adapter's state is BallBeamEnv's
+            np.testing.assert_array_equal(nxt.obs["state"], ref.obs)
+            np.testing.assert_array_equal(nxt.obs["privileged_state"], ref.full_obs)
+            np.testing.assert_array_equal(nxt.done, ref.done.astype(np.float32))
+            np.testing.assert_array_equal(nxt.pipeline_state.v_cmd, ref.v_cmd)
+            assert np.all(np.asarray(nxt.pipeline_state.t) == k % EPISODE)
+        else:  # truncated and auto-reset: back to the first state, memory included
+            np.testing.assert_array_equal(nxt.done, np.ones(2, np.float32))
+            np.testing.assert_array_equal(nxt.info["truncation"], np.ones(2, np.float32))
+            assert np.all(np.abs(np.asarray(ref.v_cmd)) > 0)  # what would have leaked
+            for got, want in ((nxt.pipeline_state.v_cmd, first.v_cmd),
+                              (nxt.pipeline_state.e1, first.e1),
+                              (nxt.pipeline_state.geo.int_vz, first.geo.int_vz),
+                              (nxt.pipeline_state.geo.rotor_speed, first.geo.rotor_speed),
+                              (nxt.pipeline_state.t, first.t),
+                              (nxt.obs["privileged_state"], first.full_obs)):
+                np.testing.assert_array_equal(got, want)
+        ws = nxt
+
+
+def _finite(tree):
+    return all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(tree))
+
+
+def test_stock_ppo_train_runs_on_the_adapter(benv):
+    """A few iterations of unchanged ppo.train (Brax's wrappers, pmap, its logger) with the
+    actor on "state" and the critic on "privileged_state"; the training episodes' reward
+    terms come back through EpisodeWrapper and add up to the episode return."""
+    cfg = brax_ppo.PRESETS["smoke"]
+    assert cfg.num_epochs == 1 and cfg.episode_length * 2 <= cfg.num_timesteps // cfg.num_envs
+    make_policy, params, metrics, history = brax_ppo.train_seed(benv, cfg, seed=0, log=lambda _: None)
+    assert metrics and _finite(metrics) and _finite(params)
+    assert {"training/policy_loss", "training/v_loss"} <= set(metrics)
+    episodes = [h for h in history if "episode/sum_reward" in h]
+    assert episodes, "no training episode finished"
+    last = episodes[-1]
+    assert all(np.isfinite(last[f"episode/{t}"]) for t in REWARD_TERMS)
+    np.testing.assert_allclose(sum(last[f"episode/{t}"] for t in REWARD_TERMS),
+                               last["episode/sum_reward"], rtol=1e-4)
+    assert last["episode/length"] == cfg.episode_length
+
+    # The trained policy as a Controller: a_max * tanh(mean) of the actor on the full 8.
+    ctrl = brax_ppo.policy_controller(benv, make_policy)
+    a_max = np.float32(benv.env.cfg.task.a_max)
+    for key in range(3):
+        full = benv.reset(jax.random.PRNGKey(key)).obs["privileged_state"]
+        a, _ = ctrl.act(params, ctrl.init(params, full), full)
+        want, _ = make_policy(params, deterministic=True)(
+            {"state": full, "privileged_state": full}, jax.random.PRNGKey(0))
+        np.testing.assert_allclose(a, a_max * want[0], rtol=1e-6)
+        assert abs(float(a)) <= a_max
+
+
+def test_ppo_train_failure_is_one_config_error(benv, monkeypatch):
+    """On jax >= 0.10 ppo.train stops at ``jax.device_put_replicated`` (removed): the command
+    reports the trainer's error in one line (simulated here: jax 0.9.2 still has it)."""
+    from brax.training.agents.ppo import train as ppo_train
+
+    def removed(*args, **kwargs):
+        raise AttributeError("module 'jax' has no attribute 'device_put_replicated'\nmore")
+
+    monkeypatch.setattr(ppo_train, "train", removed)
+    with pytest.raises(ConfigError, match=r"ppo.train failed .*AttributeError: module 'jax' "
+                                          r"has no attribute 'device_put_replicated'$"):
+        brax_ppo.train_seed(benv, brax_ppo.PRESETS["smoke"], seed=0, log=lambda _: None)
