@@ -15,7 +15,7 @@ RECORD = $@$(if $(ARGS), ARGS='$(ARGS)')
 
 .PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
 	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu notebook report bench bench-gpu \
-	video gl clean
+	video gl brax-ppo brax-ppo-gpu export clean
 
 install: $(VENV)/.installed
 
@@ -130,11 +130,23 @@ bench: install
 bench-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx bench --preset gpu $(ARGS)
 
+# Stock Brax PPO on the Brax adapter (brax_env.py): the "Brax PPO (stock)" row of table1.json.
+# brax-ppo: the CPU budget (1 seed, about 10 minutes on 2 cores); brax-ppo-gpu: Table I's.
+brax-ppo: install
+	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx brax-ppo --preset cpu --out-dir experiments/results $(ARGS)
+
+brax-ppo-gpu:
+	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx brax-ppo --preset gpu --out-dir experiments/results $(ARGS)
+
 # RL (committed policy) and PID (v_max 0.1) from the same start, side by side, e(t) under
 # the frames: experiments/results/rl_vs_pid.mp4 and .gif (a few minutes on 2 CPU cores).
 video: install
 	$(PY) -m ballbeam_mjx render --controller rl,pid --start 0.15 --seconds 10 \
 	  --out experiments/results/rl_vs_pid.mp4 $(ARGS)
+
+# The committed policy as ONNX and .npz (numpy reference inference), checked against JAX.
+export: install
+	$(PY) -m ballbeam_mjx export $(ARGS)
 
 clean:
 	rm -rf runs .cache

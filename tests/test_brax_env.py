@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from brax.envs.wrappers import training as brax_wrappers
 
-from ballbeam_mjx import experiments_brax_ppo as brax_ppo
+from ballbeam_mjx.experiments import brax_ppo
 from ballbeam_mjx.brax_env import REWARD_TERMS, BraxBallBeam
 from ballbeam_mjx.config import ConfigError, EnvConfig, TaskConfig
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from ..config import ConfigError
 from ..rpo import TrainConfig
+from .brax_ppo import BraxPPOConfig
 from .lqr import LQRPreset
 from .pid_search import SearchConfig
 
@@ -44,6 +45,26 @@ ROBUSTNESS = {"gpu": (1000, 10.0), "full": (1000, 10.0), "cpu": (50, 10.0), "smo
 # Bench: env batch sizes of the throughput rows.
 BENCH_SIZES = {"cpu": (256, 1024, 4096),
                "gpu": (256, 1024, 4096, 16384, 65536, 262144, 524288)}
+
+
+# Stock Brax PPO on the Brax adapter (brax_ppo.py), and what each budget is, for its row.
+BRAX_PPO = {
+    # Table I's budget: 20M env steps per seed, 5 seeds (one H100/H200).
+    "gpu": BraxPPOConfig(),
+    # 2 CPU cores, 1 seed: the batch and the env steps of presets.TRAIN["cpu"] (the RL row's
+    # CPU run), so the two trainers compare at the same budget.
+    "cpu": BraxPPOConfig(num_timesteps=1_638_400, num_envs=256, batch_size=64,
+                         num_minibatches=4, num_seeds=1),
+    # Tests and a check that the command runs end to end.
+    "smoke": BraxPPOConfig(num_timesteps=160, num_envs=8, unroll_length=5, batch_size=8,
+                           num_minibatches=2, num_updates_per_batch=1, episode_length=10,
+                           hidden=(32, 32), num_seeds=1),
+}
+BRAX_PPO_BUDGETS = {
+    "gpu": "Table I budget: 20M env steps per seed (20,971,520, as the RL row), 5 seeds",
+    "cpu": "CPU budget (2 cores): 1.64M env steps, 1 seed (as RPO's CPU run); not Table I's budget",
+    "smoke": "smoke: a few hundred env steps; not a result",
+}
 
 
 def pick(name: str, known: dict) -> str:

@@ -25,15 +25,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import results
-from .brax_env import BraxBallBeam
-from .config import ConfigError, EnvConfig, EvalConfig, apply_overrides
-from .control.base import Controller
-from .evaluate import evaluate, summarize
+from .. import results
+from ..brax_env import BraxBallBeam
+from ..config import ConfigError, EnvConfig, EvalConfig, apply_overrides
+from ..constants import RL_V_MAX
+from ..control.base import Controller
+from ..evaluate import evaluate, summarize
+from ..results import RUNS_DIR
 
 NAME = "brax-ppo"
-RL_V_MAX = 0.5  # the Table I RL row's cap (constants.RL_V_MAX on main)
-RUNS_DIR = results.REPO_ROOT / "runs"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,25 +92,6 @@ class BraxPPOConfig:
         if not self.init_noise_std > 0:
             raise ConfigError(f"train.init_noise_std must be positive, got {self.init_noise_std}")
         return self
-
-
-PRESETS = {
-    # Table I's budget: 20M env steps per seed, 5 seeds (one H100/H200).
-    "gpu": BraxPPOConfig(),
-    # 2 CPU cores, 1 seed: the batch and the env steps of rpo.PRESETS["cpu"] (the RL row's
-    # CPU run), so the two trainers compare at the same budget.
-    "cpu": BraxPPOConfig(num_timesteps=1_638_400, num_envs=256, batch_size=64,
-                         num_minibatches=4, num_seeds=1),
-    # Tests and a check that the command runs end to end.
-    "smoke": BraxPPOConfig(num_timesteps=160, num_envs=8, unroll_length=5, batch_size=8,
-                           num_minibatches=2, num_updates_per_batch=1, episode_length=10,
-                           hidden=(32, 32), num_seeds=1),
-}
-BUDGETS = {
-    "gpu": "Table I budget: 20M env steps per seed (20,971,520, as the RL row), 5 seeds",
-    "cpu": "CPU budget (2 cores): 1.64M env steps, 1 seed (as RPO's CPU run); not Table I's budget",
-    "smoke": "smoke: a few hundred env steps; not a result",
-}
 
 
 def network_factory(hidden: tuple[int, ...], init_noise_std: float) -> Callable:
@@ -239,10 +220,11 @@ def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: P
 
 # ---- CLI (wired into cli.py by the lead) --------------------------------------------------
 def add_parser(sub, common) -> None:
+    from . import presets
     p = sub.add_parser(NAME, help="train stock Brax PPO on the Brax adapter, evaluate, "
                                   "write the 'Brax PPO (stock)' row of table1.json")
     common(p)
-    p.add_argument("--preset", default="cpu", choices=sorted(PRESETS),
+    p.add_argument("--preset", default="cpu", choices=sorted(presets.BRAX_PPO),
                    help="gpu: Table I's budget (20M env steps x 5 seeds); cpu: ~10 min on 2 "
                         "cores, 1 seed; smoke: seconds of training, to check the command")
     p.add_argument("--out-dir", help="folder of table1.json and brax_ppo_history.json "
@@ -253,9 +235,10 @@ def add_parser(sub, common) -> None:
 def cmd_brax_ppo(args, settings) -> None:
     """Full observation, v_max 0.5 (Table I's RL row) unless --set task.v_max/obs_mode say
     otherwise; --set train.FIELD=VALUE edits the preset (BraxPPOConfig's fields)."""
-    if args.preset not in PRESETS:
-        raise ConfigError(f"unknown preset {args.preset!r}: choose one of {sorted(PRESETS)}")
-    cfg = PRESETS[args.preset]
+    from . import presets
+    if args.preset not in presets.BRAX_PPO:
+        raise ConfigError(f"unknown preset {args.preset!r}: choose one of {sorted(presets.BRAX_PPO)}")
+    cfg = presets.BRAX_PPO[args.preset]
     train_overrides = [o[len("train."):] for o in getattr(args, "train_overrides", [])]
     cfg = apply_overrides(cfg, train_overrides).validate()
     task = settings.task
@@ -263,7 +246,7 @@ def cmd_brax_ppo(args, settings) -> None:
         task = dataclasses.replace(task, v_max=RL_V_MAX)
     env_cfg = dataclasses.replace(settings.env, task=task).validate()
     out_dir = Path(args.out_dir) if args.out_dir else RUNS_DIR / f"brax_ppo_{args.preset}"
-    budget = BUDGETS[args.preset] if not train_overrides else (
+    budget = presets.BRAX_PPO_BUDGETS[args.preset] if not train_overrides else (
         f"{args.preset} preset with {', '.join(train_overrides)}: {cfg.env_steps:,} env steps "
         f"per seed, {cfg.num_seeds} seed(s)")
     run(env_cfg, cfg, settings.eval, out_dir, budget)
