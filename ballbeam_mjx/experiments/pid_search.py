@@ -1,10 +1,14 @@
 """PID gain search (``make tune-pid``) and the PID rows of Table I.
 
-The paper tuned by hand; we search. For each velocity cap, (Kp, Ti, Td) candidates drawn
-log-uniformly over wide ranges (plus the prototype's best, Kp=8, Ti=Td=1 s) are evaluated
-in parallel (vmap) on TRAINING initial states (seeds disjoint from the evaluation seed).
-The best few are re-scored on more training episodes; the winner per cap is committed as
-config (experiments/configs/pid_gains.json) and only then evaluated on the evaluation set.
+The paper tuned by hand; we search, so that no one can call the PID under-tuned. For each
+velocity cap, (Kp, Ti, Td) candidates drawn log-uniformly over a wide box (Kp 0.5-1024,
+Ti 0.1-100 s, Td 5 ms-4 s, plus the prototype's best, Kp=8, Ti=Td=1 s) are evaluated in
+parallel (vmap) on TRAINING initial states (seeds disjoint from the evaluation seed); the
+best are re-scored on 1000 other training episodes and refined locally around the best
+(log-normal steps, halving each round). A winner within 5% of a bound (in log range) widens
+the box on that side and the search runs again. The winner per cap is committed as config
+(experiments/configs/pid_gains.json, with its distance to each bound and the convergence,
+plotted beside it) and only then evaluated on the evaluation set.
 
 Objective (stated, fixed): score = SR% - FR% - 0.1 * CONT_s, i.e. success first, failures
 count against it, and among equals the one that settles sooner (at most 1 point).
@@ -37,14 +41,26 @@ class SearchConfig:
     """The search's size and box; experiments/presets.py holds the GPU, CPU and smoke sizes."""
 
     candidates: int = 4096
-    episodes_stage1: int = 128
-    finalists: int = 64
+    episodes_stage1: int = 256
+    finalists: int = 32
     episodes_stage2: int = 1000
+    refine_rounds: int = 3  # local refinement around the best, on stage 2's episodes
+    refine_candidates: int = 48  # per cap and round
+    refine_sigma: float = 0.25  # log-space step of the first round; halved each round
     chunk: int = 512  # candidates per compiled call (memory)
-    kp_range: tuple[float, float] = (0.5, 64.0)
-    ti_range: tuple[float, float] = (0.1, 30.0)  # s
-    td_range: tuple[float, float] = (0.02, 4.0)  # s
+    kp_range: tuple[float, float] = (0.5, 1024.0)
+    ti_range: tuple[float, float] = (0.1, 100.0)  # s
+    td_range: tuple[float, float] = (0.005, 4.0)  # s
     seed: int = 0
+
+    @property
+    def box(self) -> dict:
+        return {"kp": self.kp_range, "ti": self.ti_range, "td": self.td_range}
+
+
+BOUND_MARGIN = 0.05  # a winner this close to a bound (fraction of the log range) widens the box
+WIDEN = 4.0  # ... by this factor on that side, and the search runs again (at most MAX_WIDEN times)
+MAX_WIDEN = 3
 
 
 def score(summary: dict) -> float:
@@ -61,6 +77,33 @@ def candidates(cfg: SearchConfig) -> pid.PIDGains:
     kp, ti, td = logu(cfg.kp_range), logu(cfg.ti_range), logu(cfg.td_range)
     # The prototype's best point on a 27-point grid (SPEC section 2) is always a candidate.
     return pid.PIDGains.make(np.r_[8.0, kp], np.r_[1.0, ti], np.r_[1.0, td])
+
+
+def bound_distance(gains: dict, cfg: SearchConfig) -> dict:
+    """Each gain's distance to its lower and upper bound, as a fraction of the log range."""
+    out = {}
+    for k, (lo, hi) in cfg.box.items():
+        f = (np.log(gains[k]) - np.log(lo)) / (np.log(hi) - np.log(lo))
+        out[k] = [float(f), float(1.0 - f)]
+    return out
+
+
+def _near_bounds(found: dict, cfg: SearchConfig) -> dict:
+    """{gain: (widen low?, widen high?)} for gains some winner has within BOUND_MARGIN."""
+    near = {}
+    for g in found.values():
+        for k, (d_lo, d_hi) in g["bound_distance"].items():
+            lo, hi = near.get(k, (False, False))
+            near[k] = (lo or d_lo < BOUND_MARGIN, hi or d_hi < BOUND_MARGIN)
+    return {k: v for k, v in near.items() if any(v)}
+
+
+def widened(cfg: SearchConfig, near: dict) -> SearchConfig:
+    kw = {}
+    for k, (lo_hit, hi_hit) in near.items():
+        lo, hi = cfg.box[k]
+        kw[f"{k}_range"] = (lo / WIDEN if lo_hit else lo, hi * WIDEN if hi_hit else hi)
+    return dataclasses.replace(cfg, **kw)
 
 
 def _stack(gains_list) -> pid.PIDGains:
@@ -83,11 +126,33 @@ def _score_many(env: BallBeamEnv, gains: pid.PIDGains, caps: np.ndarray, seed: i
     return np.asarray(out)
 
 
-def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_CAPS,
-           log=print) -> dict:
-    """Two-stage search for every cap at once (one compiled program for all caps)."""
-    cand = candidates(cfg)
-    n = cfg.candidates
+def _refine(env, cfg: SearchConfig, eval_cfg, caps, pool: dict, log) -> None:
+    """Local refinement: each round samples around the cap's best few (log-normal steps,
+    halving), scores them on stage 2's episodes, and adds them to ``pool``, per cap a list
+    of (score, kp, ti, td) on those episodes."""
+    rng = np.random.default_rng(cfg.seed + 1)
+    lo = np.log([cfg.box[k][0] for k in ("kp", "ti", "td")])
+    hi = np.log([cfg.box[k][1] for k in ("kp", "ti", "td")])
+    for r in range(cfg.refine_rounds):
+        t0, sigma, pts = time.time(), cfg.refine_sigma / 2 ** r, []
+        for cap in caps:
+            best = np.log([p[1:] for p in sorted(pool[cap], reverse=True)[:4]])
+            centre = best[rng.integers(0, len(best), cfg.refine_candidates)]
+            pts.append(np.clip(centre + rng.normal(0, sigma, centre.shape), lo, hi))
+        pts = np.exp(np.concatenate(pts))
+        cap_of = np.repeat(np.asarray(caps, np.float32), cfg.refine_candidates)
+        scores = _score_many(env, pid.PIDGains.make(pts[:, 0], pts[:, 1], pts[:, 2]), cap_of,
+                             PID_SEARCH_SEEDS[1], cfg.episodes_stage2, eval_cfg,
+                             min(cfg.chunk, len(cap_of)))
+        for (kp, ti, td), sc, cap in zip(pts, scores, np.repeat(caps, cfg.refine_candidates)):
+            pool[cap].append((float(sc), float(kp), float(ti), float(td)))
+        log(f"  refinement {r + 1}/{cfg.refine_rounds}: {len(cap_of)} candidates, step "
+            f"{sigma:.3f} (log) in {time.time() - t0:.1f} s")
+
+
+def _stages(env, cfg: SearchConfig, eval_cfg, caps, log):
+    """Stages 1 and 2: (stage-1 scores [caps, n], candidates, pool per cap on stage 2's episodes)."""
+    cand, n = candidates(cfg), cfg.candidates
     tile = lambda g, k: jax.tree_util.tree_map(lambda x: jnp.tile(x, k), g)
     t0 = time.time()
     caps1 = np.repeat(np.asarray(caps, np.float32), n)
@@ -96,22 +161,50 @@ def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_C
     log(f"  stage 1: {n} candidates x {len(caps)} caps x {cfg.episodes_stage1} episodes "
         f"in {time.time() - t0:.1f} s")
     top = np.argsort(-s1, axis=1)[:, :cfg.finalists]  # [caps, finalists]
-    fin = jax.tree_util.tree_map(lambda x: x[top.ravel()], cand)
+    fin = jax.tree_util.tree_map(lambda x: np.asarray(x)[top.ravel()], cand)
     caps2 = np.repeat(np.asarray(caps, np.float32), cfg.finalists)
     t1 = time.time()
     s2 = _score_many(env, fin, caps2, PID_SEARCH_SEEDS[1], cfg.episodes_stage2, eval_cfg,
-                     min(cfg.chunk, caps2.shape[0])).reshape(len(caps), cfg.finalists)
+                     min(cfg.chunk, caps2.shape[0]))
     log(f"  stage 2: {cfg.finalists} finalists x {len(caps)} caps x {cfg.episodes_stage2} "
         f"episodes in {time.time() - t1:.1f} s")
-    found = {}
+    pool = {cap: [] for cap in caps}
+    for j in range(len(caps2)):
+        pool[caps[j // cfg.finalists]].append((float(s2[j]), float(fin.kp[j]), float(fin.ti[j]), float(fin.td[j])))
+    return s1, pool
+
+
+def search_once(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_CAPS,
+                log=print) -> tuple[dict, dict]:
+    """Random search, finalists on more episodes, local refinement, for every cap at once:
+    ({cap: winner}, {cap: best score so far per candidate evaluated}, the convergence)."""
+    s1, pool = _stages(env, cfg, eval_cfg, caps, log)
+    _refine(env, cfg, eval_cfg, caps, pool, log)
+    found, curves = {}, {}
     for c, cap in enumerate(caps):
-        b = int(np.argmax(s2[c]))
-        j = c * cfg.finalists + b
-        found[f"{cap:g}"] = {"kp": float(fin.kp[j]), "ti": float(fin.ti[j]), "td": float(fin.td[j]),
-                             "train_score": float(s2[c, b]), "stage1_score": float(s1[c, top[c, b]])}
-        log(f"  v_max {cap:g}: Kp={fin.kp[j]:.3f} Ti={fin.ti[j]:.3f} s Td={fin.td[j]:.3f} s "
-            f"(train score {s2[c, b]:.2f})")
-    return found
+        score_, kp, ti, td = max(pool[cap])
+        g = {"kp": kp, "ti": ti, "td": td, "train_score": score_}
+        found[f"{cap:g}"] = dict(g, bound_distance=bound_distance(g, cfg))
+        stage2 = [p[0] for p in pool[cap]]  # finalists, then each refinement round
+        curves[f"{cap:g}"] = {"stage1": np.maximum.accumulate(s1[c]).tolist(),
+                              "stage2_and_refinement": np.maximum.accumulate(stage2).tolist()}
+        log(f"  v_max {cap:g}: Kp={kp:.3f} Ti={ti:.3f} s Td={td:.4f} s (train score {score_:.2f})")
+    return found, curves
+
+
+def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_CAPS,
+           log=print) -> tuple[dict, dict, SearchConfig]:
+    """:func:`search_once`, widening the box and searching again while a winner lies within
+    BOUND_MARGIN of a bound: (winners, convergence, the final box's config)."""
+    for attempt in range(MAX_WIDEN + 1):
+        found, curves = search_once(env, cfg, eval_cfg, caps, log)
+        near = _near_bounds(found, cfg)
+        if not near or attempt == MAX_WIDEN:
+            return found, curves, cfg
+        cfg = widened(cfg, near)
+        log(f"  a winner is within {BOUND_MARGIN:.0%} of a bound ({sorted(near)}): widened to "
+            f"{cfg.box}, searching again")
+    raise AssertionError("unreachable")
 
 
 def load_gains(path: Path = GAINS_PATH) -> dict[float, pid.PIDGains]:
@@ -162,12 +255,16 @@ def run(cfg: SearchConfig, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig
     fig_path = fig_path or results.RESULTS_DIR / "pid_timeseries.png"
     t0 = time.time()
     log(f"PID search over v_max in {PID_CAPS} m/s ({preset} preset)")
-    found = search(pid_env(env_cfg), cfg, eval_cfg, PID_CAPS, log)
-    prov = results.provenance({"search": cfg, "env": env_cfg, "eval": eval_cfg},
-                              time.time() - t0, seeds=list(PID_SEARCH_SEEDS))
+    found, curves, final = search(pid_env(env_cfg), cfg, eval_cfg, PID_CAPS, log)
+    prov = results.provenance({"search": cfg, "final_box": final.box, "env": env_cfg,
+                               "eval": eval_cfg}, time.time() - t0, seeds=list(PID_SEARCH_SEEDS))
     results.atomic_write_json(gains_path, {
         "gains": found, "objective": "SR% - FR% - 0.1*CONT_s on training initial states",
+        "box": final.box, "bound_margin": BOUND_MARGIN, "convergence": curves,
         "preset": preset, "provenance": prov})
+    from .plots import convergence
+    convergence(curves, Path(gains_path).with_name("pid_search_convergence.png"),
+                f"PID search ({preset} preset): best objective vs candidates evaluated")
     rows, traces = pid_rows(env_cfg, load_gains(gains_path), eval_cfg)
     prov = results.provenance({"search": cfg, "env": env_cfg, "eval": eval_cfg},
                               time.time() - t0, seeds=[0])

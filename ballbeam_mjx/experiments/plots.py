@@ -74,6 +74,24 @@ def obs_bars(rows: Sequence[dict], path: Path, title: str) -> None:
     _save(fig, path)
 
 
+def convergence(curves: dict, path: Path, title: str) -> None:
+    """Best objective so far vs candidates evaluated, per cap: stage 1 (random, its own
+    episodes) left, stage 2 and the refinement (the same 1000 episodes) right."""
+    fig, (a0, a1) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for cap, c in curves.items():
+        a0.plot(np.arange(1, len(c["stage1"]) + 1), c["stage1"], label=f"v_max {cap}")
+        a1.plot(np.arange(1, len(c["stage2_and_refinement"]) + 1), c["stage2_and_refinement"],
+                label=f"v_max {cap}")
+    a0.set_xscale("log")
+    a0.set_xlabel("stage 1 candidates evaluated")
+    a1.set_xlabel("finalists, then refinement candidates")
+    for ax in (a0, a1):
+        ax.set_ylabel("best score (SR - FR - 0.1 CONT)")
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=11)
+    _save(fig, path)
+
+
 def heatmap(controllers: Sequence[str], conditions: Sequence[str], sr, path: Path,
             title: str) -> None:
     """SR (%) by controller (rows) and condition (columns), the value written in each cell."""

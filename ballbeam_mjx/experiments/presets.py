@@ -27,12 +27,12 @@ TRAIN = {
 }
 
 PID_SEARCH = {
-    "gpu": SearchConfig(candidates=2048, episodes_stage1=64, finalists=32, episodes_stage2=1000,
-                        chunk=1024),
+    "gpu": SearchConfig(candidates=2048, episodes_stage1=256, finalists=32, episodes_stage2=1000,
+                        refine_rounds=3, refine_candidates=48, chunk=1024),
     "cpu": SearchConfig(candidates=48, episodes_stage1=16, finalists=4, episodes_stage2=64,
-                        chunk=48),
+                        refine_rounds=1, refine_candidates=8, chunk=48),
     "smoke": SearchConfig(candidates=4, episodes_stage1=2, finalists=2, episodes_stage2=2,
-                          chunk=4),
+                          refine_rounds=1, refine_candidates=2, chunk=4),
 }
 
 LQR = {"gpu": LQRPreset(id_episodes=2048, tune_episodes=1000),
