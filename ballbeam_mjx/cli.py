@@ -287,11 +287,12 @@ def cmd_ablation(args, s: Settings) -> None:
     if args.hypothesis in ("obs", "H3"):  # identically trained subsets: Table III
         ablation.run(conditions, s.env, cfg, s.eval, out / "table3.json", None,
                      results.RUNS_DIR / f"obs_ablation_{preset}", table_name="table3",
-                     bar_path=out / "obs_ablation.png",
+                     bar_path=out / "obs_ablation.png", policy_dir=out / "policies",
                      reuse_from=None if args.no_reuse else results.RESULTS_DIR / "table1.json")
     else:
         ablation.run(conditions, s.env, cfg, s.eval, out / "table2.json",
-                     out / "ablation_timeseries.png", results.RUNS_DIR / f"ablation_{preset}")
+                     out / "ablation_timeseries.png", results.RUNS_DIR / f"ablation_{preset}",
+                     policy_dir=out / "policies")
 
 
 def _conditions(text: Optional[str]):

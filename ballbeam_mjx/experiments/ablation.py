@@ -28,7 +28,7 @@ from .. import results, rpo, training
 from ..config import FULL_OBS_NAMES, OBS_MODES, ConfigError, EnvConfig, EvalConfig
 from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, RL_V_MAX
 from ..training import Variant
-from .train import clear_run, train_and_evaluate
+from .train import clear_run, export_policies, policy_file_name, train_and_evaluate
 
 # Table II: the paper's MLP actor on PID's inputs, and beside it (same program, same
 # training) the linear actor clip(w . [e, e', e''] + b): an RL-tuned incremental PID.
@@ -96,11 +96,12 @@ def _annotate(row: dict, cond: Variant) -> dict:
 def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
         table_path: Path, fig_path: Optional[Path], run_root: Path, log=print,
         table_name: str = "table2", bar_path: Optional[Path] = None,
-        reuse_from: Optional[Path] = None) -> dict:
+        reuse_from: Optional[Path] = None, policy_dir: Optional[Path] = None) -> dict:
     """Train every condition's seeds (same-curriculum conditions side by side, vmapped),
     evaluate on the shared evaluation set, merge rows into ``table_path``, draw Fig. 4-style
     series. With ``reuse_from``, a condition whose identical run is already a row there is
-    copied (marked with ``source``) instead of trained again."""
+    copied (marked with ``source``) instead of trained again. Every trained row's policy
+    file goes to ``policy_dir`` (named by train.policy_file_name; its path in the row)."""
     t0 = time.time()
     rows, panels, reused = [], [], []
     if reuse_from is not None:
@@ -114,6 +115,8 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
         clear_run(run_dir)
         out = train_and_evaluate(env_cfg, train_cfg, group, eval_cfg,
                                  training.Loop(run_dir=run_dir), log=log)
+        if policy_dir is not None:
+            export_policies(out, [Path(policy_dir) / policy_file_name(table_name, v) for v in group])
         for cond, row, example in zip(group, out["rows"], out["examples"]):
             rows.append(_annotate(row, cond))
             panels.append((cond.name, example))

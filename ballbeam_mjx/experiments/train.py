@@ -14,7 +14,7 @@ import jax
 import numpy as np
 
 from .. import checkpoint, results, rpo, training
-from ..config import EnvConfig, EvalConfig
+from ..config import EnvConfig, EvalConfig, to_dict
 from ..constants import MONITOR_SEED
 from ..evaluate import evaluate, summarize
 from ..policy import export_policy
@@ -134,14 +134,32 @@ class Outputs:
     timeseries: Optional[Path] = None
 
 
+def policy_file_name(table: str, v: training.Variant) -> str:
+    """The policy file of a table's row, e.g. table2_linear_pid_vmax0.1.msgpack."""
+    cap = "nocap" if v.v_max is None else f"vmax{v.v_max:g}"
+    return f"{table}_{v.actor}_{v.obs.replace('+', '-')}_{cap}.msgpack"
+
+
+def export_policies(out: dict, paths: Sequence[Path]) -> None:
+    """One policy file per variant (its seeds stacked), and each row's ``policy`` key: the
+    file, relative to the repository, so every RL row can be re-evaluated (make eval)."""
+    res, ns = out["result"], len(out["result"].runs.seeds)
+    for i, (v, row, path) in enumerate(zip(res.runs.variants, out["rows"], paths)):
+        params = jax.tree_util.tree_map(lambda x: x[i * ns:(i + 1) * ns], res.params)
+        env_cfg = dataclasses.replace(res.env.cfg, task=dataclasses.replace(
+            res.env.cfg.task, v_max=v.v_max))  # the file's default cap: the row's
+        export_policy(path, env_cfg, res.cfg, params, res.runs.seeds, out["provenance"])
+        row["policy"] = to_dict(Path(path).resolve())
+
+
 def write_outputs(out: dict, eval_cfg: EvalConfig, where: Outputs, table_name: str = "table1") -> None:
-    """The table rows, the policy file and the figures of a finished run."""
+    """The policy file, the table row and the figures of a finished run."""
     from . import plots
     res, rows, prov = out["result"], out["rows"], out["provenance"]
+    if where.policy is not None:
+        export_policies(out, [where.policy])
     if where.table is not None:
         results.write_table(where.table, table_name, rows, eval_cfg, res.env.cfg.task.p_g, prov)
-    if where.policy is not None:
-        export_policy(where.policy, res.env.cfg, res.cfg, res.params, res.runs.seeds, prov)
     hist = res.history
     if where.curve is not None and hist["env_steps"]:
         plots.learning_curve(hist["env_steps"], np.asarray(hist["reward_per_step"]),
