@@ -14,7 +14,7 @@ export PYTHONUNBUFFERED := 1
 RECORD = $@$(if $(ARGS), ARGS='$(ARGS)')
 
 .PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
-	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu notebook report bench bench-gpu clean
+	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu sim2sim notebook report bench bench-gpu clean
 
 install: $(VENV)/.installed
 
@@ -103,6 +103,11 @@ robustness-full: install
 
 robustness-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx robustness --preset gpu $(ARGS)
+
+# Engine cross-check (issue 24.8): RL, PID and LQR on the evaluation protocol (200 episodes)
+# in MuJoCo's C engine (mj_step, hierarchy on the host) beside MJX -> sim2sim.json (CPU).
+sim2sim: install
+	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx sim2sim $(ARGS)
 
 notebook: install
 	$(PY) -m pip install -q -e ".[test,notebook]"

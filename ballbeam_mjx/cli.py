@@ -156,7 +156,7 @@ def _parse_report_bench(sub) -> None:
 
 
 # Commands defined beside what they run: each module has add_parser(sub, common).
-PLUGINS: tuple[str, ...] = (".export",)
+PLUGINS: tuple[str, ...] = (".export", ".experiments.sim2sim")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -22,3 +22,8 @@ PAPER_CURRICULUM = ((0.0, 0.3), (1.0 / 3.0, 0.15), (2.0 / 3.0, 0.05))
 EVAL_SEED = 12345
 PID_SEARCH_SEEDS = (1001, 1002)  # stage 1, stage 2
 LQR_ID_SEED, LQR_TUNE_SEED = 7, 54321  # identification rollouts, weight selection
+
+# The engine cross-check (issue 24.8): MJX and MuJoCo's C engine agree on a row when SR is
+# within this many points and CONT within this many seconds.
+SIM2SIM_SR_TOL_PTS = 2.0
+SIM2SIM_CONT_TOL_S = 0.05
