@@ -83,10 +83,12 @@ def _parse_train(sub) -> None:
 
 
 def _parse_eval(sub) -> None:
-    p = sub.add_parser("eval", help="evaluate the committed PID gains (and RL policy) on the evaluation set")
+    p = sub.add_parser("eval", help="evaluate the committed PID gains, and re-evaluate every "
+                                    "committed RL row from its policy file against the JSON")
     _common(p)
     p.add_argument("--pid-gains", help="PID gains file (default experiments/configs/pid_gains.json)")
-    p.add_argument("--policy", help="policy file (default experiments/results/policies/rl_full.msgpack if present)")
+    p.add_argument("--results-dir", help="tables whose RL rows are re-evaluated from their "
+                                         "policy files (default experiments/results)")
     p.add_argument("--no-policy", action="store_true", help="PID rows only")
     p.set_defaults(func=cmd_eval)
 
@@ -235,23 +237,23 @@ def cmd_train(args, s: Settings) -> None:
 
 
 def cmd_eval(args, s: Settings) -> None:
+    """The committed PID rows on the evaluation set, then every committed RL row
+    re-evaluated from its policy file and compared with the committed JSON."""
     from . import results
-    from .evaluate import evaluate, summarize
-    from .experiments import pid_search
-    from .policy import load_policy
+    from .experiments import pid_search, recheck
     gains = pid_search.load_gains(Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH)
     rows, _ = pid_search.pid_rows(s.env, gains, s.eval)
-    policy = Path(args.policy) if args.policy else results.POLICY_DIR / "rl_full.msgpack"
-    if not args.no_policy and (args.policy or policy.exists()):
-        env, ctrl, params, seeds, meta = load_policy(policy)
-        per_ep, _ = evaluate(env, ctrl, params, s.eval, batch_params=True)
-        per_seed = [summarize({k: v[i] for k, v in per_ep.items()}) for i in range(len(seeds))]
-        task = env.cfg.task
-        rows.insert(0, results.make_row(results.row_name("rl", task.v_max, task.obs_mode), "rl",
-                                        task.obs_mode, task.v_max, seeds, per_seed))
     print(f"evaluation set: {s.eval.episodes} episodes x {s.eval.duration_s:g} s, seed {s.eval.seed}, "
           f"p_g = {s.task.p_g} m")
     print(results.format_table(rows))
+    if args.no_policy:
+        return
+    found = recheck.recheck(Path(args.results_dir) if args.results_dir else results.RESULTS_DIR,
+                            recheck.protocol_of(s.eval))
+    if not found:
+        print("no RL row names a policy file yet: run `make train-gpu` (or `make train`)")
+    if any(r["ok"] is False for r in found):
+        raise ConfigError("some re-evaluated RL rows differ from the committed JSON (DIFFERS above)")
 
 
 def _out_paths(args, names: dict) -> dict:

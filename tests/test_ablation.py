@@ -8,7 +8,7 @@ import json
 import pytest
 
 from ballbeam_mjx import training
-from ballbeam_mjx.experiments import ablation, report
+from ballbeam_mjx.experiments import ablation, recheck, report
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import ConfigError
 
@@ -26,6 +26,17 @@ def test_ablation_smoke_pipeline(tmp_path):
     for key in ("command", "git_commit", "device", "jax", "mujoco", "wall_s", "config", "seeds"):
         assert key in prov
     assert (out / "ablation_timeseries.png").stat().st_size > 10_000
+    # Every row names its policy file; re-evaluated from it, two rows (an MLP and a linear
+    # actor) give their committed numbers (make eval's check).
+    for r in doc["rows"]:
+        assert r["actor"] in ("mlp", "linear") and (out / "policies" / r["policy"].split("/")[-1]).is_file()
+    assert all(len(r["learned_pid"]["kp"]) == 1 for r in doc["rows"] if r["actor"] == "linear")
+    for r in doc["rows"]:
+        for k in ("SR", "CONT_s"):
+            assert len(r[k]["ci95"]) == 2
+    names = [doc["rows"][0]["name"], doc["rows"][-1]["name"]]
+    checked = recheck.recheck(out, tables=("table2.json",), names=names, log=lambda *a: None)
+    assert [c["name"] for c in checked] == names and all(c["ok"] for c in checked), checked
     text = report.build(out)
     assert "Table II" in text and "**H1**" in text
 
