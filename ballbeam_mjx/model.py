@@ -118,6 +118,11 @@ def load_mjmodel(physics: PhysicsConfig) -> tuple[mujoco.MjModel, Indices]:
         m.actuator_gear[k] = (0, 0, 1, 0, 0, signs[k] * physics.moment_coeff)
         m.actuator_ctrlrange[k] = (0.0, physics.max_thrust)
 
+    # Derived constants (subtree masses, *_invweight0 that set the rope limit's softness,
+    # lengths at qpos0) were computed by the compiler from the XML's values: recompute
+    # them from the values written above, as if the XML had held them.
+    mujoco.mj_setConst(m, mujoco.MjData(m))
+
     idx = Indices(
         beam_qpos=int(m.jnt_qposadr[beam_j]), beam_dof=int(m.jnt_dofadr[beam_j]),
         ball_qpos=int(m.jnt_qposadr[ball_j]), ball_dof=int(m.jnt_dofadr[ball_j]),

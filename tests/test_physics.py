@@ -153,3 +153,36 @@ def test_slack_rope_has_no_tension_and_beam_falls_freely(env, step, set_qpos, p_
     for _ in range(6):
         s = step(s, 0.0)
     assert float(s.tension) > 0.5
+
+
+DERIVED = ("body_subtreemass", "body_invweight0", "dof_invweight0", "tendon_invweight0",
+           "tendon_length0", "actuator_length0")
+
+
+@pytest.mark.parametrize("edit", [{"ball_mass": 0.065, "beam_mass": 0.26, "rope_length": 0.6},
+                                  {}])
+def test_config_edited_model_equals_the_model_compiled_from_edited_xml(edit, tmp_path):
+    """Masses and lengths written into the MjModel give the same derived constants and
+    the same 1 s trajectory as an XML that holds those values, compiled by MuJoCo."""
+    import dataclasses
+    from ballbeam_mjx.config import PhysicsConfig
+    from ballbeam_mjx.model import load_mjmodel
+    cfg = dataclasses.replace(PhysicsConfig(), **edit)
+    edited, _ = load_mjmodel(cfg)
+    xml = tmp_path / "edited.xml"
+    mujoco.mj_saveLastXML(str(xml), edited)  # the last parsed MJCF, with edited's values
+    compiled = mujoco.MjModel.from_xml_path(str(xml))
+    for field in DERIVED:
+        np.testing.assert_allclose(getattr(edited, field), getattr(compiled, field),
+                                   rtol=1e-6, atol=1e-9, err_msg=field)
+    trajectories = []
+    for m in (edited, compiled):
+        d = mujoco.MjData(m)
+        d.ctrl[:] = 0.25 * 9.81 * (cfg.drone_mass + 0.5 * cfg.beam_mass + cfg.ball_mass)
+        out = []
+        for _ in range(int(round(1.0 / m.opt.timestep))):
+            mujoco.mj_step(m, d)
+            out.append(d.qpos.copy())
+        trajectories.append(np.asarray(out))
+    # The saved XML holds its numbers to 6-7 digits: trajectories agree to that precision.
+    np.testing.assert_allclose(trajectories[0], trajectories[1], rtol=0, atol=1e-5)
