@@ -14,8 +14,8 @@ export PYTHONUNBUFFERED := 1
 RECORD = $@$(if $(ARGS), ARGS='$(ARGS)')
 
 .PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
-	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu sensing sensing-full notebook report bench bench-gpu \
-	video gl clean
+	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu sim2sim sensing sensing-full notebook report bench bench-gpu \
+	video gl brax-ppo brax-ppo-gpu export clean
 
 install: $(VENV)/.installed
 
@@ -117,6 +117,11 @@ robustness-full: install
 robustness-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx robustness --preset gpu $(ARGS)
 
+# Engine cross-check (issue 24.8): RL, PID and LQR on the evaluation protocol (200 episodes)
+# in MuJoCo's C engine (mj_step, hierarchy on the host) beside MJX -> sim2sim.json (CPU).
+sim2sim: install
+	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx sim2sim $(ARGS)
+
 # Table V (issue 26, CPU part): the filtered PID searched under noise x1 and LQG designed,
 # then PID, filtered PID, LQR, LQG and the committed RL policy at noise x0/x0.3/x1/x3 and
 # x1 + latency. CPU: 50 episodes into runs/sensing_cpu; sensing-full: the protocol
@@ -141,11 +146,23 @@ bench: install
 bench-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx bench --preset gpu $(ARGS)
 
+# Stock Brax PPO on the Brax adapter (brax_env.py): the "Brax PPO (stock)" row of table1.json.
+# brax-ppo: the CPU budget (1 seed, about 10 minutes on 2 cores); brax-ppo-gpu: Table I's.
+brax-ppo: install
+	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx brax-ppo --preset cpu --out-dir experiments/results $(ARGS)
+
+brax-ppo-gpu:
+	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx brax-ppo --preset gpu --out-dir experiments/results $(ARGS)
+
 # RL (committed policy) and PID (v_max 0.1) from the same start, side by side, e(t) under
 # the frames: experiments/results/rl_vs_pid.mp4 and .gif (a few minutes on 2 CPU cores).
 video: install
 	$(PY) -m ballbeam_mjx render --controller rl,pid --start 0.15 --seconds 10 \
 	  --out experiments/results/rl_vs_pid.mp4 $(ARGS)
+
+# The committed policy as ONNX and .npz (numpy reference inference), checked against JAX.
+export: install
+	$(PY) -m ballbeam_mjx export $(ARGS)
 
 clean:
 	rm -rf runs .cache

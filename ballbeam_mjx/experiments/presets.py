@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from ..config import ConfigError
 from ..rpo import TrainConfig
+from .brax_ppo import BraxPPOConfig
 from .lqr import LQRPreset
 from .pid_search import SearchConfig
-from .sensing import SensingPreset
+from .sensing import FilteredSearchConfig, SensingPreset
 
 TRAIN = {
     # 2 CPU cores: a few minutes.
@@ -27,12 +28,12 @@ TRAIN = {
 }
 
 PID_SEARCH = {
-    "gpu": SearchConfig(candidates=2048, episodes_stage1=64, finalists=32, episodes_stage2=1000,
-                        chunk=1024),
+    "gpu": SearchConfig(candidates=2048, episodes_stage1=256, finalists=32, episodes_stage2=1000,
+                        refine_rounds=3, refine_candidates=48, chunk=1024),
     "cpu": SearchConfig(candidates=48, episodes_stage1=16, finalists=4, episodes_stage2=64,
-                        chunk=48),
+                        refine_rounds=1, refine_candidates=8, chunk=48),
     "smoke": SearchConfig(candidates=4, episodes_stage1=2, finalists=2, episodes_stage2=2,
-                          chunk=4),
+                          refine_rounds=1, refine_candidates=2, chunk=4),
 }
 
 LQR = {"gpu": LQRPreset(id_episodes=2048, tune_episodes=1000),
@@ -44,22 +45,44 @@ ROBUSTNESS = {"gpu": (1000, 10.0), "full": (1000, 10.0), "cpu": (50, 10.0), "smo
 
 # Sensing (Table V): the filtered PID's search (smaller than tune-pid's: every episode is
 # noisy, 10 s, and the CPU runs it) and the evaluation. "full" is the evaluation protocol.
-_SENSING_FULL = SensingPreset(search=SearchConfig(candidates=256, episodes_stage1=32, finalists=16,
-                                                  episodes_stage2=256, chunk=256))
+_SENSING_FULL = SensingPreset(search=FilteredSearchConfig(
+    candidates=256, episodes_stage1=32, finalists=16, episodes_stage2=256, refine_rounds=3,
+    refine_candidates=32, chunk=256))
 SENSING = {
     "full": _SENSING_FULL, "gpu": _SENSING_FULL,
     # 2 CPU cores: a few minutes.
-    "cpu": SensingPreset(search=SearchConfig(candidates=64, episodes_stage1=16, finalists=8,
-                                             episodes_stage2=64, chunk=64), episodes=50),
-    # Both search stages of one shape (3 finalists x 3 caps >= chunk): one compile.
-    "smoke": SensingPreset(search=SearchConfig(candidates=8, episodes_stage1=2, finalists=3,
-                                               episodes_stage2=2, chunk=8),
-                           episodes=2, duration_s=0.5),
+    "cpu": SensingPreset(search=FilteredSearchConfig(
+        candidates=64, episodes_stage1=16, finalists=8, episodes_stage2=64, refine_rounds=2,
+        refine_candidates=16, chunk=64), episodes=50),
+    # Every search call of one shape (3 x 3 >= chunk, equal episodes): one compile.
+    "smoke": SensingPreset(search=FilteredSearchConfig(
+        candidates=8, episodes_stage1=2, finalists=3, episodes_stage2=2, refine_rounds=1,
+        refine_candidates=3, chunk=8), episodes=2, duration_s=0.5),
 }
 
 # Bench: env batch sizes of the throughput rows.
 BENCH_SIZES = {"cpu": (256, 1024, 4096),
                "gpu": (256, 1024, 4096, 16384, 65536, 262144, 524288)}
+
+
+# Stock Brax PPO on the Brax adapter (brax_ppo.py), and what each budget is, for its row.
+BRAX_PPO = {
+    # Table I's budget: 20M env steps per seed, 5 seeds (one H100/H200).
+    "gpu": BraxPPOConfig(),
+    # 2 CPU cores, 1 seed: the batch and the env steps of presets.TRAIN["cpu"] (the RL row's
+    # CPU run), so the two trainers compare at the same budget.
+    "cpu": BraxPPOConfig(num_timesteps=1_638_400, num_envs=256, batch_size=64,
+                         num_minibatches=4, num_seeds=1),
+    # Tests and a check that the command runs end to end.
+    "smoke": BraxPPOConfig(num_timesteps=160, num_envs=8, unroll_length=5, batch_size=8,
+                           num_minibatches=2, num_updates_per_batch=1, episode_length=10,
+                           hidden=(32, 32), num_seeds=1),
+}
+BRAX_PPO_BUDGETS = {
+    "gpu": "Table I budget: 20M env steps per seed (20,971,520, as the RL row), 5 seeds",
+    "cpu": "CPU budget (2 cores): 1.64M env steps, 1 seed (as RPO's CPU run); not Table I's budget",
+    "smoke": "smoke: a few hundred env steps; not a result",
+}
 
 
 def pick(name: str, known: dict) -> str:

@@ -2,9 +2,9 @@
 
 Design, on TRAINING initial states under the sensors at noise x1 (sensing.NOISE_STD):
 - PID with a filtered derivative (control/pid.py): (Kp, Ti, Td, Tf, Te) by the PID gain
-  search (pid_search.search, the same two stages and objective), per cap; the committed
-  PID gains, unfiltered and with the textbook Tf = Td / 10, are candidates too, so the
-  search cannot do worse than them on its own data;
+  search (pid_search.search: the same stages, refinement and objective), per cap; the
+  committed PID gains, practically unfiltered and with the textbook Tf = Td / 10, are
+  candidates too, so the search cannot do worse than them on its own data;
 - LQG (control/lqr.py): Table III's LQR gain per cap on a steady-state Kalman filter of
   the identified model (experiments/configs/lqr_gains.json), measurement noise from the
   noise model at x1, process noise from the identification's one-step residuals.
@@ -53,42 +53,54 @@ CONDITIONS = (NoiseCondition("noise x0", 0.0), NoiseCondition("noise x0.3", 0.3)
 
 
 @dataclasses.dataclass(frozen=True)
+class FilteredSearchConfig(pid_search.SearchConfig):
+    """The PID search's config for the filtered PID: the box adds the two filter time
+    constants (their lower bounds are practically "no filter": 0.18 and 0.06 of dt, and
+    never widen); every episode is scored under the sensors at DESIGN_NOISE."""
+
+    tf_range: tuple[float, float] = (0.003, 1.0)  # s, D filter time constant
+    te_range: tuple[float, float] = (0.001, 0.3)  # s, e filter
+    include: tuple = ()  # set by the design: the committed PID gains
+    noise_scale: float = DESIGN_NOISE
+    fixed_lower: tuple = ("tf", "te")
+
+    @property
+    def box(self) -> dict:
+        return dict(super().box, tf=self.tf_range, te=self.te_range)
+
+    def gains(self, cols: dict):
+        return pid.FilteredPIDGains.make(cols["kp"], cols["ti"], cols["td"], cols["tf"], cols["te"])
+
+    def controller(self, dt: float):
+        return pid.make_filtered_controller(dt)
+
+
+@dataclasses.dataclass(frozen=True)
 class SensingPreset:
     """Sizes of the design and the evaluation; experiments/presets.py holds them."""
 
-    search: pid_search.SearchConfig  # the filtered PID's search (its kp/ti/td box)
+    search: FilteredSearchConfig  # the filtered PID's search
     episodes: int = 1000  # evaluation episodes
     duration_s: float = 10.0  # of every episode, design and evaluation
-    tf_range: tuple[float, float] = (0.003, 1.0)  # s, D filter time constant
-    te_range: tuple[float, float] = (0.001, 0.3)  # s, e filter (0.001 << dt: practically off)
 
 
 # ---- design ----------------------------------------------------------------------------------
-def filtered_candidates(preset: SensingPreset, seeds: Sequence[pid.PIDGains]) -> pid.FilteredPIDGains:
-    """Log-uniform draws in the search box, after the given PID gains unfiltered and with
-    Tf = Td / 10 (the textbook N = 10)."""
-    cfg = preset.search
-    first = [(g.kp, g.ti, g.td, tf, 0.0) for g in seeds for tf in (0.0, float(g.td) / 10)]
-    n = cfg.candidates - len(first)
-    if n < 0:
-        raise ConfigError(f"sensing search: {cfg.candidates} candidates < {len(first)} seeded ones")
-    rng = np.random.default_rng(cfg.seed)
-    logu = lambda lo_hi: np.exp(rng.uniform(np.log(lo_hi[0]), np.log(lo_hi[1]), n))
-    drawn = [logu(r) for r in (cfg.kp_range, cfg.ti_range, cfg.td_range, preset.tf_range,
-                               preset.te_range)]
-    cols = [np.r_[[float(f[i]) for f in first], drawn[i]] for i in range(5)]
-    return pid.FilteredPIDGains.make(*cols)
-
-
 def design_filtered_pid(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset,
-                        pid_gains: dict, log=print) -> dict:
-    """The search's winners per cap (as pid_search.search returns them)."""
-    env = pid_search.pid_env(env_cfg)
-    cand = filtered_candidates(preset, [pid_gains[c] for c in sorted(pid_gains)])
-    cfg = dataclasses.replace(eval_cfg, duration_s=preset.duration_s)
-    return pid_search.search(env, preset.search, cfg, PID_CAPS, log, cand=cand,
-                             controller=pid.make_filtered_controller(env.cfg.task.dt),
-                             disturbance=Disturbance.make(noise_scale=DESIGN_NOISE))
+                        pid_gains: dict, log=print):
+    """pid_search.search's (winners, convergence, final config) for the filtered PID; the
+    committed PID gains, practically unfiltered and with the textbook Tf = Td / 10, are
+    always candidates, so the search cannot do worse than them on its own episodes."""
+    cfg = preset.search
+    tf0, te0 = cfg.tf_range[0], cfg.te_range[0]
+    include = tuple((float(g.kp), float(g.ti), float(g.td), tf, te0)
+                    for g in (pid_gains[c] for c in sorted(pid_gains))
+                    for tf in (tf0, max(tf0, float(g.td) / 10)))
+    if cfg.candidates <= len(include):
+        raise ConfigError(f"sensing search: {cfg.candidates} candidates, {len(include)} included")
+    cfg = dataclasses.replace(cfg, include=include)
+    return pid_search.search(pid_search.pid_env(env_cfg), cfg,
+                             dataclasses.replace(eval_cfg, duration_s=preset.duration_s),
+                             PID_CAPS, log)
 
 
 def load_filtered_gains(path: Path = FILTERED_GAINS_PATH) -> dict[float, pid.FilteredPIDGains]:
@@ -221,14 +233,20 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_
     design_cfg = dataclasses.replace(eval_cfg, duration_s=preset.duration_s)
     if not reuse_gains:
         log(f"filtered PID search under noise x{DESIGN_NOISE:g} ({preset_name} preset)")
-        found = design_filtered_pid(env_cfg, design_cfg, preset, pid_search.load_gains(pid_gains_path), log)
-        prov = results.provenance({"preset": preset, "env": env_cfg, "eval": design_cfg,
-                                   "design_noise": DESIGN_NOISE}, time.time() - t0,
+        found, curves, final = design_filtered_pid(env_cfg, design_cfg, preset,
+                                                   pid_search.load_gains(pid_gains_path), log)
+        prov = results.provenance({"preset": preset, "final_box": final.box, "env": env_cfg,
+                                   "eval": design_cfg}, time.time() - t0,
                                   seeds=list(pid_search.PID_SEARCH_SEEDS))
         results.atomic_write_json(out.gains, {
             "gains": found, "objective": "SR% - FR% - 0.1*CONT_s on training initial states "
                                          f"under noise x{DESIGN_NOISE:g}",
-            "design_noise": DESIGN_NOISE, "preset": preset_name, "provenance": prov})
+            "design_noise": DESIGN_NOISE, "box": final.box, "include": final.include,
+            "bound_margin": pid_search.BOUND_MARGIN, "convergence": curves,
+            "preset": preset_name, "provenance": prov})
+        from .plots import convergence
+        convergence(curves, out.gains.with_name("pid_filtered_search_convergence.png"),
+                    f"Filtered PID search ({preset_name} preset, noise x{DESIGN_NOISE:g})")
     runs, members = controllers(env_cfg, load_filtered_gains(out.gains), policy_path,
                                 pid_gains_path, lqr_gains_path)
     t1 = time.time()
