@@ -62,6 +62,7 @@ class SearchConfig:
     include: tuple = ((8.0, 1.0, 1.0),)  # points (in box order) always among the candidates
     noise_scale: float = 0.0  # sensor noise (x sensing.NOISE_STD) of every scored episode
     fixed_lower: tuple = ()  # gains whose lower bound means "off": never widened
+    max_widen: int = 3  # times the box may widen and the search run again (0: never)
 
     @property
     def box(self) -> dict:
@@ -76,8 +77,7 @@ class SearchConfig:
 
 
 BOUND_MARGIN = 0.05  # a winner this close to a bound (fraction of the log range) widens the box
-WIDEN = 4.0  # ... by this factor on that side, and the search runs again (at most MAX_WIDEN times)
-MAX_WIDEN = 3
+WIDEN = 4.0  # ... by this factor on that side, and the search runs again (cfg.max_widen times at most)
 
 
 def score(summary: dict) -> float:
@@ -220,10 +220,10 @@ def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_C
            log=print) -> tuple[dict, dict, SearchConfig]:
     """:func:`search_once`, widening the box and searching again while a winner lies within
     BOUND_MARGIN of a bound: (winners, convergence, the final box's config)."""
-    for attempt in range(MAX_WIDEN + 1):
+    for attempt in range(cfg.max_widen + 1):
         found, curves = search_once(env, cfg, eval_cfg, caps, log)
         near = _near_bounds(found, cfg)
-        if not near or attempt == MAX_WIDEN:
+        if not near or attempt == cfg.max_widen:
             return found, curves, cfg
         cfg = widened(cfg, near)
         log(f"  a winner is within {BOUND_MARGIN:.0%} of a bound ({sorted(near)}): widened to "

@@ -54,10 +54,11 @@ SENSING = {
     "cpu": SensingPreset(search=FilteredSearchConfig(
         candidates=64, episodes_stage1=16, finalists=8, episodes_stage2=64, refine_rounds=2,
         refine_candidates=16, chunk=64), episodes=50),
-    # Every search call of one shape (3 x 3 >= chunk, equal episodes): one compile.
+    # Every search call of one shape (3 x 3 >= chunk, equal episodes): one compile; no
+    # widening (2-episode scores all tie, so the winner is arbitrary).
     "smoke": SensingPreset(search=FilteredSearchConfig(
         candidates=8, episodes_stage1=2, finalists=3, episodes_stage2=2, refine_rounds=1,
-        refine_candidates=3, chunk=8), episodes=2, duration_s=0.5),
+        refine_candidates=3, chunk=8, max_widen=0), episodes=2, duration_s=0.5),
 }
 
 # Bench: env batch sizes of the throughput rows.

@@ -19,6 +19,7 @@ are members of a :func:`bank` indexed by data.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from pathlib import Path
 from typing import Optional, Sequence
@@ -52,6 +53,10 @@ CONDITIONS = (NoiseCondition("noise x0", 0.0), NoiseCondition("noise x0.3", 0.3)
               NoiseCondition("noise x1 + latency 1 step", 1.0, 1))
 
 
+# One Controller per dt, so the evaluator's cache (and its compile) is shared across calls.
+FILTERED_CONTROLLER = functools.lru_cache(maxsize=8)(pid.make_filtered_controller)
+
+
 @dataclasses.dataclass(frozen=True)
 class FilteredSearchConfig(pid_search.SearchConfig):
     """The PID search's config for the filtered PID: the box adds the two filter time
@@ -72,7 +77,7 @@ class FilteredSearchConfig(pid_search.SearchConfig):
         return pid.FilteredPIDGains.make(cols["kp"], cols["ti"], cols["td"], cols["tf"], cols["te"])
 
     def controller(self, dt: float):
-        return pid.make_filtered_controller(dt)
+        return FILTERED_CONTROLLER(dt)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,7 +169,7 @@ def controllers(env_cfg: EnvConfig, fpid: dict, policy_path: Path, pid_gains_pat
     out += [Run(rl_label, "rl", "full", rl_cap, jax.tree_util.tree_map(lambda x: x[i], rl_params),
                 seed=s) for i, s in enumerate(seeds)]
     dt = env_cfg.task.dt
-    members = [pid_ctrl, pid.make_filtered_controller(dt), lqr_ctrl, lqr.make_lqg_controller(),
+    members = [pid_ctrl, FILTERED_CONTROLLER(dt), lqr_ctrl, lqr.make_lqg_controller(),
                rl_ctrl]
     return out, members
 
