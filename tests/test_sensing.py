@@ -207,6 +207,8 @@ def test_sensing_command_smoke(tmp_path):
     assert all(r["name"] == f"{r['controller_label']} | {r['condition']}" for r in rows)
     rl = [r for r in rows if r["controller"] == "rl"]
     assert rl and all(len(r["seeds"]) == len(r["SR"]["per_seed"]) > 1 for r in rl)
+    assert all(r["actor"] == "mlp" and r["policy"].endswith("rl_full.msgpack") for r in rl)
+    assert all("gains" in r for r in rows if r["controller"].startswith("pid"))
     assert (tmp_path / "noise_sr.png").stat().st_size > 5_000
     for key in ("command", "git_commit", "device", "wall_s", "config"):
         assert key in t5["provenance"]

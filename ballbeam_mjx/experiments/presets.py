@@ -44,18 +44,23 @@ LQR = {"gpu": LQRPreset(id_episodes=2048, tune_episodes=1000),
 ROBUSTNESS = {"gpu": (1000, 10.0), "full": (1000, 10.0), "cpu": (50, 10.0), "smoke": (2, 0.5)}
 
 # Sensing (Table V): the filtered PID's search (smaller than tune-pid's: every episode is
-# noisy, 10 s, and the CPU runs it) and the evaluation. "full" is the evaluation protocol.
+# noisy, 10 s, and the CPU runs it) and the evaluation. "full" is the evaluation protocol
+# (and "gpu" the same on a GPU). The box does not widen: with |a| clipped at a_max a larger
+# Kp soon changes little, and in a CPU trial (cpu preset) widening chased the winners' Kp
+# from 1024 to 65536 while their scores fell (28.7 -> 24.0 at cap 0.1, noise in the
+# scores); the gains file records each winner's distance to the bounds.
+# Full: a search of about 43k noisy 10 s episodes (15 min on 2 cores), then 13 runs x 5
+# conditions x 1000 episodes (about 22 min).
 _SENSING_FULL = SensingPreset(search=FilteredSearchConfig(
-    candidates=256, episodes_stage1=32, finalists=16, episodes_stage2=256, refine_rounds=3,
-    refine_candidates=32, chunk=256))
+    candidates=256, episodes_stage1=32, finalists=16, episodes_stage2=128, refine_rounds=2,
+    refine_candidates=16, chunk=256, max_widen=0))
 SENSING = {
     "full": _SENSING_FULL, "gpu": _SENSING_FULL,
-    # 2 CPU cores: a few minutes.
+    # 2 CPU cores: about 6 minutes.
     "cpu": SensingPreset(search=FilteredSearchConfig(
         candidates=64, episodes_stage1=16, finalists=8, episodes_stage2=64, refine_rounds=2,
-        refine_candidates=16, chunk=64), episodes=50),
-    # Every search call of one shape (3 x 3 >= chunk, equal episodes): one compile; no
-    # widening (2-episode scores all tie, so the winner is arbitrary).
+        refine_candidates=16, chunk=64, max_widen=0), episodes=50),
+    # Every search call of one shape (3 x 3 >= chunk, equal episodes): one compile.
     "smoke": SensingPreset(search=FilteredSearchConfig(
         candidates=8, episodes_stage1=2, finalists=3, episodes_stage2=2, refine_rounds=1,
         refine_candidates=3, chunk=8, max_widen=0), episodes=2, duration_s=0.5),

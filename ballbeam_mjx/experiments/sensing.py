@@ -4,7 +4,7 @@ Design, on TRAINING initial states under the sensors at noise x1 (sensing.NOISE_
 - PID with a filtered derivative (control/pid.py): (Kp, Ti, Td, Tf, Te) by the PID gain
   search (pid_search.search: the same stages, refinement and objective), per cap; the
   committed PID gains, practically unfiltered and with the textbook Tf = Td / 10, are
-  candidates too, so the search cannot do worse than them on its own data;
+  candidates too;
 - LQG (control/lqr.py): Table III's LQR gain per cap on a steady-state Kalman filter of
   the identified model (experiments/configs/lqr_gains.json), measurement noise from the
   noise model at x1, process noise from the identification's one-step residuals.
@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import results, sensing
-from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
+from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, to_dict
 from ..constants import PID_CAPS
 from ..control import lqr, pid
 from ..control.base import Controller
@@ -92,9 +92,9 @@ class SensingPreset:
 # ---- design ----------------------------------------------------------------------------------
 def design_filtered_pid(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset,
                         pid_gains: dict, log=print):
-    """pid_search.search's (winners, convergence, final config) for the filtered PID; the
-    committed PID gains, practically unfiltered and with the textbook Tf = Td / 10, are
-    always candidates, so the search cannot do worse than them on its own episodes."""
+    """pid_search.search's (winners, convergence, final config) for the filtered PID on
+    episodes of ``eval_cfg``'s duration; the committed PID gains, practically unfiltered
+    and with the textbook Tf = Td / 10, are always candidates."""
     cfg = preset.search
     tf0, te0 = cfg.tf_range[0], cfg.te_range[0]
     include = tuple((float(g.kp), float(g.ti), float(g.td), tf, te0)
@@ -103,9 +103,7 @@ def design_filtered_pid(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: Sensin
     if cfg.candidates <= len(include):
         raise ConfigError(f"sensing search: {cfg.candidates} candidates, {len(include)} included")
     cfg = dataclasses.replace(cfg, include=include)
-    return pid_search.search(pid_search.pid_env(env_cfg), cfg,
-                             dataclasses.replace(eval_cfg, duration_s=preset.duration_s),
-                             PID_CAPS, log)
+    return pid_search.search(pid_search.pid_env(env_cfg), cfg, eval_cfg, PID_CAPS, log)
 
 
 def load_filtered_gains(path: Path = FILTERED_GAINS_PATH) -> dict[float, pid.FilteredPIDGains]:
@@ -166,8 +164,9 @@ def controllers(env_cfg: EnvConfig, fpid: dict, policy_path: Path, pid_gains_pat
     out += [Run(results.row_name("lqg", c, "full"), "lqg", "full", c,
                 lqr.lqg_params(model, Ks[c], DESIGN_NOISE), extra=(("design_noise", DESIGN_NOISE),))
             for c in sorted(Ks)]
+    rl_extra = (("actor", "mlp"), ("policy", to_dict(Path(policy_path).resolve())))  # Table I's MLP
     out += [Run(rl_label, "rl", "full", rl_cap, jax.tree_util.tree_map(lambda x: x[i], rl_params),
-                seed=s) for i, s in enumerate(seeds)]
+                seed=s, extra=rl_extra) for i, s in enumerate(seeds)]
     dt = env_cfg.task.dt
     members = [pid_ctrl, FILTERED_CONTROLLER(dt), lqr_ctrl, lqr.make_lqg_controller(),
                rl_ctrl]
