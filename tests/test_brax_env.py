@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from brax.envs.wrappers import training as brax_wrappers
 
-from ballbeam_mjx.experiments import brax_ppo
+from ballbeam_mjx.experiments import brax_ppo, presets
 from ballbeam_mjx.brax_env import REWARD_TERMS, BraxBallBeam
 from ballbeam_mjx.config import ConfigError, EnvConfig, TaskConfig
 
@@ -81,11 +81,11 @@ def _finite(tree):
     return all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(tree))
 
 
-def test_stock_ppo_train_runs_on_the_adapter(benv):
+def test_stock_ppo_train_runs_on_the_adapter(benv, tmp_path):
     """A few iterations of unchanged ppo.train (Brax's wrappers, pmap, its logger) with the
     actor on "state" and the critic on "privileged_state"; the training episodes' reward
     terms come back through EpisodeWrapper and add up to the episode return."""
-    cfg = brax_ppo.PRESETS["smoke"]
+    cfg = presets.BRAX_PPO["smoke"]
     assert cfg.num_epochs == 1 and cfg.episode_length * 2 <= cfg.num_timesteps // cfg.num_envs
     make_policy, params, metrics, history = brax_ppo.train_seed(benv, cfg, seed=0, log=lambda _: None)
     assert metrics and _finite(metrics) and _finite(params)
@@ -109,6 +109,18 @@ def test_stock_ppo_train_runs_on_the_adapter(benv):
         np.testing.assert_allclose(a, a_max * want[0], rtol=1e-6)
         assert abs(float(a)) <= a_max
 
+    # Saved as a project policy file, it loads as RPO's policies do and acts the same.
+    from ballbeam_mjx.policy import load_policy
+    stacked = jax.tree_util.tree_map(lambda x: x[None], params)
+    path = brax_ppo._export(tmp_path / "brax.msgpack", benv.env.cfg, cfg, stacked, {})
+    _, ctrl2, params2, seeds, _ = load_policy(path)
+    assert seeds == cfg.seeds
+    first = jax.tree_util.tree_map(lambda x: x[0], params2)
+    for key in range(3):
+        full = benv.reset(jax.random.PRNGKey(key)).obs["privileged_state"]
+        np.testing.assert_allclose(ctrl2.act(first, None, full)[0], ctrl.act(params, None, full)[0],
+                                   rtol=1e-5, atol=1e-7)
+
 
 def test_ppo_train_failure_is_one_config_error(benv, monkeypatch):
     """On jax >= 0.10 ppo.train stops at ``jax.device_put_replicated`` (removed): the command
@@ -121,4 +133,4 @@ def test_ppo_train_failure_is_one_config_error(benv, monkeypatch):
     monkeypatch.setattr(ppo_train, "train", removed)
     with pytest.raises(ConfigError, match=r"ppo.train failed .*AttributeError: module 'jax' "
                                           r"has no attribute 'device_put_replicated'$"):
-        brax_ppo.train_seed(benv, brax_ppo.PRESETS["smoke"], seed=0, log=lambda _: None)
+        brax_ppo.train_seed(benv, presets.BRAX_PPO["smoke"], seed=0, log=lambda _: None)

@@ -172,6 +172,21 @@ def policy_controller(benv: BraxBallBeam, make_policy) -> Controller:
     return Controller(name="brax_ppo", init=init, act=act)
 
 
+def _export(path: Path, env_cfg: EnvConfig, cfg: BraxPPOConfig, stacked, prov: dict) -> str:
+    """The trained seeds as a project policy file: ppo.train's networks are the ones
+    rpo.make_networks builds for these hidden sizes, so (normalizer, policy, full mask)
+    loads with policy.load_policy and re-evaluates with make eval. Returns its path."""
+    from ..config import to_dict
+    from ..policy import export_policy
+    from ..rpo import TrainConfig
+    normalizer, policy = stacked[0], stacked[1]
+    mask = jnp.ones((cfg.num_seeds, 8), jnp.float32)
+    export_policy(path, env_cfg, TrainConfig(hidden=cfg.hidden, num_seeds=cfg.num_seeds,
+                                             seed=cfg.seeds[0]), (normalizer, policy, mask),
+                  cfg.seeds, prov)
+    return to_dict(Path(path).resolve())
+
+
 def row_name(v_max: Optional[float]) -> str:
     return f"Brax PPO (stock), {'no cap' if v_max is None else f'v_max {v_max:g}'}"
 
@@ -209,6 +224,8 @@ def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: P
                               time.time() - t_start, seeds=cfg.seeds)
     prov.update({"train_wall_s": round(train_wall, 2), "eval_wall_s": round(eval_wall, 2)})
     out_dir = Path(out_dir)
+    row["policy"] = _export(out_dir / "policies" / "table1_brax_ppo_full.msgpack", env_cfg, cfg,
+                            stacked, prov)
     results.write_table(out_dir / "table1.json", "table1", [row], eval_cfg, task.p_g, prov)
     results.atomic_write_json(out_dir / "brax_ppo_history.json",
                               {"provenance": prov, "history": histories})

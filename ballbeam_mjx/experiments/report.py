@@ -125,12 +125,12 @@ def _rl(doc: Optional[dict], obs: str, v_max, actor: str) -> Optional[dict]:
     """An RL row by actor inputs, cap and actor ("mlp" for rows written before the key)."""
     for r in (doc or {}).get("rows", []):
         if (r["controller"] == "rl" and r["obs"] == obs and r["v_max"] == v_max
-                and r.get("actor", "mlp") == actor):
+                and r.get("actor", "mlp") == actor and "trainer" not in r):  # RPO's rows
             return r
     return None
 
 
-def per_cap_verdict(claim: str, label: str, pairs: dict) -> str:
+def per_cap_verdict(claim: str, label: str, pairs: dict, what: str) -> str:
     """One hypothesis judged cap by cap: ``pairs`` maps cap -> (row a, row b), and the
     claim holds at a cap when a beats b there. Supported (every cap), not supported (no
     cap) or mixed (listed per cap)."""
@@ -139,8 +139,8 @@ def per_cap_verdict(claim: str, label: str, pairs: dict) -> str:
     verdict = ("supported" if len(wins) == len(res) else "not supported" if not wins
                else "mixed (holds at " + ", ".join(_cap(c) for c in wins) + "; not at "
                + ", ".join(_cap(c) for c in res if c not in wins) + ")")
-    detail = "; ".join(f"{_cap(c)}: {_LEVEL[res[c][0]]} ({res[c][1]})" for c in res)
-    return f"**{label}** ({claim}) is {verdict}. Per cap, {detail}."
+    detail = "; ".join(f"{_cap(c)}: {_STEP[res[c][0]]} ({res[c][1]})" for c in res)
+    return f"**{label}** ({claim}) is {verdict}. Per cap, {what}: {detail}."
 
 
 def _learned_gains(rows) -> str:
@@ -169,7 +169,7 @@ def hypotheses(t1: Optional[dict], t2: Optional[dict], t3: Optional[dict] = None
     out = []
     if all(pid.values()) and all(lin[c] for c in PID_CAPS):
         out.append(per_cap_verdict("RL finds better control parameters than PID tuning", "H1",
-                                   {c: (lin[c], pid[c]) for c in PID_CAPS}) + " Compared: the "
+                                   {c: (lin[c], pid[c]) for c in PID_CAPS}, "linear RL vs PID") + " Compared: the "
                    "linear actor a = clip(w·[e, e', e''] + b) trained by RPO vs the searched PID "
                    "gains, each at the same cap. " + _learned_gains(lin[c] for c in PID_CAPS))
     else:
@@ -178,7 +178,7 @@ def hypotheses(t1: Optional[dict], t2: Optional[dict], t3: Optional[dict] = None
     both = [c for c in ABLATION_CAPS if lin[c] and mlp[c]]
     if both:
         out.append(per_cap_verdict("a nonlinear map of the same inputs is the advantage", "H2",
-                                   {c: (mlp[c], lin[c]) for c in both}) + " Compared: the MLP "
+                                   {c: (mlp[c], lin[c]) for c in both}, "MLP vs linear") + " Compared: the MLP "
                    "and the linear actor on PID's inputs, same RPO, critic, curriculum, budget "
                    "and seeds.")
     else:
@@ -205,7 +205,7 @@ def _h3(t1, t2, t3) -> str:
         s2, why2 = compare(rl_full, same)
         text += (f". In the paper's setting (Table I's full-observation row without a "
                  f"curriculum vs Table II's row on PID's inputs with one, so the two differ in "
-                 f"curriculum too) the full observation is {_LEVEL[s2]} ({why2})")
+                 f"curriculum too) the full observation is {_LEVEL[s2]} PID's inputs ({why2})")
     return text + "."
 
 
