@@ -319,6 +319,21 @@ def table4_findings(t4: Optional[dict]) -> list[str]:
     return out
 
 
+def sim2sim_findings(doc: Optional[dict]) -> list[str]:
+    """One computed sentence per controller: MJX vs MuJoCo's C engine on the same episodes."""
+    if not doc or not doc.get("rows"):
+        return []
+    t = doc["targets"]
+    out = []
+    for r in doc["rows"]:
+        d = r["diff_c_minus_mjx"]
+        dsr, dcont = (d[k]["mean"] if isinstance(d[k], dict) else d[k] for k in ("SR", "CONT_s"))
+        out.append(f"**{r['name']}**: C engine minus MJX, SR {dsr:+.1f} points, CONT "
+                   f"{dcont:+.3f} s ({'within' if r['met']['all'] else 'outside'} the targets "
+                   f"{t['SR_points']:g} points / {t['CONT_s']:g} s).")
+    return out
+
+
 def _prov_line(doc: dict) -> str:
     p = doc.get("provenance", {})
     commit = str(p.get("git_commit", "?"))
@@ -362,10 +377,17 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
         parts += ["### Table IV: robustness (SR % / CONT s per condition)", "", table4_md(t4), "",
                   _prov_line(t4), ""]
         parts += [f"- {s}" for s in table4_findings(t4)] + [""]
+    s2s = _load(results_dir / "sim2sim.json")
+    if s2s:
+        parts += [f"### Engine cross-check: MJX vs MuJoCo's C engine ({s2s['eval']['episodes']} "
+                  "evaluation episodes each)", ""]
+        parts += [f"- {s}" for s in sim2sim_findings(s2s)] + ["", _prov_line(s2s), ""]
     return "\n".join(parts)
 
 
 README_START, README_END = "<!-- report:start -->", "<!-- report:end -->"
+README_MORE = ("Beyond the paper (LQR, observation subsets, robustness, the engine cross-check): "
+               "[REPORT.md](experiments/results/REPORT.md).")
 
 
 def write(results_dir: Path = results.RESULTS_DIR, readme: Optional[Path] = None) -> Path:
@@ -379,6 +401,8 @@ def write(results_dir: Path = results.RESULTS_DIR, readme: Optional[Path] = None
             head, rest = old.split(README_START, 1)
             _, tail = rest.split(README_END, 1)
             body = text.split("\n", 3)[3]  # without the report's own title lines
+            if "\n## Beyond the paper" in body:  # the README keeps the paper's part
+                body = body.split("\n## Beyond the paper")[0] + "\n" + README_MORE
             body = re.sub(r"\n(#+) ", r"\n#\1 ", body)  # nested under the README's "Results"
             new = f"{head}{README_START}\n{body.strip()}\n{README_END}{tail}"
             results.atomic_write_bytes(Path(readme), new.encode())
