@@ -58,6 +58,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mjcf", help="path of the MJCF model (default: assets/mjcf/drone_ballbeam.xml)")
     p.add_argument("--goal", type=float, help="goal position p_g on the beam, m")
     p.add_argument("--episodes", type=int, help="evaluation episodes (default 1000)")
+    p.add_argument("--deterministic", action="store_true",
+                   help="bit-reproducible GPU runs for a seed on the same device (XLA's "
+                        "deterministic ops; slower, PERF.md); the default stays fast")
 
 
 def _parse_train(sub) -> None:
@@ -357,9 +360,24 @@ def cmd_bench(args, s: Settings) -> None:
               overlap_compile={"auto": None, "on": True, "off": False}[args.overlap_compile])
 
 
+DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"
+
+
+def deterministic_mode() -> None:
+    """XLA's deterministic GPU ops (no atomics in reductions and scatters): the same seed on
+    the same device gives the same bits. Read when the backend starts, so set before any
+    computation; provenance records it (XLA_FLAGS). The CPU backend is deterministic anyway."""
+    import os
+    flags = os.environ.get("XLA_FLAGS", "")
+    if DETERMINISTIC_FLAG not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {DETERMINISTIC_FLAG}".strip()
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.deterministic:
+        deterministic_mode()
     from .results import git_commit
     git_commit()  # the commit of the code that runs, read before the work starts
     try:

@@ -55,3 +55,13 @@ def test_help_lists_commands():
     assert r.returncode == 0
     for c in ("train", "eval", "tune-pid", "bench"):
         assert c in r.stdout
+
+
+def test_deterministic_mode_sets_the_xla_flag_once(monkeypatch):
+    from ballbeam_mjx import cli
+    monkeypatch.setenv("XLA_FLAGS", "--xla_foo=1")
+    cli.deterministic_mode()
+    cli.deterministic_mode()
+    import os
+    assert os.environ["XLA_FLAGS"] == f"--xla_foo=1 {cli.DETERMINISTIC_FLAG}"
+    assert cli.build_parser().parse_args(["train", "--deterministic"]).deterministic
