@@ -125,12 +125,12 @@ def _rl(doc: Optional[dict], obs: str, v_max, actor: str) -> Optional[dict]:
     """An RL row by actor inputs, cap and actor ("mlp" for rows written before the key)."""
     for r in (doc or {}).get("rows", []):
         if (r["controller"] == "rl" and r["obs"] == obs and r["v_max"] == v_max
-                and r.get("actor", "mlp") == actor):
+                and r.get("actor", "mlp") == actor and "trainer" not in r):  # RPO's rows
             return r
     return None
 
 
-def per_cap_verdict(claim: str, label: str, pairs: dict) -> str:
+def per_cap_verdict(claim: str, label: str, pairs: dict, what: str) -> str:
     """One hypothesis judged cap by cap: ``pairs`` maps cap -> (row a, row b), and the
     claim holds at a cap when a beats b there. Supported (every cap), not supported (no
     cap) or mixed (listed per cap)."""
@@ -139,8 +139,8 @@ def per_cap_verdict(claim: str, label: str, pairs: dict) -> str:
     verdict = ("supported" if len(wins) == len(res) else "not supported" if not wins
                else "mixed (holds at " + ", ".join(_cap(c) for c in wins) + "; not at "
                + ", ".join(_cap(c) for c in res if c not in wins) + ")")
-    detail = "; ".join(f"{_cap(c)}: {_LEVEL[res[c][0]]} ({res[c][1]})" for c in res)
-    return f"**{label}** ({claim}) is {verdict}. Per cap, {detail}."
+    detail = "; ".join(f"{_cap(c)}: {_STEP[res[c][0]]} ({res[c][1]})" for c in res)
+    return f"**{label}** ({claim}) is {verdict}. Per cap, {what}: {detail}."
 
 
 def _learned_gains(rows) -> str:
@@ -169,7 +169,7 @@ def hypotheses(t1: Optional[dict], t2: Optional[dict], t3: Optional[dict] = None
     out = []
     if all(pid.values()) and all(lin[c] for c in PID_CAPS):
         out.append(per_cap_verdict("RL finds better control parameters than PID tuning", "H1",
-                                   {c: (lin[c], pid[c]) for c in PID_CAPS}) + " Compared: the "
+                                   {c: (lin[c], pid[c]) for c in PID_CAPS}, "linear RL vs PID") + " Compared: the "
                    "linear actor a = clip(w·[e, e', e''] + b) trained by RPO vs the searched PID "
                    "gains, each at the same cap. " + _learned_gains(lin[c] for c in PID_CAPS))
     else:
@@ -178,7 +178,7 @@ def hypotheses(t1: Optional[dict], t2: Optional[dict], t3: Optional[dict] = None
     both = [c for c in ABLATION_CAPS if lin[c] and mlp[c]]
     if both:
         out.append(per_cap_verdict("a nonlinear map of the same inputs is the advantage", "H2",
-                                   {c: (mlp[c], lin[c]) for c in both}) + " Compared: the MLP "
+                                   {c: (mlp[c], lin[c]) for c in both}, "MLP vs linear") + " Compared: the MLP "
                    "and the linear actor on PID's inputs, same RPO, critic, curriculum, budget "
                    "and seeds.")
     else:
@@ -205,7 +205,7 @@ def _h3(t1, t2, t3) -> str:
         s2, why2 = compare(rl_full, same)
         text += (f". In the paper's setting (Table I's full-observation row without a "
                  f"curriculum vs Table II's row on PID's inputs with one, so the two differ in "
-                 f"curriculum too) the full observation is {_LEVEL[s2]} ({why2})")
+                 f"curriculum too) the full observation is {_LEVEL[s2]} PID's inputs ({why2})")
     return text + "."
 
 
@@ -319,6 +319,21 @@ def table4_findings(t4: Optional[dict]) -> list[str]:
     return out
 
 
+def sim2sim_findings(doc: Optional[dict]) -> list[str]:
+    """One computed sentence per controller: MJX vs MuJoCo's C engine on the same episodes."""
+    if not doc or not doc.get("rows"):
+        return []
+    t = doc["targets"]
+    out = []
+    for r in doc["rows"]:
+        d = r["diff_c_minus_mjx"]
+        dsr, dcont = (d[k]["mean"] if isinstance(d[k], dict) else d[k] for k in ("SR", "CONT_s"))
+        out.append(f"**{r['name']}**: C engine minus MJX, SR {dsr:+.1f} points, CONT "
+                   f"{dcont:+.3f} s ({'within' if r['met']['all'] else 'outside'} the targets "
+                   f"{t['SR_points']:g} points / {t['CONT_s']:g} s).")
+    return out
+
+
 def _prov_line(doc: dict) -> str:
     p = doc.get("provenance", {})
     commit = str(p.get("git_commit", "?"))
@@ -362,10 +377,17 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
         parts += ["### Table IV: robustness (SR % / CONT s per condition)", "", table4_md(t4), "",
                   _prov_line(t4), ""]
         parts += [f"- {s}" for s in table4_findings(t4)] + [""]
+    s2s = _load(results_dir / "sim2sim.json")
+    if s2s:
+        parts += [f"### Engine cross-check: MJX vs MuJoCo's C engine ({s2s['eval']['episodes']} "
+                  "evaluation episodes each)", ""]
+        parts += [f"- {s}" for s in sim2sim_findings(s2s)] + ["", _prov_line(s2s), ""]
     return "\n".join(parts)
 
 
 README_START, README_END = "<!-- report:start -->", "<!-- report:end -->"
+README_MORE = ("Beyond the paper (LQR, observation subsets, robustness, the engine cross-check): "
+               "[REPORT.md](experiments/results/REPORT.md).")
 
 
 def write(results_dir: Path = results.RESULTS_DIR, readme: Optional[Path] = None) -> Path:
@@ -379,6 +401,8 @@ def write(results_dir: Path = results.RESULTS_DIR, readme: Optional[Path] = None
             head, rest = old.split(README_START, 1)
             _, tail = rest.split(README_END, 1)
             body = text.split("\n", 3)[3]  # without the report's own title lines
+            if "\n## Beyond the paper" in body:  # the README keeps the paper's part
+                body = body.split("\n## Beyond the paper")[0] + "\n" + README_MORE
             body = re.sub(r"\n(#+) ", r"\n#\1 ", body)  # nested under the README's "Results"
             new = f"{head}{README_START}\n{body.strip()}\n{README_END}{tail}"
             results.atomic_write_bytes(Path(readme), new.encode())
