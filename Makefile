@@ -133,6 +133,9 @@ sensing: install
 sensing-full: install
 	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx sensing --preset full $(ARGS)
 
+sensing-gpu:
+	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx sensing --preset gpu $(ARGS)
+
 notebook: install
 	$(PY) -m pip install -q -e ".[test,notebook]"
 	$(VENV)/bin/jupyter lab experiments/notebooks/explore_rollouts.ipynb

@@ -55,7 +55,11 @@ _SENSING_FULL = SensingPreset(search=FilteredSearchConfig(
     candidates=256, episodes_stage1=32, finalists=16, episodes_stage2=128, refine_rounds=2,
     refine_candidates=16, chunk=256, max_widen=0))
 SENSING = {
-    "full": _SENSING_FULL, "gpu": _SENSING_FULL,
+    "full": _SENSING_FULL,
+    # One GPU: the filtered PID searched at the PID search's scale.
+    "gpu": SensingPreset(search=FilteredSearchConfig(
+        candidates=1024, episodes_stage1=128, finalists=32, episodes_stage2=1000,
+        refine_rounds=3, refine_candidates=48, chunk=1024, max_widen=0)),
     # 2 CPU cores: about 6 minutes.
     "cpu": SensingPreset(search=FilteredSearchConfig(
         candidates=64, episodes_stage1=16, finalists=8, episodes_stage2=64, refine_rounds=2,

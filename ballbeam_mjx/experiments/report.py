@@ -319,6 +319,36 @@ def table4_findings(t4: Optional[dict]) -> list[str]:
     return out
 
 
+GOAL_SR, GOAL_CONT = 95.0, 2.0  # issue 26: at noise x1, SR >= 95% with CONT <= 2 s
+
+
+def table5_findings(t5: dict) -> list[str]:
+    """Per condition the best controller (SR, then CONT), the noise-x1 goal, and the H3
+    question under noise (full-observation RL vs RL on PID's inputs, both noise-trained)."""
+    labels, conds, cell = _grid(t5)
+    out = []
+    for c in conds:
+        here = [cell[(l, c)] for l in labels if (l, c) in cell]
+        best = max(here, key=lambda r: (r["SR"]["mean"], -r["CONT_s"]["mean"]))
+        out.append(f"**{c}**: best {best['controller_label']} (SR {best['SR']['mean']:.1f}%, "
+                   f"CONT {best['CONT_s']['mean']:.2f} s).")
+    x1 = [cell[(l, c)] for l in labels for c in conds if (l, c) in cell
+          and cell[(l, c)].get("noise") == 1.0 and not cell[(l, c)].get("delay")]
+    met = [r["controller_label"] for r in x1
+           if r["SR"]["mean"] >= GOAL_SR and r["CONT_s"]["mean"] <= GOAL_CONT]
+    out.append(f"**Goal at noise x1** (SR >= {GOAL_SR:g}% with CONT <= {GOAL_CONT:g} s): "
+               + (f"met by {', '.join(met)}." if met else "met by none; closest: " + ", ".join(
+                   f"{r['controller_label']} (SR {r['SR']['mean']:.1f}%, CONT "
+                   f"{r['CONT_s']['mean']:.2f} s)" for r in sorted(
+                       x1, key=lambda r: -r["SR"]["mean"])[:3]) + "."))
+    trained = [r for r in t5["rows"] if r.get("controller") == "rl" and r.get("noise_trained")]
+    if not trained:
+        out.append("**Rich observations under noise** (full-observation RL vs RL on PID's "
+                   "inputs, both trained with noise) cannot be judged yet: the noise-trained "
+                   "RL rows are not in table5.json.")
+    return out
+
+
 def sim2sim_findings(doc: Optional[dict]) -> list[str]:
     """One computed sentence per controller: MJX vs MuJoCo's C engine on the same episodes."""
     if not doc or not doc.get("rows"):
@@ -374,9 +404,20 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
                   "", table3_md(t3), "", _prov_line(t3), ""]
         parts += [f"- {s}" for s in table3_findings(t1, t3)] + [""]
     if t4:
-        parts += ["### Table IV: robustness (SR % / CONT s per condition)", "", table4_md(t4), "",
+        parts += ["### Table IV: robustness (SR % / CONT s per condition)", "",
+                  "Goal switch: the controllers' error histories move with the goal (bumpless), "
+                  "so e' and e'' do not spike at the switch. Plant changes are the model "
+                  "compiled with the changed masses and lengths (derived constants included).",
+                  "", table4_md(t4), "",
                   _prov_line(t4), ""]
         parts += [f"- {s}" for s in table4_findings(t4)] + [""]
+    t5 = _load(results_dir / "table5.json")
+    if t5 and t5.get("rows"):
+        parts += ["### Table V: sensing noise and latency (SR % / CONT s)", "",
+                  "Noise x1: 1 mm on e, 0.01 m/s on v_b, 5 mrad on theta, 0.05 rad/s on omega; "
+                  "e' and e'' from the noisy e; the same noise draws for every controller; SR "
+                  "on the true e.", "", table4_md(t5), "", _prov_line(t5), ""]
+        parts += [f"- {s}" for s in table5_findings(t5)] + [""]
     s2s = _load(results_dir / "sim2sim.json")
     if s2s:
         parts += [f"### Engine cross-check: MJX vs MuJoCo's C engine ({s2s['eval']['episodes']} "
