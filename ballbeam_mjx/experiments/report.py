@@ -391,6 +391,9 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
             made.setdefault(_prov_line({"provenance": r.get("provenance", {})}), []).append(r["name"])
         parts += ["## Table I: RL (full observation) vs PID", "", table_md(t1, PAPER_T1), ""]
         parts += [f"{', '.join(names)}: {line}" for line, names in made.items()] + [""]
+        parts += [f"{r['name']}: {r['budget']} (stock Brax ppo.train does not run on the GPU's "
+                  "jax; the error: docs/tools.md)." for r in t1["rows"] if r.get("budget")]
+        parts += [""] if any(r.get("budget") for r in t1["rows"]) else []
     if t2:
         parts += ["## Table II: RL with PID-equivalent actor inputs (privileged critic, curriculum)",
                   "", table_md(t2, PAPER_T2), "", _prov_line(t2), ""]
