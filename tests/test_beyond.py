@@ -188,8 +188,10 @@ def test_table3_sentences_are_computed():
     cont = {"pid": 2.5, "pid+vz": 1.38, "pid+vz+beam": 1.30, "pid+vz+beam+vb": 1.30, "full": 1.24}
     for r in t3["rows"]:
         if r["controller"] == "rl":
-            r["SR"]["mean"] = 83.0 if r["obs"] == "pid" else 100.0
-            r["CONT_s"]["mean"] = cont[r["obs"]]
+            n = len(r["SR"]["per_seed"])  # the verdicts read the per-seed values
+            sr = 83.0 if r["obs"] == "pid" else 100.0
+            r["SR"] = {"mean": sr, "std": 0.0, "per_seed": [sr] * n}
+            r["CONT_s"] = {"mean": cont[r["obs"]], "std": 0.0, "per_seed": [cont[r["obs"]]] * n}
     s = report.table3_findings(None, t3)
     assert "is `pid+vz+beam`" in s[1] and "clear gain(s): `pid` -> `pid+vz`;" in s[1]
     assert "`pid+vz` -> `pid+vz+beam` is itself level" in s[1]

@@ -25,7 +25,7 @@ from ballbeam_mjx.config import EnvConfig, EvalConfig
 from ballbeam_mjx.constants import PID_CAPS
 from ballbeam_mjx.control import pid
 from ballbeam_mjx.evaluate import initial_states
-from ballbeam_mjx.experiments import pid_search, sim2sim
+from ballbeam_mjx.experiments import sim2sim
 
 EV = EvalConfig(episodes=2, duration_s=1.0)
 N_STEPS = 60
@@ -34,12 +34,15 @@ TOL_1S = 5e-4  # m
 # A PID far too aggressive and uncapped: it throws the beam past theta_max within 1 s in
 # one of the two episodes (asserted), so the freeze at termination is checked too.
 WILD = pid.PIDGains.make(2000.0, 1.0, 0.5)
+PROTOTYPE = pid.PIDGains.make(8.0, 1.0, 1.0)  # SPEC's grid point
 
 
 @pytest.fixture(scope="module")
 def group():
-    """PID at the committed caps plus the wild run, one batch (one MJX compile)."""
-    gains = dict(pid_search.load_gains())
+    """The prototype PID (moderate gains, so the tolerance argument above holds; the
+    searched cap-0.3 gains amplify rounding 100x more) at the committed caps plus the wild
+    run, one batch (one MJX compile)."""
+    gains = {c: PROTOTYPE for c in PID_CAPS}
     gains[np.inf] = WILD
     return sim2sim.pid_group(EnvConfig(), gains, PID_CAPS + (np.inf,))
 
