@@ -38,48 +38,31 @@ class Indices:
     rope: int
 
 
-def load_mjmodel(physics: PhysicsConfig) -> tuple[mujoco.MjModel, Indices]:
-    """Compile the MJCF and write the physics config into the model."""
-    path = Path(physics.mjcf_path)
+def _compile(path: Path) -> mujoco.MjModel:
     if not path.is_file():
         raise ConfigError(f"no MJCF file at {path}")
     try:
-        m = mujoco.MjModel.from_xml_path(str(path))
+        return mujoco.MjModel.from_xml_path(str(path))
     except ValueError as err:  # MuJoCo's XML errors
         raise ConfigError(f"could not load MJCF {path}: {str(err).splitlines()[0]}") from err
 
-    def jid(name: str) -> int:
-        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+def _ids(m: mujoco.MjModel, path: Path, kind, names) -> list[int]:
+    """The ids of named MJCF elements, with a clear error for a missing one."""
+    out = []
+    for name in names:
+        i = mujoco.mj_name2id(m, kind, name)
         if i < 0:
-            raise ConfigError(f"MJCF {path} has no joint {name!r}")
-        return i
+            raise ConfigError(f"MJCF {path} has no {kind.name[6:].lower()} {name!r}")
+        out.append(i)
+    return out
 
-    def bid(name: str) -> int:
-        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
-        if i < 0:
-            raise ConfigError(f"MJCF {path} has no body {name!r}")
-        return i
 
-    def sid(name: str) -> int:
-        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name)
-        if i < 0:
-            raise ConfigError(f"MJCF {path} has no site {name!r}")
-        return i
-
-    beam_j, ball_j, drone_j = jid("beam_hinge"), jid("ball_slide"), jid("drone_free")
-    beam_b, ball_b, drone_b = bid("beam"), bid("ball"), bid("drone")
-    tip = sid("beam_tip")
-    rope = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TENDON, "rope")
-    if rope < 0 or m.nu != 4:
-        raise ConfigError(f"MJCF {path} needs a tendon 'rope' and 4 rotor actuators")
-
+def _write_beam_and_ball(m: mujoco.MjModel, physics: PhysicsConfig, beam_b, ball_b, ball_j,
+                         tip) -> None:
+    """Beam: a uniform box from the pivot to the tip. Ball: a solid sphere on top of it;
+    rolling adds 2/5 m to the slide inertia."""
     L, r = physics.beam_length, physics.ball_radius
-    m.opt.timestep = physics.physics_dt
-    m.opt.iterations = physics.solver_iterations
-    m.opt.ls_iterations = physics.ls_iterations
-    m.opt.gravity[:] = (0.0, 0.0, -physics.gravity)
-
-    # Beam: a uniform box from the pivot to the tip.
     m.body_pos[beam_b] = (0.0, 0.0, physics.pivot_height)
     m.body_mass[beam_b] = physics.beam_mass
     m.body_ipos[beam_b] = (L / 2, 0.0, 0.0)
@@ -90,8 +73,6 @@ def load_mjmodel(physics: PhysicsConfig) -> tuple[mujoco.MjModel, Indices]:
     m.geom_size[beam_geom] = (L / 2, w / 2, t / 2)
     m.geom_pos[beam_geom] = (L / 2, 0.0, 0.0)
     m.site_pos[tip] = (L, 0.0, 0.0)
-
-    # Ball: solid sphere on top of the beam; rolling adds 2/5 m to the slide inertia.
     m.body_pos[ball_b] = (0.0, 0.0, t / 2 + r)
     m.body_mass[ball_b] = physics.ball_mass
     m.body_inertia[ball_b] = (0.4 * physics.ball_mass * r**2,) * 3
@@ -99,25 +80,48 @@ def load_mjmodel(physics: PhysicsConfig) -> tuple[mujoco.MjModel, Indices]:
     ball_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ball_geom")
     m.geom_size[ball_geom][0] = r
 
-    # Drone above the tip, rope exactly taut.
+
+def _write_drone(m: mujoco.MjModel, physics: PhysicsConfig, drone_b, drone_j, rope,
+                 site) -> int:
+    """Drone above the tip with the rope exactly taut; rotors in a "+" layout at
+    arm_length, thrust along body z, yaw moment per newton. Returns the drone's qpos address."""
+    L = physics.beam_length
     m.body_mass[drone_b] = physics.drone_mass
     m.body_inertia[drone_b] = physics.drone_inertia
-    anchor = sid("rope_anchor")
-    m.site_pos[anchor] = (0.0, 0.0, -ROPE_ANCHOR_OFFSET)
+    m.site_pos[site("rope_anchor")] = (0.0, 0.0, -ROPE_ANCHOR_OFFSET)
     hover_z = physics.pivot_height + physics.rope_length + ROPE_ANCHOR_OFFSET + ROPE_PRESTRETCH
     qadr = m.jnt_qposadr[drone_j]
     m.qpos0[qadr:qadr + 7] = (L, 0.0, hover_z, 1.0, 0.0, 0.0, 0.0)
     m.body_pos[drone_b] = (L, 0.0, hover_z)
     m.tendon_range[rope] = (0.0, physics.rope_length)
-
-    # Rotors: "+" layout at arm_length, thrust along body z, yaw moment per newton.
     signs = (-1.0, 1.0, -1.0, 1.0)
     l = physics.arm_length
     for k, pos in enumerate(((l, 0, 0), (0, l, 0), (-l, 0, 0), (0, -l, 0))):
-        m.site_pos[sid(f"rotor{k}")] = pos
+        m.site_pos[site(f"rotor{k}")] = pos
         m.actuator_gear[k] = (0, 0, 1, 0, 0, signs[k] * physics.moment_coeff)
         m.actuator_ctrlrange[k] = (0.0, physics.max_thrust)
+    return int(qadr)
 
+
+def load_mjmodel(physics: PhysicsConfig) -> tuple[mujoco.MjModel, Indices]:
+    """Compile the MJCF and write the physics config into the model."""
+    path = Path(physics.mjcf_path)
+    m = _compile(path)
+    obj = mujoco.mjtObj
+    beam_j, ball_j, drone_j = _ids(m, path, obj.mjOBJ_JOINT, ("beam_hinge", "ball_slide", "drone_free"))
+    beam_b, ball_b, drone_b = _ids(m, path, obj.mjOBJ_BODY, ("beam", "ball", "drone"))
+    site = lambda name: _ids(m, path, obj.mjOBJ_SITE, (name,))[0]
+    tip = site("beam_tip")
+    rope = mujoco.mj_name2id(m, obj.mjOBJ_TENDON, "rope")
+    if rope < 0 or m.nu != 4:
+        raise ConfigError(f"MJCF {path} needs a tendon 'rope' and 4 rotor actuators")
+
+    m.opt.timestep = physics.physics_dt
+    m.opt.iterations = physics.solver_iterations
+    m.opt.ls_iterations = physics.ls_iterations
+    m.opt.gravity[:] = (0.0, 0.0, -physics.gravity)
+    _write_beam_and_ball(m, physics, beam_b, ball_b, ball_j, tip)
+    qadr = _write_drone(m, physics, drone_b, drone_j, rope, site)
     # Derived constants (subtree masses, *_invweight0 that set the rope limit's softness,
     # lengths at qpos0) were computed by the compiler from the XML's values: recompute
     # them from the values written above, as if the XML had held them.
@@ -126,7 +130,7 @@ def load_mjmodel(physics: PhysicsConfig) -> tuple[mujoco.MjModel, Indices]:
     idx = Indices(
         beam_qpos=int(m.jnt_qposadr[beam_j]), beam_dof=int(m.jnt_dofadr[beam_j]),
         ball_qpos=int(m.jnt_qposadr[ball_j]), ball_dof=int(m.jnt_dofadr[ball_j]),
-        drone_qpos=int(qadr), drone_dof=int(m.jnt_dofadr[drone_j]), drone_body=int(drone_b),
+        drone_qpos=qadr, drone_dof=int(m.jnt_dofadr[drone_j]), drone_body=int(drone_b),
         tip_site=int(tip), rope=int(rope))
     return m, idx
 
