@@ -6,7 +6,6 @@ an episode or two of 1000 (docs/protocol.md), which TOLERANCE allows and nothing
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 from typing import Optional, Sequence
@@ -69,4 +68,4 @@ def recheck(results_dir: Path, eval_cfg: Optional[EvalConfig] = None,
 
 def protocol_of(s_eval: EvalConfig, default: EvalConfig = EvalConfig()) -> Optional[EvalConfig]:
     """None (each table's own protocol) unless the command line changed the evaluation."""
-    return None if s_eval == default else dataclasses.replace(s_eval)
+    return None if s_eval == default else s_eval
