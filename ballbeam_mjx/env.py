@@ -88,16 +88,22 @@ class BallBeamEnv:
         u = jax.random.uniform(key, (), minval=0.0, maxval=(a - lo) + (hi - b))
         return jnp.where(u < a - lo, lo + u, b + u - (a - lo))
 
-    def reset_to(self, p_b, p_g=None, e_goal=None, obs_mask=None) -> EnvState:
-        """Equilibrium start with the ball at rest at p_b: level beam, taut rope, hover."""
+    def reset_to(self, p_b, p_g=None, e_goal=None, obs_mask=None, plant=None) -> EnvState:
+        """Equilibrium start with the ball at rest at p_b: level beam, taut rope, hover.
+        ``plant`` (randomize.Plant): start from that plant's equilibrium instead (its qpos0
+        and static rope load); step it with ``model=randomize.swap(env.model, plant)``."""
         task = self.cfg.task
         p_b = jnp.asarray(p_b, jnp.float32)
         p_g = jnp.asarray(task.p_g if p_g is None else p_g, jnp.float32)
         e_goal = jnp.asarray(task.e_goal if e_goal is None else e_goal, jnp.float32)
         mask = jnp.ones(8, jnp.float32) if obs_mask is None else jnp.asarray(obs_mask, jnp.float32)
         data = self._data0
-        qpos = data.qpos.at[self.idx.ball_qpos].set(p_b)
-        load = static_rope_tension(self.cfg.physics, p_b)
+        if plant is None:
+            qpos = data.qpos.at[self.idx.ball_qpos].set(p_b)
+            load = static_rope_tension(self.cfg.physics, p_b)
+        else:
+            qpos = plant.qpos0.astype(data.qpos.dtype).at[self.idx.ball_qpos].set(p_b)
+            load = static_rope_tension(self.cfg.physics, p_b, plant.ball_mass, plant.beam_mass)
         geo_state = geometric.init_state(self.geo, load)
         thrusts = self.geo.thrust_coeff * geo_state.rotor_speed**2
         data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel), ctrl=thrusts)
@@ -112,9 +118,9 @@ class BallBeamEnv:
             tension=jnp.asarray(load, jnp.float32))
         return _strong(state)
 
-    def reset(self, key, e_goal=None) -> EnvState:
-        """A fresh random initial state (SPEC section 3)."""
-        return self.reset_to(self.sample_ball(key, e_goal=e_goal), e_goal=e_goal)
+    def reset(self, key, e_goal=None, plant=None) -> EnvState:
+        """A fresh random initial state (SPEC section 3), of ``plant`` if given."""
+        return self.reset_to(self.sample_ball(key, e_goal=e_goal), e_goal=e_goal, plant=plant)
 
     # ---- step --------------------------------------------------------------------------
     def _low_level(self, model, carry, _):

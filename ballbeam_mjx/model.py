@@ -135,10 +135,13 @@ def load_mjmodel(physics: PhysicsConfig) -> tuple[mujoco.MjModel, Indices]:
     return m, idx
 
 
-def static_rope_tension(physics: PhysicsConfig, p_b):
-    """Rope tension holding a level beam with the ball at rest at p_b (torque about pivot)."""
+def static_rope_tension(physics: PhysicsConfig, p_b, ball_mass=None, beam_mass=None):
+    """Rope tension holding a level beam with the ball at rest at p_b (torque about pivot);
+    the masses default to the config's (a randomised plant passes its own, traced)."""
     g, L = physics.gravity, physics.beam_length
-    return g * (physics.beam_mass * L / 2 + physics.ball_mass * p_b) / L
+    ball = physics.ball_mass if ball_mass is None else ball_mass
+    beam = physics.beam_mass if beam_mass is None else beam_mass
+    return g * (beam * L / 2 + ball * p_b) / L
 
 
 def rotor_allocation(physics: PhysicsConfig) -> np.ndarray:

@@ -52,10 +52,17 @@ def env_cfg_from_dict(d: dict) -> EnvConfig:
 
 
 def _params_template(env: BallBeamEnv, train_cfg: rpo.TrainConfig, n_seeds: int):
-    t = rpo.make_trainer(env, dataclasses.replace(train_cfg, num_envs=train_cfg.num_minibatches))
+    # The smallest trainer of the same networks (no plant bank: the policy does not hold it).
+    t = rpo.make_trainer(env, dataclasses.replace(train_cfg, num_envs=train_cfg.num_minibatches,
+                                                  randomize=()))
     template = jax.vmap(lambda k: rpo.policy_params(t.init(k)))(
         jax.random.split(jax.random.PRNGKey(0), n_seeds))
     return t.nets, jax.device_get(template)
+
+
+def _tuples(v):
+    """JSON lists back to the config's (nested) tuples."""
+    return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
 
 
 def load_policy(path: Path):
@@ -67,8 +74,8 @@ def load_policy(path: Path):
     try:
         meta = json.loads(side.read_text())
         env = BallBeamEnv(env_cfg_from_dict(meta["env"]))
-        train_cfg = rpo.TrainConfig(**{k: (tuple(v) if isinstance(v, list) else v)
-                                       for k, v in meta["train"].items() if k != "curriculum"})
+        train_cfg = rpo.TrainConfig(**{k: _tuples(v) for k, v in meta["train"].items()
+                                       if k != "curriculum"})
         seeds = meta["seeds"]
         nets, template = _params_template(env, train_cfg, len(seeds))
         state = flax.serialization.msgpack_restore(path.read_bytes())

@@ -128,14 +128,17 @@ def stat(per_seed: Sequence[float]) -> dict:
 
 
 def row_name(controller: str, v_max: Optional[float], obs: Optional[str] = None,
-             actor: str = "mlp") -> str:
+             actor: str = "mlp", tag: str = "") -> str:
     """The table name of a row: 'PID, v_max 0.1', 'LQR (full obs), v_max 0.5',
     'RL (pid obs), no cap', 'RL linear (pid obs), v_max 0.1' (the linear actor), 'PID
-    filtered, v_max 0.1', 'LQG (full obs), v_max 0.5' (Table V). Tables,
-    the report and the reuse check match rows by it."""
+    filtered, v_max 0.1', 'LQG (full obs), v_max 0.5', 'RL (pid obs, noise-trained,
+    memory 4), v_max 0.5' (Table V: ``tag``). Tables, the report and the reuse check match
+    rows by it."""
     cap = "no cap" if v_max is None else f"v_max {v_max:g}"
     label = {"pid": "PID", "lqr": "LQR", "pid_filtered": "PID filtered", "lqg": "LQG",
              "rl": "RL" if actor == "mlp" else f"RL {actor}"}[controller]
+    if tag:
+        return f"{label} ({obs} obs, {tag}), {cap}" if obs else f"{label} ({tag}), {cap}"
     return f"{label} ({obs} obs), {cap}" if obs else f"{label}, {cap}"
 
 

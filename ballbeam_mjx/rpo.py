@@ -29,6 +29,7 @@ from brax.training.acme import running_statistics, specs
 from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 
+from . import randomize, sensing
 from .config import ConfigError
 from .control.base import Controller
 from .env import BallBeamEnv, EnvState
@@ -63,6 +64,17 @@ class TrainConfig:
     # Actor heads the networks carry: ("mlp",) alone, or with "linear" (a linear map of the
     # actor inputs, clipped: an RL-tuned incremental PID); each run picks one (its flag).
     actors: tuple[str, ...] = ("mlp",)
+    # Sensing in training (issue 26); the defaults keep the clean, exact observation.
+    obs_noise: Optional[tuple[float, float]] = None  # per-episode scale ~ U[lo, hi] x NOISE_STD
+    history: int = 0  # frames the actor's input stacks (the variants' most; 0: no stack)
+    randomize: tuple = ()  # ((physics field, low, high) scales, ...), drawn per episode
+    plants: int = 64  # the bank of randomised plants (randomize.make_bank)
+    plant_seed: int = 0
+
+    @property
+    def sensed(self) -> bool:
+        """Training through the sensors (noise, a frame stack or randomised plants)."""
+        return self.obs_noise is not None or self.history > 0 or bool(self.randomize)
 
     @property
     def steps_per_iteration(self) -> int:
@@ -94,6 +106,13 @@ class TrainConfig:
             raise ConfigError(f"train.rpo_alpha must be >= 0, got {self.rpo_alpha}")
         if not self.init_noise_std > 0:
             raise ConfigError(f"train.init_noise_std must be positive, got {self.init_noise_std}")
+        if self.obs_noise is not None and not (len(self.obs_noise) == 2
+                                                and 0 <= self.obs_noise[0] <= self.obs_noise[1]):
+            raise ConfigError(f"train.obs_noise must be (low, high) with 0 <= low <= high, got {self.obs_noise!r}")
+        if self.history < 0 or self.plants < 1:
+            raise ConfigError(f"train.history must be >= 0 and train.plants >= 1, got "
+                              f"{self.history} and {self.plants}")
+        randomize.validate_ranges(self.randomize)
         if not self.actors or set(self.actors) - set(ACTORS):
             raise ConfigError(f"train.actors must be a non-empty subset of {ACTORS}, got {self.actors!r}")
         if self.curriculum is not None:
@@ -112,7 +131,7 @@ def make_networks(env: BallBeamEnv, cfg: TrainConfig) -> ppo_networks.PPONetwork
     """Actor on the task's observation, critic on the full 8 (privileged), tanh actions.
     With a "linear" actor among ``cfg.actors``, the policy carries both heads and a per-run
     flag that picks one (:func:`with_linear_head`)."""
-    obs_size = {"state": (env.obs_size,), "privileged_state": (env.full_obs_size,)}
+    obs_size = {"state": (actor_size(env, cfg),), "privileged_state": (env.full_obs_size,)}
     nets = ppo_networks.make_ppo_networks(
         obs_size, 1, preprocess_observations_fn=running_statistics.normalize,
         policy_hidden_layer_sizes=cfg.hidden, value_hidden_layer_sizes=cfg.hidden,
@@ -124,8 +143,33 @@ def make_networks(env: BallBeamEnv, cfg: TrainConfig) -> ppo_networks.PPONetwork
         event_size=1, var_scale=cfg.init_noise_std / math.log(2.0))
     nets = nets.replace(parametric_action_distribution=dist)
     if "linear" in cfg.actors:
-        nets = nets.replace(policy_network=with_linear_head(nets.policy_network, env.obs_size))
+        nets = nets.replace(policy_network=with_linear_head(nets.policy_network,
+                                                            actor_size(env, cfg)))
     return nets
+
+
+def actor_size(env: BallBeamEnv, cfg: TrainConfig) -> int:
+    """The actor's input size: the task's observation, times the frames of a stack."""
+    return env.obs_size * max(1, cfg.history)
+
+
+def actor_mask(obs_mask, history: int, frames=None):
+    """The actor's mask over what it is shown: ``obs_mask`` (8,) for one observation, or
+    with a ``history`` of K frames a (K, 8) mask that also hides frames >= ``frames``
+    (traced: runs with and without memory train side by side)."""
+    if history == 0:
+        return obs_mask
+    frames = history if frames is None else frames
+    shown = (jnp.arange(history) < frames).astype(jnp.float32)
+    return shown[:, None] * obs_mask[None, :]
+
+
+def actor_input(seen, mask, obs_idx):
+    """The actor's input from what it is shown: one observation (8,) with a mask (8,), or
+    the frame stack (K, 8), newest first, with a mask (K, 8), frames concatenated."""
+    if mask.ndim == 1:
+        return (seen * mask)[obs_idx]
+    return (seen * mask)[:, obs_idx].reshape(-1)
 
 
 def with_linear_head(mlp: brax_networks.FeedForwardNetwork, obs_size: int):
@@ -169,8 +213,10 @@ def learned_pid(params, dt: float, a_max: float) -> dict:
     return {"kp": kp, "ti": ratio(kp * dt, c[0]), "td": ratio(c[2] * dt, kp)}
 
 
-def observation(state: EnvState) -> dict:
-    return {"state": state.obs, "privileged_state": state.full_obs}
+def observation(state: EnvState, seen=None) -> dict:
+    """The networks' inputs: the actor's (the env's, or ``seen``: through the sensors),
+    the critic's (the true full 8, privileged)."""
+    return {"state": state.obs if seen is None else seen, "privileged_state": state.full_obs}
 
 
 def rpo_network(nets: ppo_networks.PPONetworks, alpha: float, key) -> ppo_networks.PPONetworks:
@@ -205,20 +251,31 @@ def make_optimizer(cfg: TrainConfig):
 # ---- the policy as a Controller (same rollout/metrics as PID) ---------------------------
 def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks,
                            deterministic: bool = True) -> Controller:
-    """params = (normalizer_params, policy_params, obs_mask); action = a_max * tanh(mean).
-    The mask (ones, or a subset's 0/1 over the full 8) is the one the policy trained with."""
+    """params = (normalizer_params, policy_params, actor mask); action = a_max * tanh(mean).
+    The mask (ones, or a subset's 0/1 over the full 8) is the one the policy trained with;
+    a (K, 8) mask is a policy with memory: the controller keeps the last K observations it
+    was given (sensing.push, as training's sensors do), the first one in every frame."""
     obs_idx, a_max = env.obs_idx, env.cfg.task.a_max
     dist = nets.parametric_action_distribution
 
     def init(params, full_obs):
-        return jnp.zeros((), jnp.float32)
+        if params[2].ndim == 1:
+            return jnp.zeros((), jnp.float32)
+        return sensing.initial_frames(full_obs, params[2].shape[0])
 
     def act(params, cstate, full_obs):
-        obs = {"state": (full_obs * params[2])[obs_idx], "privileged_state": full_obs}
+        if params[2].ndim == 2:
+            cstate = sensing.push(cstate, jnp.asarray(full_obs, jnp.float32))
+        seen = full_obs if params[2].ndim == 1 else cstate
+        obs = {"state": actor_input(seen, params[2], obs_idx), "privileged_state": full_obs}
         logits = nets.policy_network.apply(params[0], params[1], obs)
         return a_max * dist.mode(logits)[0], cstate
 
-    return Controller(name="rl", init=init, act=act)
+    def retarget(params, cstate, shift):
+        """A goal switch moves the remembered e's too (bumpless, as sensing.shift_goal)."""
+        return cstate if params[2].ndim == 1 else cstate.at[:, 0].add(shift)
+
+    return Controller(name="rl", init=init, act=act, retarget=retarget)
 
 
 # ---- training state and one iteration -----------------------------------------------------
@@ -228,6 +285,8 @@ class TrainState:
     opt_state: Any
     normalizer: running_statistics.RunningStatisticsState
     env_state: EnvState  # batched over num_envs
+    sensed: Any  # Sensed (batched over num_envs) when training through sensors, else None
+    actor_mask: jnp.ndarray  # (8,) or (K, 8): what the actor is shown (actor_mask)
     ep_return: jnp.ndarray  # running return of each env's current episode
     key: jnp.ndarray
     iteration: jnp.ndarray  # int32
@@ -242,6 +301,23 @@ def curriculum_e_goal(cfg: TrainConfig, default: float, progress):
     for start, value in cfg.curriculum[1:]:
         e_goal = jnp.where(progress >= start, jnp.float32(value), e_goal)
     return e_goal
+
+
+@flax.struct.dataclass
+class Sensed:
+    """Per env, when training through the sensors: their state, this episode's noise
+    scale and plant (an index into the bank), and what the actor is shown now."""
+
+    sensors: sensing.SensorState
+    noise: jnp.ndarray
+    plant: jnp.ndarray  # int32
+    obs: jnp.ndarray  # the actor's input (actor_input of what the sensors show)
+
+
+def _rows_where(cond, a, b):
+    """Per env (leading axis), a where ``cond`` else b, over whole pytrees."""
+    return jax.tree_util.tree_map(
+        lambda x, y: jnp.where(jnp.reshape(cond, cond.shape + (1,) * (y.ndim - 1)), x, y), a, b)
 
 
 class Trainer(NamedTuple):
@@ -263,22 +339,56 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
     update = gradients.gradient_update_fn(
         functools.partial(rpo_loss, nets=nets, cfg=cfg), optimizer, pmap_axis_name=None,
         has_aux=True)
-    _v_reset = jax.vmap(env.reset, in_axes=(0, None))
+    bank = randomize.make_bank(env.cfg.physics, cfg.randomize, cfg.plants, cfg.plant_seed)
 
-    def v_reset(keys, e_goal, v_max, obs_mask):
-        """Fresh episodes; the cap and the observation mask are per training run, so runs
-        that differ only in them (the ablations' conditions) train side by side in one
-        vmapped program."""
+    def v_reset(keys, e_goal, v_max, obs_mask, plant=None):
+        """Fresh episodes (of the bank's plants ``plant``); the cap and the observation mask
+        are per training run, so runs that differ only in them (the ablations' conditions)
+        train side by side in one vmapped program."""
         n = keys.shape[0]
-        return _v_reset(keys, e_goal).replace(
+        if plant is None:
+            states = jax.vmap(env.reset, in_axes=(0, None))(keys, e_goal)
+        else:
+            states = jax.vmap(lambda k, i: env.reset(k, e_goal, randomize.pick(bank, i)))(keys, plant)
+        return states.replace(
             v_max=jnp.full((n,), v_max, jnp.float32),
             obs_mask=jnp.broadcast_to(jnp.asarray(obs_mask, jnp.float32), (n, 8)))
-    v_step = jax.vmap(env.step)
 
-    def init(key, v_max=None, obs_mask=None, use_linear=None) -> TrainState:
+    def v_step(state, action, plant=None):
+        if bank is None:
+            return jax.vmap(env.step)(state, action)
+        plant_step = lambda s, a, i: env.step(s, a, randomize.swap(env.model, randomize.pick(bank, i)))
+        return jax.vmap(plant_step)(state, action, plant)
+
+    def sense(sensed: Sensed, full_obs, mask) -> Sensed:
+        """One step of the sensors (sensing.observe) on every env's true observation."""
+        seen, sensors = jax.vmap(sensing.observe)(sensed.sensors, full_obs, sensed.noise)
+        obs = jax.vmap(actor_input, in_axes=(0, None, None))(seen, mask, env.obs_idx)
+        return sensed.replace(sensors=sensors, obs=obs)
+
+    def fresh(key, e_goal, v_max, obs_mask, mask):
+        """num_envs new episodes: (env states, Sensed or None). Through the sensors, each
+        draws its plant and noise scale, and its sensors start on its first observation."""
+        n = cfg.num_envs
+        keys = jax.random.split(key, n)
+        if not cfg.sensed:
+            return v_reset(keys, e_goal, v_max, obs_mask), None
+        k_plant, k_noise, k_sens = jax.random.split(jax.random.fold_in(key, 1), 3)
+        plant = (jnp.zeros(n, jnp.int32) if bank is None
+                 else jax.random.randint(k_plant, (n,), 0, randomize.size(bank)))
+        lo, hi = cfg.obs_noise or (0.0, 0.0)
+        noise = jax.random.uniform(k_noise, (n,), minval=lo, maxval=hi)
+        state = v_reset(keys, e_goal, v_max, obs_mask, None if bank is None else plant)
+        sensors = jax.vmap(lambda o, k: sensing.init(o, k, cfg.history))(
+            state.full_obs, jax.random.split(k_sens, n))
+        blank = jnp.zeros((n, actor_size(env, cfg)), jnp.float32)
+        return state, sense(Sensed(sensors, noise, plant, blank), state.full_obs, mask)
+
+    def init(key, v_max=None, obs_mask=None, use_linear=None, frames=None) -> TrainState:
         """A fresh learner; ``v_max`` (traced; inf = no cap) defaults to the env's cap,
         ``obs_mask`` (traced, (8,)) to all ones, ``use_linear`` (traced 0/1, with a
-        linear head among the actors) to the first actor's."""
+        linear head among the actors) to the first actor's, ``frames`` (traced, with a
+        frame stack) to all of the stack's."""
         v_max = jnp.asarray(env.v_max if v_max is None else v_max, jnp.float32)
         obs_mask = jnp.ones(8, jnp.float32) if obs_mask is None else obs_mask
         k_pol, k_val, k_env, key = jax.random.split(key, 4)
@@ -287,31 +397,34 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
             flag = float(cfg.actors[0] == "linear") if use_linear is None else use_linear
             policy = dict(policy, use_linear=jnp.asarray(flag, jnp.float32))
         params = ppo_losses.PPONetworkParams(policy=policy, value=nets.value_network.init(k_val))
-        obs_spec = {"state": specs.Array((env.obs_size,), jnp.dtype("float32")),
+        obs_spec = {"state": specs.Array((actor_size(env, cfg),), jnp.dtype("float32")),
                     "privileged_state": specs.Array((env.full_obs_size,), jnp.dtype("float32"))}
         e_goal = curriculum_e_goal(cfg, e_goal_default, 0.0)
-        env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal, v_max, obs_mask)
+        mask = actor_mask(obs_mask, cfg.history, frames)
+        env_state, sensed = fresh(k_env, e_goal, v_max, obs_mask, mask)
         return TrainState(
             params=params, opt_state=optimizer.init(params),
             normalizer=running_statistics.init_state(obs_spec), env_state=env_state,
-            ep_return=jnp.zeros(cfg.num_envs, jnp.float32), key=key,
+            sensed=sensed, actor_mask=mask, ep_return=jnp.zeros(cfg.num_envs, jnp.float32), key=key,
             iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.float32))
 
     def env_step(carry, _):
-        state, ep_return, key, normalizer, policy_params, e_goal = carry
+        state, sensed, ep_return, key, normalizer, policy_params, e_goal, mask = carry
         key, k_act, k_reset = jax.random.split(key, 3)
-        obs = observation(state)
+        seen = None if sensed is None else sensed.obs
+        obs = observation(state, seen)
         logits = nets.policy_network.apply(normalizer, policy_params, obs)
         raw = dist.sample_no_postprocessing(logits, k_act)
         log_prob = dist.log_prob(logits, raw)
         action = dist.postprocess(raw)
-        nxt = v_step(state, a_max * action[:, 0])
+        nxt = v_step(state, a_max * action[:, 0], None if sensed is None else sensed.plant)
         truncation = (nxt.t >= episode_steps) & ~nxt.done
         finished = nxt.done | truncation
         ep_return = ep_return + nxt.reward
         transition = types.Transition(
             observation=obs, action=raw, reward=nxt.reward,
-            discount=1.0 - nxt.done.astype(jnp.float32), next_observation=observation(nxt),
+            # next_observation feeds only the critic's bootstrap (the privileged part)
+            discount=1.0 - nxt.done.astype(jnp.float32), next_observation=observation(nxt, seen),
             extras={"policy_extras": {"log_prob": log_prob, "raw_action": raw,
                                       "distribution_params": logits},
                     "state_extras": {"truncation": truncation.astype(jnp.float32)}})
@@ -319,13 +432,12 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
                  "ep_count": jnp.sum(finished.astype(jnp.float32)),
                  "fail_count": jnp.sum(nxt.done.astype(jnp.float32)),
                  "reward": jnp.mean(nxt.reward)}
-        fresh = v_reset(jax.random.split(k_reset, cfg.num_envs), e_goal, state.v_max[0],
-                        state.obs_mask[0])
-        nxt = jax.tree_util.tree_map(
-            lambda f, n: jnp.where(jnp.reshape(finished, finished.shape + (1,) * (n.ndim - 1)), f, n),
-            fresh, nxt)
+        new_state, new_sensed = fresh(k_reset, e_goal, state.v_max[0], state.obs_mask[0], mask)
+        if sensed is not None:
+            sensed = _rows_where(finished, new_sensed, sense(sensed, nxt.full_obs, mask))
+        nxt = _rows_where(finished, new_state, nxt)
         ep_return = jnp.where(finished, 0.0, ep_return)
-        return (nxt, ep_return, key, normalizer, policy_params, e_goal), (transition, stats)
+        return (nxt, sensed, ep_return, key, normalizer, policy_params, e_goal, mask), (transition, stats)
 
     def sgd(carry, _, data):
         opt_state, params, key, normalizer = carry
@@ -349,8 +461,9 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
         progress = ts.iteration.astype(jnp.float32) / n_iter
         e_goal = curriculum_e_goal(cfg, e_goal_default, progress)
         key, k_unroll, k_sgd = jax.random.split(ts.key, 3)
-        carry = (ts.env_state, ts.ep_return, k_unroll, ts.normalizer, ts.params.policy, e_goal)
-        (env_state, ep_return, _, _, _, _), (data, stats) = jax.lax.scan(
+        carry = (ts.env_state, ts.sensed, ts.ep_return, k_unroll, ts.normalizer, ts.params.policy,
+                 e_goal, ts.actor_mask)
+        (env_state, sensed, ep_return, *_), (data, stats) = jax.lax.scan(
             env_step, carry, None, length=cfg.unroll_length)
         normalizer = running_statistics.update(ts.normalizer, data.observation)
         data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data)  # [envs, T]
@@ -368,7 +481,8 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
                if k in ("total_loss", "policy_loss", "v_loss", "entropy_loss", "policy_dist_mean_std")},
         }
         ts = TrainState(params=params, opt_state=opt_state, normalizer=normalizer,
-                        env_state=env_state, ep_return=ep_return, key=key,
+                        env_state=env_state, sensed=sensed, actor_mask=ts.actor_mask,
+                        ep_return=ep_return, key=key,
                         iteration=ts.iteration + 1,
                         env_steps=ts.env_steps + jnp.float32(cfg.steps_per_iteration))
         return ts, metrics
@@ -388,8 +502,8 @@ def train(env: BallBeamEnv, cfg: TrainConfig, key):
 
 
 def policy_params(ts: TrainState):
-    """What the policy controller needs: (normalizer params, policy params, obs mask)."""
-    return (ts.normalizer, ts.params.policy, ts.env_state.obs_mask[..., 0, :])
+    """What the policy controller needs: (normalizer params, policy params, actor mask)."""
+    return (ts.normalizer, ts.params.policy, ts.actor_mask)
 
 
 def seed_keys(cfg: TrainConfig):

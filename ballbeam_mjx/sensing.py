@@ -42,13 +42,23 @@ class SensorState:
     key: jnp.ndarray  # PRNG key of the noise
 
 
+def initial_frames(full_obs0, history: int) -> jnp.ndarray:
+    """The history at episode start: the initial observation in every frame."""
+    return jnp.broadcast_to(jnp.asarray(full_obs0, jnp.float32), (history, OBS_SIZE))
+
+
+def push(frames, obs) -> jnp.ndarray:
+    """The history after seeing ``obs``: it becomes frame 0, the oldest frame drops out."""
+    return jnp.concatenate([obs[None], frames[:-1]])[:frames.shape[0]]
+
+
 def init(full_obs0, key, history: int = 0) -> SensorState:
     """The state at episode start: an error history at rest on e_0, the initial observation
     as the delayed measurement and in every history frame."""
     full_obs0 = jnp.asarray(full_obs0, jnp.float32)
     e0 = full_obs0[0]
     return SensorState(prev_e=jnp.stack([e0, e0]), prev_seen=full_obs0,
-                       frames=jnp.broadcast_to(full_obs0, (history, OBS_SIZE)), key=key)
+                       frames=initial_frames(full_obs0, history), key=key)
 
 
 def restart(state: SensorState, full_obs0, done=True) -> SensorState:
@@ -78,7 +88,7 @@ def observe(state: SensorState, full_obs, scale, delay=0):
     key, k_noise = jax.random.split(state.key)
     seen = measure(full_obs, state.prev_e, k_noise, scale)
     obs = jnp.where(jnp.asarray(delay) > 0, state.prev_seen, seen)
-    frames = jnp.concatenate([obs[None], state.frames[:-1]])[:state.frames.shape[0]]
+    frames = push(state.frames, obs)
     new = SensorState(prev_e=jnp.stack([seen[0], state.prev_e[0]]), prev_seen=seen,
                       frames=frames, key=key)
     return (frames if frames.shape[0] else obs), new

@@ -35,10 +35,13 @@ class Variant:
     v_max: Optional[float] = RL_V_MAX  # None: no cap
     curriculum: Optional[tuple[tuple[float, float], ...]] = None  # ((progress, e_goal), ...)
     actor: str = "mlp"  # "mlp", or "linear": clip(w . inputs + b), an RL-tuned PID on "pid"
+    history: int = 0  # memory: the actor sees its last `history` observations (0: the current)
+    tag: str = ""  # how it was trained, for the row's name (e.g. "noise-trained")
 
     @property
     def name(self) -> str:
-        return results.row_name("rl", self.v_max, self.obs, self.actor)
+        tags = [t for t in (self.tag, f"memory {self.history}" if self.history else "") if t]
+        return results.row_name("rl", self.v_max, self.obs, self.actor, ", ".join(tags))
 
 
 def groups(variants: Sequence[Variant]) -> list[tuple[Variant, ...]]:
@@ -76,6 +79,7 @@ class Runs(NamedTuple):
     caps: jnp.ndarray  # [runs] float32, inf = no cap
     masks: jnp.ndarray  # [runs, 8]
     linear: jnp.ndarray  # [runs] float32 1 = the linear actor head
+    frames: jnp.ndarray  # [runs] int32: frames of the stack the actor is shown
 
     @property
     def n(self) -> int:
@@ -88,9 +92,10 @@ def make_runs(env: BallBeamEnv, cfg: rpo.TrainConfig, variants: Sequence[Variant
     masks = [np.ones(8, np.float32) if v.obs == own else obs_mask(v.obs)
              for v in variants for _ in cfg.seeds]
     linear = [float(v.actor == "linear") for v in variants for _ in cfg.seeds]
+    frames = [max(1, v.history) for v in variants for _ in cfg.seeds]
     return Runs(tuple(variants), cfg.seeds, jnp.concatenate([rpo.seed_keys(cfg)] * len(variants)),
                 jnp.asarray(caps, jnp.float32), jnp.asarray(np.stack(masks)),
-                jnp.asarray(linear, jnp.float32))
+                jnp.asarray(linear, jnp.float32), jnp.asarray(frames, jnp.int32))
 
 
 def actors(variants: Sequence[Variant]) -> tuple[str, ...]:
@@ -163,7 +168,7 @@ def _monitor(env, controller, cfg: EvalConfig, caps) -> Callable:
 def _start(tr: rpo.Trainer, runs: Runs, loop: Loop, meta: dict):
     """(first call, state, history): fresh, or restored from the newest checkpoint."""
     v_init = jax.jit(jax.vmap(tr.init))
-    args = (runs.keys, runs.caps, runs.masks, runs.linear)
+    args = (runs.keys, runs.caps, runs.masks, runs.linear, runs.frames)
     if not loop.resume:
         return 0, v_init(*args), {k: [] for k in HISTORY_KEYS}
     abstract = jax.eval_shape(v_init, *args)
@@ -192,8 +197,8 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
     history)`` is called (metrics: per run and iteration); checkpoints every
     ``cfg.checkpoint_every`` calls and at the end."""
     t_start = time.time()
-    cfg = dataclasses.replace(cfg, curriculum=variants[0].curriculum,
-                              actors=actors(variants)).validate()
+    cfg = dataclasses.replace(cfg, curriculum=variants[0].curriculum, actors=actors(variants),
+                              history=max(v.history for v in variants)).validate()
     env = BallBeamEnv(env_config(env_cfg, variants))
     tr = rpo.make_trainer(env, cfg)
     runs = make_runs(env, cfg, variants)

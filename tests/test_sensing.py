@@ -10,7 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ballbeam_mjx import sensing
+from pathlib import Path
+
+from ballbeam_mjx import config, rpo, sensing
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.control import lqr, pid
 from ballbeam_mjx.evaluate import Disturbance, perturb
@@ -188,8 +190,9 @@ def test_lqg_without_noise_is_lqr():
 
 # ---- make sensing --------------------------------------------------------------------------
 def test_sensing_command_smoke(tmp_path):
-    """``make sensing`` end to end at smoke size: gains, a table with a noise field per
-    row (every controller x every condition), the figure."""
+    """``make sensing`` end to end at smoke size: gains, the noise-trained RL (four
+    variants in one program, a policy file each), a table with a noise field per row
+    (every controller x every condition), the figure."""
     assert main(["sensing", "--preset", "smoke", "--reuse-gains", "--out-dir", str(tmp_path)]) == 2
     assert main(["sensing", "--preset", "smoke", "--out-dir", str(tmp_path)]) == 0
     gains = json.loads((tmp_path / "pid_filtered_gains.json").read_text())
@@ -201,13 +204,23 @@ def test_sensing_command_smoke(tmp_path):
     labels = list(dict.fromkeys(r["controller_label"] for r in rows))
     assert labels[:2] == ["PID, v_max 0.1", "PID filtered, v_max 0.1"]
     assert {r["controller"] for r in rows} == {"pid", "pid_filtered", "lqr", "lqg", "rl"}
+    trained = [r for r in rows if r.get("noise_trained")]
+    assert {(r["obs"], r["memory"]) for r in trained} == {("full", 0), ("pid", 0), ("full", 4),
+                                                          ("pid", 4)}
+    assert all(r["train_noise"] == [0.0, 3.0] and len(r["randomize"]) == 3 for r in trained)
+    assert {Path(r["policy"]).name for r in trained} == {p.name for p in (tmp_path / "policies").glob("*.msgpack")}
+    from ballbeam_mjx.policy import load_policy
+    params = load_policy(tmp_path / "policies" / "table5_mlp_pid_vmax0.5_memory4.msgpack")[2]
+    np.testing.assert_array_equal(params[2][0], rpo.actor_mask(jnp.asarray(config.obs_mask("pid")), 4))
     assert len(rows) == len(labels) * 5
     assert {(r["noise"], r["delay"]) for r in rows} == {(0.0, 0), (0.3, 0), (1.0, 0), (3.0, 0),
                                                         (1.0, 1)}
     assert all(r["name"] == f"{r['controller_label']} | {r['condition']}" for r in rows)
     rl = [r for r in rows if r["controller"] == "rl"]
-    assert rl and all(len(r["seeds"]) == len(r["SR"]["per_seed"]) > 1 for r in rl)
-    assert all(r["actor"] == "mlp" and r["policy"].endswith("rl_full.msgpack") for r in rl)
+    assert rl and all(len(r["seeds"]) == len(r["SR"]["per_seed"]) for r in rl)
+    assert all(len(r["seeds"]) > 1 for r in rl if not r.get("noise_trained"))  # the committed 5
+    assert all(r["actor"] == "mlp" and r["policy"].endswith("rl_full.msgpack")
+               for r in rl if not r.get("noise_trained"))
     assert all("gains" in r for r in rows if r["controller"].startswith("pid"))
     assert (tmp_path / "noise_sr.png").stat().st_size > 5_000
     for key in ("command", "git_commit", "device", "wall_s", "config"):

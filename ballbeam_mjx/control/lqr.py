@@ -21,6 +21,7 @@ and the identification's one-step residuals as process noise.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import flax.struct
@@ -100,6 +101,13 @@ def closed_loop_radius(model: LinearModel, K: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(model.A - np.outer(model.B, K)))))
 
 
+# Full float32 in the controllers' products: on a GPU, XLA's default precision rounds
+# float32 matmul operands to TF32 (10 mantissa bits), and the filter's one-step increments
+# (1e-5 m on e') drown in that rounding of x ~ 0.1 m: LQG emulated with TF32-rounded
+# operands on the CPU falls from SR 100% to 0% at noise x0.
+HIGHEST = jax.lax.Precision.HIGHEST
+
+
 def make_controller() -> Controller:
     """LQR as a Controller: params are K (8,); reads the full observation; stateless."""
 
@@ -107,7 +115,7 @@ def make_controller() -> Controller:
         return jnp.zeros((), jnp.float32)
 
     def act(params, cstate, full_obs):
-        return -jnp.dot(params, full_obs), cstate
+        return -jnp.dot(params, full_obs, precision=HIGHEST), cstate
 
     return Controller(name="lqr", init=init, act=act)
 
@@ -141,9 +149,11 @@ def kalman_gain(A: np.ndarray, C: np.ndarray, Qw: np.ndarray, Rv: np.ndarray):
 
 def kalman_update(A, B, L, C, x_prev, u_prev, y):
     """One filter step: predict from the last estimate and the applied input, correct with
-    the measurement (numpy or jax arrays)."""
-    x_pred = A @ x_prev + B * u_prev
-    return x_pred + L @ (y - C @ x_pred)
+    the measurement (numpy or jax arrays; jax at full float32 precision, see HIGHEST)."""
+    mm = np.matmul if isinstance(x_prev, np.ndarray) else functools.partial(
+        jnp.matmul, precision=HIGHEST)
+    x_pred = mm(A, x_prev) + B * u_prev
+    return x_pred + mm(L, y - mm(C, x_pred))
 
 
 def noise_covariances(model: LinearModel, noise_scale: float = 1.0):
@@ -185,8 +195,9 @@ def make_lqg_controller() -> Controller:
         return jnp.asarray(full_obs, jnp.float32)
 
     def act(params, x_prev, full_obs):
-        x = kalman_update(params.A, params.B, params.L, C, x_prev, full_obs[7], C @ full_obs)
-        return -jnp.dot(params.K, x), x
+        y = jnp.matmul(C, full_obs, precision=HIGHEST)
+        x = kalman_update(params.A, params.B, params.L, C, x_prev, full_obs[7], y)
+        return -jnp.dot(params.K, x, precision=HIGHEST), x
 
     def retarget(params, x, shift):
         return x.at[0].add(shift)

@@ -7,7 +7,10 @@ seeds) are in ballbeam_mjx/constants.py.
 
 from __future__ import annotations
 
+import dataclasses
+
 from ..config import ConfigError
+from ..randomize import DEFAULT_RANGES
 from ..rpo import TrainConfig
 from .brax_ppo import BraxPPOConfig
 from .lqr import LQRPreset
@@ -54,12 +57,16 @@ ROBUSTNESS = {"gpu": (1000, 10.0), "full": (1000, 10.0), "cpu": (50, 10.0), "smo
 _SENSING_FULL = SensingPreset(search=FilteredSearchConfig(
     candidates=256, episodes_stage1=32, finalists=16, episodes_stage2=128, refine_rounds=2,
     refine_candidates=16, chunk=256, max_widen=0))
+# The noise-trained RL (issue 26): noise scale ~ U[0, 3] x NOISE_STD per episode, ball and
+# beam mass +-30%, rope +-20% (a bank of 64 plants), at Table I's budget and seeds.
+NOISE_TRAINING = dict(obs_noise=(0.0, 3.0), randomize=DEFAULT_RANGES, plants=64)
 SENSING = {
     "full": _SENSING_FULL,
-    # One GPU: the filtered PID searched at the PID search's scale.
+    # One GPU: the filtered PID searched at the PID search's scale; the noise-trained RL.
     "gpu": SensingPreset(search=FilteredSearchConfig(
         candidates=1024, episodes_stage1=128, finalists=32, episodes_stage2=1000,
-        refine_rounds=3, refine_candidates=48, chunk=1024, max_widen=0)),
+        refine_rounds=3, refine_candidates=48, chunk=1024, max_widen=0),
+        train=dataclasses.replace(TRAIN["gpu"], **NOISE_TRAINING)),
     # 2 CPU cores: about 6 minutes.
     "cpu": SensingPreset(search=FilteredSearchConfig(
         candidates=64, episodes_stage1=16, finalists=8, episodes_stage2=64, refine_rounds=2,
@@ -67,7 +74,8 @@ SENSING = {
     # Every search call of one shape (3 x 3 >= chunk, equal episodes): one compile.
     "smoke": SensingPreset(search=FilteredSearchConfig(
         candidates=8, episodes_stage1=2, finalists=3, episodes_stage2=2, refine_rounds=1,
-        refine_candidates=3, chunk=8, max_widen=0), episodes=2, duration_s=0.5),
+        refine_candidates=3, chunk=8, max_widen=0), episodes=2, duration_s=0.5,
+        train=dataclasses.replace(TRAIN["smoke"], **dict(NOISE_TRAINING, plants=2))),
 }
 
 # Bench: env batch sizes of the throughput rows.

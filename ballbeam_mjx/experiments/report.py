@@ -341,11 +341,47 @@ def table5_findings(t5: dict) -> list[str]:
                    f"{r['controller_label']} (SR {r['SR']['mean']:.1f}%, CONT "
                    f"{r['CONT_s']['mean']:.2f} s)" for r in sorted(
                        x1, key=lambda r: -r["SR"]["mean"])[:3]) + "."))
-    trained = [r for r in t5["rows"] if r.get("controller") == "rl" and r.get("noise_trained")]
-    if not trained:
-        out.append("**Rich observations under noise** (full-observation RL vs RL on PID's "
-                   "inputs, both trained with noise) cannot be judged yet: the noise-trained "
-                   "RL rows are not in table5.json.")
+    return out + noise_trained_findings(t5)
+
+
+def _noise_rl(t5: dict, obs: str, memory: int, condition: str) -> Optional[dict]:
+    """The noise-trained RL row of an actor observation and memory under a condition."""
+    for r in t5["rows"]:
+        if (r.get("controller") == "rl" and r.get("noise_trained") and r["obs"] == obs
+                and r.get("memory", 0) == memory and r["condition"] == condition):
+            return r
+    return None
+
+
+def noise_trained_findings(t5: dict) -> list[str]:
+    """H3 under noise (full observation vs PID's inputs, both noise-trained, same program
+    and seeds) and memory (the last frames vs the current observation), per condition."""
+    rows = [r for r in t5["rows"] if r.get("controller") == "rl" and r.get("noise_trained")]
+    if not rows:
+        return ["**Rich observations under noise** (full-observation RL vs RL on PID's inputs, "
+                "both trained with noise) cannot be judged yet: the noise-trained RL rows are "
+                "not in table5.json."]
+    memory = max(r.get("memory", 0) for r in rows)
+    conds = list(dict.fromkeys(r["condition"] for r in rows))
+    h3, mem = [], []
+    for c in conds:
+        pair = _noise_rl(t5, "full", 0, c), _noise_rl(t5, "pid", 0, c)
+        if all(pair):
+            v, why = compare(*pair)
+            h3.append(f"{c}: {_STEP[v]} ({why})")
+        for obs in ("full", "pid"):
+            pair = _noise_rl(t5, obs, memory, c), _noise_rl(t5, obs, 0, c)
+            if memory and all(pair):
+                v, why = compare(*pair)
+                mem.append(f"{obs} obs, {c}: {_STEP[v]} ({why})")
+    out = []
+    if h3:
+        out.append("**Rich observations under noise (H3)**: trained identically through the "
+                   "noisy sensors on randomised plants (same program, budget and seeds), the "
+                   "full observation vs PID's inputs: " + "; ".join(h3) + ".")
+    if mem:
+        out.append(f"**Memory** (the last {memory} observations vs the current one, both "
+                   "noise-trained, same program and seeds): " + "; ".join(mem) + ".")
     return out
 
 

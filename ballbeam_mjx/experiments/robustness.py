@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import results, sensing
+from .. import randomize, results, sensing
 from ..config import ConfigError, EnvConfig, EvalConfig
 from ..constants import PID_CAPS
 from ..env import BallBeamEnv
@@ -53,11 +53,9 @@ CONDITIONS = (
     Condition("obs noise x1", disturbance=(("noise_scale", 1.0),)),
     Condition("latency 1 step", disturbance=(("delay", 1),)),
 )
-# The MJX model fields the physics conditions change (checked in tests: nothing else moves):
-# the edited masses, inertias and lengths, and the constants mj_setConst derives from them.
-MODEL_FIELDS = ("body_mass", "body_inertia", "dof_armature", "qpos0", "body_pos", "tendon_range",
-                "body_subtreemass", "body_invweight0", "dof_invweight0", "dof_M0",
-                "tendon_invweight0", "tendon_length0", "cam_poscom0", "light_poscom0")
+# The MJX model fields the physics conditions change: randomize.MODEL_FIELDS (tests hold
+# that nothing else moves).
+MODEL_FIELDS = randomize.MODEL_FIELDS
 
 
 def _env(env_cfg: EnvConfig, cond: Condition) -> BallBeamEnv:

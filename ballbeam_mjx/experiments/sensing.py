@@ -9,11 +9,18 @@ Design, on TRAINING initial states under the sensors at noise x1 (sensing.NOISE_
   the identified model (experiments/configs/lqr_gains.json), measurement noise from the
   noise model at x1, process noise from the identification's one-step residuals.
 
+RL designed for noise (presets with a training config: gpu, smoke): the full-observation
+and the PID-input actor, each without and with memory (its last MEMORY observations),
+trained through the sensors (noise scale ~ U[0, 3] per episode) on randomised plants
+(ball and beam mass +-30%, rope +-20%), the critic on the clean true state; all variants
+x seeds in one vmapped program (training.train), one policy file per variant. Without a
+training config the committed policy files are evaluated.
+
 Evaluation: every controller (PID as committed, filtered PID, LQR, LQG, the committed
-full-observation RL policy) at noise x0, x0.3, x1, x3 and x1 with one step of latency, on
-the evaluation set, the same noise draws for every controller (sensing.noise_keys), SR on
-the true e. All controllers and conditions run in ONE compiled program: the controllers
-are members of a :func:`bank` indexed by data.
+full-observation RL policy, the noise-trained RL) at noise x0, x0.3, x1, x3 and x1 with
+one step of latency, on the evaluation set, the same noise draws for every controller
+(sensing.noise_keys), SR on the true e. All controllers and conditions run in ONE
+compiled program: the controllers are members of a :func:`bank` indexed by data.
 """
 
 from __future__ import annotations
@@ -28,13 +35,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import results, sensing
+from .. import results, rpo, sensing
 from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, to_dict
-from ..constants import PID_CAPS
+from ..constants import PID_CAPS, RL_V_MAX
 from ..control import lqr, pid
 from ..control.base import Controller
 from ..env import BallBeamEnv
 from ..evaluate import Disturbance, initial_states, rollout, summarize
+from ..training import Variant
 from . import lqr as lqr_design, pid_search
 
 FILTERED_GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "pid_filtered_gains.json"
@@ -87,6 +95,50 @@ class SensingPreset:
     search: FilteredSearchConfig  # the filtered PID's search
     episodes: int = 1000  # evaluation episodes
     duration_s: float = 10.0  # of every episode, design and evaluation
+    train: Optional[rpo.TrainConfig] = None  # the noise-trained RL's (None: committed files)
+
+
+# ---- RL trained for noise ---------------------------------------------------------------------
+NOISE_TAG = "noise-trained"
+MEMORY = 4  # observations the memory variants see (a learned filter's window)
+VARIANTS = tuple(Variant(obs, RL_V_MAX, tag=NOISE_TAG, history=h)
+                 for h in (0, MEMORY) for obs in ("full", "pid"))
+
+
+def policy_paths(policy_dir: Path) -> list[Path]:
+    from .train import policy_file_name
+    return [Path(policy_dir) / policy_file_name("table5", v) for v in VARIANTS]
+
+
+def train_noise_rl(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
+                   policy_dir: Path, log=print) -> dict:
+    """Every VARIANT x seed through the sensors, one program; a policy file per variant.
+    Returns train_and_evaluate's output (its rows: the clean evaluation set)."""
+    from . import train
+    if train_cfg.obs_noise is None or not train_cfg.randomize:
+        raise ConfigError("the noise-trained RL needs train.obs_noise and train.randomize")
+    out = train.train_and_evaluate(env_cfg, train_cfg, VARIANTS, eval_cfg, log=log)
+    train.export_policies(out, policy_paths(policy_dir))
+    return out
+
+
+def noise_rl_runs(policy_dir: Path, log=print) -> tuple[list["Run"], Optional[Controller]]:
+    """The noise-trained variants' runs (one per seed) from their policy files, and their
+    shared controller (one program trained them: the same networks); none if absent."""
+    from ..policy import load_policy
+    runs, ctrl = [], None
+    for v, path in zip(VARIANTS, policy_paths(policy_dir)):
+        if not path.is_file():
+            log(f"  no {path.name}: its row needs `make sensing-gpu`")
+            continue
+        _, c, params, seeds, meta = load_policy(path)
+        ctrl = ctrl or c
+        extra = (("actor", "mlp"), ("policy", to_dict(path.resolve())), ("noise_trained", True),
+                 ("memory", v.history), ("train_noise", meta["train"]["obs_noise"]),
+                 ("randomize", meta["train"]["randomize"]))
+        runs += [Run(v.name, "rl_noise", v.obs, v.v_max, jax.tree_util.tree_map(lambda x: x[i], params),
+                     seed=s, extra=extra) for i, s in enumerate(seeds)]
+    return runs, ctrl
 
 
 # ---- design ----------------------------------------------------------------------------------
@@ -135,22 +187,28 @@ def bank(members: Sequence[Controller]) -> Controller:
 @dataclasses.dataclass(frozen=True)
 class Run:
     label: str  # the row name before " | condition"
-    kind: str  # "pid", "pid_filtered", "lqr", "lqg" or "rl"
+    kind: str  # a bank member: one of KINDS
     obs: str
     v_max: Optional[float]
     params: object
     seed: int = 0
     extra: tuple = ()  # (key, value) pairs for the row
 
+    @property
+    def controller(self) -> str:
+        """The row's controller: the noise-trained policies are RL rows too."""
+        return "rl" if self.kind.startswith("rl") else self.kind
 
-KINDS = ("pid", "pid_filtered", "lqr", "lqg", "rl")
+
+KINDS = ("pid", "pid_filtered", "lqr", "lqg", "rl", "rl_noise")
 
 
 def controllers(env_cfg: EnvConfig, fpid: dict, policy_path: Path, pid_gains_path: Path,
-                lqr_gains_path: Path) -> tuple[list[Run], list[Controller]]:
-    """(runs, bank members): Table IV's three unchanged (robustness.controllers: PID at
-    v_max 0.1, LQR and RL at the RL cap; one run per RL seed), then the filtered PID and
-    LQG at every cap they were designed for."""
+                lqr_gains_path: Path, policy_dir: Path, log=print) -> tuple[list[Run], dict]:
+    """(runs, bank members by kind): Table IV's three unchanged (robustness.controllers:
+    PID at v_max 0.1, LQR and RL at the RL cap; one run per RL seed), then the filtered PID
+    and LQG at every cap they were designed for, then the noise-trained RL found in
+    ``policy_dir``."""
     from . import robustness
     old = robustness.controllers(env_cfg, policy_path, pid_gains_path, lqr_gains_path)
     (rl_label, rl_ctrl, rl_params, rl_cap, seeds), (pid_label, pid_ctrl, g, pid_cap, _), \
@@ -168,22 +226,25 @@ def controllers(env_cfg: EnvConfig, fpid: dict, policy_path: Path, pid_gains_pat
     out += [Run(rl_label, "rl", "full", rl_cap, jax.tree_util.tree_map(lambda x: x[i], rl_params),
                 seed=s, extra=rl_extra) for i, s in enumerate(seeds)]
     dt = env_cfg.task.dt
-    members = [pid_ctrl, FILTERED_CONTROLLER(dt), lqr_ctrl, lqr.make_lqg_controller(),
-               rl_ctrl]
+    members = {"pid": pid_ctrl, "pid_filtered": FILTERED_CONTROLLER(dt), "lqr": lqr_ctrl,
+               "lqg": lqr.make_lqg_controller(), "rl": rl_ctrl}
+    noise_runs, noise_ctrl = noise_rl_runs(policy_dir, log)
+    if noise_ctrl is not None:
+        out, members = out + noise_runs, dict(members, rl_noise=noise_ctrl)
     return out, members
 
 
-def bank_params(runs: Sequence[Run]):
-    """(index, params of every kind) per run, stacked over runs; a kind a run does not use
-    holds the first run of that kind's params (valid numbers, never applied)."""
+def bank_params(runs: Sequence[Run], kinds: Sequence[str]):
+    """(index into ``kinds``, params of every kind) per run, stacked over runs; a kind a
+    run does not use holds the first run of that kind's params (valid, never applied)."""
     first = {}
     for r in runs:
         first.setdefault(r.kind, r.params)
-    missing = [k for k in KINDS if k not in first]
+    missing = [k for k in kinds if k not in first]
     if missing:
         raise ConfigError(f"sensing: no controller of kind(s) {missing}")
-    per_run = [(jnp.int32(KINDS.index(r.kind)),
-                tuple(r.params if k == r.kind else first[k] for k in KINDS)) for r in runs]
+    per_run = [(jnp.int32(list(kinds).index(r.kind)),
+                tuple(r.params if k == r.kind else first[k] for k in kinds)) for r in runs]
     return jax.tree_util.tree_map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *per_run)
 
 
@@ -216,7 +277,7 @@ def table_rows(runs: Sequence[Run], per_ep: dict, conds) -> list[dict]:
         for j, c in enumerate(conds):
             per_seed = [summarize({k: v[i, j] for k, v in per_ep.items()}) for i in idx]
             rows.append(results.make_row(
-                f"{label} | {c.name}", r0.kind, r0.obs, r0.v_max, [runs[i].seed for i in idx],
+                f"{label} | {c.name}", r0.controller, r0.obs, r0.v_max, [runs[i].seed for i in idx],
                 per_seed, noise=c.noise, delay=c.delay, condition=c.name,
                 controller_label=label, **dict(r0.extra)))
     return rows
@@ -227,6 +288,7 @@ class Outputs:
     table: Path
     figure: Optional[Path]
     gains: Path  # the filtered PID's gains (written by the design, read by the evaluation)
+    policies: Path  # the noise-trained RL's policy files (written by training, or read)
 
 
 def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_name: str,
@@ -251,19 +313,28 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_
         from .plots import convergence
         convergence(curves, out.gains.with_name("pid_filtered_search_convergence.png"),
                     f"Filtered PID search ({preset_name} preset, noise x{DESIGN_NOISE:g})")
+    trained = {}
+    if preset.train is not None:
+        log(f"noise-trained RL: {len(VARIANTS)} variants x {preset.train.num_seeds} seeds")
+        trained = train_noise_rl(env_cfg, preset.train, eval_cfg, out.policies, log)
     runs, members = controllers(env_cfg, load_filtered_gains(out.gains), policy_path,
-                                pid_gains_path, lqr_gains_path)
+                                pid_gains_path, lqr_gains_path, out.policies, log)
+    kinds = [k for k in KINDS if k in members]
     t1 = time.time()
-    per_ep = evaluate_grid(lqr_design.full_env(env_cfg), bank(members), bank_params(runs),
-                           [r.v_max for r in runs], conds, eval_cfg)
+    per_ep = evaluate_grid(lqr_design.full_env(env_cfg), bank([members[k] for k in kinds]),
+                           bank_params(runs, kinds), [r.v_max for r in runs], conds, eval_cfg)
     log(f"  {len(runs)} runs x {len(conds)} conditions x {eval_cfg.episodes} episodes "
         f"in {time.time() - t1:.1f} s")
     rows = table_rows(runs, per_ep, conds)
     prov = results.provenance({"env": env_cfg, "eval": eval_cfg, "preset": preset,
                                "conditions": [dataclasses.asdict(c) for c in conds],
                                "policy": str(policy_path), "pid_gains": str(pid_gains_path),
-                               "lqr_gains": str(lqr_gains_path), "filtered_gains": str(out.gains)},
+                               "lqr_gains": str(lqr_gains_path), "filtered_gains": str(out.gains),
+                               "policies": str(out.policies)},
                               time.time() - t0, seeds=[eval_cfg.seed])
+    if trained:
+        prov["noise_rl_training"] = {k: trained["provenance"][k] for k in (
+            "train_wall_s", "compile_s", "seeds") if k in trained["provenance"]}
     doc = results.write_table(out.table, "table5", rows, eval_cfg, env_cfg.task.p_g, prov,
                               replace_all=True)
     labels = list(dict.fromkeys(r["controller_label"] for r in rows))
@@ -303,13 +374,15 @@ def cmd_sensing(args, s) -> None:
                              episodes=preset.episodes if args.episodes is None else args.episodes)
     if args.out_dir:
         d = Path(args.out_dir)
-        out = Outputs(d / "table5.json", d / "noise_sr.png", d / "pid_filtered_gains.json")
+        out = Outputs(d / "table5.json", d / "noise_sr.png", d / "pid_filtered_gains.json",
+                      d / "policies" if preset.train is not None else results.POLICY_DIR)
     elif name in ("full", "gpu"):
         out = Outputs(results.RESULTS_DIR / "table5.json", results.RESULTS_DIR / "noise_sr.png",
-                      FILTERED_GAINS_PATH)
+                      FILTERED_GAINS_PATH, results.POLICY_DIR)
     else:
         d = results.RUNS_DIR / f"sensing_{name}"
-        out = Outputs(d / "table5.json", d / "noise_sr.png", d / "pid_filtered_gains.json")
+        out = Outputs(d / "table5.json", d / "noise_sr.png", d / "pid_filtered_gains.json",
+                      d / "policies" if preset.train is not None else results.POLICY_DIR)
     run(s.env, ev, preset, name, out,
         Path(args.policy) if args.policy else results.POLICY_DIR / "rl_full.msgpack",
         Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH,

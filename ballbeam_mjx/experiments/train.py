@@ -135,9 +135,11 @@ class Outputs:
 
 
 def policy_file_name(table: str, v: training.Variant) -> str:
-    """The policy file of a table's row, e.g. table2_linear_pid_vmax0.1.msgpack."""
+    """The policy file of a table's row, e.g. table2_linear_pid_vmax0.1.msgpack,
+    table5_mlp_pid_vmax0.5_memory4.msgpack."""
     cap = "nocap" if v.v_max is None else f"vmax{v.v_max:g}"
-    return f"{table}_{v.actor}_{v.obs.replace('+', '-')}_{cap}.msgpack"
+    memory = f"_memory{v.history}" if v.history else ""
+    return f"{table}_{v.actor}_{v.obs.replace('+', '-')}_{cap}{memory}.msgpack"
 
 
 def export_policies(out: dict, paths: Sequence[Path]) -> None:
