@@ -15,7 +15,7 @@ RECORD = $@$(if $(ARGS), ARGS='$(ARGS)')
 
 .PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
 	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu sim2sim sensing sensing-full notebook report bench bench-gpu \
-	video gl brax-ppo brax-ppo-gpu export clean
+	video gl brax-ppo brax-ppo-gpu export paper paper-gpu clean
 
 install: $(VENV)/.installed
 
@@ -156,6 +156,17 @@ brax-ppo: install
 
 brax-ppo-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx brax-ppo --preset gpu --out-dir experiments/results $(ARGS)
+
+# The whole paper in one command (experiments/paper.py holds the phase lists): every phase
+# as its own command, skipped when its results already carry this commit, so a call cut off
+# by the GPU machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
+# paper-gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, report (one GPU).
+# paper: brax-ppo (CPU budget), sim2sim, eval, report. ARGS="--only lqr,train" / "--force".
+paper-gpu:
+	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx paper --device gpu $(ARGS)
+
+paper: install
+	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx paper --device cpu $(ARGS)
 
 # RL (committed policy) and PID (v_max 0.1) from the same start, side by side, e(t) under
 # the frames: experiments/results/rl_vs_pid.mp4 and .gif (a few minutes on 2 CPU cores).

@@ -6,6 +6,7 @@ import datetime
 import functools
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -43,6 +44,15 @@ def device_name() -> str:
     import jax
     d = jax.devices()[0]
     return f"{d.platform}:{getattr(d, 'device_kind', d.platform)} x{jax.device_count()}"
+
+
+def device_slug() -> str:
+    """The device as result file names spell it: 'cpu', 'nvidia_h100_80gb_hbm3' (bench_<slug>.json,
+    paper_<slug>.json)."""
+    import jax
+    if jax.default_backend() == "cpu":
+        return "cpu"
+    return re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
 
 
 def provenance(config: Any, wall_s: float, seeds: Optional[Sequence[int]] = None,

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import re
 import time
 from pathlib import Path
 from typing import Optional
@@ -144,8 +143,7 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
 
 def bench_path(out_dir: Path) -> Path:
     """The device's bench file: one per device, every measured phase in it."""
-    name = re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
-    return Path(out_dir) / f"bench_{'cpu' if jax.default_backend() == 'cpu' else name}.json"
+    return Path(out_dir) / f"bench_{results.device_slug()}.json"
 
 
 def write_phase(path: Path, tag: str, doc: dict) -> dict:

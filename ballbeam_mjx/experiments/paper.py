@@ -1,0 +1,403 @@
+"""``make paper-gpu`` / ``make paper``: every result of the paper in one command, in phases.
+
+Why phases: each result comes from its own command (``tune-pid``, ``lqr``, ``train`` ...),
+some need the results of others (LQR identifies with the searched PID gains; robustness
+and sensing evaluate the trained policy and both gains). PHASES lists them once, in that
+dependency order, for the GPU and for the CPU. Each phase runs as a child process of the
+same CLI its single make target uses: its GPU memory is freed when it ends, a failure is
+its exit status, and its result files record ``BALLBEAM_COMMAND`` = "make paper-gpu (phase
+NAME)" and the commit this command read at its start (``BALLBEAM_GIT_COMMIT``).
+
+The skip rule, so that a run cut off by the GPU machine's 10-minute limit finishes in a
+second call: at a clean commit C, a phase is skipped when
+
+1. every result file it writes carries C in the provenance the phase itself wrote, with the
+   command of this phase ("... (phase NAME)"): the file's provenance for a file it writes
+   alone (gains, sim2sim.json), each of its rows' provenance for a table it shares with
+   other phases (results.write_table keeps the other rows and their provenance, while the
+   file's provenance is that of its last writer), and the file's and every row's for a table
+   it owns (table4.json, table5.json; copied rows with a ``source`` keep their source's);
+2. and this device's record (paper_<device>.json at C) shows it ran, in a call no earlier
+   than the last run of each phase it depends on (``after``): a rerun of tune-pid makes lqr,
+   robustness and sensing run again. A phase without result files (eval, report) has rule 2
+   only.
+
+A dirty tree or an unknown commit skips nothing. C is the commit of the code: the newest
+commit that changed anything but the outputs (experiments/results, experiments/configs,
+experiments/logs, README.md), "+dirty" only when tracked files other than those differ from
+HEAD: neither the results a call writes nor their commit changes C for the next call.
+The record (per phase: status ran / skipped / failed, wall seconds of every attempt) is
+written atomically after every phase and merged over the calls at the same commit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Optional, Sequence, Union
+
+from .. import results
+from ..config import REPO_ROOT, ConfigError
+from ..constants import PID_CAPS, RL_V_MAX
+
+CONFIG_DIR = REPO_ROOT / "experiments" / "configs"
+# Tracked paths the phases write: their changes do not make the code's commit dirty.
+OUTPUT_PATHS = ("experiments/results", "experiments/configs", "experiments/logs", "README.md")
+ALL_ROWS = "all"
+RowSpec = Union[None, str, Callable[[], Sequence[str]]]
+
+
+@dataclasses.dataclass(frozen=True)
+class Output:
+    """A result file a phase writes. ``rows``: None, the file is the phase's alone (its
+    provenance is checked); ALL_ROWS, a table the phase owns (the file's and every own
+    row's); a function giving the names of the phase's rows in a shared table (lazy:
+    the names come from modules that import JAX)."""
+
+    path: Path
+    rows: RowSpec = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Phase:
+    name: str
+    argv: tuple[str, ...]  # the child's command line
+    outputs: tuple[Output, ...] = ()
+    after: tuple[str, ...] = ()  # phases whose results this one reads ("*": every earlier one)
+
+
+def cli(*args: str) -> tuple[str, ...]:
+    """A ballbeam_mjx command line with this interpreter (python3 with PYTHONPATH on the
+    GPU machine, the .venv's python on the CPU: whatever runs this command)."""
+    return (sys.executable, "-m", "ballbeam_mjx") + args
+
+
+def _table(name: str, rows: RowSpec) -> Output:
+    return Output(results.RESULTS_DIR / name, rows)
+
+
+def _pid_rows():
+    return [results.row_name("pid", c) for c in PID_CAPS]
+
+
+def _lqr_rows():
+    return [results.row_name("lqr", c, "full") for c in PID_CAPS]
+
+
+def _rl_row():
+    return [results.row_name("rl", RL_V_MAX, "full")]
+
+
+def _ablation_rows(hypothesis: str):
+    def names():
+        from . import ablation
+        return [v.name for v in ablation.conditions_for(hypothesis)]
+    return names
+
+
+def _brax_row():
+    from . import brax_ppo
+    return [brax_ppo.row_name(RL_V_MAX)]
+
+
+PHASES: dict[str, tuple[Phase, ...]] = {
+    "gpu": (
+        Phase("tune-pid", cli("tune-pid", "--preset", "gpu"),
+              (Output(CONFIG_DIR / "pid_gains.json"), _table("table1.json", _pid_rows))),
+        Phase("lqr", cli("lqr", "--preset", "gpu"),
+              (Output(CONFIG_DIR / "lqr_gains.json"), _table("table3.json", _lqr_rows)),
+              after=("tune-pid",)),
+        Phase("train", cli("train", "--preset", "gpu", "--fresh", "--write-results"),
+              (_table("table1.json", _rl_row),)),
+        Phase("sensing", cli("sensing", "--preset", "gpu"),
+              (_table("table5.json", ALL_ROWS), Output(CONFIG_DIR / "pid_filtered_gains.json")),
+              after=("tune-pid", "lqr", "train")),
+        Phase("robustness", cli("robustness", "--preset", "gpu"),
+              (_table("table4.json", ALL_ROWS),), after=("tune-pid", "lqr", "train")),
+        Phase("ablation", cli("ablation", "--preset", "gpu", "--hypothesis", "all"),
+              (_table("table2.json", _ablation_rows("all")),)),
+        Phase("obs", cli("ablation", "--preset", "gpu", "--hypothesis", "obs"),
+              (_table("table3.json", _ablation_rows("obs")),), after=("train",)),
+        Phase("report", cli("report"), after=("*",)),
+    ),
+    "cpu": (
+        Phase("brax-ppo", cli("brax-ppo", "--preset", "cpu", "--out-dir", str(results.RESULTS_DIR)),
+              (_table("table1.json", _brax_row), _table("brax_ppo_history.json", None))),
+        Phase("sim2sim", cli("sim2sim"), (_table("sim2sim.json", None),)),
+        Phase("eval", cli("eval"), after=("brax-ppo",)),
+        Phase("report", cli("report"), after=("*",)),
+    ),
+}
+
+
+# ---- the commit and the skip rule ------------------------------------------------------------
+
+def code_commit(root: Path = REPO_ROOT) -> str:
+    """The newest commit that changed anything outside OUTPUT_PATHS (so committing the
+    results of a first call keeps the commit of the second), with '+dirty' when tracked
+    files outside them differ from HEAD; BALLBEAM_GIT_COMMIT when set (the GPU machine's
+    copy has no .git)."""
+    if os.environ.get("BALLBEAM_GIT_COMMIT"):
+        return os.environ["BALLBEAM_GIT_COMMIT"]
+    code = ["--", "."] + [f":(exclude){p}" for p in OUTPUT_PATHS]
+    try:
+        head = _git(root, "log", "-1", "--format=%H", *code) or _git(root, "rev-parse", "HEAD")
+        dirty = _git(root, "status", "--porcelain", "--untracked-files=no", *code)
+        return head + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _git(root: Path, *args: str) -> str:
+    return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
+                          check=True).stdout.strip()
+
+
+def clean(commit: str) -> bool:
+    return commit not in ("", "unknown") and not commit.endswith("+dirty")
+
+
+def _written_by(doc, phase: str, commit: str) -> bool:
+    prov = doc.get("provenance") if isinstance(doc, dict) else None
+    return (isinstance(prov, dict) and prov.get("git_commit") == commit
+            and str(prov.get("command", "")).endswith(f"(phase {phase})"))
+
+
+def carries(out: Output, phase: str, commit: str) -> bool:
+    """Whether ``out`` holds what ``phase`` wrote at ``commit`` (rule 1 of the docstring)."""
+    try:
+        doc = json.loads(Path(out.path).read_text())
+    except (OSError, ValueError):
+        return False
+    rows = doc.get("rows") if isinstance(doc.get("rows"), list) else []
+    if out.rows is None:
+        return _written_by(doc, phase, commit)
+    if out.rows == ALL_ROWS:
+        return _written_by(doc, phase, commit) and all(
+            _written_by(r, phase, commit) for r in rows if "source" not in r)
+    by_name = {r.get("name"): r for r in rows if isinstance(r, dict)}
+    return all(n in by_name and _row_ok(by_name[n], phase, commit) for n in out.rows())
+
+
+def _row_ok(row: dict, phase: str, commit: str) -> bool:
+    """A row the phase wrote at ``commit``, or copied (``source``) from a row made then."""
+    if "source" in row:
+        return (row.get("provenance") or {}).get("git_commit") == commit
+    return _written_by(row, phase, commit)
+
+
+def _last_ran(record: dict, name: str) -> int:
+    attempts = record["phases"].get(name, {}).get("attempts", [])
+    return max((a["call"] for a in attempts if a["status"] == "ran"), default=0)
+
+
+def done(phase: Phase, phases: Sequence[Phase], record: dict, commit: str) -> bool:
+    """Whether ``phase`` is skipped at ``commit`` (the rule of the module docstring)."""
+    if not clean(commit) or record.get("commit") != commit:
+        return False
+    mine = _last_ran(record, phase.name)
+    names = [p.name for p in phases]
+    deps = names[:names.index(phase.name)] if "*" in phase.after else phase.after
+    if mine == 0 or any(_last_ran(record, d) > mine for d in deps):
+        return False
+    return all(carries(o, phase.name, commit) for o in phase.outputs)
+
+
+# ---- the record -------------------------------------------------------------------------------
+
+RECORD_DIR = results.RESULTS_DIR
+
+
+def record_path(slug: str, out_dir: Optional[Path] = None) -> Path:
+    """paper_<device>.json, the device named as bench_<device>.json names it."""
+    return Path(out_dir or RECORD_DIR) / f"paper_{slug}.json"
+
+
+def load_record(path: Path, commit: str) -> dict:
+    """The record of the earlier calls at ``commit``; a new one at another commit."""
+    try:
+        record = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        record = None
+    if not isinstance(record, dict) or record.get("commit") != commit:
+        return {"commit": commit, "device": None, "total_wall_s": 0.0, "phases": {}, "calls": []}
+    return record
+
+
+def add_attempt(record: dict, name: str, call: int, status: str, wall_s: float,
+                error: Optional[str] = None) -> None:
+    """One attempt of a phase. Its status is that of its last attempt that was not a skip;
+    its wall seconds, and the record's total, the sum over every attempt of every call
+    (time spent, cut-off attempts included)."""
+    entry = record["phases"].setdefault(name, {"status": status, "wall_s": 0.0, "attempts": []})
+    entry["attempts"].append({"call": call, "status": status, "wall_s": round(wall_s, 2),
+                              **({"error": error} if error else {})})
+    worked = [a["status"] for a in entry["attempts"] if a["status"] != "skipped"]
+    entry["status"] = worked[-1] if worked else "skipped"
+    entry["wall_s"] = round(sum(a["wall_s"] for a in entry["attempts"]), 2)
+    record["total_wall_s"] = round(sum(p["wall_s"] for p in record["phases"].values()), 2)
+
+
+# ---- running --------------------------------------------------------------------------------
+
+class _Stopped(Exception):
+    """SIGTERM (the time limit of experiments/device/run.sh) while a phase runs."""
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """SIGTERM as an exception, so that a cut-off call still writes its record."""
+    def handler(signum, frame):
+        raise _Stopped("SIGTERM")
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave the signal alone
+        old = None
+    try:
+        yield
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+def run_phase(phase: Phase, env: dict) -> tuple[str, Optional[str]]:
+    """The phase's child process to its end: ("ran", None) or ("failed", why)."""
+    proc = subprocess.Popen(phase.argv, cwd=REPO_ROOT, env=env)
+    try:
+        code = proc.wait()
+    except (_Stopped, KeyboardInterrupt) as err:
+        proc.terminate()  # usually signalled already: timeout signals the process group
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        return "failed", f"cut off by {err or 'Ctrl-C'}"
+    return ("ran", None) if code == 0 else ("failed", f"exit status {code}")
+
+
+def select(phases: Sequence[Phase], only: Optional[str]) -> list[Phase]:
+    """The phases named in ``only`` (comma-separated), in the list's order; all without."""
+    if not only:
+        return list(phases)
+    names = [n.strip() for n in only.split(",") if n.strip()]
+    known = [p.name for p in phases]
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise ConfigError(f"unknown phase(s) {bad}: choose from {known}")
+    return [p for p in phases if p.name in names]
+
+
+def _shown(argv: Sequence[str]) -> str:
+    return " ".join(["python"] + list(argv[1:]) if argv and argv[0] == sys.executable else argv)
+
+
+def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, command: str,
+        only: Optional[str] = None, force: bool = False, log=print) -> dict:
+    """Every (or each ``only``) phase in order, skipping the done ones unless ``force``;
+    the record written after each. A failed phase ends the call with a ConfigError."""
+    chosen = select(phases, only)
+    record = load_record(record_file, commit)
+    call = len(record["calls"]) + 1
+    info = {"call": call, "command": command, "outcome": "running", "wall_s": 0.0,
+            "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+    record.update(device=device, order=[p.name for p in phases])
+    record["calls"].append(info)
+    if not clean(commit):
+        log(f"paper: commit {commit!r} is not a clean commit: every phase runs")
+    env = dict(os.environ, BALLBEAM_GIT_COMMIT=commit)
+    t0, counts = time.time(), {"ran": 0, "skipped": 0}
+    try:
+        with _sigterm_raises():
+            for i, phase in enumerate(chosen, 1):
+                tag = f"paper [{i}/{len(chosen)}] {phase.name}"
+                status = _step(phase, phases, record, call, commit, force,
+                               dict(env, BALLBEAM_COMMAND=f"{command} (phase {phase.name})"),
+                               tag, record_file, log)
+                counts[status] += 1
+        info["outcome"] = "done"
+    except _Stopped:
+        info["outcome"] = "cut off by SIGTERM between phases"
+        raise ConfigError("paper: cut off by SIGTERM between phases; run it again to continue")
+    except ConfigError as err:
+        info["outcome"] = str(err)
+        raise
+    finally:
+        info["wall_s"] = round(time.time() - t0, 2)
+        results.atomic_write_json(record_file, record)
+    log(f"paper: done at {commit[:12]}: {counts['ran']} ran, {counts['skipped']} skipped; "
+        f"{info['wall_s']:.0f} s this call, {record['total_wall_s']:.0f} s of phases over "
+        f"{call} call(s); record {record_file}")
+    return record
+
+
+def _step(phase: Phase, phases: Sequence[Phase], record: dict, call: int, commit: str,
+          force: bool, env: dict, tag: str, record_file: Path, log) -> str:
+    """One phase: skipped, or run and recorded; a failure raises the one-line error."""
+    t0 = time.time()
+    if not force and done(phase, phases, record, commit):
+        add_attempt(record, phase.name, call, "skipped", time.time() - t0)
+        results.atomic_write_json(record_file, record)
+        log(f"{tag}: skipped (done at {commit[:12]})")
+        return "skipped"
+    log(f"{tag}: {_shown(phase.argv)}")
+    status, error = run_phase(phase, env)
+    wall = time.time() - t0
+    add_attempt(record, phase.name, call, status, wall, error)
+    results.atomic_write_json(record_file, record)
+    if status != "ran":
+        again = "run the same command again to continue" if error.startswith("cut off") \
+            else "its output is above"
+        raise ConfigError(f"paper: phase {phase.name} failed ({error}) after {wall:.0f} s; "
+                          f"{again} (record {record_file})")
+    log(f"{tag}: ran in {wall:.0f} s")
+    return "ran"
+
+
+# ---- command --------------------------------------------------------------------------------
+
+def probe_device() -> tuple[str, str]:
+    """(slug, name) of the device the phases will see, asked of a child process: this one
+    never starts JAX, whose GPU memory the phases need."""
+    code = ("import json; from ballbeam_mjx import results; "
+            "print(json.dumps([results.device_slug(), results.device_name()]))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, capture_output=True, text=True)
+    if out.returncode != 0:
+        last = (out.stderr.strip().splitlines() or ["no output"])[-1]
+        raise ConfigError(f"paper: JAX did not start in a child process: {last}")
+    slug, name = json.loads(out.stdout.strip().splitlines()[-1])
+    return slug, name
+
+
+def add_parser(sub, common) -> None:
+    p = sub.add_parser("paper", help="every result of the paper, phase by phase, skipping the "
+                                     "phases done at this commit -> paper_<device>.json")
+    common(p)
+    p.add_argument("--device", choices=sorted(PHASES), default="cpu",
+                   help="gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, report; "
+                        "cpu: brax-ppo, sim2sim, eval, report (default cpu)")
+    p.add_argument("--only", help="comma-separated phases to run (others untouched)")
+    p.add_argument("--force", action="store_true", help="run the chosen phases even when done")
+    p.set_defaults(func=cmd_paper)
+
+
+def cmd_paper(args, settings) -> None:
+    if args.overrides or args.goal is not None or args.mjcf or args.episodes is not None:
+        raise ConfigError("paper runs each phase with its own defaults: no --set, --goal, "
+                          "--mjcf or --episodes (run the phase's own command for those)")
+    phases = PHASES[args.device]
+    select(phases, args.only)  # a bad --only fails before JAX starts
+    slug, name = probe_device()
+    if args.device == "gpu" and slug == "cpu":
+        raise ConfigError("paper --device gpu needs a GPU and JAX sees only the CPU "
+                          "(the CPU's part is `make paper`)")
+    command = os.environ.get("BALLBEAM_COMMAND") or f"python -m ballbeam_mjx paper --device {args.device}"
+    run(phases, code_commit(), name, record_path(slug), command, args.only, args.force)

@@ -1,0 +1,173 @@
+"""``paper``: the skip rule, the record over two calls, a failing phase. Fake phases (tiny
+Python children that write JSON like the real commands do) stand in for the training."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from ballbeam_mjx import results
+from ballbeam_mjx.config import ConfigError, EvalConfig
+from ballbeam_mjx.experiments import paper
+
+COMMIT = "c0ffee" * 6 + "abcd"
+
+# A fake phase: merges row NAME (provenance from the environment, as results.provenance
+# reads it) into TABLE, writes a gains-like file, logs its name; fails while FAIL exists.
+WRITER = """
+import json, os, sys
+table, name, gains, log, fail = sys.argv[1:6]
+open(log, "a").write(name + "\\n")
+if os.path.exists(fail):
+    sys.exit(3)
+prov = {"git_commit": os.environ["BALLBEAM_GIT_COMMIT"], "command": os.environ["BALLBEAM_COMMAND"]}
+try:
+    rows = json.load(open(table))["rows"]
+except OSError:
+    rows = []
+rows = [r for r in rows if r["name"] != name] + [{"name": name, "provenance": prov}]
+json.dump({"rows": rows, "provenance": prov}, open(table, "w"))
+json.dump({"provenance": prov}, open(gains, "w"))
+"""
+
+
+def fake_phases(tmp: Path):
+    def phase(name, after=(), outputs=True):
+        argv = (sys.executable, "-c", WRITER, str(tmp / "table.json"), name,
+                str(tmp / f"gains_{name}.json"), str(tmp / "log.txt"), str(tmp / f"fail_{name}"))
+        outs = (paper.Output(tmp / "table.json", lambda: [name]),
+                paper.Output(tmp / f"gains_{name}.json")) if outputs else ()
+        return paper.Phase(name, argv, outs, after)
+    # b reads a's results; c (like report) has no result file and follows every phase
+    return (phase("a"), phase("b", after=("a",)), phase("c", after=("*",), outputs=False))
+
+
+def call(tmp, phases, commit=COMMIT, **kw):
+    return paper.run(phases, commit, "cpu:test", tmp / "paper_test.json", "make paper",
+                     log=lambda *_: None, **kw)
+
+
+def ran(tmp) -> list[str]:
+    log = tmp / "log.txt"
+    names = log.read_text().split() if log.exists() else []
+    log.unlink(missing_ok=True)
+    return names
+
+
+def restamp(path: Path, name: str, **prov):
+    doc = json.loads(path.read_text())
+    for r in doc["rows"]:
+        if r["name"] == name:
+            r["provenance"].update(prov)
+    path.write_text(json.dumps(doc))
+
+
+def test_skip_rule(tmp_path):
+    phases = fake_phases(tmp_path)
+    call(tmp_path, phases)
+    assert ran(tmp_path) == ["a", "b", "c"]
+    call(tmp_path, phases)  # every result carries the commit: nothing runs
+    assert ran(tmp_path) == []
+    # b's row from another commit: b runs, then c (it follows every phase); a stays
+    restamp(tmp_path / "table.json", "b", git_commit="0" * 40)
+    call(tmp_path, phases)
+    assert ran(tmp_path) == ["b", "c"]
+    # a's row at this commit but by another command (a single target): a, then what reads it
+    restamp(tmp_path / "table.json", "a", command="make tune-pid")
+    call(tmp_path, phases)
+    assert ran(tmp_path) == ["a", "b", "c"]
+    call(tmp_path, phases, force=True, only="b")
+    assert ran(tmp_path) == ["b"]
+    call(tmp_path, phases)  # b reran after c: c follows it again
+    assert ran(tmp_path) == ["c"]
+    call(tmp_path, phases, commit=COMMIT + "+dirty")  # a dirty tree skips nothing
+    assert ran(tmp_path) == ["a", "b", "c"]
+
+
+def test_record_merges_two_calls(tmp_path):
+    phases = fake_phases(tmp_path)
+    (tmp_path / "fail_b").touch()
+    with pytest.raises(ConfigError, match="phase b failed"):
+        call(tmp_path, phases)  # a runs, b fails: the call stops there
+    first = json.loads((tmp_path / "paper_test.json").read_text())
+    assert {n: p["status"] for n, p in first["phases"].items()} == {"a": "ran", "b": "failed"}
+    (tmp_path / "fail_b").unlink()
+    rec = call(tmp_path, phases)
+    assert rec == json.loads((tmp_path / "paper_test.json").read_text())
+    assert rec["commit"] == COMMIT and len(rec["calls"]) == 2
+    assert {n: p["status"] for n, p in rec["phases"].items()} == {"a": "ran", "b": "ran", "c": "ran"}
+    assert [a["status"] for a in rec["phases"]["a"]["attempts"]] == ["ran", "skipped"]
+    assert [a["status"] for a in rec["phases"]["b"]["attempts"]] == ["failed", "ran"]
+    attempts = [a["wall_s"] for p in rec["phases"].values() for a in p["attempts"]]
+    assert rec["phases"]["a"]["wall_s"] == pytest.approx(first["phases"]["a"]["wall_s"], abs=0.05)
+    assert first["phases"]["a"]["wall_s"] > 0
+    assert rec["total_wall_s"] == pytest.approx(sum(attempts), abs=0.05)
+    assert rec["total_wall_s"] > first["total_wall_s"]
+    ran(tmp_path)
+    other = call(tmp_path, phases, commit="1" * 40)  # another commit starts a new record
+    assert len(other["calls"]) == 1 and ran(tmp_path) == ["a", "b", "c"]
+
+
+def test_failing_phase_one_line_nonzero(tmp_path, monkeypatch, capsys):
+    from ballbeam_mjx import cli
+    bad = paper.Phase("bad", (sys.executable, "-c", "import sys; print('boom', file=sys.stderr); sys.exit(3)"))
+    never = paper.Phase("after", (sys.executable, "-c", f"open({str(tmp_path / 'x')!r}, 'w')"))
+    monkeypatch.setitem(paper.PHASES, "cpu", (bad, never))
+    monkeypatch.setattr(paper, "probe_device", lambda: ("cpu", "cpu:test"))
+    monkeypatch.setattr(paper, "RECORD_DIR", tmp_path)
+    monkeypatch.setenv("BALLBEAM_GIT_COMMIT", COMMIT)
+    assert cli.main(["paper", "--device", "cpu"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: paper: phase bad failed (exit status 3)")
+    assert not (tmp_path / "x").exists()
+    rec = json.loads((tmp_path / "paper_cpu.json").read_text())
+    assert rec["phases"]["bad"]["status"] == "failed" and "after" not in rec["phases"]
+    assert cli.main(["paper", "--device", "cpu", "--only", "nope"]) == 2
+    assert "unknown phase" in capsys.readouterr().err
+    monkeypatch.setattr(paper, "probe_device", lambda: ("cpu", "cpu:cpu x1"))
+    assert cli.main(["paper", "--device", "gpu"]) == 2
+    assert "needs a GPU" in capsys.readouterr().err
+
+
+def test_phase_lists_parse_and_depend_backwards():
+    """Every phase is a command line the real CLI accepts, in the documented order, and
+    depends on earlier phases only."""
+    from ballbeam_mjx import cli
+    parser = cli.build_parser()
+    assert [p.name for p in paper.PHASES["gpu"]] == [
+        "tune-pid", "lqr", "train", "sensing", "robustness", "ablation", "obs", "report"]
+    assert [p.name for p in paper.PHASES["cpu"]] == ["brax-ppo", "sim2sim", "eval", "report"]
+    for phases in paper.PHASES.values():
+        for i, p in enumerate(phases):
+            assert p.argv[:3] == (sys.executable, "-m", "ballbeam_mjx")
+            parser.parse_args(list(p.argv[3:]))
+            assert set(p.after) <= {q.name for q in phases[:i]} | {"*"}
+            for o in p.outputs:
+                assert o.rows in (None, paper.ALL_ROWS) or all(isinstance(n, str) for n in o.rows())
+
+
+def test_shared_table_rows_checked_per_row(tmp_path):
+    """Through results.write_table: tune-pid's rows of table1.json still count as done
+    after train merged its row (the file's provenance is then train's), and stop counting
+    when another command rewrote one of them."""
+    ev = EvalConfig(episodes=2)
+    metrics = {k: 1.0 for k in results.METRIC_KEYS}
+    tune, train = paper.PHASES["gpu"][0], paper.PHASES["gpu"][2]
+    table = dataclasses.replace(tune.outputs[1], path=tmp_path / "table1.json")
+    rl = dataclasses.replace(train.outputs[0], path=tmp_path / "table1.json")
+
+    def write(names, command, commit=COMMIT):
+        rows = [results.make_row(n, "x", "x", None, [0], [metrics]) for n in names]
+        results.write_table(table.path, "table1", rows, ev, 0.5,
+                            {"git_commit": commit, "command": command})
+
+    write(table.rows(), "make paper-gpu (phase tune-pid)")
+    write(rl.rows(), "make paper-gpu (phase train)")
+    assert paper.carries(table, "tune-pid", COMMIT) and paper.carries(rl, "train", COMMIT)
+    assert not paper.carries(table, "tune-pid", "1" * 40)
+    write(table.rows()[:1], "make tune-pid")
+    assert not paper.carries(table, "tune-pid", COMMIT) and paper.carries(rl, "train", COMMIT)
