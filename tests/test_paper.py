@@ -171,3 +171,43 @@ def test_shared_table_rows_checked_per_row(tmp_path):
     assert not paper.carries(table, "tune-pid", "1" * 40)
     write(table.rows()[:1], "make tune-pid")
     assert not paper.carries(table, "tune-pid", COMMIT) and paper.carries(rl, "train", COMMIT)
+
+
+CUT_OFF = """
+import sys
+from pathlib import Path
+from ballbeam_mjx.config import ConfigError
+from ballbeam_mjx.experiments import paper
+tmp = Path(sys.argv[1])
+quick = paper.Phase("quick", (sys.executable, "-c", "pass"))
+slow = paper.Phase("slow", (sys.executable, "-c", "import time; time.sleep(60)"))
+try:
+    paper.run((quick, slow), "c" * 40, "cpu:test", tmp / "paper_test.json", "make paper")
+except ConfigError as err:
+    print(f"error: {err}", file=sys.stderr)
+    sys.exit(2)
+"""
+
+
+def test_cut_off_call_keeps_its_record(tmp_path):
+    """SIGTERM to the process group (what run.sh's timeout sends) mid-phase: the child
+    ends, the record keeps the finished phase and the cut-off attempt, one line says so."""
+    import os
+    import signal
+    import subprocess
+    import time
+    proc = subprocess.Popen([sys.executable, "-c", CUT_OFF, str(tmp_path)], cwd=paper.REPO_ROOT,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    record = tmp_path / "paper_test.json"
+    deadline = time.time() + 60
+    while not (record.exists() and '"quick"' in record.read_text()) and time.time() < deadline:
+        time.sleep(0.1)
+    time.sleep(0.5)  # the slow phase has started
+    os.killpg(proc.pid, signal.SIGTERM)
+    err = proc.communicate(timeout=60)[1].strip().splitlines()
+    assert proc.returncode == 2
+    assert err[-1].startswith("error: paper: phase slow failed (cut off by SIGTERM)")
+    rec = json.loads(record.read_text())
+    assert rec["phases"]["quick"]["status"] == "ran"
+    assert rec["phases"]["slow"]["status"] == "failed" and rec["phases"]["slow"]["wall_s"] > 0
+    assert rec["calls"][0]["outcome"].startswith("paper: phase slow failed")
