@@ -466,7 +466,8 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
 
 
 README_START, README_END = "<!-- report:start -->", "<!-- report:end -->"
-README_MORE = ("Beyond the paper (LQR, observation subsets, robustness, the engine cross-check): "
+README_MORE = ("Beyond the paper (LQR, observation subsets, robustness, sensor noise and "
+               "noise-trained RL (Table V), the engine cross-check): "
                "[REPORT.md](experiments/results/REPORT.md).")
 
 
