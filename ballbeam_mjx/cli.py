@@ -33,7 +33,7 @@ class Settings:
                          reward=self.reward)
 
 
-_UNSET = object()  # --v-max not given (None means "no cap")
+_UNSET = object()  # --v-max / --stop-sr not given (None means "no cap" / "no stop")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -48,6 +48,18 @@ def _v_max(text: str) -> Optional[float]:
         return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"invalid cap {text!r}: a number in m/s or 'none'")
+
+
+def _stop_sr(text: str) -> Optional[float]:
+    if text.lower() in ("none", "null", "off"):
+        return None
+    try:
+        sr = float(text)
+    except ValueError:
+        sr = -1.0
+    if not 0 < sr <= 100:
+        raise argparse.ArgumentTypeError(f"invalid SR {text!r}: a percentage in (0, 100] or 'none'")
+    return sr
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -81,6 +93,10 @@ def _parse_train(sub) -> None:
     p.add_argument("--write-results", action="store_true",
                    help="write the RL row into experiments/results/table1.json, the policy "
                         "file and the figures (the committed results)")
+    p.add_argument("--stop-sr", type=_stop_sr, default=_UNSET,
+                   help="end training once every seed's monitoring SR (%%) reaches this, "
+                        "or 'none' (default: the preset's, presets.STOP_WHEN_SR: 100 on the "
+                        "cpu preset, none on gpu)")
     p.add_argument("--stop-after-calls", type=int, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_train)
 
@@ -228,8 +244,10 @@ def cmd_train(args, s: Settings) -> None:
     where = train.Outputs(table=home / "table1.json",
                           policy=(results.POLICY_DIR if args.write_results else run_dir) / f"{name}.msgpack",
                           curve=home / f"{name}_learning_curve.png", timeseries=home / "rl_timeseries.png")
+    stop_sr = presets.STOP_WHEN_SR.get(preset) if args.stop_sr is _UNSET else args.stop_sr
     out = train.run(s.env, _train_cfg(args, preset), variant, s.eval, run_dir, where,
                     resume=args.resume, fresh=args.fresh, stop_after_calls=args.stop_after_calls,
+                    stop_when_sr=stop_sr,
                     logdir=Path(args.logdir) if args.logdir else None)
     if out["stopped"]:
         return

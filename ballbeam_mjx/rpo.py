@@ -44,6 +44,9 @@ class TrainConfig:
     num_epochs: int = 4
     total_env_steps: int = 20_000_000  # per seed (a 2-seed probe on an H200 reached SR 100% by 12M)
     learning_rate: float = 3e-4
+    # None: a constant rate; else linear from learning_rate to this over the whole budget
+    # (every gradient step of num_iterations)
+    learning_rate_end: Optional[float] = None
     max_grad_norm: float = 1.0
     discounting: float = 0.99
     gae_lambda: float = 0.95
@@ -90,6 +93,9 @@ class TrainConfig:
                 raise ConfigError(f"train.{name} must be >= 1, got {getattr(self, name)}")
         if self.num_envs % self.num_minibatches:
             raise ConfigError("train.num_envs must be divisible by train.num_minibatches")
+        if not self.learning_rate > 0 or (self.learning_rate_end is not None
+                                          and self.learning_rate_end < 0):
+            raise ConfigError("train.learning_rate must be positive and learning_rate_end >= 0")
         if self.rpo_alpha < 0:
             raise ConfigError(f"train.rpo_alpha must be >= 0, got {self.rpo_alpha}")
         if not self.init_noise_std > 0:
@@ -199,7 +205,13 @@ def rpo_loss(params, normalizer_params, data: types.Transition, key, nets, cfg: 
 
 
 def make_optimizer(cfg: TrainConfig):
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
+    """Adam after global-norm clipping; the rate constant, or decaying linearly to
+    ``learning_rate_end`` by the budget's last gradient step."""
+    lr = cfg.learning_rate
+    if cfg.learning_rate_end is not None:
+        lr = optax.linear_schedule(cfg.learning_rate, cfg.learning_rate_end,
+                                   cfg.num_iterations * cfg.num_epochs * cfg.num_minibatches)
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr))
 
 
 # ---- the policy as a Controller (same rollout/metrics as PID) ---------------------------

@@ -27,6 +27,11 @@ TRAIN = {
                          eval_episodes=4, checkpoint_every=1),
 }
 
+# `make train` ends once every run's monitoring SR (TrainConfig.eval_episodes episodes of
+# the protocol's length, after every call) reaches this, then evaluates on the 1000
+# episodes as always. A preset not named here trains its whole budget (the GPU's Table I row).
+STOP_WHEN_SR = {"cpu": 100.0}
+
 PID_SEARCH = {
     "gpu": SearchConfig(candidates=2048, episodes_stage1=256, finalists=32, episodes_stage2=1000,
                         refine_rounds=3, refine_candidates=48, chunk=1024),

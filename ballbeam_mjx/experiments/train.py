@@ -35,7 +35,8 @@ def progress_printer(cfg: rpo.TrainConfig, n_runs: int, log=print) -> Callable:
             f"  reward/step {np.mean(history['reward_per_step'][-1]):7.3f}"
             f"  ep return {np.mean(m['episode_return']):8.2f}"
             f"  fail {100 * np.mean(m['failure_rate']):5.1f}%  e_goal {float(m['e_goal'][0]):.2f}"
-            f"  eval SR {np.mean(sr):5.1f}% (per run {' '.join(f'{x:.0f}' for x in sr)})")
+            f"  eval SR {np.mean(sr):5.1f}% (per run {' '.join(f'{x:.0f}' for x in sr)};"
+            f" {history['eval_call_s'][-1]:.1f} s)  at {history['wall_s'][-1]:.0f} s")
 
     return show
 
@@ -105,6 +106,9 @@ def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
     if res.stopped:
         log("stopping early as asked; continue with --resume")
         return out
+    if len(res.history["eval_sr"]) < res.cfg.num_calls and res.history["eval_sr"]:
+        log(f"solved: monitoring SR >= {loop.stop_when_sr:g}% after "
+            f"{res.history['env_steps'][-1]:,.0f} env steps; the final evaluation follows")
     rows, k, examples, eval_wall = evaluate_runs(res, eval_cfg)
     prov = results.provenance({"env": res.env.cfg, "train": res.cfg, "eval": eval_cfg,
                                "variants": list(variants)}, time.time() - t0, seeds=res.runs.seeds)
@@ -174,12 +178,16 @@ def write_outputs(out: dict, eval_cfg: EvalConfig, where: Outputs, table_name: s
 def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, variant: training.Variant,
         eval_cfg: EvalConfig, run_dir: Path, where: Outputs, resume: bool = False,
         fresh: bool = False, stop_after_calls: Optional[int] = None,
-        logdir: Optional[Path] = None, log=print) -> dict:
+        stop_when_sr: Optional[float] = None, logdir: Optional[Path] = None,
+        log=print) -> dict:
     """The ``make train`` job: one variant's seeds, then its row, policy and figures.
-    TensorBoard events go to ``logdir`` (default: the run directory's tensorboard/)."""
+    ``stop_when_sr``: end training once every seed's monitoring SR reaches it (the final
+    evaluation still runs). TensorBoard events go to ``logdir`` (default: the run
+    directory's tensorboard/)."""
     if fresh:
         clear_run(run_dir)
-    loop = training.Loop(run_dir=run_dir, resume=resume, stop_after_calls=stop_after_calls)
+    loop = training.Loop(run_dir=run_dir, resume=resume, stop_after_calls=stop_after_calls,
+                         stop_when_sr=stop_when_sr)
     out = train_and_evaluate(env_cfg, train_cfg, [variant], eval_cfg, loop,
                              logdir=logdir or Path(run_dir) / "tensorboard", log=log)
     if not out["stopped"]:
