@@ -167,7 +167,9 @@ def _parse_report_bench(sub) -> None:
     p.add_argument("--eval-only", action="store_true",
                    help="only the evaluation timing (phase 'eval' unless --tag)")
     p.add_argument("--solve-only", action="store_true",
-                   help="only the time-to-solve runs (gpu preset; phase 'solve' unless --tag)")
+                   help="only the time-to-solve runs (phase 'solve' unless --tag); on the "
+                        "cpu preset: make train's job (1 seed, its monitor and stop, then the "
+                        "final evaluation)")
     p.add_argument("--overlap-compile", choices=("auto", "on", "off"), default="auto",
                    help="time to solve: compile the evaluator beside the first training call "
                         "(auto: on for an accelerator)")
@@ -362,20 +364,22 @@ def cmd_bench(args, s: Settings) -> None:
     from .experiments import bench, presets
     preset = presets.pick(args.preset, presets.BENCH_SIZES)
     train_cfg = presets.TRAIN[preset]
-    solve = None
-    if preset == "gpu" and not args.no_solve:
+    solve, seeds = None, bench.SOLVE_SEEDS
+    if preset == "gpu" and not args.no_solve:  # until SR 100% on the 1000 episodes
         solve = dataclasses.replace(train_cfg, eval_episodes=s.eval.episodes,
                                     iterations_per_call=5, total_env_steps=40_000_000,
                                     checkpoint_every=1000)
+    elif args.solve_only and not args.no_solve:  # make train's own job: preset, monitor, stop
+        solve, seeds = train_cfg, (1,)
     if args.tag and not args.tag.replace("_", "").replace("-", "").isalnum():
         raise ConfigError(f"--tag must be letters, digits, '-' or '_', got {args.tag!r}")
     if args.solve_only and solve is None:
-        raise ConfigError("--solve-only needs the gpu preset and no --no-solve "
-                          "(time to solve is measured on the GPU only)")
+        raise ConfigError("--solve-only and --no-solve exclude each other")
     tag = args.tag or ("solve" if args.solve_only else "eval" if args.eval_only else "")
     bench.run(presets.BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=tag,
               solve_only=args.solve_only, eval_only=args.eval_only,
-              overlap_compile={"auto": None, "on": True, "off": False}[args.overlap_compile])
+              overlap_compile={"auto": None, "on": True, "off": False}[args.overlap_compile],
+              solve_seeds=seeds, stop_sr=presets.STOP_WHEN_SR.get(preset, 100.0))
 
 
 DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"

@@ -112,18 +112,20 @@ def _eval_time(env_cfg: EnvConfig, eval_cfg: EvalConfig, log):
 
 
 def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
-                  overlap_compile: Optional[bool], log) -> dict:
-    """Train the Table I variant until every seed's monitoring SR is 100%. The clock stops
-    at the end of the solving call's evaluation (the loop's wall_s, compile included);
-    the final evaluation and files after it are ``after_solve_s``."""
+                  overlap_compile: Optional[bool], log, stop_sr: float = 100.0) -> dict:
+    """Train the Table I variant until every seed's monitoring SR (``cfg.eval_episodes``
+    episodes) reaches ``stop_sr``. The clock stops at the end of the solving call's
+    evaluation (the loop's wall_s, compile included); the final evaluation on ``eval_cfg``
+    after it is ``after_solve_s``, its SR ``final_sr`` (``make train``'s printed result),
+    and the whole job ``with_final_eval_s``."""
     t0 = time.time()
     loop = training.Loop(run_dir=Path("runs") / f"bench_solve_{cfg.num_seeds}",
-                         stop_when_sr=100.0, overlap_compile=overlap_compile)
+                         stop_when_sr=stop_sr, overlap_compile=overlap_compile)
     clear_run(loop.run_dir)
     out = train_and_evaluate(env_cfg, cfg, [training.Variant("full", RL_V_MAX)], eval_cfg,
                              loop, log=log)
     wall_all, hist = time.time() - t0, out["history"]
-    solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= 100.0
+    solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= stop_sr
     wall = hist["wall_s"][-1] if solved else None
     tr_s, ev_s = hist["train_call_s"], hist["eval_call_s"]
     d = {"wall_s": wall, "solved": solved, "seeds": cfg.seeds, "compile_s": out["compile_s"],
@@ -134,11 +136,16 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
          "after_solve_s": (wall_all - wall) if solved else None,
          "train_call_s": tr_s, "eval_call_s": ev_s,
          "env_steps_per_seed": hist["env_steps"][-1] if hist["env_steps"] else 0,
-         "eval_sr_last": hist["eval_sr"][-1] if hist["eval_sr"] else None}
+         "eval_sr_last": hist["eval_sr"][-1] if hist["eval_sr"] else None,
+         "stop_sr": stop_sr, "monitor_episodes": cfg.eval_episodes,
+         "best_eval_sr": max((min(sr) for sr in hist["eval_sr"]), default=None),
+         "final_sr": out["rows"][0]["SR"]["mean"] if out.get("rows") else None,
+         "final_episodes": eval_cfg.episodes, "with_final_eval_s": wall_all}
     log(f"  solved={solved} in {wall if solved else wall_all:.1f} s (compile "
         f"{d['compile_s']:.1f} s, training {d['training_s']:.1f} s, {d['calls']} "
         f"evaluations {d['evaluations_s']:.1f} s; final evaluation and files after it "
-        f"{d['after_solve_s'] or 0.0:.1f} s)")
+        f"{d['after_solve_s'] or 0.0:.1f} s; final SR {d['final_sr']}% on "
+        f"{eval_cfg.episodes} episodes)")
     return d
 
 
@@ -163,11 +170,13 @@ def write_phase(path: Path, tag: str, doc: dict) -> dict:
 def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         eval_cfg: EvalConfig = EvalConfig(), env_cfg: EnvConfig = EnvConfig(),
         out_dir: Path = results.RESULTS_DIR, tag: str = "", solve_only: bool = False,
-        eval_only: bool = False, overlap_compile: Optional[bool] = None, log=print) -> dict:
+        eval_only: bool = False, overlap_compile: Optional[bool] = None,
+        solve_seeds: tuple[int, ...] = SOLVE_SEEDS, stop_sr: float = 100.0, log=print) -> dict:
     """All phases in order into ``phases[tag or "default"]`` of the device's bench file;
     ``solve_only`` runs just the time-to-solve phase (the other fields stay null), for a
     short GPU slot; ``eval_only`` just the evaluation timing (to compare XLA flags, say).
-    ``overlap_compile`` goes to the training loop (None: on for an accelerator)."""
+    ``overlap_compile`` goes to the training loop (None: on for an accelerator);
+    ``solve_seeds``: the seed counts of the time-to-solve runs, each stopping at ``stop_sr``."""
     if solve_only and eval_only:
         raise ConfigError("choose at most one of --solve-only and --eval-only")
     t_start = time.time()
@@ -183,10 +192,11 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
     path, tag = bench_path(out_dir), tag or "default"
     # The throughput phases use PRNGKey(0); the time-to-solve runs use the solve config's seeds.
     seeds = list(dict.fromkeys(([] if solve_only or eval_only else [0]) + (
-        [] if solve_cfg is None else dataclasses.replace(solve_cfg, num_seeds=max(SOLVE_SEEDS)).seeds)))
+        [] if solve_cfg is None else dataclasses.replace(solve_cfg, num_seeds=max(solve_seeds)).seeds)))
     config = {"env": env_cfg, "train": train_cfg, "solve": solve_cfg, "eval": eval_cfg,
               "sizes": list(sizes), "solve_only": solve_only, "eval_only": eval_only,
-              "overlap_compile": overlap_compile}
+              "overlap_compile": overlap_compile, "solve_seeds": list(solve_seeds),
+              "stop_sr": stop_sr}
     solve: dict = {}
 
     def write(complete: bool) -> dict:
@@ -195,10 +205,10 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         return write_phase(path, tag, _document(m, solve, train_cfg, complete, prov))["phases"][tag]
 
     write(complete=False)
-    for n in (SOLVE_SEEDS if solve_cfg is not None else ()):
+    for n in (solve_seeds if solve_cfg is not None else ()):
         log(f"time to solve, {n} seed(s)")
         solve[n] = time_to_solve(rl_env.cfg, dataclasses.replace(solve_cfg, num_seeds=n),
-                                 eval_cfg, overlap_compile, log)
+                                 eval_cfg, overlap_compile, log, stop_sr)
         write(complete=False)
     doc = write(complete=True)
     log(f"wrote {path} (phase {tag!r})")
