@@ -15,10 +15,15 @@ from .pid_search import SearchConfig
 from .sensing import FilteredSearchConfig, SensingPreset
 
 TRAIN = {
-    # 2 CPU cores: a few minutes.
-    "cpu": TrainConfig(num_envs=256, unroll_length=32, num_minibatches=4, num_epochs=4,
-                       total_env_steps=1_500_000, num_seeds=1, iterations_per_call=20,
-                       eval_episodes=64, checkpoint_every=2),
+    # 2 CPU cores, chosen for wall time to SR 100% (PERF.md, CPU section): 16 epochs on a
+    # 64 x 64 network (SGD on the GPU's 256 x 256 dominated the CPU's time; the smaller net
+    # takes 3x less time per call), stopped by STOP_WHEN_SR. Measured, seed 0: monitor SR
+    # 100% after 1.64M env steps, 1000-episode SR 100.0%, 200 s for the whole job at load
+    # average about 4 on 2 cores (seed 1: 0.98M steps, SR 100.0%, 262 s at load about 6).
+    # The budget is a cap: about 6-7 minutes under that load if it never solves.
+    "cpu": TrainConfig(num_envs=256, unroll_length=32, num_minibatches=4, num_epochs=16,
+                       hidden=(64, 64), total_env_steps=5_000_000, num_seeds=1,
+                       iterations_per_call=20, eval_episodes=64, checkpoint_every=2),
     # One H100/H200: the paper's 5 seeds in one program.
     "gpu": TrainConfig(),
     # Tests.
@@ -84,8 +89,9 @@ BENCH_SIZES = {"cpu": (256, 1024, 4096),
 BRAX_PPO = {
     # Table I's budget: 20M env steps per seed, 5 seeds (one H100/H200).
     "gpu": BraxPPOConfig(),
-    # 2 CPU cores, 1 seed: the batch and the env steps of presets.TRAIN["cpu"] (the RL row's
-    # CPU run), so the two trainers compare at the same budget.
+    # 2 CPU cores, 1 seed: the batch and the env steps of the RL row's first CPU run (256
+    # envs, 1.64M env steps; TRAIN["cpu"] now stops once solved, after 1-2M), so the two
+    # trainers compare at about the same budget.
     "cpu": BraxPPOConfig(num_timesteps=1_638_400, num_envs=256, batch_size=64,
                          num_minibatches=4, num_seeds=1),
     # Tests and a check that the command runs end to end.
