@@ -73,6 +73,7 @@ def test_time_to_solve_stops_at_the_solving_evaluation(tmp_path, monkeypatch):
         assert d["after_solve_s"] >= 0.2 and d["calls"] == 2
         assert abs(d["training_s"] - 0.004) < 1e-9 and abs(d["evaluations_s"] - 0.005) < 1e-9
         assert abs(d["other_s"] - (d["wall_s"] - 0.014 - 0.005)) < 1e-9
+        assert len(d["load_avg_1min"]) == 2 and d["final_sr"] is None  # no final rows faked
     assert saved["time_to_solve_s"] == saved["time_to_solve_detail"]["1"]["wall_s"]
     assert len(saved["time_to_solve_detail"]["5"]["seeds"]) == 5
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import re
 import time
 from pathlib import Path
@@ -111,6 +112,14 @@ def _eval_time(env_cfg: EnvConfig, eval_cfg: EvalConfig, log):
     return t, first
 
 
+def _load() -> Optional[float]:
+    """The 1-minute load average (None where the OS has none): timings on shared cores."""
+    try:
+        return round(os.getloadavg()[0], 2)
+    except (AttributeError, OSError):
+        return None
+
+
 def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
                   overlap_compile: Optional[bool], log, stop_sr: float = 100.0) -> dict:
     """Train the Table I variant until every seed's monitoring SR (``cfg.eval_episodes``
@@ -118,7 +127,7 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
     evaluation (the loop's wall_s, compile included); the final evaluation on ``eval_cfg``
     after it is ``after_solve_s``, its SR ``final_sr`` (``make train``'s printed result),
     and the whole job ``with_final_eval_s``."""
-    t0 = time.time()
+    t0, load_start = time.time(), _load()
     loop = training.Loop(run_dir=Path("runs") / f"bench_solve_{cfg.num_seeds}",
                          stop_when_sr=stop_sr, overlap_compile=overlap_compile)
     clear_run(loop.run_dir)
@@ -140,7 +149,8 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
          "stop_sr": stop_sr, "monitor_episodes": cfg.eval_episodes,
          "best_eval_sr": max((min(sr) for sr in hist["eval_sr"]), default=None),
          "final_sr": out["rows"][0]["SR"]["mean"] if out.get("rows") else None,
-         "final_episodes": eval_cfg.episodes, "with_final_eval_s": wall_all}
+         "final_episodes": eval_cfg.episodes, "with_final_eval_s": wall_all,
+         "load_avg_1min": [load_start, _load()]}  # at start and end: others share the CPU
     log(f"  solved={solved} in {wall if solved else wall_all:.1f} s (compile "
         f"{d['compile_s']:.1f} s, training {d['training_s']:.1f} s, {d['calls']} "
         f"evaluations {d['evaluations_s']:.1f} s; final evaluation and files after it "
@@ -212,7 +222,8 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         write(complete=False)
     doc = write(complete=True)
     log(f"wrote {path} (phase {tag!r})")
-    _summary(doc, solve_cfg is not None, log)
+    _summary(doc, {n: k for n, k in ((1, "time_to_solve_s"), (5, "time_to_solve_5_seeds_s"))
+                   if n in solve}, log)
     return doc
 
 
@@ -236,10 +247,11 @@ def _document(m: dict, solve: dict, train_cfg: rpo.TrainConfig, complete: bool, 
     }
 
 
-def _summary(doc: dict, solving: bool, log) -> None:
+def _summary(doc: dict, measured: dict, log) -> None:
+    """``measured``: the time-to-solve keys whose runs ran (a None there: not solved)."""
     for k, fmt in (("env_steps_per_s", ",.0f"), ("train_env_steps_per_s", ",.0f"),
                    ("compile_s", ".1f"), ("eval_s", ".2f"), ("time_to_solve_s", ".1f"),
                    ("time_to_solve_5_seeds_s", ".1f")):
         v = doc[k]
-        missing = "not solved" if solving and k.startswith("time_to_solve") else "-"
+        missing = "not solved" if k in measured.values() else "-"
         log(f"{k:<28}{(format(v, fmt) if v is not None else missing):>16}")
