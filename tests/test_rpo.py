@@ -193,3 +193,20 @@ def test_linear_and_mlp_runs_share_a_program_and_keep_their_heads(rl_env):
                                zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
     assert same(p0["linear"], p1["linear"], 0) and not same(p0["linear"], p1["linear"], 1)
     assert same(p0["mlp"], p1["mlp"], 1) and not same(p0["mlp"], p1["mlp"], 0)
+
+
+def test_learning_rate_decays_linearly_to_its_end():
+    """train.learning_rate_end: Adam's step (lr x a unit ratio at a constant gradient)
+    falls linearly to the end value by the budget's last gradient step; the default is
+    constant."""
+    cfg = rpo.TrainConfig(num_envs=16, unroll_length=4, num_minibatches=2, num_epochs=1,
+                          total_env_steps=128, iterations_per_call=1, learning_rate_end=0.0)
+    n = cfg.num_iterations * cfg.num_epochs * cfg.num_minibatches
+    for c, want in ((cfg, [cfg.learning_rate * (1 - i / n) for i in range(n + 1)]),
+                    (dataclasses.replace(cfg, learning_rate_end=None), [cfg.learning_rate] * (n + 1))):
+        opt, params = rpo.make_optimizer(c), jnp.ones(3)
+        state, steps = opt.init(params), []
+        for _ in range(n + 1):
+            update, state = opt.update(jnp.full(3, 0.1), state, params)
+            steps.append(float(jnp.abs(update).max()))
+        np.testing.assert_allclose(steps, want, rtol=1e-3, atol=1e-9)
