@@ -33,7 +33,7 @@ class Settings:
                          reward=self.reward)
 
 
-_UNSET = object()  # --v-max not given (None means "no cap")
+_UNSET = object()  # --v-max / --stop-sr not given (None means "no cap" / "no stop")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -48,6 +48,18 @@ def _v_max(text: str) -> Optional[float]:
         return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"invalid cap {text!r}: a number in m/s or 'none'")
+
+
+def _stop_sr(text: str) -> Optional[float]:
+    if text.lower() in ("none", "null", "off"):
+        return None
+    try:
+        sr = float(text)
+    except ValueError:
+        sr = -1.0
+    if not 0 < sr <= 100:
+        raise argparse.ArgumentTypeError(f"invalid SR {text!r}: a percentage in (0, 100] or 'none'")
+    return sr
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -81,6 +93,10 @@ def _parse_train(sub) -> None:
     p.add_argument("--write-results", action="store_true",
                    help="write the RL row into experiments/results/table1.json, the policy "
                         "file and the figures (the committed results)")
+    p.add_argument("--stop-sr", type=_stop_sr, default=_UNSET,
+                   help="end training once every seed's monitoring SR (%%) reaches this, "
+                        "or 'none' (default: the preset's, presets.STOP_WHEN_SR: 100 on the "
+                        "cpu preset, none on gpu)")
     p.add_argument("--stop-after-calls", type=int, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_train)
 
@@ -151,7 +167,9 @@ def _parse_report_bench(sub) -> None:
     p.add_argument("--eval-only", action="store_true",
                    help="only the evaluation timing (phase 'eval' unless --tag)")
     p.add_argument("--solve-only", action="store_true",
-                   help="only the time-to-solve runs (gpu preset; phase 'solve' unless --tag)")
+                   help="only the time-to-solve runs (phase 'solve' unless --tag); on the "
+                        "cpu preset: make train's job (1 seed, its monitor and stop, then the "
+                        "final evaluation)")
     p.add_argument("--overlap-compile", choices=("auto", "on", "off"), default="auto",
                    help="time to solve: compile the evaluator beside the first training call "
                         "(auto: on for an accelerator)")
@@ -228,8 +246,10 @@ def cmd_train(args, s: Settings) -> None:
     where = train.Outputs(table=home / "table1.json",
                           policy=(results.POLICY_DIR if args.write_results else run_dir) / f"{name}.msgpack",
                           curve=home / f"{name}_learning_curve.png", timeseries=home / "rl_timeseries.png")
+    stop_sr = presets.STOP_WHEN_SR.get(preset) if args.stop_sr is _UNSET else args.stop_sr
     out = train.run(s.env, _train_cfg(args, preset), variant, s.eval, run_dir, where,
                     resume=args.resume, fresh=args.fresh, stop_after_calls=args.stop_after_calls,
+                    stop_when_sr=stop_sr,
                     logdir=Path(args.logdir) if args.logdir else None)
     if out["stopped"]:
         return
@@ -344,20 +364,22 @@ def cmd_bench(args, s: Settings) -> None:
     from .experiments import bench, presets
     preset = presets.pick(args.preset, presets.BENCH_SIZES)
     train_cfg = presets.TRAIN[preset]
-    solve = None
-    if preset == "gpu" and not args.no_solve:
+    solve, seeds = None, bench.SOLVE_SEEDS
+    if preset == "gpu" and not args.no_solve:  # until SR 100% on the 1000 episodes
         solve = dataclasses.replace(train_cfg, eval_episodes=s.eval.episodes,
                                     iterations_per_call=5, total_env_steps=40_000_000,
                                     checkpoint_every=1000)
+    elif args.solve_only and not args.no_solve:  # make train's own job: preset, monitor, stop
+        solve, seeds = train_cfg, (1,)
     if args.tag and not args.tag.replace("_", "").replace("-", "").isalnum():
         raise ConfigError(f"--tag must be letters, digits, '-' or '_', got {args.tag!r}")
     if args.solve_only and solve is None:
-        raise ConfigError("--solve-only needs the gpu preset and no --no-solve "
-                          "(time to solve is measured on the GPU only)")
+        raise ConfigError("--solve-only and --no-solve exclude each other")
     tag = args.tag or ("solve" if args.solve_only else "eval" if args.eval_only else "")
     bench.run(presets.BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=tag,
               solve_only=args.solve_only, eval_only=args.eval_only,
-              overlap_compile={"auto": None, "on": True, "off": False}[args.overlap_compile])
+              overlap_compile={"auto": None, "on": True, "off": False}[args.overlap_compile],
+              solve_seeds=seeds, stop_sr=presets.STOP_WHEN_SR.get(preset, 100.0))
 
 
 DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"
