@@ -119,10 +119,13 @@ def noise_sr(controllers: Sequence[str], conditions: Sequence[tuple[str, float, 
     pos = {x: i for i, x in enumerate(levels)}  # evenly spaced: 0, 0.3, 1, 3 are not linear
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
     markers = "osD^vP*Xh<>"
+    colors = plt.get_cmap("tab20")
     for i, label in enumerate(controllers):
-        # decreasing sizes and varied markers: lines on top of each other stay visible
-        color, mk, ms = f"C{i % 10}", markers[i % len(markers)], max(9 - 0.6 * i, 3)
-        ax.plot([pos[conditions[j][1]] for j in plain], sr[i, plain], mk, ls="-", color=color,
+        # decreasing sizes, varied markers, 20 colours, dashed RL trained for noise: lines
+        # on top of each other stay visible and tellable apart
+        color, mk, ms = colors(i % 20), markers[i % len(markers)], max(9 - 0.5 * i, 3)
+        ls = "--" if "noise-trained" in label else "-"
+        ax.plot([pos[conditions[j][1]] for j in plain], sr[i, plain], mk, ls=ls, color=color,
                 label=label, lw=1.2, ms=ms, mfc=color)
         for j in lagged:
             ax.plot(pos[conditions[j][1]] + 0.12, sr[i, j], mk, mfc="none", color=color, ms=ms)
@@ -134,3 +137,16 @@ def noise_sr(controllers: Sequence[str], conditions: Sequence[tuple[str, float, 
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     ax.set_title(title, fontsize=10)
     _save(fig, path)
+
+
+def noise_sr_of_table(doc: dict, path: Path) -> None:
+    """Table V's figure from table5.json's rows (what ``make sensing`` and ``make report``
+    draw): SR against the noise scale per controller."""
+    rows = doc["rows"]
+    labels = list(dict.fromkeys(r["controller_label"] for r in rows))
+    conds = list(dict.fromkeys((r["condition"], r["noise"], r["delay"]) for r in rows))
+    cell = {(r["controller_label"], r["condition"]): r["SR"]["mean"] for r in rows}
+    sr = [[cell.get((l, c[0]), np.nan) for c in conds] for l in labels]
+    ev = doc["eval"]
+    noise_sr(labels, conds, sr, path,
+             f"SR under sensor noise: {ev['episodes']} episodes x {ev['duration_s']:g} s")

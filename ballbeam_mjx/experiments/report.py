@@ -472,10 +472,15 @@ README_MORE = ("Beyond the paper (LQR, observation subsets, robustness, sensor n
 
 
 def write(results_dir: Path = results.RESULTS_DIR, readme: Optional[Path] = None) -> Path:
-    """Write REPORT.md; with ``readme``, also replace the README's report block with it."""
+    """Write REPORT.md and the figures drawn from the tables alone (noise_sr.png); with
+    ``readme``, also replace the README's report block with it."""
     text = build(results_dir)
     path = Path(results_dir) / "REPORT.md"
     results.atomic_write_bytes(path, text.encode())
+    t5 = _load(Path(results_dir) / "table5.json")
+    if t5 and t5.get("rows"):
+        from .plots import noise_sr_of_table
+        noise_sr_of_table(t5, Path(results_dir) / "noise_sr.png")
     if readme is not None and Path(readme).is_file():
         old = Path(readme).read_text()
         if README_START in old and README_END in old:

@@ -340,9 +340,8 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_
     labels = list(dict.fromkeys(r["controller_label"] for r in rows))
     sr = [[r["SR"]["mean"] for r in rows if r["controller_label"] == l] for l in labels]
     if out.figure is not None:
-        from .plots import noise_sr
-        noise_sr(labels, [(c.name, c.noise, c.delay) for c in conds], sr, out.figure,
-                 f"SR under sensor noise: {eval_cfg.episodes} episodes x {eval_cfg.duration_s:g} s")
+        from .plots import noise_sr_of_table
+        noise_sr_of_table(doc, out.figure)
     from .robustness import format_grid
     log(format_grid(labels, [c.name for c in conds], sr))
     return doc
