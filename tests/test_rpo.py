@@ -131,7 +131,7 @@ def test_committed_policy_reproduces_the_table1_row():
 
     env, ctrl, params, seeds, meta = load_policy(POLICY_DIR / "rl_full.msgpack")
     row = next(r for r in json.loads((RESULTS_DIR / "table1.json").read_text())["rows"]
-               if r["controller"] == "rl")
+               if r.get("policy", "").endswith("rl_full.msgpack"))
     assert seeds == row["seeds"] and env.cfg.task.v_max == row["v_max"]
     per_ep, _ = evaluate(env, ctrl, params, EvalConfig(episodes=16), batch_params=True)
     for i in range(len(seeds)):
