@@ -338,19 +338,17 @@ class Trainer(NamedTuple):
     iterate: Callable  # TrainState -> (TrainState, metrics): one collect-and-update iteration
 
 
-def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
-    """The pure functions of one seed's training (vmap them over seeds)."""
-    cfg.validate()
-    nets = make_networks(env, cfg)
-    dist = nets.parametric_action_distribution
-    optimizer = make_optimizer(cfg)
-    a_max = env.cfg.task.a_max
-    episode_steps = env.cfg.task.episode_steps
-    e_goal_default = env.cfg.task.e_goal
-    n_iter = cfg.num_iterations
-    update = gradients.gradient_update_fn(
-        functools.partial(rpo_loss, nets=nets, cfg=cfg), optimizer, pmap_axis_name=None,
-        has_aux=True)
+class BatchEnv(NamedTuple):
+    """A training run's num_envs episodes as pure functions (:func:`make_batch_env`)."""
+
+    fresh: Callable  # (key, e_goal, v_max, obs_mask, actor mask) -> (EnvState, Sensed or None)
+    step: Callable  # (states, actions, plant indices or None) -> EnvState
+    sense: Callable  # (Sensed, true full observations, actor mask) -> Sensed
+
+
+def make_batch_env(env: BallBeamEnv, cfg: TrainConfig) -> BatchEnv:
+    """Reset and step of num_envs episodes; through the sensors (cfg.sensed) each episode
+    also holds its noise scale, its plant of the bank (cfg.randomize) and its sensors."""
     bank = randomize.make_bank(env.cfg.physics, cfg.randomize, cfg.plants, cfg.plant_seed)
 
     def v_reset(keys, e_goal, v_max, obs_mask, plant=None):
@@ -395,6 +393,25 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
             state.full_obs, jax.random.split(k_sens, n))
         blank = jnp.zeros((n, actor_size(env, cfg)), jnp.float32)
         return state, sense(Sensed(sensors, noise, plant, blank), state.full_obs, mask)
+
+    return BatchEnv(fresh=fresh, step=v_step, sense=sense)
+
+
+def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
+    """The pure functions of one seed's training (vmap them over seeds)."""
+    cfg.validate()
+    nets = make_networks(env, cfg)
+    dist = nets.parametric_action_distribution
+    optimizer = make_optimizer(cfg)
+    a_max = env.cfg.task.a_max
+    episode_steps = env.cfg.task.episode_steps
+    e_goal_default = env.cfg.task.e_goal
+    n_iter = cfg.num_iterations
+    update = gradients.gradient_update_fn(
+        functools.partial(rpo_loss, nets=nets, cfg=cfg), optimizer, pmap_axis_name=None,
+        has_aux=True)
+    batch = make_batch_env(env, cfg)
+    fresh, v_step, sense = batch.fresh, batch.step, batch.sense
 
     def init(key, v_max=None, obs_mask=None, use_linear=None, frames=None) -> TrainState:
         """A fresh learner; ``v_max`` (traced; inf = no cap) defaults to the env's cap,
