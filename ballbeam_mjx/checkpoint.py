@@ -43,8 +43,10 @@ def _leaves(tree) -> dict:
 
 
 def _rebuild(template, stored: dict):
+    """The template's tree from the stored leaves, as uncommitted arrays like a fresh
+    state's (orbax hands back some committed ones: another jit cache key, a recompile)."""
     leaves, treedef = jax.tree_util.tree_flatten(template)
-    out = [jnp.asarray(stored[f"leaf{i:05d}"]) if np.prod(x.shape) > 0
+    out = [jnp.asarray(np.asarray(stored[f"leaf{i:05d}"])) if np.prod(x.shape) > 0
            else jnp.zeros(x.shape, x.dtype) for i, x in enumerate(leaves)]
     return jax.tree_util.tree_unflatten(treedef, out)
 

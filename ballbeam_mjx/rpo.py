@@ -291,9 +291,13 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
                     "privileged_state": specs.Array((env.full_obs_size,), jnp.dtype("float32"))}
         e_goal = curriculum_e_goal(cfg, e_goal_default, 0.0)
         env_state = v_reset(jax.random.split(k_env, cfg.num_envs), e_goal, v_max, obs_mask)
+        # std_eps is a Python float in brax: a weak-typed leaf, which a restored
+        # checkpoint cannot reproduce (a resumed run would compile the program again).
+        normalizer = running_statistics.init_state(obs_spec)
+        normalizer = normalizer.replace(std_eps=jnp.asarray(normalizer.std_eps, jnp.float32))
         return TrainState(
             params=params, opt_state=optimizer.init(params),
-            normalizer=running_statistics.init_state(obs_spec), env_state=env_state,
+            normalizer=normalizer, env_state=env_state,
             ep_return=jnp.zeros(cfg.num_envs, jnp.float32), key=key,
             iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.float32))
 
