@@ -11,14 +11,20 @@ Each distinct jitted function of the environment step costs 10-20 s of XLA compi
 Actions are always passed as strong float32 scalars: a Python float, a numpy float32 and
 a jnp.float32 are three different cache keys for a jitted function.
 
-Set BALLBEAM_JAX_CACHE_DIR to a directory to keep a persistent XLA compilation cache
-between runs (optional; the first run always compiles).
+A persistent XLA compilation cache is shared by the whole session: both xdist workers and
+every subprocess a test starts (the train, lqr, robustness... commands) load a program any
+of them compiled before instead of compiling it again. It is JAX_COMPILATION_CACHE_DIR
+when set (``make test``: .cache/jax, kept between runs) or BALLBEAM_JAX_CACHE_DIR, else a
+temporary directory made by the controller, passed on in the environment, removed at the
+end.
 """
 
 from __future__ import annotations
 
 import copy
 import os
+import shutil
+import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -28,10 +34,28 @@ from mujoco import mjx
 
 from ballbeam_mjx.env import BallBeamEnv
 
-_cache_dir = os.environ.get("BALLBEAM_JAX_CACHE_DIR")
-if _cache_dir:
-    jax.config.update("jax_compilation_cache_dir", _cache_dir)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
+MIN_COMPILE_ENV = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
+_own_cache = None  # the temporary cache this (controller) process made
+
+
+def pytest_configure(config):
+    """Before xdist starts its workers (they inherit os.environ) and before any compile."""
+    global _own_cache
+    if not os.environ.get(CACHE_ENV):
+        if os.environ.get("BALLBEAM_JAX_CACHE_DIR"):
+            os.environ[CACHE_ENV] = os.environ["BALLBEAM_JAX_CACHE_DIR"]
+        else:
+            _own_cache = os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="ballbeam-jax-cache-")
+    os.environ.setdefault(MIN_COMPILE_ENV, "0.5")
+    jax.config.update("jax_compilation_cache_dir", os.environ[CACHE_ENV])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ[MIN_COMPILE_ENV]))
+
+
+def pytest_unconfigure(config):
+    if _own_cache is not None:
+        shutil.rmtree(_own_cache, ignore_errors=True)
 
 
 def uncommitted(tree):

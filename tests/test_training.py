@@ -26,9 +26,10 @@ ARGS = ["train", "--preset", "smoke", "--steps", "768", "--episodes", "4",
         "--set", "eval.duration_s=0.5"]
 
 
-def _train(run_dir, *extra, cache) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), JAX_COMPILATION_CACHE_DIR=str(cache),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+def _train(run_dir, *extra) -> subprocess.Popen:
+    """The train command in its own process; it shares the session's compilation cache
+    (conftest), so the second and third runs load the programs the first one compiled."""
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
     return subprocess.Popen([sys.executable, "-m", "ballbeam_mjx", *ARGS, "--run-dir",
                              str(run_dir), *extra], cwd=REPO_ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -52,17 +53,16 @@ def _kill_after_checkpoint(proc: subprocess.Popen, run_dir, call: int) -> None:
 
 
 def test_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
-    cache = tmp_path / "xla_cache"
     whole, cut = tmp_path / "whole", tmp_path / "cut"
-    _finish(_train(whole, "--fresh", cache=cache))
-    proc = _train(cut, "--fresh", cache=cache)
+    _finish(_train(whole, "--fresh"))
+    proc = _train(cut, "--fresh")
     _kill_after_checkpoint(proc, cut, 2)
     assert proc.returncode == -signal.SIGKILL and not (cut / "table1.json").exists()
     # Without resume the checkpoints are never overwritten silently (refused at once).
     with pytest.raises(ConfigError, match="--resume"):
         training.train(EnvConfig(), presets.TRAIN["smoke"], [training.Variant()], EvalConfig(),
                        loop=training.Loop(run_dir=cut))
-    out = _finish(_train(cut, "--resume", cache=cache))
+    out = _finish(_train(cut, "--resume"))
     assert "resumed" in out or "[   3/6]" in out
 
     a, b = (json.loads((d / "table1.json").read_text())["rows"][0] for d in (whole, cut))
