@@ -187,6 +187,9 @@ def test_linear_and_mlp_runs_share_a_program_and_keep_their_heads(rl_env):
     keys = jnp.stack([jax.random.PRNGKey(0)] * 2)
     ts0 = jax.jit(jax.vmap(t.init))(keys, jnp.full(2, 0.1), jnp.ones((2, 8)), jnp.asarray([0.0, 1.0]))
     ts1, _ = jax.jit(jax.vmap(t.iterate))(ts0)
+    # No weak-typed leaf: a checkpoint restores strong types, and a resumed run would
+    # otherwise compile the training program again.
+    assert not any(jax.typeof(x).weak_type for x in jax.tree_util.tree_leaves(ts0))
     p0, p1 = ts0.params.policy, ts1.params.policy
     np.testing.assert_array_equal(p1["use_linear"], [0.0, 1.0])  # never trained
     same = lambda a, b, i: all(np.array_equal(np.asarray(x)[i], np.asarray(y)[i]) for x, y in

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -105,6 +106,8 @@ def test_damaged_newest_checkpoint_falls_back_with_a_warning(tmp_path):
     assert checkpoint.steps(tmp_path) == [1, 2]
     call, got, hist = checkpoint.restore(tmp_path, tree, meta)
     assert call == 2 and hist == {"env_steps": [2]} and got["empty"].shape == (0, 3)
+    # Uncommitted, like a fresh state: a committed leaf is another cache key (a recompile).
+    assert not any(x.committed for x in jax.tree_util.tree_leaves(got))
     np.testing.assert_array_equal(got["w"], np.arange(4.0) + 2)
     for f in (tmp_path / "checkpoints" / "2").rglob("*"):
         if f.is_file() and "extra" not in f.parts:
