@@ -431,10 +431,14 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
         e_goal = curriculum_e_goal(cfg, e_goal_default, 0.0)
         mask = actor_mask(obs_mask, cfg.history, frames)
         env_state, sensed = fresh(k_env, e_goal, v_max, obs_mask, mask)
+        # std_eps is a Python float in brax: a weak-typed leaf, which a restored
+        # checkpoint cannot reproduce (a resumed run would compile the program again).
+        normalizer = running_statistics.init_state(obs_spec)
+        normalizer = normalizer.replace(std_eps=jnp.asarray(normalizer.std_eps, jnp.float32))
         return TrainState(
             params=params, opt_state=optimizer.init(params),
-            normalizer=running_statistics.init_state(obs_spec), env_state=env_state,
-            sensed=sensed, actor_mask=mask, ep_return=jnp.zeros(cfg.num_envs, jnp.float32), key=key,
+            normalizer=normalizer, env_state=env_state, sensed=sensed, actor_mask=mask,
+            ep_return=jnp.zeros(cfg.num_envs, jnp.float32), key=key,
             iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.float32))
 
     def env_step(carry, _):
