@@ -115,7 +115,7 @@ def test_short_training_improves_reward(rl_env):
     """A learning signal on 2 CPU cores in about a minute: the mean reward per step of the
     last iterations clearly beats the untrained policy's (which drops the ball)."""
     cfg = dataclasses.replace(presets.TRAIN["cpu"], num_envs=128, unroll_length=32,
-                              total_env_steps=450_000, iterations_per_call=1)
+                              total_env_steps=200_000, iterations_per_call=1)
     _, m = jax.jit(lambda k: rpo.train(rl_env, cfg, k))(jax.random.PRNGKey(0))
     r = np.asarray(m["reward_per_step"])
     fail = np.asarray(m["failure_rate"])
