@@ -9,6 +9,7 @@ checkpoint. The history of progress lines and the run's config travel in the sam
 
 from __future__ import annotations
 
+import time
 import warnings
 from pathlib import Path
 
@@ -29,10 +30,17 @@ def _manager(run_dir: Path, create: bool = True):
 
 
 def steps(run_dir: Path) -> list[int]:
-    """The saved calls, oldest first."""
+    """The saved calls, oldest first. Read while another process saves, a step directory
+    can vanish between orbax's listing and its stat (the save's atomic rename): read again."""
     if not (Path(run_dir) / "checkpoints").is_dir():
         return []
-    return sorted(_manager(run_dir, create=False).all_steps())
+    for attempt in range(5):
+        try:
+            return sorted(_manager(run_dir, create=False).all_steps())
+        except FileNotFoundError:
+            if attempt == 4:
+                raise
+            time.sleep(0.05)
 
 
 def _leaves(tree) -> dict:

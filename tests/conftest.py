@@ -26,6 +26,12 @@ import os
 import shutil
 import tempfile
 
+# The suite's time is XLA compiles on 2 cores: LLVM's backend optimisation off cuts a
+# compile by about a fifth (the tests check behaviour, not speed). Set before JAX starts,
+# and inherited by the subprocesses the CLI tests start.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
 import jax
 import jax.numpy as jnp
 import numpy as np

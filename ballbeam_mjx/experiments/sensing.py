@@ -112,14 +112,23 @@ def policy_paths(policy_dir: Path) -> list[Path]:
 
 def train_noise_rl(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
                    policy_dir: Path, log=print) -> dict:
-    """Every VARIANT x seed through the sensors, one program; a policy file per variant.
-    Returns train_and_evaluate's output (its rows: the clean evaluation set)."""
+    """Every VARIANT x seed through the sensors, one program; a policy file per variant
+    (evaluated by Table V's program, so no evaluation here). Returns the provenance."""
     from . import train
+    from ..training import train as train_runs
     if train_cfg.obs_noise is None or not train_cfg.randomize:
         raise ConfigError("the noise-trained RL needs train.obs_noise and train.randomize")
-    out = train.train_and_evaluate(env_cfg, train_cfg, VARIANTS, eval_cfg, log=log)
-    train.export_policies(out, policy_paths(policy_dir))
-    return out
+    t0 = time.time()
+    n_runs = len(VARIANTS) * train_cfg.num_seeds
+    log(f"training {n_runs} run(s) x {train_cfg.num_envs} envs, {train_cfg.total_env_steps:,} "
+        f"env steps each, through the sensors, on {results.device_name()}")
+    res = train_runs(env_cfg, train_cfg, VARIANTS, train.monitor_config(eval_cfg, train_cfg),
+                     train.progress_printer(train_cfg, n_runs, log))
+    prov = results.provenance({"env": res.env.cfg, "train": res.cfg, "variants": list(VARIANTS)},
+                              time.time() - t0, seeds=res.runs.seeds)
+    prov.update({"train_wall_s": round(res.train_wall_s, 2), "compile_s": res.compile_s})
+    train.write_policies(res, policy_paths(policy_dir), prov)
+    return prov
 
 
 def noise_rl_runs(policy_dir: Path, log=print) -> tuple[list["Run"], Optional[Controller]]:
@@ -333,8 +342,7 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_
                                "policies": str(out.policies)},
                               time.time() - t0, seeds=[eval_cfg.seed])
     if trained:
-        prov["noise_rl_training"] = {k: trained["provenance"][k] for k in (
-            "train_wall_s", "compile_s", "seeds") if k in trained["provenance"]}
+        prov["noise_rl_training"] = {k: trained[k] for k in ("train_wall_s", "compile_s", "seeds")}
     doc = results.write_table(out.table, "table5", rows, eval_cfg, env_cfg.task.p_g, prov,
                               replace_all=True)
     labels = list(dict.fromkeys(r["controller_label"] for r in rows))

@@ -146,15 +146,21 @@ def policy_file_name(table: str, v: training.Variant) -> str:
     return f"{table}_{v.actor}_{v.obs.replace('+', '-')}_{cap}{memory}.msgpack"
 
 
+def write_policies(res: training.TrainResult, paths: Sequence[Path], prov: dict) -> None:
+    """One policy file per variant of a training result, its seeds stacked."""
+    ns = len(res.runs.seeds)
+    for i, (v, path) in enumerate(zip(res.runs.variants, paths)):
+        params = jax.tree_util.tree_map(lambda x: x[i * ns:(i + 1) * ns], res.params)
+        env_cfg = dataclasses.replace(res.env.cfg, task=dataclasses.replace(
+            res.env.cfg.task, v_max=v.v_max))  # the file's default cap: the variant's
+        export_policy(path, env_cfg, res.cfg, params, res.runs.seeds, prov)
+
+
 def export_policies(out: dict, paths: Sequence[Path]) -> None:
     """One policy file per variant (its seeds stacked), and each row's ``policy`` key: the
     file, relative to the repository, so every RL row can be re-evaluated (make eval)."""
-    res, ns = out["result"], len(out["result"].runs.seeds)
-    for i, (v, row, path) in enumerate(zip(res.runs.variants, out["rows"], paths)):
-        params = jax.tree_util.tree_map(lambda x: x[i * ns:(i + 1) * ns], res.params)
-        env_cfg = dataclasses.replace(res.env.cfg, task=dataclasses.replace(
-            res.env.cfg.task, v_max=v.v_max))  # the file's default cap: the row's
-        export_policy(path, env_cfg, res.cfg, params, res.runs.seeds, out["provenance"])
+    write_policies(out["result"], paths, out["provenance"])
+    for row, path in zip(out["rows"], paths):
         row["policy"] = to_dict(Path(path).resolve())
 
 
