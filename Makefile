@@ -57,7 +57,7 @@ gl:
 	else echo "warning: no headless OpenGL: rendering needs apt-get install $(GL_PACKAGES)"; fi
 
 # Two worker processes, one test file each at a time: most of the suite is single-threaded
-# XLA compiles, so two overlap on 2 cores (about 9 instead of 14 minutes on a clean clone).
+# XLA compiles, so two overlap on 2 cores (10.6 minutes on a clean clone, 182 tests).
 TEST_WORKERS ?= 2
 test: install
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests $(ARGS)
