@@ -32,8 +32,8 @@ SCRIPT = textwrap.dedent("""
 
 
 def _start(tmp_path, devices: int) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT),
-               XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), XLA_FLAGS=flags.strip())  # + the suite's
     return subprocess.Popen([sys.executable, "-c", SCRIPT, str(tmp_path / f"run{devices}")],
                             cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)
