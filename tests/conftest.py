@@ -127,14 +127,3 @@ def _set_qpos(state, index, value):
 def set_qpos():
     """``set_qpos(state, index, value)``: a copy of an env state with one qpos entry set."""
     return _set_qpos
-
-
-# The heaviest files first (their measured durations): with --dist loadfile a worker takes
-# a whole file, so a heavy file begun last would run alone at the end of the suite.
-HEAVY_FIRST = ("test_sensing.py", "test_multidevice.py", "test_beyond.py", "test_training.py",
-               "test_ablation.py", "test_solver_caps.py", "test_rpo.py", "test_pid_search.py")
-
-
-def pytest_collection_modifyitems(session, config, items):
-    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable within a file
