@@ -173,6 +173,11 @@ def _parse_report_bench(sub) -> None:
     p.add_argument("--overlap-compile", choices=("auto", "on", "off"), default="auto",
                    help="time to solve: compile the evaluator beside the first training call "
                         "(auto: on for an accelerator)")
+    p.add_argument("--profile", action="store_true",
+                   help="only the per-solver-cap profile: kernels and device time per step, "
+                        "evaluation, training with and without SGD (phase 'profile' unless --tag)")
+    p.add_argument("--caps", default="4/4,2/2,1/1",
+                   help="--profile: the solver caps (iterations/line search) to compare")
     p.add_argument("--tag", default="", help="the phase's name in the device's bench file "
                                              "(default 'default')")
     p.set_defaults(func=cmd_bench)
@@ -375,7 +380,12 @@ def cmd_bench(args, s: Settings) -> None:
         raise ConfigError(f"--tag must be letters, digits, '-' or '_', got {args.tag!r}")
     if args.solve_only and solve is None:
         raise ConfigError("--solve-only and --no-solve exclude each other")
-    tag = args.tag or ("solve" if args.solve_only else "eval" if args.eval_only else "")
+    tag = args.tag or ("solve" if args.solve_only else "eval" if args.eval_only
+                       else "profile" if args.profile else "")
+    if args.profile:
+        from .experiments import profile
+        bench.run_profile(train_cfg, s.eval, s.env, tag=tag, caps=profile.parse_caps(args.caps))
+        return
     bench.run(presets.BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=tag,
               solve_only=args.solve_only, eval_only=args.eval_only,
               overlap_compile={"auto": None, "on": True, "off": False}[args.overlap_compile],

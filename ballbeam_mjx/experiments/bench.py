@@ -225,6 +225,23 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
     return doc
 
 
+def run_profile(train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig = EvalConfig(),
+                env_cfg: EnvConfig = EnvConfig(), out_dir: Path = results.RESULTS_DIR,
+                tag: str = "profile", caps=None, log=print) -> dict:
+    """experiments/profile.py's measurements as the bench phase ``tag``."""
+    from . import profile
+    caps = caps or profile.CAPS
+    t0 = time.time()
+    body = profile.run(env_cfg, eval_cfg, train_cfg, caps_list=caps, log=log)
+    prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg,
+                               "caps": [list(c) for c in caps]}, time.time() - t0,
+                              seeds=train_cfg.seeds)
+    doc = dict(body, complete=True, peak_memory_bytes=peak_memory(), provenance=prov)
+    write_phase(bench_path(out_dir), tag, doc)
+    log(f"wrote {bench_path(out_dir)} (phase {tag!r})")
+    return doc
+
+
 def _document(m: dict, solve: dict, train_cfg: rpo.TrainConfig, complete: bool, prov: dict) -> dict:
     best = max(m["env_rows"], key=lambda r: r["steps_per_s"]) if m["env_rows"] else None
     return {

@@ -1,0 +1,191 @@
+"""``make bench-gpu ARGS=--profile``: where a high-level step's time goes, per solver cap.
+
+Why: the evaluation is latency-bound (600 sequential high-level steps, each 3 SE(3)
+controller steps + 3 ``mjx.step``) and training throughput saturates at large batch, so
+the two questions are how many kernels one step launches (latency) and how long the device
+is busy per step (throughput). For each solver cap (iterations / line-search iterations)
+this measures, on the environment rollout that the bench's throughput rows time:
+
+- the compiled program's size: fusions, ``while`` loops, custom calls (library kernels);
+- a device trace (``jax.profiler``, read back with ``ProfileData``): kernels launched and
+  device-busy time per high-level step, the busy fraction of the traced wall time (the rest
+  is launch gaps and host round trips of ``while`` conditions), the costliest kernels;
+- wall time per high-level step at a small batch (latency) and at a large one (throughput);
+- the 1000-episode evaluation (PID) and one training call of Table I's program with and
+  without its SGD (rollout vs update share).
+
+The solver's outer loop is a ``while_loop`` (converged or ``iterations``), except at one
+iteration, where MJX applies the Newton step once without a loop; the line search is a
+fixed-length ``scan`` of ``ls_iterations``.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import glob
+import re
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import rpo
+from ..config import EnvConfig, EvalConfig
+from ..constants import RL_V_MAX
+from ..env import BallBeamEnv
+
+CAPS = ((4, 4), (2, 2), (1, 1))  # (solver_iterations, ls_iterations)
+STEPS = 60  # high-level steps per traced rollout (1 s)
+
+
+def with_caps(env_cfg: EnvConfig, caps) -> EnvConfig:
+    it, ls = caps
+    return dataclasses.replace(env_cfg, physics=dataclasses.replace(
+        env_cfg.physics, solver_iterations=it, ls_iterations=ls))
+
+
+def rollout_fn(env: BallBeamEnv, steps: int = STEPS):
+    """The bench's throughput program: ``steps`` vmapped high-level steps, zero action."""
+    v_step = jax.vmap(env.step)
+
+    def run(state):
+        def body(s, _):
+            return v_step(s, jnp.zeros(s.t.shape, jnp.float32)), None
+        return jax.lax.scan(body, state, None, length=steps)[0]
+    return jax.jit(run)
+
+
+def hlo_counts(compiled_text: str) -> dict:
+    """Kernel-sized pieces of an optimised HLO module (each fusion is one kernel)."""
+    return {"fusions": len(re.findall(r"\sfusion\(", compiled_text)),
+            "while_loops": len(re.findall(r"\swhile\(", compiled_text)),
+            "custom_calls": len(re.findall(r"\scustom-call\(", compiled_text))}
+
+
+def trace_summary(fn, args, top: int = 8) -> dict:
+    """Run ``fn(*args)`` once under the profiler; device kernels and busy time."""
+    with tempfile.TemporaryDirectory() as d:
+        with jax.profiler.trace(d):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            wall = time.perf_counter() - t0
+        files = glob.glob(f"{d}/**/*.xplane.pb", recursive=True)
+        if not files:
+            return {"wall_s": wall, "kernels": None}
+        data = jax.profiler.ProfileData.from_file(files[-1])
+        per_name, spans = collections.defaultdict(lambda: [0, 0.0]), []
+        for plane in data.planes:
+            if not plane.name.startswith("/device:GPU"):
+                continue
+            for line in plane.lines:
+                if not line.name.startswith("Stream"):
+                    continue
+                for ev in line.events:
+                    per_name[ev.name][0] += 1
+                    per_name[ev.name][1] += ev.duration_ns * 1e-9
+                    spans.append((ev.start_ns, ev.start_ns + ev.duration_ns))
+    if not spans:
+        return {"wall_s": wall, "kernels": None}
+    busy = sum(v[1] for v in per_name.values())
+    ranked = sorted(per_name.items(), key=lambda kv: -kv[1][1])[:top]
+    return {"wall_s": wall, "kernels": sum(v[0] for v in per_name.values()),
+            "distinct_kernels": len(per_name), "busy_s": busy,
+            "span_s": (max(e for _, e in spans) - min(s for s, _ in spans)) * 1e-9,
+            "top": [{"name": n[:80], "count": c, "s": s} for n, (c, s) in ranked]}
+
+
+def _median(fn, *args, repeats: int = 3) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def rollout_profile(env_cfg: EnvConfig, caps, sizes, log) -> dict:
+    env = BallBeamEnv(with_caps(env_cfg, caps))
+    run = rollout_fn(env)
+    out = {"caps": list(caps), "sizes": {}}
+    for n in sizes:
+        state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+        compiled = run.lower(state).compile()
+        state = jax.block_until_ready(compiled(state))
+        t = _median(compiled, state)
+        tr = trace_summary(compiled, (state,))
+        per_step = {k: tr[k] / STEPS for k in ("kernels", "busy_s") if tr.get(k) is not None}
+        row = {"num_envs": n, "step_s": t / STEPS, "steps_per_s": n * STEPS / t,
+               "hlo": hlo_counts(compiled.as_text()), "trace": tr,
+               "kernels_per_step": per_step.get("kernels"),
+               "busy_per_step_s": per_step.get("busy_s"),
+               "busy_fraction": (tr["busy_s"] / tr["span_s"]) if tr.get("span_s") else None}
+        out["sizes"][str(n)] = row
+        log(f"  caps {caps}, {n:>7} envs: {t / STEPS * 1e6:8.1f} us/step, "
+            f"{n * STEPS / t:>12,.0f} steps/s, kernels/step {row['kernels_per_step']}, "
+            f"busy {row['busy_fraction']}")
+    return out
+
+
+def eval_profile(env_cfg: EnvConfig, caps, eval_cfg: EvalConfig, log) -> dict:
+    from . import bench
+    t, first = bench._eval_time(with_caps(env_cfg, caps), eval_cfg, log)
+    return {"eval_s": t, "eval_first_call_s": first}
+
+
+def train_profile(env_cfg: EnvConfig, caps, cfg: rpo.TrainConfig, log) -> dict:
+    """One training call (``iterations_per_call`` iterations) of Table I's program, and the
+    same with one epoch of one minibatch: the difference is the SGD."""
+    env_cfg = with_caps(env_cfg, caps)
+    env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
+        env_cfg.task, v_max=RL_V_MAX)))
+    out = {}
+    for name, c in (("full", cfg), ("one_minibatch", dataclasses.replace(
+            cfg, num_epochs=1, num_minibatches=1))):
+        tr = rpo.make_trainer(env, c)
+        keys = rpo.seed_keys(c)
+        ts = jax.jit(jax.vmap(tr.init))(keys)
+        chunk = jax.jit(jax.vmap(lambda s: jax.lax.scan(
+            lambda x, _: tr.iterate(x), s, None, length=c.iterations_per_call)[0]))
+        t0 = time.perf_counter()
+        ts = jax.block_until_ready(chunk(ts))
+        first = time.perf_counter() - t0
+        t = _median(chunk, ts, repeats=2)
+        again = [jax.device_get(chunk(ts)) for _ in range(2)]  # same input twice: same bits?
+        same = all(np.array_equal(a, b) for a, b in zip(*(jax.tree_util.tree_leaves(x)
+                                                           for x in again)))
+        steps = c.iterations_per_call * c.steps_per_iteration * c.num_seeds
+        out[name] = {"call_s": t, "first_call_s": first, "env_steps_per_s": steps / t,
+                     "bit_identical_repeat": same}
+        log(f"  caps {caps}, training {name}: {t:.3f} s per call, {steps / t:,.0f} env steps/s "
+            f"(first call {first:.1f} s), repeat bit-identical {same}")
+    return out
+
+
+def parse_caps(text: str) -> tuple:
+    """``"4/4,1/1"`` -> ((4, 4), (1, 1))."""
+    from ..config import ConfigError
+    try:
+        caps = tuple(tuple(int(x) for x in part.split("/")) for part in text.split(","))
+    except ValueError:
+        caps = ()
+    if not caps or any(len(c) != 2 or min(c) < 1 for c in caps):
+        raise ConfigError(f"--caps: want iterations/line-search pairs like 4/4,1/1, got {text!r}")
+    return caps
+
+
+def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, train_cfg: rpo.TrainConfig,
+        sizes=(1000, 262144), caps_list=CAPS, log=print) -> dict:
+    """Every measurement for every cap, as one bench phase's document body; training
+    (two compiles of the largest program) for the first and the last cap only."""
+    rows = []
+    for i, caps in enumerate(caps_list):
+        log(f"== solver caps {caps}")
+        row = rollout_profile(env_cfg, caps, sizes, log)
+        row.update(eval_profile(env_cfg, caps, eval_cfg, log))
+        if i in (0, len(caps_list) - 1):
+            row["training"] = train_profile(env_cfg, caps, train_cfg, log)
+        rows.append(row)
+    return {"profile": rows}
