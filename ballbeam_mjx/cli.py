@@ -176,8 +176,9 @@ def _parse_report_bench(sub) -> None:
     p.add_argument("--profile", action="store_true",
                    help="only the per-solver-cap profile: kernels and device time per step, "
                         "evaluation, training with and without SGD (phase 'profile' unless --tag)")
-    p.add_argument("--caps", default="4/4,2/2,1/1",
-                   help="--profile: the solver caps (iterations/line search) to compare")
+    p.add_argument("--caps", default="4/4,2/2,1/1,1/1u",
+                   help="--profile: the solver caps (iterations/line search; a trailing u: "
+                        "the low-level loop unrolled) to compare")
     p.add_argument("--tag", default="", help="the phase's name in the device's bench file "
                                              "(default 'default')")
     p.set_defaults(func=cmd_bench)

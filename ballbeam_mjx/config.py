@@ -50,6 +50,10 @@ class PhysicsConfig:
     # twice the speed (tests/test_physics.py holds the equivalence; PERF.md the speed).
     solver_iterations: int = 4
     ls_iterations: int = 4
+    # The 3 low-level periods (and their physics substeps) as straight-line code instead
+    # of a loop: on a GPU every loop iteration is a separate launch, unrolled the step is
+    # one sequence of kernels (a larger program: longer compile). Same arithmetic.
+    unroll_substeps: bool = False
 
     @property
     def max_thrust(self) -> float:

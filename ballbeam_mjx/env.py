@@ -136,7 +136,8 @@ class BallBeamEnv:
         def physics(d, _):
             return mjx.step(model, d), None
 
-        data, _ = jax.lax.scan(physics, data, None, length=self.n_sub)
+        data, _ = jax.lax.scan(physics, data, None, length=self.n_sub,
+                               unroll=self.cfg.physics.unroll_substeps)
         return (data, geo_state, v_cmd), None
 
     def command(self, state: EnvState, a) -> jnp.ndarray:
@@ -156,7 +157,7 @@ class BallBeamEnv:
         v_cmd = self.command(state, a)
         (data, geo_state, _), _ = jax.lax.scan(
             functools.partial(self._low_level, model), (state.data, state.geo, v_cmd), None,
-            length=self.n_low)
+            length=self.n_low, unroll=self.cfg.physics.unroll_substeps)
 
         i = self.idx
         p_b = data.qpos[i.ball_qpos]

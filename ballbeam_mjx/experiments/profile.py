@@ -37,14 +37,15 @@ from ..config import EnvConfig, EvalConfig
 from ..constants import RL_V_MAX
 from ..env import BallBeamEnv
 
-CAPS = ((4, 4), (2, 2), (1, 1))  # (solver_iterations, ls_iterations)
+# (solver_iterations, ls_iterations, unrolled low-level loop: PhysicsConfig.unroll_substeps)
+CAPS = ((4, 4, False), (2, 2, False), (1, 1, False), (1, 1, True))
 STEPS = 60  # high-level steps per traced rollout (1 s)
 
 
 def with_caps(env_cfg: EnvConfig, caps) -> EnvConfig:
-    it, ls = caps
+    it, ls, unroll = caps
     return dataclasses.replace(env_cfg, physics=dataclasses.replace(
-        env_cfg.physics, solver_iterations=it, ls_iterations=ls))
+        env_cfg.physics, solver_iterations=it, ls_iterations=ls, unroll_substeps=unroll))
 
 
 def rollout_fn(env: BallBeamEnv, steps: int = STEPS):
@@ -165,14 +166,15 @@ def train_profile(env_cfg: EnvConfig, caps, cfg: rpo.TrainConfig, log) -> dict:
 
 
 def parse_caps(text: str) -> tuple:
-    """``"4/4,1/1"`` -> ((4, 4), (1, 1))."""
+    """``"4/4,1/1u"`` -> ((4, 4, False), (1, 1, True)); a trailing u: unrolled low level."""
     from ..config import ConfigError
     try:
-        caps = tuple(tuple(int(x) for x in part.split("/")) for part in text.split(","))
+        caps = tuple(tuple(int(x) for x in part.strip().rstrip("u").split("/"))
+                     + (part.strip().endswith("u"),) for part in text.split(","))
     except ValueError:
         caps = ()
-    if not caps or any(len(c) != 2 or min(c) < 1 for c in caps):
-        raise ConfigError(f"--caps: want iterations/line-search pairs like 4/4,1/1, got {text!r}")
+    if not caps or any(len(c) != 3 or min(c[:2]) < 1 for c in caps):
+        raise ConfigError(f"--caps: want iterations/line-search pairs like 4/4,1/1u, got {text!r}")
     return caps
 
 
