@@ -43,6 +43,14 @@ class EnvState:
     tension: jnp.ndarray  # rope tension (N), for tests and plots
 
 
+# MuJoCo's step as its own jitted function, called inside every program that steps the
+# plant: JAX traces it once per process and model layout, and every later program
+# (training, the evaluations, the searches) reuses that trace instead of tracing MJX's
+# Python again (about 2.5 s a program on a CPU). XLA inlines it, so the compiled programs
+# are unchanged.
+physics_step = jax.jit(mjx.step)
+
+
 def _strong(tree):
     """Strip weak types so the second jitted call does not recompile (SPEC section 7)."""
     return jax.tree_util.tree_map(
@@ -72,6 +80,9 @@ class BallBeamEnv:
             mjx.put_data(self.mj_model, data)))
         self.tip_xy = jnp.asarray([cfg.physics.beam_length, 0.0], jnp.float32)
         self.v_max = jnp.inf if task.v_max is None else float(task.v_max)
+        # One trace of the step per env, reused by every program built on it (see
+        # physics_step); the model is an argument, so a perturbed one needs no new trace.
+        self._step = jax.jit(self._step_with)
 
     # ---- reset -------------------------------------------------------------------------
     def sample_ball(self, key, e_goal=None, p_g=None, outside_goal=None) -> jnp.ndarray:
@@ -134,7 +145,7 @@ class BallBeamEnv:
         data = data.replace(ctrl=thrusts)
 
         def physics(d, _):
-            return mjx.step(model, d), None
+            return physics_step(model, d), None
 
         data, _ = jax.lax.scan(physics, data, None, length=self.n_sub,
                                unroll=self.cfg.physics.unroll_substeps)
@@ -151,8 +162,10 @@ class BallBeamEnv:
     def step(self, state: EnvState, action, model=None) -> EnvState:
         """One 60 Hz step. ``model`` replaces the MJX model (robustness: perturbed masses
         and rope length as traced data, so one compile serves every variant)."""
+        return self._step(state, action, self.model if model is None else model)
+
+    def _step_with(self, state: EnvState, action, model) -> EnvState:
         task, rw = self.cfg.task, self.cfg.reward
-        model = self.model if model is None else model
         a = jnp.clip(jnp.reshape(jnp.asarray(action, jnp.float32), ()), -task.a_max, task.a_max)
         v_cmd = self.command(state, a)
         (data, geo_state, _), _ = jax.lax.scan(
