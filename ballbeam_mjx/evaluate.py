@@ -179,12 +179,28 @@ def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: E
         sens = sensing.init(init_state.full_obs, jax.random.PRNGKey(0) if key is None else key,
                             history)
     ks = jnp.arange(1, n_steps + 1, dtype=jnp.int32)
-    (final, _, acc, _), traces = jax.lax.scan(body, (init_state, cstate, acc, sens), ks)
+    carry = batched_like((init_state, cstate, acc, sens), (params, init_state, dist, key, model))
+    (final, _, acc, _), traces = jax.lax.scan(body, carry, ks)
     metrics = metric_finish(acc, n_steps, dt, eval_cfg)
     if keep_traces:
         first = record(init_state, jnp.zeros((), jnp.float32))
         traces = jax.tree_util.tree_map(lambda f, r: jnp.concatenate([f[None], r]), first, traces)
     return metrics, traces
+
+
+def batched_like(carry, inputs):
+    """``carry`` unchanged, but under ``vmap`` batched along every axis any of ``inputs``
+    is. Why: a scan whose carry starts unbatched (a controller's zero state, the metric
+    accumulators) but leaves its body batched is batched again until the carry's axes
+    settle, one full pass over the body's jaxpr (the MJX step) per round and per vmap
+    level: several seconds of tracing per evaluation program. ``where(False, ...)``
+    costs nothing once compiled (XLA drops the dead branch)."""
+    leaves = [x for x in jax.tree_util.tree_leaves(inputs)
+              if isinstance(x, jax.Array) and x.size and jnp.issubdtype(x.dtype, jnp.number)]
+    if not leaves:
+        return carry
+    ref = sum(jnp.ravel(x)[0].astype(jnp.float32) for x in leaves)
+    return jax.tree_util.tree_map(lambda x: jnp.where(False, ref.astype(x.dtype), x), carry)
 
 
 def initial_states(env: BallBeamEnv, seed: int, episodes: int, p_g=None) -> EnvState:
