@@ -56,11 +56,13 @@ gl:
 	  rm -f .apt-gl.log; \
 	else echo "warning: no headless OpenGL: rendering needs apt-get install $(GL_PACKAGES)"; fi
 
-# Two worker processes, one test file each at a time: most of the suite is single-threaded
-# XLA compiles, so two overlap on 2 cores (10.6 minutes on a clean clone, 182 tests).
+# Two worker processes that take tests as they free up (worksteal: the few long end-to-end
+# tests do not end up queued behind each other on one worker): most of the suite is
+# single-threaded XLA compiles and Python tracing, so two overlap on 2 cores (about 9
+# minutes, 184 tests).
 TEST_WORKERS ?= 2
 test: install
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests $(ARGS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal tests $(ARGS)
 
 # The main job: CPU-sized by default (minutes on 2 cores), GPU preset when a GPU is present.
 # Starts over unless ARGS has --resume (make train ARGS=--resume continues an interrupted run).

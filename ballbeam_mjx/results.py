@@ -185,6 +185,14 @@ def write_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConf
     return doc
 
 
+def grid(rows: Sequence[dict]) -> tuple[list, list, dict]:
+    """A controller x condition table's (labels, conditions, row by (label, condition)),
+    each in first-seen order: Tables IV and V, their sentences and their figures."""
+    labels = list(dict.fromkeys(r["controller_label"] for r in rows))
+    conds = list(dict.fromkeys(r["condition"] for r in rows))
+    return labels, conds, {(r["controller_label"], r["condition"]): r for r in rows}
+
+
 def format_table(rows: Sequence[dict]) -> str:
     """The rows as a fixed-width text table, mean +- std."""
     head = f"{'controller':<34} {'SR %':>15} {'SE mm':>17} {'CONT s':>15} {'CLIT s':>15} {'FR %':>13}"

@@ -261,8 +261,7 @@ def make_optimizer(cfg: TrainConfig):
 
 
 # ---- the policy as a Controller (same rollout/metrics as PID) ---------------------------
-def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks,
-                           deterministic: bool = True) -> Controller:
+def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks) -> Controller:
     """params = (normalizer_params, policy_params, actor mask); action = a_max * tanh(mean).
     The mask (ones, or a subset's 0/1 over the full 8) is the one the policy trained with;
     a (K, 8) mask is a policy with memory: the controller keeps the last K observations it

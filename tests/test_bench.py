@@ -3,6 +3,8 @@
 import json
 import time
 
+import pytest
+
 from ballbeam_mjx import rpo
 from ballbeam_mjx.experiments import bench
 from ballbeam_mjx.config import EvalConfig
@@ -85,3 +87,29 @@ def test_one_bench_file_per_device_keeps_every_phase(tmp_path):
     assert json.loads(path.read_text()) == whole
     assert whole["phases"] == {"a": {"eval_s": 1.0}, "b": {"eval_s": 2.0}}
     assert whole["device"].startswith("cpu")
+
+
+def test_profile_caps_parse_and_reject_bad_input():
+    from ballbeam_mjx.config import ConfigError
+    from ballbeam_mjx.experiments import profile
+    assert profile.parse_caps("4/4, 1/1u") == ((4, 4, False), (1, 1, True))
+    for bad in ("4", "4/x", "0/4", ""):
+        with pytest.raises(ConfigError, match="--caps"):
+            profile.parse_caps(bad)
+
+
+def test_profile_counts_the_compiled_program_and_traces_it():
+    """The HLO counts see a loop and its fused body; the trace runs the program (a CPU has
+    no device stream, so no kernel count) and returns its wall time."""
+    import jax
+    import jax.numpy as jnp
+    from ballbeam_mjx.experiments import profile
+
+    def f(x):
+        return jax.lax.while_loop(lambda c: c[1] < 3, lambda c: (jnp.sin(c[0]) * 2.0, c[1] + 1),
+                                  (x, 0))[0]
+    compiled = jax.jit(f).lower(jnp.ones(8)).compile()
+    counts = profile.hlo_counts(compiled.as_text())
+    assert counts["while_loops"] >= 1 and counts["fusions"] >= 1
+    summary = profile.trace_summary(compiled, (jnp.ones(8),))
+    assert summary["wall_s"] > 0 and summary["kernels"] is None

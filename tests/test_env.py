@@ -260,3 +260,17 @@ def test_reward_is_the_documented_sum(env, step, p_b, theta):
     if abs(e) < e_goal:
         expected += (rw.c - (rw.c - rw.c_min) / e_goal * abs(e)) * np.exp(-rw.k6 * abs(v_b))
     assert float(s.reward) == pytest.approx(expected, rel=1e-5, abs=1e-6)
+
+
+def test_unrolled_low_level_loop_is_the_same_step(env, step):
+    """PhysicsConfig.unroll_substeps writes the three low-level periods out as straight-line
+    code (fewer loop launches on a GPU): the same arithmetic, bit for bit."""
+    from ballbeam_mjx.env import BallBeamEnv
+    unrolled = BallBeamEnv(dataclasses.replace(env.cfg, physics=dataclasses.replace(
+        env.cfg.physics, unroll_substeps=True)))
+    state = env.reset(jax.random.PRNGKey(3))
+    a = jnp.float32(0.03)
+    got = jax.jit(unrolled.step)(state, a)
+    want = step(state, a)
+    for x, y in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..results import atomic_write_bytes  # noqa: E402
+from ..results import atomic_write_bytes, grid  # noqa: E402
 
 
 def _save(fig, path: Path) -> None:
@@ -142,11 +142,11 @@ def noise_sr(controllers: Sequence[str], conditions: Sequence[tuple[str, float, 
 def noise_sr_of_table(doc: dict, path: Path) -> None:
     """Table V's figure from table5.json's rows (what ``make sensing`` and ``make report``
     draw): SR against the noise scale per controller."""
-    rows = doc["rows"]
-    labels = list(dict.fromkeys(r["controller_label"] for r in rows))
-    conds = list(dict.fromkeys((r["condition"], r["noise"], r["delay"]) for r in rows))
-    cell = {(r["controller_label"], r["condition"]): r["SR"]["mean"] for r in rows}
-    sr = [[cell.get((l, c[0]), np.nan) for c in conds] for l in labels]
+    labels, names, cell = grid(doc["rows"])
+    first = {r["condition"]: r for r in reversed(doc["rows"])}  # the first row of each
+    conds = [(c, first[c]["noise"], first[c]["delay"]) for c in names]
+    sr = [[cell[(l, c)]["SR"]["mean"] if (l, c) in cell else np.nan for c in names]
+          for l in labels]
     ev = doc["eval"]
     noise_sr(labels, conds, sr, path,
              f"SR under sensor noise: {ev['episodes']} episodes x {ev['duration_s']:g} s")

@@ -277,15 +277,8 @@ def table3_md(t3: dict) -> str:
     return "\n".join(lines)
 
 
-def _grid(t4: dict) -> tuple[list, list, dict]:
-    labels = list(dict.fromkeys(r["controller_label"] for r in t4["rows"]))
-    conds = list(dict.fromkeys(r["condition"] for r in t4["rows"]))
-    cell = {(r["controller_label"], r["condition"]): r for r in t4["rows"]}
-    return labels, conds, cell
-
-
 def table4_md(t4: dict) -> str:
-    labels, conds, cell = _grid(t4)
+    labels, conds, cell = results.grid(t4["rows"])
     lines = ["| condition | " + " | ".join(f"{l}: SR % / CONT s" for l in labels) + " |",
              "|---|" + "---|" * len(labels)]
     for c in conds:
@@ -301,7 +294,7 @@ def table4_findings(t4: Optional[dict]) -> list[str]:
     :func:`compare` (SR first, then CONT, with the hypotheses' margins)."""
     if not t4 or not t4.get("rows"):
         return ["**Robustness** cannot be judged yet: table4.json is missing."]
-    labels, conds, cell = _grid(t4)
+    labels, conds, cell = results.grid(t4["rows"])
     out = []
     for l in labels:
         srs = {c: cell[(l, c)]["SR"]["mean"] for c in conds if (l, c) in cell}
@@ -325,7 +318,7 @@ GOAL_SR, GOAL_CONT = 95.0, 2.0  # issue 26: at noise x1, SR >= 95% with CONT <= 
 def table5_findings(t5: dict) -> list[str]:
     """Per condition the best controller (SR, then CONT), the noise-x1 goal, and the H3
     question under noise (full-observation RL vs RL on PID's inputs, both noise-trained)."""
-    labels, conds, cell = _grid(t5)
+    labels, conds, cell = results.grid(t5["rows"])
     out = []
     for c in conds:
         here = [cell[(l, c)] for l in labels if (l, c) in cell]
