@@ -36,6 +36,7 @@ from .. import rpo
 from ..config import EnvConfig, EvalConfig
 from ..constants import RL_V_MAX
 from ..env import BallBeamEnv
+from . import bench
 
 # (solver_iterations, ls_iterations, unrolled low-level loop: PhysicsConfig.unroll_substeps)
 CAPS = ((4, 4, False), (2, 2, False), (1, 1, False), (1, 1, True))
@@ -98,15 +99,6 @@ def trace_summary(fn, args, top: int = 8) -> dict:
             "top": [{"name": n[:80], "count": c, "s": s} for n, (c, s) in ranked]}
 
 
-def _median(fn, *args, repeats: int = 3) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
-
-
 def rollout_profile(env_cfg: EnvConfig, caps, sizes, log) -> dict:
     env = BallBeamEnv(with_caps(env_cfg, caps))
     run = rollout_fn(env)
@@ -115,7 +107,7 @@ def rollout_profile(env_cfg: EnvConfig, caps, sizes, log) -> dict:
         state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
         compiled = run.lower(state).compile()
         state = jax.block_until_ready(compiled(state))
-        t = _median(compiled, state)
+        t = bench._median_time(compiled, state)
         tr = trace_summary(compiled, (state,))
         per_step = {k: tr[k] / STEPS for k in ("kernels", "busy_s") if tr.get(k) is not None}
         row = {"num_envs": n, "step_s": t / STEPS, "steps_per_s": n * STEPS / t,
@@ -131,7 +123,6 @@ def rollout_profile(env_cfg: EnvConfig, caps, sizes, log) -> dict:
 
 
 def eval_profile(env_cfg: EnvConfig, caps, eval_cfg: EvalConfig, log) -> dict:
-    from . import bench
     t, first = bench._eval_time(with_caps(env_cfg, caps), eval_cfg, log)
     return {"eval_s": t, "eval_first_call_s": first}
 
@@ -153,7 +144,7 @@ def train_profile(env_cfg: EnvConfig, caps, cfg: rpo.TrainConfig, log) -> dict:
         t0 = time.perf_counter()
         ts = jax.block_until_ready(chunk(ts))
         first = time.perf_counter() - t0
-        t = _median(chunk, ts, repeats=2)
+        t = bench._median_time(chunk, ts, repeats=2)
         again = [jax.device_get(chunk(ts)) for _ in range(2)]  # same input twice: same bits?
         same = all(np.array_equal(a, b) for a, b in zip(*(jax.tree_util.tree_leaves(x)
                                                            for x in again)))
