@@ -176,9 +176,10 @@ def _parse_report_bench(sub) -> None:
     p.add_argument("--profile", action="store_true",
                    help="only the per-solver-cap profile: kernels and device time per step, "
                         "evaluation, training with and without SGD (phase 'profile' unless --tag)")
-    p.add_argument("--caps", default="4/4,2/2,1/1,1/1u",
-                   help="--profile: the solver caps (iterations/line search; a trailing u: "
-                        "the low-level loop unrolled) to compare")
+    p.add_argument("--caps", default="",
+                   help="--profile: the solver caps to compare, e.g. 4/4,1/1u (iterations/"
+                        "line search; a trailing u: the low-level loop unrolled; default: "
+                        "experiments/profile.py's CAPS)")
     p.add_argument("--tag", default="", help="the phase's name in the device's bench file "
                                              "(default 'default')")
     p.set_defaults(func=cmd_bench)
@@ -385,7 +386,8 @@ def cmd_bench(args, s: Settings) -> None:
                        else "profile" if args.profile else "")
     if args.profile:
         from .experiments import profile
-        bench.run_profile(train_cfg, s.eval, s.env, tag=tag, caps=profile.parse_caps(args.caps))
+        bench.run_profile(train_cfg, s.eval, s.env, tag=tag,
+                          caps=profile.parse_caps(args.caps) if args.caps else None)
         return
     bench.run(presets.BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=tag,
               solve_only=args.solve_only, eval_only=args.eval_only,

@@ -188,6 +188,12 @@ def _record(history: dict, ts, metrics, sr, t_start: float, dt_call: float, dt_e
     history["eval_call_s"].append(dt_eval)  # the first includes the monitor's compile
 
 
+def chunk_program(tr: rpo.Trainer, iterations: int):
+    """jit(vmap over runs): ``iterations`` training iterations -> (state, metrics)."""
+    return jax.jit(jax.vmap(lambda s: jax.lax.scan(lambda c, _: tr.iterate(c), s, None,
+                                                   length=iterations)))
+
+
 def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
           monitor_cfg: EvalConfig, progress_fn: Optional[Callable] = None,
           loop: Loop = Loop()) -> TrainResult:
@@ -211,8 +217,7 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
                           "continue that run or --fresh to start over")
     start, ts, history = _start(tr, runs, loop, meta)
     ts = shard_runs(ts, runs.n)
-    chunk = jax.jit(jax.vmap(lambda s: jax.lax.scan(lambda c, _: tr.iterate(c), s, None,
-                                                    length=cfg.iterations_per_call)))
+    chunk = chunk_program(tr, cfg.iterations_per_call)
     controller = rpo.make_policy_controller(env, tr.nets)
     monitor = _monitor(env, controller, monitor_cfg, runs.caps)
     overlap = (jax.default_backend() != "cpu") if loop.overlap_compile is None else loop.overlap_compile

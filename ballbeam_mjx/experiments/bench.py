@@ -40,20 +40,29 @@ def _median_time(fn, *args, repeats: int = 3) -> float:
     return float(np.median(times))
 
 
-def env_throughput(env: BallBeamEnv, sizes, steps: int = 60, log=print) -> list[dict]:
-    """High-level steps/s (each = 3 controller steps + physics) for each batch size."""
-    rows = []
+def rollout_program(env: BallBeamEnv, steps: int = 60):
+    """The throughput program: ``steps`` vmapped high-level steps with zero action."""
     v_step = jax.vmap(env.step)
 
-    @jax.jit
     def run(state):
         def body(s, _):
             return v_step(s, jnp.zeros(s.t.shape, jnp.float32)), None
         return jax.lax.scan(body, state, None, length=steps)[0]
+    return jax.jit(run)
 
+
+def reset_batch(env: BallBeamEnv, n: int):
+    """``n`` fresh initial states from PRNGKey(0)."""
+    return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+
+
+def env_throughput(env: BallBeamEnv, sizes, steps: int = 60, log=print) -> list[dict]:
+    """High-level steps/s (each = 3 controller steps + physics) for each batch size."""
+    rows = []
+    run = rollout_program(env, steps)
     for n in sizes:
         try:
-            state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+            state = reset_batch(env, n)
             t0 = time.perf_counter()
             state = jax.block_until_ready(run(state))
             first = time.perf_counter() - t0

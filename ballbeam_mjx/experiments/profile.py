@@ -29,11 +29,10 @@ import tempfile
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from .. import rpo
-from ..config import EnvConfig, EvalConfig
+from .. import rpo, training
+from ..config import ConfigError, EnvConfig, EvalConfig
 from ..constants import RL_V_MAX
 from ..env import BallBeamEnv
 from . import bench
@@ -47,17 +46,6 @@ def with_caps(env_cfg: EnvConfig, caps) -> EnvConfig:
     it, ls, unroll = caps
     return dataclasses.replace(env_cfg, physics=dataclasses.replace(
         env_cfg.physics, solver_iterations=it, ls_iterations=ls, unroll_substeps=unroll))
-
-
-def rollout_fn(env: BallBeamEnv, steps: int = STEPS):
-    """The bench's throughput program: ``steps`` vmapped high-level steps, zero action."""
-    v_step = jax.vmap(env.step)
-
-    def run(state):
-        def body(s, _):
-            return v_step(s, jnp.zeros(s.t.shape, jnp.float32)), None
-        return jax.lax.scan(body, state, None, length=steps)[0]
-    return jax.jit(run)
 
 
 def hlo_counts(compiled_text: str) -> dict:
@@ -101,10 +89,10 @@ def trace_summary(fn, args, top: int = 8) -> dict:
 
 def rollout_profile(env_cfg: EnvConfig, caps, sizes, log) -> dict:
     env = BallBeamEnv(with_caps(env_cfg, caps))
-    run = rollout_fn(env)
+    run = bench.rollout_program(env, STEPS)
     out = {"caps": list(caps), "sizes": {}}
     for n in sizes:
-        state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+        state = bench.reset_batch(env, n)
         compiled = run.lower(state).compile()
         state = jax.block_until_ready(compiled(state))
         t = bench._median_time(compiled, state)
@@ -139,10 +127,9 @@ def train_profile(env_cfg: EnvConfig, caps, cfg: rpo.TrainConfig, log) -> dict:
         tr = rpo.make_trainer(env, c)
         keys = rpo.seed_keys(c)
         ts = jax.jit(jax.vmap(tr.init))(keys)
-        chunk = jax.jit(jax.vmap(lambda s: jax.lax.scan(
-            lambda x, _: tr.iterate(x), s, None, length=c.iterations_per_call)[0]))
+        chunk = training.chunk_program(tr, c.iterations_per_call)
         t0 = time.perf_counter()
-        ts = jax.block_until_ready(chunk(ts))
+        ts = jax.block_until_ready(chunk(ts))[0]
         first = time.perf_counter() - t0
         t = bench._median_time(chunk, ts, repeats=2)
         again = [jax.device_get(chunk(ts)) for _ in range(2)]  # same input twice: same bits?
@@ -158,7 +145,6 @@ def train_profile(env_cfg: EnvConfig, caps, cfg: rpo.TrainConfig, log) -> dict:
 
 def parse_caps(text: str) -> tuple:
     """``"4/4,1/1u"`` -> ((4, 4, False), (1, 1, True)); a trailing u: unrolled low level."""
-    from ..config import ConfigError
     try:
         caps = tuple(tuple(int(x) for x in part.strip().rstrip("u").split("/"))
                      + (part.strip().endswith("u"),) for part in text.split(","))

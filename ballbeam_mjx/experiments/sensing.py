@@ -115,18 +115,11 @@ def train_noise_rl(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Eva
     """Every VARIANT x seed through the sensors, one program; a policy file per variant
     (evaluated by Table V's program, so no evaluation here). Returns the provenance."""
     from . import train
-    from ..training import train as train_runs
     if train_cfg.obs_noise is None or not train_cfg.randomize:
         raise ConfigError("the noise-trained RL needs train.obs_noise and train.randomize")
     t0 = time.time()
-    n_runs = len(VARIANTS) * train_cfg.num_seeds
-    log(f"training {n_runs} run(s) x {train_cfg.num_envs} envs, {train_cfg.total_env_steps:,} "
-        f"env steps each, through the sensors, on {results.device_name()}")
-    res = train_runs(env_cfg, train_cfg, VARIANTS, train.monitor_config(eval_cfg, train_cfg),
-                     train.progress_printer(train_cfg, n_runs, log))
-    prov = results.provenance({"env": res.env.cfg, "train": res.cfg, "variants": list(VARIANTS)},
-                              time.time() - t0, seeds=res.runs.seeds)
-    prov.update({"train_wall_s": round(res.train_wall_s, 2), "compile_s": res.compile_s})
+    res = train.train_runs(env_cfg, train_cfg, VARIANTS, eval_cfg, log=log)
+    prov = train.run_provenance(res, VARIANTS, t0)
     train.write_policies(res, policy_paths(policy_dir), prov)
     return prov
 

@@ -81,13 +81,12 @@ def evaluate_runs(res: training.TrainResult, eval_cfg: EvalConfig):
     return rows, k, examples, time.time() - t0
 
 
-def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
-                       variants: Sequence[training.Variant], eval_cfg: EvalConfig,
-                       loop: training.Loop = training.Loop(), logdir: Optional[Path] = None,
-                       log=print) -> dict:
-    """Train one group of variants, evaluate every run; nothing is written but checkpoints
-    and TensorBoard events. Returns rows, history, provenance, examples, the result."""
-    t0 = time.time()
+def train_runs(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
+               variants: Sequence[training.Variant], eval_cfg: EvalConfig,
+               loop: training.Loop = training.Loop(), logdir: Optional[Path] = None,
+               log=print) -> training.TrainResult:
+    """Train one group of variants, monitored on ``eval_cfg``'s protocol: the header line,
+    a progress line per call, TensorBoard events under ``logdir``."""
     n_runs = len(variants) * train_cfg.num_seeds
     log(f"training {n_runs} run(s) ({train_cfg.num_seeds} seed(s) x "
         f"{[(v.obs, v.v_max) for v in variants]}) x {train_cfg.num_envs} envs, "
@@ -98,10 +97,32 @@ def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
     fns += [board] if board is not None else []
     monitor = monitor_config(eval_cfg, train_cfg)
     try:
-        res = training.train(env_cfg, train_cfg, variants, monitor, _fan_out(*fns), loop)
+        return training.train(env_cfg, train_cfg, variants, monitor, _fan_out(*fns), loop)
     finally:
         if board is not None:
             board.close()
+
+
+def run_provenance(res: training.TrainResult, variants: Sequence[training.Variant],
+                   t0: float, eval_cfg: Optional[EvalConfig] = None, **extra) -> dict:
+    """A training result's provenance: its env, train (and eval) config, variants, seeds,
+    wall time since ``t0``, training and compile seconds, and ``extra``."""
+    config = {"env": res.env.cfg, "train": res.cfg}
+    config.update({"eval": eval_cfg} if eval_cfg is not None else {})
+    config["variants"] = list(variants)
+    prov = results.provenance(config, time.time() - t0, seeds=res.runs.seeds)
+    prov.update({"train_wall_s": round(res.train_wall_s, 2), "compile_s": res.compile_s, **extra})
+    return prov
+
+
+def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
+                       variants: Sequence[training.Variant], eval_cfg: EvalConfig,
+                       loop: training.Loop = training.Loop(), logdir: Optional[Path] = None,
+                       log=print) -> dict:
+    """Train one group of variants, evaluate every run; nothing is written but checkpoints
+    and TensorBoard events. Returns rows, history, provenance, examples, the result."""
+    t0 = time.time()
+    res = train_runs(env_cfg, train_cfg, variants, eval_cfg, loop, logdir, log)
     out = {"result": res, "history": res.history, "compile_s": res.compile_s, "stopped": res.stopped}
     if res.stopped:
         log("stopping early as asked; continue with --resume")
@@ -110,10 +131,7 @@ def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
         log(f"solved: monitoring SR >= {loop.stop_when_sr:g}% after "
             f"{res.history['env_steps'][-1]:,.0f} env steps; the final evaluation follows")
     rows, k, examples, eval_wall = evaluate_runs(res, eval_cfg)
-    prov = results.provenance({"env": res.env.cfg, "train": res.cfg, "eval": eval_cfg,
-                               "variants": list(variants)}, time.time() - t0, seeds=res.runs.seeds)
-    prov.update({"train_wall_s": round(res.train_wall_s, 2), "compile_s": res.compile_s,
-                 "eval_wall_s": round(eval_wall, 2)})
+    prov = run_provenance(res, variants, t0, eval_cfg, eval_wall_s=round(eval_wall, 2))
     log(results.format_table(rows))
     return dict(out, rows=rows, provenance=prov, example_index=k, examples=examples)
 
