@@ -163,7 +163,8 @@ brax-ppo-gpu:
 # as its own command, skipped when its results already carry this commit, so a call cut off
 # by the GPU machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
 # paper-gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, report (one GPU).
-# paper: brax-ppo (CPU budget), sim2sim, eval, report. ARGS="--only lqr,train" / "--force".
+# paper: brax-ppo (CPU budget), sim2sim, eval, report. ARGS="--only lqr,train" / "--force" /
+# "--time-limit-s 540" (start no phase that would not end in time, by its last recorded time).
 paper-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx paper --device gpu $(ARGS)
 

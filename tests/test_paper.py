@@ -128,6 +128,8 @@ def test_failing_phase_one_line_nonzero(tmp_path, monkeypatch, capsys):
     assert rec["phases"]["bad"]["status"] == "failed" and "after" not in rec["phases"]
     assert cli.main(["paper", "--device", "cpu", "--only", "nope"]) == 2
     assert "unknown phase" in capsys.readouterr().err
+    assert cli.main(["paper", "--device", "cpu", "--time-limit-s", "0"]) == 2
+    assert "--time-limit-s must be positive" in capsys.readouterr().err
     monkeypatch.setattr(paper, "probe_device", lambda: ("cpu", "cpu:cpu x1"))
     assert cli.main(["paper", "--device", "gpu"]) == 2
     assert "needs a GPU" in capsys.readouterr().err
@@ -211,3 +213,32 @@ def test_cut_off_call_keeps_its_record(tmp_path):
     assert rec["phases"]["quick"]["status"] == "ran"
     assert rec["phases"]["slow"]["status"] == "failed" and rec["phases"]["slow"]["wall_s"] > 0
     assert rec["calls"][0]["outcome"].startswith("paper: phase slow failed")
+
+
+def test_time_limit_stops_before_a_phase_that_would_not_fit(tmp_path):
+    """--time-limit-s: a phase starts only when its last recorded time fits in what is left
+    (from this device's record, kept over a new commit, else another device's record)."""
+    phases = fake_phases(tmp_path)
+    call(tmp_path, phases)
+    record = tmp_path / "paper_test.json"
+    doc = json.loads(record.read_text())
+    doc["phases"]["b"]["attempts"][-1]["wall_s"] = 1000.0  # b was slow when it last ran
+    record.write_text(json.dumps(doc))
+    ran(tmp_path)
+    new = "2" * 40
+    with pytest.raises(ConfigError, match=r"stopped before phase b \(it took 1000 s"):
+        call(tmp_path, phases, commit=new, time_limit_s=100)
+    assert ran(tmp_path) == ["a"]
+    rec = json.loads(record.read_text())
+    assert rec["commit"] == new and "b" not in rec["phases"]
+    assert rec["previous_wall_s"]["b"] == 1000.0
+    assert rec["calls"][0]["outcome"].startswith("paper: stopped before phase b")
+    rec = call(tmp_path, phases, commit=new, time_limit_s=2000)  # it fits: the rest runs
+    assert ran(tmp_path) == ["b", "c"] and len(rec["calls"]) == 2
+    # a first run on another device plans with this one's times
+    with pytest.raises(ConfigError, match="stopped before phase a"):
+        paper.run(phases, new, "cpu:other", tmp_path / "paper_other.json", "make paper",
+                  time_limit_s=1e-3, log=lambda *_: None)
+    assert ran(tmp_path) == []
+    # a phase no record has timed runs
+    assert paper.expected_walls({"phases": {}}, tmp_path / "sub" / "paper_x.json") == {}

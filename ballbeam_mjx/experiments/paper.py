@@ -221,15 +221,46 @@ def record_path(slug: str, out_dir: Optional[Path] = None) -> Path:
     return Path(out_dir or RECORD_DIR) / f"paper_{slug}.json"
 
 
-def load_record(path: Path, commit: str) -> dict:
-    """The record of the earlier calls at ``commit``; a new one at another commit."""
+def _read(path: Path) -> Optional[dict]:
     try:
         record = json.loads(Path(path).read_text())
     except (OSError, ValueError):
-        record = None
-    if not isinstance(record, dict) or record.get("commit") != commit:
-        return {"commit": commit, "device": None, "total_wall_s": 0.0, "phases": {}, "calls": []}
+        return None
+    return record if isinstance(record, dict) else None
+
+
+def last_walls(record: Optional[dict]) -> dict:
+    """Per phase, the wall seconds of its last finished run in ``record`` (or, for a phase
+    that did not run there, in the records before it): what a call expects it to take."""
+    if not record:
+        return {}
+    walls = dict(record.get("previous_wall_s") or {})
+    for name, entry in (record.get("phases") or {}).items():
+        ran = [a["wall_s"] for a in entry.get("attempts", []) if a.get("status") == "ran"]
+        if ran:
+            walls[name] = ran[-1]
+    return walls
+
+
+def load_record(path: Path, commit: str) -> dict:
+    """The record of the earlier calls at ``commit``; a new one at another commit, which
+    keeps the old one's phase times (``previous_wall_s``) for ``--time-limit-s``."""
+    record = _read(path)
+    if record is None or record.get("commit") != commit:
+        return {"commit": commit, "device": None, "total_wall_s": 0.0, "phases": {},
+                "calls": [], "previous_wall_s": last_walls(record)}
     return record
+
+
+def expected_walls(record: dict, record_file: Path) -> dict:
+    """Phase times to plan a call with: this device's record, and for a phase it has never
+    timed the slowest time another device's record in the same folder shows."""
+    others: dict = {}
+    for path in Path(record_file).parent.glob("paper_*.json"):
+        if path != Path(record_file):
+            for name, s in last_walls(_read(path)).items():
+                others[name] = max(others.get(name, 0.0), s)
+    return dict(others, **last_walls(record))
 
 
 def add_attempt(record: dict, name: str, call: int, status: str, wall_s: float,
@@ -301,11 +332,15 @@ def _shown(argv: Sequence[str]) -> str:
 
 
 def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, command: str,
-        only: Optional[str] = None, force: bool = False, log=print) -> dict:
+        only: Optional[str] = None, force: bool = False, time_limit_s: Optional[float] = None,
+        log=print) -> dict:
     """Every (or each ``only``) phase in order, skipping the done ones unless ``force``;
-    the record written after each. A failed phase ends the call with a ConfigError."""
+    the record written after each. A failed phase ends the call with a ConfigError, and so
+    does a phase that would not end within ``time_limit_s`` of the call's start by its last
+    recorded time (it is not started: a machine's time limit would cut it off)."""
     chosen = select(phases, only)
     record = load_record(record_file, commit)
+    expected = expected_walls(record, record_file)
     call = len(record["calls"]) + 1
     info = {"call": call, "command": command, "outcome": "running", "wall_s": 0.0,
             "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
@@ -319,6 +354,8 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
         with _sigterm_raises():
             for i, phase in enumerate(chosen, 1):
                 tag = f"paper [{i}/{len(chosen)}] {phase.name}"
+                _check_time(phase, phases, record, commit, force, expected, time_limit_s,
+                            time.time() - t0)
                 status = _step(phase, phases, record, call, commit, force,
                                dict(env, BALLBEAM_COMMAND=f"{command} (phase {phase.name})"),
                                tag, record_file, log)
@@ -337,6 +374,18 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
         f"{info['wall_s']:.0f} s this call, {record['total_wall_s']:.0f} s of phases over "
         f"{call} call(s); record {record_file}")
     return record
+
+
+def _check_time(phase: Phase, phases: Sequence[Phase], record: dict, commit: str, force: bool,
+                expected: dict, time_limit_s: Optional[float], elapsed: float) -> None:
+    """Stop the call (ConfigError) before a phase that is due and would not fit."""
+    need = expected.get(phase.name)
+    if (time_limit_s is None or need is None or need <= time_limit_s - elapsed
+            or (not force and done(phase, phases, record, commit))):
+        return
+    raise ConfigError(f"paper: stopped before phase {phase.name} (it took {need:.0f} s when it "
+                      f"last ran; {max(0.0, time_limit_s - elapsed):.0f} s of --time-limit-s "
+                      f"{time_limit_s:.0f} left); run the same command again to continue")
 
 
 def _step(phase: Phase, phases: Sequence[Phase], record: dict, call: int, commit: str,
@@ -386,6 +435,9 @@ def add_parser(sub, common) -> None:
                         "cpu: brax-ppo, sim2sim, eval, report (default cpu)")
     p.add_argument("--only", help="comma-separated phases to run (others untouched)")
     p.add_argument("--force", action="store_true", help="run the chosen phases even when done")
+    p.add_argument("--time-limit-s", type=float,
+                   help="start a phase only when its last recorded time fits in what is left "
+                        "of this many seconds (a machine's time limit: no phase is cut off)")
     p.set_defaults(func=cmd_paper)
 
 
@@ -400,4 +452,7 @@ def cmd_paper(args, settings) -> None:
         raise ConfigError("paper --device gpu needs a GPU and JAX sees only the CPU "
                           "(the CPU's part is `make paper`)")
     command = os.environ.get("BALLBEAM_COMMAND") or f"python -m ballbeam_mjx paper --device {args.device}"
-    run(phases, code_commit(), name, record_path(slug), command, args.only, args.force)
+    if args.time_limit_s is not None and not args.time_limit_s > 0:
+        raise ConfigError(f"--time-limit-s must be positive, got {args.time_limit_s}")
+    run(phases, code_commit(), name, record_path(slug), command, args.only, args.force,
+        args.time_limit_s)
