@@ -27,8 +27,10 @@ TRAIN = {
     "cpu": TrainConfig(num_envs=256, unroll_length=32, num_minibatches=4, num_epochs=16,
                        hidden=(64, 64), total_env_steps=5_000_000, num_seeds=1,
                        iterations_per_call=20, eval_episodes=64, checkpoint_every=2),
-    # One H100/H200: the paper's 5 seeds in one program.
-    "gpu": TrainConfig(),
+    # One H100/H200: the paper's 5 seeds in one program. 20 iterations (2.6M env steps per
+    # run) between monitoring evaluations, 8 over the budget: the evaluation is latency-bound
+    # (2-3 s whatever the batch), a third of a call at 10 iterations (PERF.md, paper-gpu).
+    "gpu": TrainConfig(iterations_per_call=20),
     # Tests.
     "smoke": TrainConfig(num_envs=16, unroll_length=8, num_minibatches=2, num_epochs=1,
                          total_env_steps=256, num_seeds=1, iterations_per_call=1,
