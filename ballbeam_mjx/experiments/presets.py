@@ -29,8 +29,8 @@ TRAIN = {
                        iterations_per_call=20, eval_episodes=64, checkpoint_every=2),
     # One H100/H200: the paper's 5 seeds in one program. 20 iterations (2.6M env steps per
     # run) between monitoring evaluations, 8 over the budget: the evaluation is latency-bound
-    # (2-3 s whatever the batch; at 10 iterations about 2 of the 4.1 s of each of Table I's
-    # calls and 2.5 of the 12.4 s of Table II's, experiments/logs/paper-gpu.log).
+    # (at 10 iterations, 2.1 of the 4.1 s of each of Table I's calls 2-16 went to other
+    # than training: experiments/logs/paper-gpu.log, PERF.md's paper-gpu section).
     "gpu": TrainConfig(iterations_per_call=20),
     # Tests.
     "smoke": TrainConfig(num_envs=16, unroll_length=8, num_minibatches=2, num_epochs=1,
