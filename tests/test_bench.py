@@ -6,7 +6,7 @@ import time
 import pytest
 
 from ballbeam_mjx import rpo
-from ballbeam_mjx.experiments import bench
+from ballbeam_mjx.experiments import bench, presets
 from ballbeam_mjx.config import EvalConfig
 
 
@@ -113,3 +113,22 @@ def test_profile_counts_the_compiled_program_and_traces_it():
     assert counts["while_loops"] >= 1 and counts["fusions"] >= 1
     summary = profile.trace_summary(compiled, (jnp.ones(8),))
     assert summary["wall_s"] > 0 and summary["kernels"] is None
+
+
+def test_profile_writes_after_every_cap(tmp_path, monkeypatch):
+    """A profile cut off after its first cap keeps that cap's row (complete: false)."""
+    from ballbeam_mjx.experiments import profile
+
+    def rollout(env_cfg, caps, sizes, log):
+        if caps[0] == 1:
+            raise KeyboardInterrupt  # a time limit, mid-profile
+        return {"caps": list(caps), "sizes": {}}
+    monkeypatch.setattr(profile, "rollout_profile", rollout)
+    monkeypatch.setattr(profile, "eval_profile", lambda *a: {"eval_s": 1.0})
+    monkeypatch.setattr(profile, "train_profile", lambda *a: {"full": {}})
+    with pytest.raises(KeyboardInterrupt):
+        bench.run_profile(presets.TRAIN["smoke"], out_dir=tmp_path,
+                          caps=((4, 4, False), (1, 1, False)), log=lambda *_: None)
+    doc = json.loads(bench.bench_path(tmp_path).read_text())["phases"]["profile"]
+    assert doc["complete"] is False and [r["caps"] for r in doc["profile"]] == [[4, 4, False]]
+    assert doc["profile"][0]["training"] == {"full": {}} and "git_commit" in doc["provenance"]

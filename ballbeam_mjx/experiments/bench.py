@@ -241,12 +241,19 @@ def run_profile(train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig = EvalConfig(),
     from . import profile
     caps = caps or profile.CAPS
     t0 = time.time()
-    body = profile.run(env_cfg, eval_cfg, train_cfg, caps_list=caps, log=log)
-    prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg,
-                               "caps": [list(c) for c in caps]}, time.time() - t0,
-                              seeds=train_cfg.seeds)
-    doc = dict(body, complete=True, peak_memory_bytes=peak_memory(), provenance=prov)
-    write_phase(bench_path(out_dir), tag, doc)
+
+    def write(body: dict, complete: bool) -> dict:
+        """After every cap (complete=False until the last), as the bench writes its phases."""
+        prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg,
+                                   "caps": [list(c) for c in caps]}, time.time() - t0,
+                                  seeds=train_cfg.seeds)
+        doc = dict(body, complete=complete, peak_memory_bytes=peak_memory(), provenance=prov)
+        write_phase(bench_path(out_dir), tag, doc)
+        return doc
+
+    body = profile.run(env_cfg, eval_cfg, train_cfg, caps_list=caps, log=log,
+                       on_row=lambda b: write(b, complete=False))
+    doc = write(body, complete=True)
     log(f"wrote {bench_path(out_dir)} (phase {tag!r})")
     return doc
 

@@ -156,9 +156,10 @@ def parse_caps(text: str) -> tuple:
 
 
 def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, train_cfg: rpo.TrainConfig,
-        sizes=(1000, 262144), caps_list=CAPS, log=print) -> dict:
+        sizes=(1000, 262144), caps_list=CAPS, log=print, on_row=None) -> dict:
     """Every measurement for every cap, as one bench phase's document body; training
-    (two compiles of the largest program) for the first and the last cap only."""
+    (two compiles of the largest program) for the first and the last cap only.
+    ``on_row(body)`` after each cap: a run cut off by a time limit keeps what it measured."""
     rows = []
     for i, caps in enumerate(caps_list):
         log(f"== solver caps {caps}")
@@ -167,4 +168,6 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, train_cfg: rpo.TrainConfig,
         if i in (0, len(caps_list) - 1):
             row["training"] = train_profile(env_cfg, caps, train_cfg, log)
         rows.append(row)
+        if on_row is not None:
+            on_row({"profile": rows})
     return {"profile": rows}
