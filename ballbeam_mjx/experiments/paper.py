@@ -340,7 +340,7 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
     recorded time (it is not started: a machine's time limit would cut it off)."""
     chosen = select(phases, only)
     record = load_record(record_file, commit)
-    expected = expected_walls(record, record_file)
+    expected = expected_walls(record, record_file) if time_limit_s is not None else {}
     call = len(record["calls"]) + 1
     info = {"call": call, "command": command, "outcome": "running", "wall_s": 0.0,
             "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
@@ -446,13 +446,13 @@ def cmd_paper(args, settings) -> None:
         raise ConfigError("paper runs each phase with its own defaults: no --set, --goal, "
                           "--mjcf or --episodes (run the phase's own command for those)")
     phases = PHASES[args.device]
-    select(phases, args.only)  # a bad --only fails before JAX starts
+    select(phases, args.only)  # a bad --only or --time-limit-s fails before JAX starts
+    if args.time_limit_s is not None and not args.time_limit_s > 0:
+        raise ConfigError(f"--time-limit-s must be positive, got {args.time_limit_s}")
     slug, name = probe_device()
     if args.device == "gpu" and slug == "cpu":
         raise ConfigError("paper --device gpu needs a GPU and JAX sees only the CPU "
                           "(the CPU's part is `make paper`)")
     command = os.environ.get("BALLBEAM_COMMAND") or f"python -m ballbeam_mjx paper --device {args.device}"
-    if args.time_limit_s is not None and not args.time_limit_s > 0:
-        raise ConfigError(f"--time-limit-s must be positive, got {args.time_limit_s}")
     run(phases, code_commit(), name, record_path(slug), command, args.only, args.force,
         args.time_limit_s)
