@@ -83,6 +83,19 @@ def _tables(linear_sr, mlp_sr, subsets_sr=(80.0, 100.0), cont=5.0):
     return t1, t2, t3
 
 
+def test_recheck_tolerance_scales_with_a_large_se():
+    """A diverging row (SE hundreds of mm) may move by what a few episodes can move it;
+    a row near the goal keeps the absolute allowance, and SR's stays fixed."""
+    far = 300.0
+    inside = far * recheck.FLIP_SHARE * 0.9
+    assert recheck.within("SE_mm", far + inside, far)
+    assert not recheck.within("SE_mm", far + 2 * inside, far)
+    near = 1.0
+    assert recheck.within("SE_mm", near + 0.9 * recheck.TOLERANCE["SE_mm"], near)
+    assert not recheck.within("SE_mm", near + 2 * recheck.TOLERANCE["SE_mm"], near)
+    assert not recheck.within("SR", 2 * recheck.TOLERANCE["SR"], 0.0)
+
+
 def test_report_verdicts_paper_shape():
     """The paper's outcome: neither tuning nor the nonlinear map helps, information does."""
     s = report.hypotheses(*_tables(linear_sr=(100.0, 60.0, 15.0, 2.0),

@@ -17,8 +17,20 @@ from ..policy import load_policy
 
 TABLES = ("table1.json", "table2.json", "table3.json")
 # |re-evaluated - committed| per metric mean: 0.5 SR/FR points (5 episodes of 1000),
-# 0.1 mm on SE, 0.05 s on CONT and CLIT (3 samples at 60 Hz).
+# 0.05 s on CONT and CLIT (3 samples at 60 Hz); SE 0.1 mm or, where episodes end far from
+# the goal, FLIP_SHARE of its value: what 5 of 1000 episodes moving can change the mean by.
 TOLERANCE = {"SR": 0.5, "FR": 0.5, "SE_mm": 0.1, "CONT_s": 0.05, "CLIT_s": 0.05}
+FLIP_SHARE = 5 / 1000
+
+
+def within(metric: str, got: float, committed: float) -> bool:
+    """Whether a re-evaluated mean agrees with the committed one (TOLERANCE). SE's allowance
+    grows with its size: a diverging row's SE is hundreds of mm per episode, so a rounding
+    that moves a few of its episodes moves the mean by far more than 0.1 mm."""
+    allowed = TOLERANCE[metric]
+    if metric == "SE_mm":
+        allowed = max(allowed, FLIP_SHARE * abs(committed))
+    return abs(got - committed) <= allowed
 
 
 def rows_with_policies(results_dir: Path, tables: Sequence[str] = TABLES) -> list[tuple[str, dict, dict]]:
@@ -58,7 +70,7 @@ def recheck(results_dir: Path, eval_cfg: Optional[EvalConfig] = None,
                                      seed=ev["seed"])
         got = reevaluate(row, cfg)
         diff = {k: got[k] - row[k]["mean"] for k in results.METRIC_KEYS}
-        ok = None if eval_cfg else all(abs(diff[k]) <= TOLERANCE[k] for k in diff)
+        ok = None if eval_cfg else all(within(k, got[k], row[k]["mean"]) for k in diff)
         records.append({"table": table, "name": row["name"], "got": got, "diff": diff, "ok": ok})
         verdict = {None: "(other protocol, not compared)", True: "matches", False: "DIFFERS"}[ok]
         log(f"{table:<12} {row['name']:<34} SR {got['SR']:6.1f} (committed "
