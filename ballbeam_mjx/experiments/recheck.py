@@ -16,11 +16,12 @@ from ..evaluate import evaluate, summarize
 from ..policy import load_policy
 
 TABLES = ("table1.json", "table2.json", "table3.json")
-# |re-evaluated - committed| per metric mean: 0.5 SR/FR points (5 episodes of 1000),
-# 0.05 s on CONT and CLIT (3 samples at 60 Hz); SE 0.1 mm or, where episodes end far from
-# the goal, FLIP_SHARE of its value: what 5 of 1000 episodes moving can change the mean by.
-TOLERANCE = {"SR": 0.5, "FR": 0.5, "SE_mm": 0.1, "CONT_s": 0.05, "CLIT_s": 0.05}
+# |re-evaluated - committed| per metric mean. FLIP_SHARE: the share of episodes a rounding
+# may move (5 of 1000), so 0.5 SR/FR points; 0.05 s on CONT and CLIT (3 samples at 60 Hz);
+# SE 0.1 mm or, where episodes end far from the goal, FLIP_SHARE of its value.
 FLIP_SHARE = 5 / 1000
+TOLERANCE = {"SR": 100 * FLIP_SHARE, "FR": 100 * FLIP_SHARE, "SE_mm": 0.1,
+             "CONT_s": 0.05, "CLIT_s": 0.05}
 
 
 def within(metric: str, got: float, committed: float) -> bool:
