@@ -3,6 +3,8 @@
 import json
 import time
 
+import jax
+
 import pytest
 
 from ballbeam_mjx import rpo
@@ -125,6 +127,7 @@ def test_profile_writes_after_every_cap(tmp_path, monkeypatch):
         return {"caps": list(caps), "sizes": {}}
     monkeypatch.setattr(profile, "rollout_profile", rollout)
     monkeypatch.setattr(profile, "eval_profile", lambda *a: {"eval_s": 1.0})
+    monkeypatch.setattr(profile, "component_profile", lambda *a: {})
     monkeypatch.setattr(profile, "train_profile", lambda *a: {"full": {}})
     with pytest.raises(KeyboardInterrupt):
         bench.run_profile(presets.TRAIN["smoke"], out_dir=tmp_path,
@@ -132,3 +135,18 @@ def test_profile_writes_after_every_cap(tmp_path, monkeypatch):
     doc = json.loads(bench.bench_path(tmp_path).read_text())["phases"]["profile"]
     assert doc["complete"] is False and [r["caps"] for r in doc["profile"]] == [[4, 4, False]]
     assert doc["profile"][0]["training"] == {"full": {}} and "git_commit" in doc["provenance"]
+
+
+def test_profile_component_programs_keep_the_batch(env):
+    """The step's pieces as separate programs (the SE(3) controller, the policy, the
+    empty scan) run on a batch of states and hand back a batch of the same shapes (the
+    MuJoCo-steps piece is env.step's physics, timed only on the GPU)."""
+    from ballbeam_mjx.experiments import profile
+    state = bench.reset_batch(env, 2)
+    programs = profile._component_programs(env, presets.TRAIN["smoke"])
+    assert set(programs) == {"physics", "controller", "policy", "scan"}
+    for name in ("controller", "policy", "scan"):
+        out = jax.block_until_ready(programs[name](state))
+        assert jax.tree_util.tree_structure(out) == jax.tree_util.tree_structure(state)
+        assert all(a.shape == b.shape for a, b in zip(jax.tree_util.tree_leaves(out),
+                                                      jax.tree_util.tree_leaves(state)))

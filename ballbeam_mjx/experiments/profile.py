@@ -12,7 +12,11 @@ this measures, on the environment rollout that the bench's throughput rows time:
   is launch gaps and host round trips of ``while`` conditions), the costliest kernels;
 - wall time per high-level step at a small batch (latency) and at a large one (throughput);
 - the 1000-episode evaluation (PID) and one training call of Table I's program with and
-  without its SGD (rollout vs update share).
+  without its SGD (rollout vs update share);
+- the high-level step taken apart at the large batch (:func:`component_profile`): the same
+  ``STEPS`` as separate programs of the MuJoCo steps alone, the SE(3) controller alone, the
+  policy network alone and an empty scan, so the device time of a step divides into the
+  constraint solver's physics, the controller, the policy and the loop's overhead.
 
 The solver's outer loop is a ``while_loop`` (converged or ``iterations``), except at one
 iteration, where MJX applies the Newton step once without a loop; the line search is a
@@ -31,15 +35,19 @@ import time
 import jax
 import numpy as np
 
+import jax.numpy as jnp
+
 from .. import rpo, training
 from ..config import ConfigError, EnvConfig, EvalConfig
 from ..constants import RL_V_MAX
-from ..env import BallBeamEnv
+from ..control import geometric
+from ..env import BallBeamEnv, physics_step
 from . import bench
 
 # (solver_iterations, ls_iterations, unrolled low-level loop: PhysicsConfig.unroll_substeps)
 CAPS = ((4, 4, False), (2, 2, False), (1, 1, False), (1, 1, True))
 STEPS = 60  # high-level steps per traced rollout (1 s)
+COMPONENT_ENVS = 65536  # the batch the step is taken apart at: about where the card saturates
 
 
 def with_caps(env_cfg: EnvConfig, caps) -> EnvConfig:
@@ -110,6 +118,72 @@ def rollout_profile(env_cfg: EnvConfig, caps, sizes, log) -> dict:
     return out
 
 
+def _component_programs(env: BallBeamEnv, cfg: rpo.TrainConfig) -> dict:
+    """jit(batch -> batch) programs of ``STEPS`` high-level steps' worth of one piece each:
+    the MuJoCo steps (n_low x n_sub per step, the rotors held at hover), the SE(3)
+    controller (n_low calls per step on a fixed state), the policy network (one forward
+    pass and sample per step) and an empty scan (the loop alone)."""
+    n_phys = env.n_low * env.n_sub
+    i = env.idx
+    nets = rpo.make_networks(env, cfg)
+    params = nets.policy_network.init(jax.random.PRNGKey(0))
+    normalizer = rpo.running_statistics.init_state(
+        {"state": rpo.specs.Array((env.obs_size,), jnp.dtype("float32")),
+         "privileged_state": rpo.specs.Array((env.full_obs_size,), jnp.dtype("float32"))})
+
+    def physics(s):
+        def body(d, _):
+            return jax.vmap(physics_step, in_axes=(None, 0))(env.model, d), None
+        return s.replace(data=jax.lax.scan(body, s.data, None, length=STEPS * n_phys)[0])
+
+    def controller(s):
+        d = s.data
+        q, qd = d.qpos[:, i.drone_qpos:i.drone_qpos + 3], d.qvel[:, i.drone_dof:i.drone_dof + 6]
+        rot = d.xmat[:, i.drone_body]
+        ctrl = jax.vmap(geometric.control, in_axes=(None, 0, 0, 0, 0, 0, None, 0))
+
+        def body(g, _):
+            return ctrl(env.geo, g, q, qd[:, :3], rot, qd[:, 3:], env.tip_xy, s.v_cmd)[1], None
+        return s.replace(geo=jax.lax.scan(body, s.geo, None, length=STEPS * env.n_low)[0])
+
+    def policy(s):
+        def body(c, k):
+            obs = {"state": s.obs + c[:, None], "privileged_state": s.full_obs}
+            logits = nets.policy_network.apply(normalizer, params, obs)
+            raw = nets.parametric_action_distribution.sample_no_postprocessing(logits, k)
+            return c + raw[:, 0] * 1e-6, None
+        keys = jax.random.split(jax.random.PRNGKey(1), STEPS)
+        return s.replace(v_cmd=jax.lax.scan(body, s.v_cmd, keys)[0])
+
+    def loop(s):
+        return s.replace(v_cmd=jax.lax.scan(lambda c, _: (c + 1.0, None), s.v_cmd, None,
+                                            length=STEPS)[0])
+
+    return {name: jax.jit(fn) for name, fn in (("physics", physics), ("controller", controller),
+                                                ("policy", policy), ("scan", loop))}
+
+
+def component_profile(env_cfg: EnvConfig, caps, n: int, cfg: rpo.TrainConfig, log) -> dict:
+    """Per piece of the high-level step at ``n`` envs: wall and device-busy time per
+    high-level step, kernels per step (:func:`_component_programs`)."""
+    env = BallBeamEnv(dataclasses.replace(with_caps(env_cfg, caps), task=dataclasses.replace(
+        env_cfg.task, v_max=RL_V_MAX)))
+    state = bench.reset_batch(env, n)
+    out = {}
+    for name, fn in _component_programs(env, cfg).items():
+        compiled = fn.lower(state).compile()
+        jax.block_until_ready(compiled(state))
+        t = bench._median_time(compiled, state)
+        tr = trace_summary(compiled, (state,), top=3)
+        out[name] = {"step_s": t / STEPS, "hlo": hlo_counts(compiled.as_text()),
+                     "kernels_per_step": None if tr.get("kernels") is None else tr["kernels"] / STEPS,
+                     "busy_per_step_s": None if tr.get("busy_s") is None else tr["busy_s"] / STEPS,
+                     "top": tr.get("top")}
+        log(f"  caps {caps}, {n:>7} envs, {name:<10}: {t / STEPS * 1e6:8.1f} us/step, "
+            f"kernels/step {out[name]['kernels_per_step']}")
+    return out
+
+
 def eval_profile(env_cfg: EnvConfig, caps, eval_cfg: EvalConfig, log) -> dict:
     t, first = bench._eval_time(with_caps(env_cfg, caps), eval_cfg, log)
     return {"eval_s": t, "eval_first_call_s": first}
@@ -164,6 +238,7 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, train_cfg: rpo.TrainConfig,
     for i, caps in enumerate(caps_list):
         log(f"== solver caps {caps}")
         row = rollout_profile(env_cfg, caps, sizes, log)
+        row["components"] = component_profile(env_cfg, caps, COMPONENT_ENVS, train_cfg, log)
         row.update(eval_profile(env_cfg, caps, eval_cfg, log))
         if i in (0, len(caps_list) - 1):
             row["training"] = train_profile(env_cfg, caps, train_cfg, log)
