@@ -94,7 +94,7 @@ ablation: install
 ablation-smoke: install
 	$(PY) -m ballbeam_mjx ablation --preset smoke --episodes 8 --out-dir runs/ablation_smoke $(ARGS)
 
-# Beyond the paper (issue 5). LQR on the full observation: CPU is enough (rows in table3.json).
+# Beyond the paper (docs/beyond.md). LQR on the full observation: CPU is enough (rows in table3.json).
 lqr: install
 	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx lqr $(ARGS)
 
@@ -119,12 +119,12 @@ robustness-full: install
 robustness-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx robustness --preset gpu $(ARGS)
 
-# Engine cross-check (issue 24.8): RL, PID and LQR on the evaluation protocol (200 episodes)
+# Engine cross-check (docs/tools.md): RL, PID and LQR on the evaluation protocol (200 episodes)
 # in MuJoCo's C engine (mj_step, hierarchy on the host) beside MJX -> sim2sim.json (CPU).
 sim2sim: install
 	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx sim2sim $(ARGS)
 
-# Table V (issue 26, CPU part): the filtered PID searched under noise x1 and LQG designed,
+# Table V (docs/beyond.md, realistic sensing; CPU part): the filtered PID searched under noise x1 and LQG designed,
 # then PID, filtered PID, LQR, LQG and the committed RL policy at noise x0/x0.3/x1/x3 and
 # x1 + latency. CPU: 50 episodes into runs/sensing_cpu; sensing-full: the protocol
 # (1000 x 10 s) into experiments/results (gains to experiments/configs). ARGS=--reuse-gains

@@ -65,7 +65,7 @@ class BraxBallBeam(Env):
                      done=s.done.astype(jnp.float32), metrics=metrics, info=info)
 
     def reset(self, rng) -> State:
-        """A fresh random episode (SPEC section 3), reward terms zero."""
+        """A fresh random episode (docs/task.md, the MDP), reward terms zero."""
         s = self.env.reset(rng)
         zero = jnp.zeros((), jnp.float32)
         return self._state(s, {k: zero for k in REWARD_TERMS}, {})

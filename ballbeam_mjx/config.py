@@ -1,4 +1,4 @@
-"""Every number of the task in one place (shared/SPEC.md sections 1-5).
+"""Every number of the task in one place (docs/task.md says where each comes from).
 
 Configs are frozen dataclasses: hashable (so they can be static arguments of jitted
 functions), printable into result files, and overridable from the command line with
@@ -25,7 +25,7 @@ class ConfigError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class PhysicsConfig:
-    """The physical system (SPEC section 1). The code edits the MjModel to match."""
+    """The physical system (docs/task.md, physics defaults). The code edits the MjModel to match."""
 
     mjcf_path: str = str(DEFAULT_MJCF)
     pivot_height: float = 1.0  # m
@@ -104,7 +104,7 @@ class GeometricConfig:
 
 @dataclasses.dataclass(frozen=True)
 class TaskConfig:
-    """The high-level MDP (SPEC sections 2-3)."""
+    """The high-level MDP (docs/task.md, hierarchy and MDP)."""
 
     p_g: float = 0.5  # m, goal position on the beam
     high_level_hz: float = 60.0
@@ -165,7 +165,7 @@ class TaskConfig:
 
 # Actor observation modes: name -> indices into the full 8-vector
 # [e, e', e'', v_b, theta, omega, v_rz, a_prev]. "full" and "pid" are the paper's; the
-# others are the observation-subset ablation's (issue 5): PID's inputs plus, in turn, the
+# others are the observation-subset ablation's (docs/beyond.md): PID's inputs plus, in turn, the
 # velocity command, the beam angle and rate, the ball velocity.
 OBS_MODES: dict[str, tuple[int, ...]] = {
     "full": (0, 1, 2, 3, 4, 5, 6, 7),
@@ -187,7 +187,7 @@ FULL_OBS_NAMES = ("e", "de", "dde", "v_b", "theta", "omega", "v_rz", "a_prev")
 
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
-    """Reward weights (SPEC section 3); the paper does not state them, these are ours."""
+    """Reward weights (docs/task.md, the MDP); the paper does not state them, these are ours."""
 
     k1: float = 4.0  # e^2
     k2: float = 1.0  # v_b^2
@@ -204,7 +204,7 @@ class RewardConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """The evaluation protocol (SPEC section 5)."""
+    """The evaluation protocol (docs/task.md, evaluation)."""
 
     episodes: int = 1000
     duration_s: float = 10.0

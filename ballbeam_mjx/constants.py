@@ -24,7 +24,7 @@ MONITOR_SEED = 24680  # the monitoring evaluation during training: never the eva
 PID_SEARCH_SEEDS = (1001, 1002)  # stage 1, stage 2
 LQR_ID_SEED, LQR_TUNE_SEED = 7, 54321  # identification rollouts, weight selection
 
-# The engine cross-check (issue 24.8): MJX and MuJoCo's C engine agree on a row when SR is
+# The engine cross-check (docs/tools.md): MJX and MuJoCo's C engine agree on a row when SR is
 # within this many points and CONT within this many seconds.
 SIM2SIM_SR_TOL_PTS = 2.0
 SIM2SIM_CONT_TOL_S = 0.05

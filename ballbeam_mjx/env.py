@@ -3,7 +3,7 @@
 One ``step`` is one 60 Hz high-level decision: the velocity increment a is clipped to
 +-a_max and integrated into the vertical velocity command v_rz (capped at v_max), then the
 180 Hz SE(3) controller tracks it for three low-level periods of MJX physics (a
-``lax.scan``). Observations, reward and termination follow SPEC section 3.
+``lax.scan``). Observations, reward and termination follow docs/task.md (the MDP).
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ physics_step = jax.jit(mjx.step)
 
 
 def _strong(tree):
-    """Strip weak types so the second jitted call does not recompile (SPEC section 7)."""
+    """Strip weak types so the second jitted call does not recompile (docs/task.md, pitfalls)."""
     return jax.tree_util.tree_map(
         lambda x: jnp.asarray(x, dtype=x.dtype) if isinstance(x, jax.Array) else x, tree)
 
@@ -130,7 +130,7 @@ class BallBeamEnv:
         return _strong(state)
 
     def reset(self, key, e_goal=None, plant=None) -> EnvState:
-        """A fresh random initial state (SPEC section 3), of ``plant`` if given."""
+        """A fresh random initial state (docs/task.md, the MDP), of ``plant`` if given."""
         return self.reset_to(self.sample_ball(key, e_goal=e_goal), e_goal=e_goal, plant=plant)
 
     # ---- step --------------------------------------------------------------------------
@@ -197,7 +197,7 @@ class BallBeamEnv:
 
 
 def reward_terms(rw: RewardConfig, e, v_b, v_cmd, a, done, e_goal) -> dict:
-    """The four reward terms of SPEC section 3, apart, so trainers can log each one
+    """The four reward terms of docs/task.md (the MDP), apart, so trainers can log each one
     (the reward is their sum, in this order: r_object + r_control + r_failure + r_goal)."""
     ae = jnp.abs(e)
     return {

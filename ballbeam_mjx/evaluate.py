@@ -1,4 +1,4 @@
-"""One rollout-and-metrics path for every controller (SPEC section 5).
+"""One rollout-and-metrics path for every controller (docs/task.md, evaluation).
 
 PID, LQR and RL policies all go through :func:`rollout`; the metrics are accumulated
 online by :func:`metric_update` (so thousands of PID candidates need no stored

@@ -1,6 +1,6 @@
 """Load the MJCF, apply the physics config to the compiled MjModel, name the indices.
 
-The XML holds the default system; every physical number the SPEC lists is written into
+The XML holds the default system; every physical number of PhysicsConfig is written into
 the MjModel here (masses, inertias, lengths, rope limit, rotor gear), so one config is
 the single source of truth and no edited copy of the XML is ever needed.
 """

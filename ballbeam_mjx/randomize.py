@@ -1,4 +1,4 @@
-"""Domain randomisation: a bank of perturbed plants as data (issue 26).
+"""Domain randomisation: a bank of perturbed plants as data (Table V's noise-trained RL).
 
 Training with randomised ball mass, beam mass and rope length needs a different MjModel
 per episode. MuJoCo compiles models on the host, so the bank is made once: ``n`` plants
@@ -31,7 +31,7 @@ MODEL_FIELDS = ("body_mass", "body_inertia", "dof_armature", "qpos0", "body_pos"
                 "tendon_invweight0", "tendon_length0", "cam_poscom0", "light_poscom0")
 PHYSICS_FIELDS = ("ball_mass", "beam_mass", "rope_length")  # what may be randomised
 
-# Issue 26's ranges, as scales of the nominal value: masses +-30%, rope +-20%.
+# The ranges (docs/beyond.md, sensing), as scales of the nominal value: masses +-30%, rope +-20%.
 DEFAULT_RANGES = (("ball_mass", 0.7, 1.3), ("beam_mass", 0.7, 1.3), ("rope_length", 0.8, 1.2))
 
 

@@ -1,4 +1,4 @@
-"""Result files (SPEC section 8): one schema, provenance on every file, atomic writes."""
+"""Result files (docs/task.md): one schema, provenance on every file, atomic writes."""
 
 from __future__ import annotations
 

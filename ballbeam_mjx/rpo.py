@@ -67,7 +67,7 @@ class TrainConfig:
     # Actor heads the networks carry: ("mlp",) alone, or with "linear" (a linear map of the
     # actor inputs, clipped: an RL-tuned incremental PID); each run picks one (its flag).
     actors: tuple[str, ...] = ("mlp",)
-    # Sensing in training (issue 26); the defaults keep the clean, exact observation.
+    # Sensing in training (Table V); the defaults keep the clean, exact observation.
     obs_noise: Optional[tuple[float, float]] = None  # per-episode scale ~ U[lo, hi] x NOISE_STD
     history: int = 0  # frames the actor's input stacks (the variants' most; 0: no stack)
     randomize: tuple = ()  # ((physics field, low, high) scales, ...), drawn per episode

@@ -1,4 +1,4 @@
-"""What a controller sees: the true full observation through sensors (issue 26).
+"""What a controller sees: the true full observation through sensors (docs/beyond.md).
 
 One pure function, :func:`observe`, turns the simulator's true full observation
 o = [e, e', e'', v_b, theta, omega, v_rz, a_prev] into the controller's input, in four

@@ -1,4 +1,4 @@
-"""Beyond the paper (issue 5): observation masks, disturbances, the LQR design, the
+"""Beyond the paper (docs/beyond.md): observation masks, disturbances, the LQR design, the
 robustness suite's model swaps and CLI, the observation-subset runner and the report's
 computed sentences for Tables III and IV."""
 

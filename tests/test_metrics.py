@@ -1,4 +1,4 @@
-"""Per-episode metrics on hand-made |e| trajectories (SPEC section 5).
+"""Per-episode metrics on hand-made |e| trajectories (docs/task.md, evaluation).
 
 T = 10 steps of dt = 0.1 s (duration 1.0 s); arrays have T+1 samples, t_k = k dt.
 Zone: |e| <= 0.02 m (CONT, CLIT); success: |e_T| < 0.01 m and no early termination.
@@ -92,7 +92,7 @@ def test_termination_near_the_goal_is_a_failure():
 
 def test_early_termination_se_is_taken_at_termination():
     """A trajectory recorded past termination (env.step does not freeze): SE must still
-    be |e| at termination (SPEC 5: 'at termination for terminated ones')."""
+    be |e| at termination (docs/task.md: 'at termination for terminated ones')."""
     abs_e = [0.3, 0.35, 0.4, 0.45, 0.52, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1]
     done = [False] * 4 + [True] * 7
     check(metrics(abs_e, done), SR=0.0, SE_mm=520.0, CONT_s=DURATION, CLIT_s=DURATION, FR=1.0)

@@ -1,4 +1,4 @@
-"""RL trained for sensor noise (issue 26): randomised plants as data, the actor's frame
+"""RL trained for sensor noise (Table V): randomised plants as data, the actor's frame
 stack (memory) in training and in the evaluation's controller, and full-precision LQG."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The MJX model against textbook physics (SPEC section 1, "Check the model ...").
+"""The MJX model against textbook physics (docs/task.md, physics defaults).
 
 * a ball on a beam held at angle theta accelerates at -(5/7) g sin(theta) along it
   (plus the centrifugal term p omega^2 when the beam turns);

@@ -1,4 +1,4 @@
-"""Incremental PID (SPEC section 4): a_k = Kp e'_k + (Kp dt/Ti) e_k + (Kp Td/dt) e''_k."""
+"""Incremental PID (docs/task.md): a_k = Kp e'_k + (Kp dt/Ti) e_k + (Kp Td/dt) e''_k."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def _iterate(gains, errors, dt=DT):
 
 
 def _reference(kp, ti, td, errors, dt=DT):
-    """The SPEC formula in float64 with history e_{-1} = e_{-2} = e_0."""
+    """The paper's formula in float64 with history e_{-1} = e_{-2} = e_0."""
     e = np.asarray(errors, np.float64)
     e1 = np.concatenate([e[:1], e[:-1]])
     e2 = np.concatenate([e[:1], e[:1], e[:-2]])

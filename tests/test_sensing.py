@@ -1,4 +1,4 @@
-"""Realistic sensing (issue 26) and the bumpless goal switch (issue 24 part 7): the sensing
+"""Realistic sensing (Table V) and the bumpless goal switch (docs/beyond.md): the sensing
 pipeline, the filtered PID, the Kalman filter and LQG, and ``make sensing`` at smoke size."""
 
 from __future__ import annotations

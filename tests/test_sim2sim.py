@@ -1,4 +1,4 @@
-"""The engine cross-check (issue 24.8): the C-engine rollout (mujoco.mj_step, hierarchy on
+"""The engine cross-check (docs/tools.md): the C-engine rollout (mujoco.mj_step, hierarchy on
 the host) reproduces the MJX rollout, terminations included, and the command writes both
 engines' metrics.
 
@@ -34,7 +34,7 @@ TOL_1S = 5e-4  # m
 # A PID far too aggressive and uncapped: it throws the beam past theta_max within 1 s in
 # one of the two episodes (asserted), so the freeze at termination is checked too.
 WILD = pid.PIDGains.make(2000.0, 1.0, 0.5)
-PROTOTYPE = pid.PIDGains.make(8.0, 1.0, 1.0)  # SPEC's grid point
+PROTOTYPE = pid.PIDGains.make(8.0, 1.0, 1.0)  # the prototype's grid point
 
 
 @pytest.fixture(scope="module")

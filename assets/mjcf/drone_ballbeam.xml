@@ -1,7 +1,7 @@
 <!--
   Drone ball-balancing: a beam hinged at its pivot end, a ball rolling along it, and a
   Hummingbird quadrotor holding the beam's tip up by a rope (a spatial tendon with a
-  one-sided length limit, so it can go slack). Defaults follow shared/SPEC.md section 1;
+  one-sided length limit, so it can go slack). Defaults: docs/task.md (physics defaults);
   ballbeam_mjx/model.py edits the compiled MjModel for any override, never this file.
 
   Conventions: the beam lies along +x from the pivot at (0, 0, 1). The hinge axis is -y,

@@ -5,7 +5,7 @@ x, y over the beam tip and yaw at 0, and returns four rotor thrusts after alloca
 saturation and first-order rotor lag (on rotor speed, faster up than down).
 
 The vertical loop has integral action, preloaded with the static rope tension at reset:
-with proportional action alone the ~1 N rope load makes the drone sink (SPEC section 2).
+with proportional action alone the ~1 N rope load makes the drone sink (docs/task.md, hierarchy).
 """
 
 from __future__ import annotations

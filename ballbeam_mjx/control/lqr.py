@@ -1,6 +1,6 @@
 """A full-observation linear controller: discrete LQR on a model identified from rollouts.
 
-The question it answers (issue 5): with the full 8 signals but a LINEAR law, how close does
+The question it answers (docs/beyond.md): with the full 8 signals but a LINEAR law, how close does
 a controller get to the RL policy? If it matches, RL's edge is the information, not the
 nonlinearity.
 
@@ -14,7 +14,7 @@ o_{k+1} = A o_k + B a_{k+1} in the observed signals, with the exact rows for the
 that are bookkeeping (e', e'', v_rz, a_prev). The gain is then a_k = -K o_k, clipped to
 +-a_max and integrated under the cap v_max by the environment, like PID and RL.
 
-LQG (issue 26) is the same gain on a steady-state Kalman estimate of the observation
+LQG (Table V, sensor noise) is the same gain on a steady-state Kalman estimate of the observation
 vector, on the same identified model, with the sensors' noise model as measurement noise
 and the identification's one-step residuals as process noise.
 """
@@ -120,7 +120,7 @@ def make_controller() -> Controller:
     return Controller(name="lqr", init=init, act=act)
 
 
-# ---- LQG: the LQR gain on a steady-state Kalman estimate (issue 26) ---------------------------
+# ---- LQG: the LQR gain on a steady-state Kalman estimate (Table V) ---------------------------
 MEASURED = (0, 3, 4, 5, 6, 7)  # e, v_b, theta, omega (noisy sensors); v_rz, a_prev (exact)
 # v_rz and a_prev are known exactly, but the model's rows for them are wrong whenever the
 # cap or the clip acts: a process noise of about one increment and a measurement noise

@@ -1,4 +1,4 @@
-"""Incremental (velocity-form) PID, the paper's high-level baseline (SPEC section 4).
+"""Incremental (velocity-form) PID, the paper's high-level baseline (docs/task.md).
 
     a_k = Kp e'_k + (Kp dt / Ti) e_k + (Kp Td / dt) e''_k
 
@@ -72,7 +72,7 @@ def make_controller(dt: float) -> Controller:
     return Controller(name="pid", init=init, act=act, retarget=retarget)
 
 
-# ---- PID with a filtered derivative (issue 26) -----------------------------------------------
+# ---- PID with a filtered derivative (Table V) ------------------------------------------------
 @flax.struct.dataclass
 class FilteredPIDGains:
     """PID gains plus two filter time constants: ``tf`` on the D term and ``te`` on e

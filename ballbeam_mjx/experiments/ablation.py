@@ -35,7 +35,7 @@ from .train import clear_run, export_policies, policy_file_name, train_and_evalu
 TABLE2_MLP = tuple(Variant("pid", cap, PAPER_CURRICULUM) for cap in ABLATION_CAPS)
 TABLE2_LINEAR = tuple(Variant("pid", cap, PAPER_CURRICULUM, "linear") for cap in ABLATION_CAPS)
 TABLE2 = TABLE2_MLP + TABLE2_LINEAR
-# Beyond the paper (issue 5, table3.json): which signal carries the advantage? PID's inputs,
+# Beyond the paper (docs/beyond.md, table3.json): which signal carries the advantage? PID's inputs,
 # then + v_rz, + theta and omega, + v_b, then the full 8 (adds a_prev), all at the Table I
 # row's cap and training (no curriculum), one vmapped program (subsets as masks).
 OBS_SUBSETS = tuple(Variant(o, RL_V_MAX, None)

@@ -9,7 +9,7 @@ perturbation, Brax's AutoResetWrapper replays each env's first initial state (nu
 fixed starts instead of fresh draws), and its TrainingState is pmapped, so seeds run one
 after another instead of vmapped together.
 
-If ``ppo.train`` fails (``jax.device_put_replicated`` is gone in jax >= 0.10, SPEC section 7),
+If ``ppo.train`` fails (``jax.device_put_replicated`` is gone in jax >= 0.10: docs/task.md),
 the command stops with a ConfigError naming the error, so the failure can be reported.
 """
 

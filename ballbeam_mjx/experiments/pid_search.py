@@ -58,7 +58,7 @@ class SearchConfig:
     ti_range: tuple[float, float] = (0.1, 100.0)  # s
     td_range: tuple[float, float] = (0.005, 4.0)  # s
     seed: int = 0
-    # The prototype's best point on a 27-point grid (SPEC section 2) is always a candidate.
+    # The prototype's best point on a 27-point grid (docs/task.md, PID) is always a candidate.
     include: tuple = ((8.0, 1.0, 1.0),)  # points (in box order) always among the candidates
     noise_scale: float = 0.0  # sensor noise (x sensing.NOISE_STD) of every scored episode
     fixed_lower: tuple = ()  # gains whose lower bound means "off": never widened

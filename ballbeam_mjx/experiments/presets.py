@@ -70,7 +70,7 @@ ROBUSTNESS = {"gpu": (1000, 10.0), "full": (1000, 10.0), "cpu": (50, 10.0), "smo
 _SENSING_FULL = SensingPreset(search=FilteredSearchConfig(
     candidates=256, episodes_stage1=32, finalists=16, episodes_stage2=128, refine_rounds=2,
     refine_candidates=16, chunk=256, max_widen=0))
-# The noise-trained RL (issue 26): noise scale ~ U[0, 3] x NOISE_STD per episode, ball and
+# The noise-trained RL (Table V): noise scale ~ U[0, 3] x NOISE_STD per episode, ball and
 # beam mass +-30%, rope +-20% (a bank of 64 plants), at Table I's budget and seeds.
 NOISE_TRAINING = dict(obs_noise=(0.0, 3.0), randomize=DEFAULT_RANGES, plants=64)
 SENSING = {

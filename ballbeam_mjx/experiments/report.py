@@ -1,6 +1,6 @@
 """``make report``: experiments/results/REPORT.md from the result JSON files.
 
-Tables I and II side by side with the paper's numbers (SPEC section 6), and for each of
+Tables I and II side by side with the paper's numbers (PAPER_T1/T2 below), and for each of
 H1-H3 one sentence whose verdict is computed from our numbers, never written by hand;
 then beyond the paper: Table III (LQR on the full state, actor observation subsets) and
 Table IV (robustness), each with computed sentences.
@@ -312,7 +312,7 @@ def table4_findings(t4: Optional[dict]) -> list[str]:
     return out
 
 
-GOAL_SR, GOAL_CONT = 95.0, 2.0  # issue 26: at noise x1, SR >= 95% with CONT <= 2 s
+GOAL_SR, GOAL_CONT = 95.0, 2.0  # Table V's goal: at noise x1, SR >= 95% with CONT <= 2 s
 
 
 def table5_findings(t5: dict) -> list[str]:
@@ -412,7 +412,7 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
              "difference counts when the means differ by more than "
              f"{SR_MARGIN:g} SR points (or CONT by {100 * CONT_MARGIN:g}%) and the intervals do "
              "not overlap. FR is the early-termination rate (the paper's hidden column). Paper "
-             "numbers: SPEC section 6 (Isaac Lab physics; ours is MuJoCo-MJX).",
+             "numbers: the paper's Tables I and II (Isaac Lab physics; ours is MuJoCo-MJX).",
              ""]
     if t1:
         made = {}

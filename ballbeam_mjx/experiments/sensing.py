@@ -1,4 +1,4 @@
-"""``make sensing``: Table V, controllers designed for sensor noise (issue 26, CPU part).
+"""``make sensing``: Table V, controllers designed for sensor noise (docs/beyond.md; CPU part).
 
 Design, on TRAINING initial states under the sensors at noise x1 (sensing.NOISE_STD):
 - PID with a filtered derivative (control/pid.py): (Kp, Ti, Td, Tf, Te) by the PID gain

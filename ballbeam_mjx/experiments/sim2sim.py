@@ -1,4 +1,4 @@
-"""``make sim2sim``: the evaluation protocol in MuJoCo's C engine beside MJX (issue 24.8).
+"""``make sim2sim``: the evaluation protocol in MuJoCo's C engine beside MJX (docs/tools.md).
 
 Why: every number in the tables comes from MJX (JAX, float32 on CPU and GPU). Here the same
 controllers run from the same initial states on the same MjModel (``env.mj_model``) with

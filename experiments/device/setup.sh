@@ -1,6 +1,6 @@
 # Sourced by experiments/device/run.sh on the GPU machine (docs/gpu.md).
 # The machine has jax 0.11.2 + CUDA but no mujoco/mjx/brax: install the carried wheels
-# (../shared/device/fetch_wheels.sh puts them in .whl/) into .site, put the repo on the path.
+# (experiments/device/fetch_wheels.sh puts them in .whl/) into .site, put the repo on the path.
 # Once per machine: a second run.sh in the same command finds them installed.
 [ -d .site/mujoco ] || python3 -m pip install -q --no-index --no-deps --no-compile \
   --no-cache-dir --upgrade --target .site .whl/*.whl || exit 1
