@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Optional
 
 from .config import (OBS_MODES, ConfigError, EnvConfig, EvalConfig, GeometricConfig,
-                     PhysicsConfig, RewardConfig, TaskConfig, apply_overrides)
+                     PhysicsConfig, RewardConfig, TaskConfig, apply_overrides, shown)
 from .constants import RL_V_MAX
 
 
@@ -263,7 +263,7 @@ def cmd_train(args, s: Settings) -> None:
     prov = out["provenance"]
     print(f"done: {prov['wall_s']:.0f} s in all (training {prov['train_wall_s']:.0f} s, first call "
           f"with compile {prov['compile_s']:.0f} s, evaluation {prov['eval_wall_s']:.0f} s); "
-          f"results in {home}")
+          f"results in {shown(home)}")
 
 
 def cmd_eval(args, s: Settings) -> None:

@@ -81,7 +81,7 @@ class PhysicsConfig:
                 f"physics: 4 rotors give {4 * self.max_thrust:.2f} N, too little to lift the "
                 f"{hover:.2f} N load with margin")
         if not Path(self.mjcf_path).is_file():
-            raise ConfigError(f"physics.mjcf_path: no MJCF file at {self.mjcf_path}")
+            raise ConfigError(f"physics.mjcf_path: no MJCF file at {shown(self.mjcf_path)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -247,6 +247,19 @@ def to_dict(cfg: Any) -> Any:
     if isinstance(cfg, (tuple, list)):
         return [to_dict(v) for v in cfg]
     return cfg
+
+
+def shown(path: Any) -> str:
+    """``path`` as messages and logs print it: relative to the repository when it lies
+    inside it (a log then names no folder of the machine it ran on), else as given."""
+    p = Path(path)
+    if p.is_absolute():
+        for q in (p, p.resolve()):
+            try:
+                return q.relative_to(REPO_ROOT).as_posix() or "."
+            except ValueError:
+                pass
+    return str(path)
 
 
 def _parse_value(text: str, current: Any, where: str) -> Any:

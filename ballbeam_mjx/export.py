@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import FULL_OBS_NAMES, ConfigError
+from .config import FULL_OBS_NAMES, ConfigError, shown
 
 DEFAULT_OUT_DIR = Path("runs") / "export"
 ONNX_OPSET = 17  # with IR version 8: readable by onnxruntime >= 1.11 and most embedded runtimes
@@ -211,7 +211,7 @@ def cmd_export(args: argparse.Namespace, settings=None) -> None:
     print(f"exported {out['source']} seed {out['seed']} ({out['obs_mode']} obs, "
           f"a_max {out['a_max']:g}):")
     for kind in ("onnx", "npz", "json"):
-        print(f"  {out['paths'][kind]}")
+        print(f"  {shown(out['paths'][kind])}")
     print(f"max |action - JAX action| on {out['checked_observations']} observations: "
           f"numpy {d['numpy']:.1e}, onnxruntime {d['onnxruntime']:.1e}")
     print(f"input obs [N, 8] float32 ({', '.join(out['inputs'])}); output action [N, 1] float32")

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import results, rpo
 from .config import (ConfigError, EnvConfig, GeometricConfig, PhysicsConfig, RewardConfig,
-                     TaskConfig, to_dict)
+                     TaskConfig, shown, to_dict)
 from .env import BallBeamEnv
 
 
@@ -70,7 +70,7 @@ def load_policy(path: Path):
     path = Path(path)
     side = path.with_suffix(".json")
     if not path.is_file() or not side.is_file():
-        raise ConfigError(f"no policy at {path} (needs {path.name} and {side.name}): run `make train`")
+        raise ConfigError(f"no policy at {shown(path)} (needs {path.name} and {side.name}): run `make train`")
     try:
         meta = json.loads(side.read_text())
         env = BallBeamEnv(env_cfg_from_dict(meta["env"]))
@@ -87,5 +87,5 @@ def load_policy(path: Path):
         raise
     except Exception as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise ConfigError(f"corrupt policy file {path}: {msg}") from err
+        raise ConfigError(f"corrupt policy file {shown(path)}: {msg}") from err
     return env, rpo.make_policy_controller(env, nets), params, seeds, meta

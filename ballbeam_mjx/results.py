@@ -15,7 +15,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from .config import REPO_ROOT, ConfigError, EvalConfig, to_dict
+from .config import REPO_ROOT, ConfigError, EvalConfig, shown, to_dict
 
 RESULTS_DIR = REPO_ROOT / "experiments" / "results"  # the committed results
 POLICY_DIR = RESULTS_DIR / "policies"  # the committed policy files behind the RL rows
@@ -79,12 +79,12 @@ def load_per_cap(path: Path, what: str, command: str, parse) -> dict:
     error when the file is missing (naming the command that writes it) or corrupt."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"no {what} file at {path}: run `{command}` first")
+        raise ConfigError(f"no {what} file at {shown(path)}: run `{command}` first")
     try:
         doc = json.loads(path.read_text())
         return {float(cap): parse(g) for cap, g in doc["gains"].items()}
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise ConfigError(f"corrupt {what} file {path}: {err}") from err
+        raise ConfigError(f"corrupt {what} file {shown(path)}: {err}") from err
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

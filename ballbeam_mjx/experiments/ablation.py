@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Optional
 
 from .. import results, rpo, training
-from ..config import FULL_OBS_NAMES, OBS_MODES, ConfigError, EnvConfig, EvalConfig
+from ..config import FULL_OBS_NAMES, OBS_MODES, ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, RL_V_MAX
 from ..training import Variant
 from .train import clear_run, export_policies, policy_file_name, train_and_evaluate
@@ -135,7 +135,7 @@ def _reused(conditions, reuse_from: Path, env_cfg, train_cfg, eval_cfg, log) -> 
     for cond in conditions:
         ref = reference_row(cond, reuse_from, env_cfg, train_cfg, eval_cfg)
         if ref is not None:
-            log(f"== {cond.name}: identical run found in {reuse_from}, reused")
+            log(f"== {cond.name}: identical run found in {shown(reuse_from)}, reused")
             out.append(_annotate(dict(ref, source=f"{Path(reuse_from).name} (identical config)"),
                                  cond))
     return out

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import results, rpo, training
-from ..config import ConfigError, EnvConfig, EvalConfig
+from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import RL_V_MAX
 from ..control import pid
 from ..env import BallBeamEnv
@@ -228,7 +228,7 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
                                  eval_cfg, overlap_compile, log, stop_sr)
         write(complete=False)
     doc = write(complete=True)
-    log(f"wrote {path} (phase {tag!r})")
+    log(f"wrote {shown(path)} (phase {tag!r})")
     _summary(doc, {n: k for n, k in ((1, "time_to_solve_s"), (5, "time_to_solve_5_seeds_s"))
                    if n in solve}, log)
     return doc
@@ -254,7 +254,7 @@ def run_profile(train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig = EvalConfig(),
     body = profile.run(env_cfg, eval_cfg, train_cfg, caps_list=caps, log=log,
                        on_row=lambda b: write(b, complete=False))
     doc = write(body, complete=True)
-    log(f"wrote {bench_path(out_dir)} (phase {tag!r})")
+    log(f"wrote {shown(bench_path(out_dir))} (phase {tag!r})")
     return doc
 
 

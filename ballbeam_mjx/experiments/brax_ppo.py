@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import results
 from ..brax_env import BraxBallBeam
-from ..config import ConfigError, EnvConfig, EvalConfig, apply_overrides
+from ..config import ConfigError, EnvConfig, EvalConfig, apply_overrides, shown
 from ..constants import RL_V_MAX
 from ..control.base import Controller
 from ..evaluate import evaluate, summarize
@@ -231,7 +231,7 @@ def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: P
                               {"provenance": prov, "history": histories})
     log(results.format_table([row]))
     log(f"done: {prov['wall_s']:.0f} s (training {train_wall:.0f} s, evaluation "
-        f"{eval_wall:.0f} s); row in {out_dir / 'table1.json'}")
+        f"{eval_wall:.0f} s); row in {shown(out_dir / 'table1.json')}")
     return {"row": row, "history": histories, "provenance": prov}
 
 

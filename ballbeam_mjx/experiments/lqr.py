@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import results
-from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
+from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import LQR_ID_SEED, LQR_TUNE_SEED, PID_CAPS, RL_V_MAX
 from ..control import lqr
 from ..env import BallBeamEnv
@@ -114,7 +114,7 @@ def load_model(path: Path = GAINS_PATH) -> lqr.LinearModel:
     """The identified model of a gains file (A, B and the one-step residual std), for LQG."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"no LQR gains file at {path}: run `make lqr` first")
+        raise ConfigError(f"no LQR gains file at {shown(path)}: run `make lqr` first")
     try:
         doc = json.loads(path.read_text())
         info = doc["identification"]
@@ -123,7 +123,7 @@ def load_model(path: Path = GAINS_PATH) -> lqr.LinearModel:
                                residual_std=np.asarray(info["residual_std"], np.float64),
                                samples=int(info["samples"]))
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise ConfigError(f"corrupt LQR gains file {path}: {err}") from err
+        raise ConfigError(f"corrupt LQR gains file {shown(path)}: {err}") from err
 
 
 def lqr_rows(env_cfg: EnvConfig, gains: dict[float, np.ndarray], eval_cfg: EvalConfig):

@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Callable, Optional, Sequence, Union
 
 from .. import results
-from ..config import REPO_ROOT, ConfigError
+from ..config import REPO_ROOT, ConfigError, shown
 from ..constants import PID_CAPS, RL_V_MAX
 
 CONFIG_DIR = REPO_ROOT / "experiments" / "configs"
@@ -328,7 +328,8 @@ def select(phases: Sequence[Phase], only: Optional[str]) -> list[Phase]:
 
 
 def _shown(argv: Sequence[str]) -> str:
-    return " ".join(["python"] + list(argv[1:]) if argv and argv[0] == sys.executable else argv)
+    argv = ["python"] + list(argv[1:]) if argv and argv[0] == sys.executable else argv
+    return " ".join(shown(a) for a in argv)
 
 
 def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, command: str,
@@ -372,7 +373,7 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
         results.atomic_write_json(record_file, record)
     log(f"paper: done at {commit[:12]}: {counts['ran']} ran, {counts['skipped']} skipped; "
         f"{info['wall_s']:.0f} s this call, {record['total_wall_s']:.0f} s of phases over "
-        f"{call} call(s); record {record_file}")
+        f"{call} call(s); record {shown(record_file)}")
     return record
 
 
@@ -406,7 +407,7 @@ def _step(phase: Phase, phases: Sequence[Phase], record: dict, call: int, commit
         again = "run the same command again to continue" if error.startswith("cut off") \
             else "its output is above"
         raise ConfigError(f"paper: phase {phase.name} failed ({error}) after {wall:.0f} s; "
-                          f"{again} (record {record_file})")
+                          f"{again} (record {shown(record_file)})")
     log(f"{tag}: ran in {wall:.0f} s")
     return "ran"
 

@@ -17,7 +17,7 @@ import jax
 import mujoco
 import numpy as np
 
-from ..config import ConfigError, EnvConfig, EvalConfig
+from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..env import BallBeamEnv
 from ..evaluate import rollouts
 from ..render import (GIF_FPS, VIDEO_FPS, ControllerLoop, Pick, panel, prepare_gl,
@@ -156,7 +156,7 @@ def cmd_render(args, settings) -> None:
           f"(camera {args.camera}, MUJOCO_GL={os.environ.get('MUJOCO_GL', '')})")
     mp4, gif, _ = render_video(names, settings.env, settings.eval, p_b0, seconds, out, *paths,
                                camera=args.camera, size=size)
-    print(f"wrote {mp4} ({mp4.stat().st_size / 1e6:.1f} MB) and {gif} "
+    print(f"wrote {shown(mp4)} ({mp4.stat().st_size / 1e6:.1f} MB) and {shown(gif)} "
           f"({gif.stat().st_size / 1e6:.1f} MB)")
 
 

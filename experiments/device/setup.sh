@@ -5,6 +5,7 @@
 [ -d .site/mujoco ] || python3 -m pip install -q --no-index --no-deps --no-compile \
   --no-cache-dir --upgrade --target .site .whl/*.whl || exit 1
 export PYTHONPATH=$PWD/.site:$PWD
-export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
+# The compilation cache in the tree (git ignores .cache/), as the Makefile's default.
+export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$PWD/.cache/jax
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
