@@ -14,7 +14,7 @@ export PYTHONUNBUFFERED := 1
 RECORD = $@$(if $(ARGS), ARGS='$(ARGS)')
 
 .PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
-	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu sim2sim sensing sensing-full notebook report bench bench-gpu \
+	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu sim2sim sensing sensing-full sensing-gpu notebook report bench bench-gpu \
 	video gl brax-ppo brax-ppo-gpu export paper paper-gpu clean
 
 install: $(VENV)/.installed
@@ -138,8 +138,14 @@ sensing-full: install
 sensing-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx sensing --preset gpu $(ARGS)
 
-notebook: install
-	$(PY) -m pip install -q -e ".[test,notebook]"
+# JupyterLab from its own lock (requirements-notebook.lock: exact versions of jupyterlab and
+# what it needs beyond requirements.lock), --no-deps: nothing outside the two locks.
+NB_LOCK := requirements-notebook.lock
+$(VENV)/.notebook: $(VENV)/.installed $(NB_LOCK)
+	$(PY) -m pip install -q --no-deps -r $(NB_LOCK)
+	touch $@
+
+notebook: $(VENV)/.notebook
 	$(VENV)/bin/jupyter lab experiments/notebooks/explore_rollouts.ipynb
 
 report: install
@@ -159,9 +165,9 @@ brax-ppo: install
 brax-ppo-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx brax-ppo --preset gpu --out-dir experiments/results $(ARGS)
 
-# The whole paper in one command (experiments/paper.py holds the phase lists): every phase
-# as its own command, skipped when its results already carry this commit, so a call cut off
-# by the GPU machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
+# The whole paper in one command (ballbeam_mjx/experiments/paper.py holds the phase lists):
+# every phase as its own command, skipped when its results already carry this commit, so a
+# call cut off by the GPU machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
 # paper-gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, report (one GPU).
 # paper: brax-ppo (CPU budget), sim2sim, eval, report. ARGS="--only lqr,train" / "--force" /
 # "--time-limit-s 540" (start no phase that would not end in time, by its last recorded time).
