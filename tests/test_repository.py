@@ -1,7 +1,8 @@
 """The repository stands on its own: no tracked text file points outside it (the task's
 shared folder, a folder of the machine it was built on, a temporary folder) or cites the
 task description or the tracker by number instead of saying where the reason is
-(docs/task.md). And docs/task.md quotes the paper's numbers as report.py holds them.
+(docs/task.md). docs/task.md quotes the paper's numbers as report.py holds them, and
+README's layout names every module.
 
 The patterns are assembled at run time, so this file does not match them itself."""
 
@@ -73,6 +74,36 @@ def test_the_patterns_catch_what_they_should():
     assert hits("results in " + str(REPO_ROOT.parent) + "/main/experiments")
     assert hits("(SP" + "EC section 3)") and hits("(iss" + "ue 26)")
     assert not hits("results in experiments/results; https://example.org/tmp/x; issues/39103")
+
+
+def _layout_entries(readme: str, folder: str) -> str:
+    """The lines under ``folder`` in README's layout (indented below it)."""
+    layout = readme.split("## Layout", 1)[1].split("\n## ", 1)[0].splitlines()
+    at = next(i for i, line in enumerate(layout) if line.startswith(folder + " "))
+    lines = []
+    for line in layout[at + 1:]:
+        if not line.startswith("  "):
+            break
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def test_readme_layout_names_every_module():
+    """Under ballbeam_mjx/ every module (control/'s too) as ``name.py``; under
+    ballbeam_mjx/experiments/ every job by its bare name, as the layout writes them."""
+    readme = (REPO_ROOT / "README.md").read_text()
+    package = REPO_ROOT / "ballbeam_mjx"
+    missing = []
+    for folder, entries, suffix in (
+            (package, "ballbeam_mjx/", r"\.py\b"),
+            (package / "control", "ballbeam_mjx/", r"\.py\b"),
+            (package / "experiments", "ballbeam_mjx/experiments/", r"\b(?!\.py)")):
+        text = _layout_entries(readme, entries)
+        for p in sorted(folder.glob("*.py")):
+            if p.name != "__init__.py" and not re.search(
+                    r"(?<![\w.])" + re.escape(p.stem) + suffix, text):
+                missing.append(p.relative_to(REPO_ROOT).as_posix())
+    assert not missing, f"README's layout does not name {missing}"
 
 
 def _cells(text: str, heading: str) -> dict[str, list[float]]:
