@@ -73,7 +73,8 @@ def test_the_patterns_catch_what_they_should():
     assert hits("record " + "/" + "tmp" + "/x/paper.json")
     assert hits("results in " + str(REPO_ROOT.parent) + "/main/experiments")
     assert hits("(SP" + "EC section 3)") and hits("(iss" + "ue 26)")
-    assert not hits("results in experiments/results; https://example.org/tmp/x; issues/39103")
+    assert not hits("results in experiments/results; https://example.org" + "/tmp" + "/x; "
+                    "issues/39103")
 
 
 def _layout_entries(readme: str, folder: str) -> str:
