@@ -14,7 +14,7 @@ export PYTHONUNBUFFERED := 1
 RECORD = $@$(if $(ARGS), ARGS='$(ARGS)')
 
 .PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
-	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu sim2sim sensing sensing-full notebook report bench bench-gpu \
+	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu sim2sim sensing sensing-full sensing-gpu notebook report bench bench-gpu \
 	video gl brax-ppo brax-ppo-gpu export paper paper-gpu clean
 
 install: $(VENV)/.installed
@@ -94,7 +94,7 @@ ablation: install
 ablation-smoke: install
 	$(PY) -m ballbeam_mjx ablation --preset smoke --episodes 8 --out-dir runs/ablation_smoke $(ARGS)
 
-# Beyond the paper (issue 5). LQR on the full observation: CPU is enough (rows in table3.json).
+# Beyond the paper (docs/beyond.md). LQR on the full observation: CPU is enough (rows in table3.json).
 lqr: install
 	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx lqr $(ARGS)
 
@@ -119,12 +119,12 @@ robustness-full: install
 robustness-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx robustness --preset gpu $(ARGS)
 
-# Engine cross-check (issue 24.8): RL, PID and LQR on the evaluation protocol (200 episodes)
+# Engine cross-check (docs/tools.md): RL, PID and LQR on the evaluation protocol (200 episodes)
 # in MuJoCo's C engine (mj_step, hierarchy on the host) beside MJX -> sim2sim.json (CPU).
 sim2sim: install
 	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx sim2sim $(ARGS)
 
-# Table V (issue 26, CPU part): the filtered PID searched under noise x1 and LQG designed,
+# Table V (docs/beyond.md, realistic sensing; CPU part): the filtered PID searched under noise x1 and LQG designed,
 # then PID, filtered PID, LQR, LQG and the committed RL policy at noise x0/x0.3/x1/x3 and
 # x1 + latency. CPU: 50 episodes into runs/sensing_cpu; sensing-full: the protocol
 # (1000 x 10 s) into experiments/results (gains to experiments/configs). ARGS=--reuse-gains
@@ -138,8 +138,14 @@ sensing-full: install
 sensing-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx sensing --preset gpu $(ARGS)
 
-notebook: install
-	$(PY) -m pip install -q -e ".[test,notebook]"
+# JupyterLab from its own lock (requirements-notebook.lock: exact versions of jupyterlab and
+# what it needs beyond requirements.lock), --no-deps: nothing outside the two locks.
+NB_LOCK := requirements-notebook.lock
+$(VENV)/.notebook: $(VENV)/.installed $(NB_LOCK)
+	$(PY) -m pip install -q --no-deps -r $(NB_LOCK)
+	touch $@
+
+notebook: $(VENV)/.notebook
 	$(VENV)/bin/jupyter lab experiments/notebooks/explore_rollouts.ipynb
 
 report: install
@@ -159,9 +165,9 @@ brax-ppo: install
 brax-ppo-gpu:
 	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx brax-ppo --preset gpu --out-dir experiments/results $(ARGS)
 
-# The whole paper in one command (experiments/paper.py holds the phase lists): every phase
-# as its own command, skipped when its results already carry this commit, so a call cut off
-# by the GPU machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
+# The whole paper in one command (ballbeam_mjx/experiments/paper.py holds the phase lists):
+# every phase as its own command, skipped when its results already carry this commit, so a
+# call cut off by the GPU machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
 # paper-gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, report (one GPU).
 # paper: brax-ppo (CPU budget), sim2sim, eval, report. ARGS="--only lqr,train" / "--force" /
 # "--time-limit-s 540" (start no phase that would not end in time, by its last recorded time).

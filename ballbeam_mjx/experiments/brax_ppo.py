@@ -9,7 +9,7 @@ perturbation, Brax's AutoResetWrapper replays each env's first initial state (nu
 fixed starts instead of fresh draws), and its TrainingState is pmapped, so seeds run one
 after another instead of vmapped together.
 
-If ``ppo.train`` fails (``jax.device_put_replicated`` is gone in jax >= 0.10, SPEC section 7),
+If ``ppo.train`` fails (``jax.device_put_replicated`` is gone in jax >= 0.10: docs/task.md),
 the command stops with a ConfigError naming the error, so the failure can be reported.
 """
 
@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import results
 from ..brax_env import BraxBallBeam
-from ..config import ConfigError, EnvConfig, EvalConfig, apply_overrides
+from ..config import ConfigError, EnvConfig, EvalConfig, apply_overrides, shown
 from ..constants import RL_V_MAX
 from ..control.base import Controller
 from ..evaluate import evaluate, summarize
@@ -231,7 +231,7 @@ def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: P
                               {"provenance": prov, "history": histories})
     log(results.format_table([row]))
     log(f"done: {prov['wall_s']:.0f} s (training {train_wall:.0f} s, evaluation "
-        f"{eval_wall:.0f} s); row in {out_dir / 'table1.json'}")
+        f"{eval_wall:.0f} s); row in {shown(out_dir / 'table1.json')}")
     return {"row": row, "history": histories, "provenance": prov}
 
 
