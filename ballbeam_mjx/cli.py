@@ -225,10 +225,11 @@ def _settings(args) -> Settings:
     return s
 
 
-def _train_cfg(args, preset: str):
-    """The preset's TrainConfig with --steps, --seeds and --set train.* applied."""
+def _train_cfg(args, preset: str, base: Optional[dict] = None):
+    """The preset's TrainConfig (of ``base``, default presets.TRAIN) with --steps, --seeds
+    and --set train.* applied."""
     from .experiments import presets
-    cfg = presets.TRAIN[preset]
+    cfg = (base or presets.TRAIN)[preset]
     if args.steps is not None:
         cfg = dataclasses.replace(cfg, total_env_steps=args.steps)
     if args.seeds is not None:
@@ -267,12 +268,13 @@ def cmd_train(args, s: Settings) -> None:
 
 
 def cmd_eval(args, s: Settings) -> None:
-    """The committed PID rows on the evaluation set, then every committed RL row
-    re-evaluated from its policy file and compared with the committed JSON."""
+    """The PID gains (committed, or --pid-gains) on the evaluation set, then every committed
+    row of Tables I-III rebuilt (RL from its policy, PID from its gains, LQR from its K)
+    and compared with the committed JSON, copies with their source rows."""
     from . import results
     from .experiments import pid_search, recheck
     gains = pid_search.load_gains(Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH)
-    rows, _ = pid_search.pid_rows(s.env, gains, s.eval)
+    rows, _ = pid_search.pid_rows(s.env, gains, s.eval, spread_seeds=())
     print(f"evaluation set: {s.eval.episodes} episodes x {s.eval.duration_s:g} s, seed {s.eval.seed}, "
           f"p_g = {s.task.p_g} m")
     print(results.format_table(rows))
@@ -281,9 +283,10 @@ def cmd_eval(args, s: Settings) -> None:
     found = recheck.recheck(Path(args.results_dir) if args.results_dir else results.RESULTS_DIR,
                             recheck.protocol_of(s.eval))
     if not found:
-        print("no RL row names a policy file yet: run `make train-gpu` (or `make train`)")
+        print("no committed row to re-evaluate yet: run `make paper-gpu` (or `make train`)")
     if any(r["ok"] is False for r in found):
-        raise ConfigError("some re-evaluated RL rows differ from the committed JSON (DIFFERS above)")
+        raise ConfigError("some re-evaluated rows differ from the committed JSON (DIFFERS or "
+                          "STALE above)")
 
 
 def _out_paths(args, names: dict) -> dict:
@@ -314,18 +317,23 @@ def cmd_ablation(args, s: Settings) -> None:
     from .experiments import ablation, presets
     conditions = ablation.conditions_for(args.hypothesis)
     preset = presets.pick(args.preset, presets.TRAIN)
-    cfg = _train_cfg(args, preset)
+    cfg = _train_cfg(args, preset, presets.ABLATION_TRAIN)
+    stop = presets.ABLATION_STOP.get(preset, presets.training.Loop())
     out = Path(args.out_dir) if args.out_dir else (
         results.RESULTS_DIR if preset == "gpu" else results.RUNS_DIR / f"ablation_{preset}")
     if args.hypothesis in ("obs", "H3"):  # identically trained subsets: Table III
-        ablation.run(conditions, s.env, cfg, s.eval, out / "table3.json", None,
-                     results.RUNS_DIR / f"obs_ablation_{preset}", table_name="table3",
-                     bar_path=out / "obs_ablation.png", policy_dir=out / "policies",
-                     reuse_from=None if args.no_reuse else results.RESULTS_DIR / "table1.json")
+        table = out / "table3.json"
+        doc = ablation.run(conditions, s.env, cfg, s.eval, table, None,
+                           results.RUNS_DIR / f"obs_ablation_{preset}", table_name="table3",
+                           bar_path=out / "obs_ablation.png", policy_dir=out / "policies",
+                           reuse_from=None if args.no_reuse else results.RESULTS_DIR / "table1.json",
+                           stop=stop)
     else:
-        ablation.run(conditions, s.env, cfg, s.eval, out / "table2.json",
-                     out / "ablation_timeseries.png", results.RUNS_DIR / f"ablation_{preset}",
-                     policy_dir=out / "policies")
+        table = out / "table2.json"
+        doc = ablation.run(conditions, s.env, cfg, s.eval, table, out / "ablation_timeseries.png",
+                           results.RUNS_DIR / f"ablation_{preset}", policy_dir=out / "policies",
+                           stop=stop)
+    print("\n".join(ablation.verdict_lines(args.hypothesis, doc, cfg, preset, table)))
 
 
 def _conditions(text: Optional[str]):

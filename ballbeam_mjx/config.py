@@ -193,9 +193,13 @@ class RewardConfig:
     k2: float = 1.0  # v_b^2
     k3: float = 0.5  # v_rz^2
     k4: float = 20.0  # a^2
-    # Larger than any discounted sum of the step costs above (about 100 x 1 at gamma 0.99),
-    # so ending an episode early never pays: with a small k5 and negative step rewards the
-    # policy learns to drop the ball on purpose.
+    # The step cost -(r_object + r_control) counts at most cost_cap, and the failure penalty
+    # is at least cost_cap / (1 - gamma) (checked where gamma is known: rpo.make_trainer),
+    # so ending an episode early never pays BY CONSTRUCTION: the discounted cost of every
+    # step still to come is below k5. Without the cap a step far from the goal costs up to
+    # about 1.2 (k1 e^2 at |e| = 0.5 m plus the control terms), staying about 120 > k5, and a
+    # policy that cannot steer (PID's inputs under sensor noise) learns to drop the ball.
+    cost_cap: float = 1.0
     k5: float = 100.0  # failure penalty
     k6: float = 10.0  # |v_b| decay of the goal bonus
     c: float = 2.0  # goal bonus at e = 0

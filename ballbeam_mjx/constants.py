@@ -21,6 +21,9 @@ PAPER_CURRICULUM = ((0.0, 0.3), (1.0 / 3.0, 0.15), (2.0 / 3.0, 0.05))
 # search and the LQR design tune on initial states drawn from their own seeds.
 EVAL_SEED = 12345
 MONITOR_SEED = 24680  # the monitoring evaluation during training: never the evaluation set
+# Three further evaluation sets a one-run row (PID, LQR) is also evaluated on: how much its
+# numbers depend on the 1000 initial states drawn (a chaotic row moves by several points).
+SPREAD_EVAL_SEEDS = (13345, 14345, 15345)
 PID_SEARCH_SEEDS = (1001, 1002)  # stage 1, stage 2
 LQR_ID_SEED, LQR_TUNE_SEED = 7, 54321  # identification rollouts, weight selection
 

@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from .config import OBS_MODES, EnvConfig, RewardConfig
+from .config import OBS_MODES, ConfigError, EnvConfig, RewardConfig
 from .control import geometric
 from .model import load_mjmodel, static_rope_tension
 
@@ -185,7 +185,7 @@ class BallBeamEnv:
         L = self.cfg.physics.beam_length
         done = (jnp.abs(theta) > task.theta_max) | (p_b < 0.0) | (p_b > L)
         r = reward_terms(rw, e, v_b, v_cmd, a, done, state.e_goal)
-        reward = r["r_object"] + r["r_control"] + r["r_failure"] + r["r_goal"]
+        reward = reward_sum(rw, r)
         return state.replace(
             data=data, geo=geo_state, v_cmd=v_cmd, a_prev=a, e1=e, e2=state.e1,
             obs=(full * state.obs_mask)[self.obs_idx], full_obs=full, reward=reward.astype(jnp.float32), done=done,
@@ -196,9 +196,24 @@ class BallBeamEnv:
         return BallBeamEnv(dataclasses.replace(self.cfg, **sections))
 
 
+def reward_sum(rw: RewardConfig, r: dict):
+    """The reward from its terms: the step cost (-(r_object + r_control)) capped at
+    rw.cost_cap, plus r_failure and r_goal (why the cap: RewardConfig)."""
+    return jnp.maximum(r["r_object"] + r["r_control"], -rw.cost_cap) + r["r_failure"] + r["r_goal"]
+
+
+def check_failure_dominates(rw: RewardConfig, discounting: float) -> None:
+    """ConfigError unless the failure penalty exceeds the discounted cost of every step to
+    come (k5 >= cost_cap / (1 - gamma)), the condition under which ending early never pays."""
+    bound = rw.cost_cap / (1.0 - discounting)
+    if not rw.k5 >= bound * (1 - 1e-9):
+        raise ConfigError(f"reward.k5 = {rw.k5:g} is below reward.cost_cap / (1 - gamma) = "
+                          f"{bound:g}: dropping the ball would pay; raise k5 or lower cost_cap")
+
+
 def reward_terms(rw: RewardConfig, e, v_b, v_cmd, a, done, e_goal) -> dict:
     """The four reward terms of docs/task.md (the MDP), apart, so trainers can log each one
-    (the reward is their sum, in this order: r_object + r_control + r_failure + r_goal)."""
+    (the reward: :func:`reward_sum`, the step cost capped)."""
     ae = jnp.abs(e)
     return {
         "r_object": -rw.k1 * e**2 - rw.k2 * v_b**2,

@@ -278,6 +278,16 @@ def evaluate(env: BallBeamEnv, controller: Controller, params: Any,
         params, v_max, disturbance)
 
 
+def on_other_sets(env: BallBeamEnv, controller: Controller, params: Any, cfg: EvalConfig,
+                  seeds, batch_params: bool = False, v_max=None) -> list[dict]:
+    """Per-episode metrics of the same evaluation on the sets drawn from ``seeds``: one
+    compiled program for all of them (the disturbed program takes the initial states as an
+    argument; with no disturbance its rollout is the nominal one up to float order)."""
+    return [jax.tree_util.tree_map(np.asarray, evaluate(
+        env, controller, params, dataclasses.replace(cfg, seed=s), batch_params=batch_params,
+        v_max=v_max, disturbance=Disturbance.make())[0]) for s in seeds]
+
+
 def rollouts(env: BallBeamEnv, controller: Controller, params: Any, p_b0, duration_s: float = 10.0,
              v_max=None, eval_cfg: EvalConfig = EvalConfig(), keep_qpos: bool = False):
     """Chosen initial ball positions through the same rollout: (metrics, traces) per start.

@@ -88,4 +88,4 @@ def load_policy(path: Path):
     except Exception as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ConfigError(f"corrupt policy file {shown(path)}: {msg}") from err
-    return env, rpo.make_policy_controller(env, nets), params, seeds, meta
+    return env, rpo.make_policy_controller(env, nets, train_cfg.obs_filter), params, seeds, meta

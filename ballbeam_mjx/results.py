@@ -116,49 +116,124 @@ def _json_default(x):
     raise TypeError(f"not JSON serialisable: {type(x)}")
 
 
-BOOTSTRAP_RESAMPLES = 10_000
+LEVEL = 0.95  # every interval: 95%
+BOOTSTRAP_RESAMPLES = 2_000  # over the evaluation set's episodes (1000): the mean's interval
 BOOTSTRAP_SEED = 0  # fixed: the interval of the same values is always the same
+RATE_KEYS = ("SR", "FR")  # per-episode 0/1 outcomes (a rate: Wilson's interval)
 
 
-def stat(per_seed: Sequence[float]) -> dict:
-    """Mean, sample std (ddof = 1) and a 95% bootstrap interval of the mean over seeds.
+def t_interval(values: Sequence[float], level: float = LEVEL) -> list[float]:
+    """The Student-t interval of the mean of ``values`` (the seeds are the samples).
 
-    The seeds are the samples (each seed's value is its mean over the evaluation set).
-    The interval is the percentile bootstrap of the mean, resampling seeds with
-    replacement; one run (PID, LQR) has std 0 and the point as its interval."""
+    Why not a bootstrap over seeds: at 5 seeds a percentile bootstrap of the mean covers
+    about 83% of the time for a nominal 95% and is about 0.6 of this width; the t-interval's
+    coverage is exact for normal values (tests/test_metrics.py measures both)."""
+    from scipy import stats
+    x = np.asarray(values, np.float64)
+    half = stats.t.ppf(0.5 + level / 2, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x))
+    return [float(x.mean() - half), float(x.mean() + half)]
+
+
+def wilson(successes: float, n: int, level: float = LEVEL) -> list[float]:
+    """Wilson's score interval of a rate (successes of n episodes), in %: close to its
+    nominal coverage at any rate, 0% and 100% included (a normal interval has zero width
+    there)."""
+    from scipy import stats
+    z = stats.norm.ppf(0.5 + level / 2)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return [float(100 * max(0.0, centre - half)), float(100 * min(1.0, centre + half))]
+
+
+def episode_interval(key: str, values) -> list[float]:
+    """The 95% interval of one run's metric over the evaluation episodes: Wilson's for the
+    rates (SR, FR, from the 0/1 outcomes), a percentile bootstrap of the mean otherwise (SE,
+    CONT, CLIT: 1000 episodes are enough samples for its coverage)."""
+    x = np.asarray(values, np.float64)
+    if key in RATE_KEYS:
+        return wilson(float(x.sum()), len(x))
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    means = x[rng.integers(0, len(x), (BOOTSTRAP_RESAMPLES, len(x)))].mean(1)
+    lo, hi = np.percentile(means, [100 * (1 - LEVEL) / 2, 100 * (1 + LEVEL) / 2])
+    return [float(lo), float(hi)]
+
+
+def percentile_bootstrap(values: Sequence[float], resamples: int = 10_000) -> list[float]:
+    """The percentile bootstrap of the mean over seeds: the interval the tables used before
+    the t-interval, kept only to list the verdicts that changed with it (the report) and
+    for the coverage comparison in the tests."""
+    x = np.asarray(values, np.float64)
+    if len(x) < 2:
+        return [float(x.mean())] * 2
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    means = x[rng.integers(0, len(x), (resamples, len(x)))].mean(1)
+    return [float(v) for v in np.percentile(means, [2.5, 97.5])]
+
+
+def seed_interval(key: str, per_seed: Sequence[float]) -> list[float]:
+    """:func:`t_interval` of a metric's per-seed values, within the metric's range (a rate
+    lies in [0, 100] %, the others are >= 0): clipping at a bound the mean cannot cross
+    loses no coverage."""
+    lo, hi = t_interval(per_seed)
+    top = 100.0 if key in RATE_KEYS else float("inf")
+    return [max(0.0, lo), min(top, hi)]
+
+
+def stat(per_seed: Sequence[float], episode_ci: Optional[list] = None,
+         key: str = "") -> dict:
+    """Mean, sample std (ddof = 1), per-seed values and a 95% interval of the mean.
+
+    Several seeds: the Student-t interval over seeds (:func:`seed_interval`, within the
+    range of the metric ``key``). One run (PID,
+    LQR, a single seed): its interval over the evaluation episodes when given
+    (``episode_ci``, :func:`episode_interval`), else the point."""
     values = np.asarray([float(v) for v in per_seed])
     mean = float(values.mean())
     if len(values) < 2:
-        return {"mean": mean, "std": 0.0, "ci95": [mean, mean], "per_seed": values.tolist()}
-    rng = np.random.default_rng(BOOTSTRAP_SEED)
-    means = values[rng.integers(0, len(values), (BOOTSTRAP_RESAMPLES, len(values)))].mean(1)
-    lo, hi = np.percentile(means, [2.5, 97.5])
-    return {"mean": mean, "std": float(values.std(ddof=1)), "ci95": [float(lo), float(hi)],
+        return {"mean": mean, "std": 0.0, "ci95": list(episode_ci or [mean, mean]),
+                "per_seed": values.tolist()}
+    return {"mean": mean, "std": float(values.std(ddof=1)), "ci95": seed_interval(key, values),
             "per_seed": values.tolist()}
 
 
 def row_name(controller: str, v_max: Optional[float], obs: Optional[str] = None,
              actor: str = "mlp", tag: str = "") -> str:
     """The table name of a row: 'PID, v_max 0.1', 'LQR (full obs), v_max 0.5',
-    'RL (pid obs), no cap', 'RL linear (pid obs), v_max 0.1' (the linear actor), 'PID
+    'RL (pid obs), no cap', 'RL linear (pid obs), v_max 0.1' (the linear actor), 'RL-PID
+    (pid obs, from the searched gains), v_max 0.3' (the PID-law actor), 'PID
     filtered, v_max 0.1', 'LQG (full obs), v_max 0.5', 'RL (pid obs, noise-trained,
     memory 4), v_max 0.5' (Table V: ``tag``). Tables, the report and the reuse check match
     rows by it."""
     cap = "no cap" if v_max is None else f"v_max {v_max:g}"
     label = {"pid": "PID", "lqr": "LQR", "pid_filtered": "PID filtered", "lqg": "LQG",
-             "rl": "RL" if actor == "mlp" else f"RL {actor}"}[controller]
+             "rl": {"mlp": "RL", "pid": "RL-PID"}.get(actor, f"RL {actor}")}[controller]
     if tag:
         return f"{label} ({obs} obs, {tag}), {cap}" if obs else f"{label} ({tag}), {cap}"
     return f"{label} ({obs} obs), {cap}" if obs else f"{label}, {cap}"
 
 
 def make_row(name: str, controller: str, obs: str, v_max: Optional[float], seeds: Sequence[int],
-             per_seed: Sequence[dict], **extra) -> dict:
-    """A table row from one summary dict (see evaluate.summarize) per seed."""
+             per_seed: Sequence[dict], episodes: Optional[Sequence[dict]] = None,
+             spread: Optional[dict] = None, **extra) -> dict:
+    """A table row from one summary dict (see evaluate.summarize) per seed.
+
+    ``episodes``: each seed's per-episode metrics (arrays over the evaluation set): every
+    metric then carries each seed's interval over the episodes (``per_seed_ci95``), and a
+    one-run row has it as its ``ci95``. ``spread``: {evaluation seed: summary} of the same
+    controller on further evaluation sets (a one-run row's sensitivity to the set drawn:
+    ``eval_seed_spread`` per metric, the seeds in ``spread_eval_seeds``)."""
     row = {"name": name, "controller": controller, "obs": obs, "v_max": v_max,
            "seeds": list(seeds)}
     for key in METRIC_KEYS:
-        row[key] = stat([s[key] for s in per_seed])
+        cis = [episode_interval(key, ep[key]) for ep in episodes] if episodes else None
+        row[key] = stat([s[key] for s in per_seed], cis[0] if cis and len(cis) == 1 else None, key)
+        if cis:
+            row[key]["per_seed_ci95"] = cis
+        if spread:
+            row[key]["eval_seed_spread"] = [float(s[key]) for s in spread.values()]
+    if spread:
+        row["spread_eval_seeds"] = [int(k) for k in spread]
     row.update(extra)
     return row
 
@@ -166,7 +241,8 @@ def make_row(name: str, controller: str, obs: str, v_max: Optional[float], seeds
 def write_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConfig, p_g: float,
                 prov: dict, replace_all: bool = False) -> dict:
     """Merge rows into a table file by name (other rows kept, with their own provenance).
-    A row with a ``source`` (copied from another table) keeps its own provenance too."""
+    A row that has a provenance (copied from another table: ``source``; or trained by its
+    own program) keeps it; the others get ``prov``."""
     path = Path(path)
     old_rows: list = []
     if path.exists() and not replace_all:
@@ -175,7 +251,7 @@ def write_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConf
         except (json.JSONDecodeError, AttributeError):
             old_rows = []
     new_names = {r["name"] for r in rows}
-    stamped = [r if "source" in r else dict(r, provenance=prov) for r in rows]
+    stamped = [r if "source" in r or "provenance" in r else dict(r, provenance=prov) for r in rows]
     merged = [r for r in old_rows if r.get("name") not in new_names] + stamped
     doc = {"table": table,
            "eval": {"episodes": eval_cfg.episodes, "duration_s": eval_cfg.duration_s,

@@ -32,7 +32,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from . import randomize, sensing
 from .config import ConfigError
 from .control.base import Controller
-from .env import BallBeamEnv, EnvState
+from .env import BallBeamEnv, EnvState, check_failure_dominates
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,6 +69,9 @@ class TrainConfig:
     actors: tuple[str, ...] = ("mlp",)
     # Sensing in training (Table V); the defaults keep the clean, exact observation.
     obs_noise: Optional[tuple[float, float]] = None  # per-episode scale ~ U[lo, hi] x NOISE_STD
+    # (Tf, Te): the actor reads e, e', e'' through the filter of PID's information
+    # (sensing.filtered_obs) in training and evaluation; None: the measured ones
+    obs_filter: Optional[tuple[float, float]] = None
     history: int = 0  # frames the actor's input stacks (the variants' most; 0: no stack)
     randomize: tuple = ()  # ((physics field, low, high) scales, ...), drawn per episode
     plants: int = 64  # the bank of randomised plants (randomize.make_bank)
@@ -77,7 +80,8 @@ class TrainConfig:
     @property
     def sensed(self) -> bool:
         """Training through the sensors (noise, a frame stack or randomised plants)."""
-        return self.obs_noise is not None or self.history > 0 or bool(self.randomize)
+        return (self.obs_noise is not None or self.history > 0 or bool(self.randomize)
+                or self.obs_filter is not None)
 
     @property
     def steps_per_iteration(self) -> int:
@@ -115,6 +119,9 @@ class TrainConfig:
         if self.obs_noise is not None and not (len(self.obs_noise) == 2
                                                 and 0 <= self.obs_noise[0] <= self.obs_noise[1]):
             raise ConfigError(f"train.obs_noise must be (low, high) with 0 <= low <= high, got {self.obs_noise!r}")
+        if self.obs_filter is not None and not (len(self.obs_filter) == 2
+                                                 and min(self.obs_filter) >= 0):
+            raise ConfigError(f"train.obs_filter must be (Tf, Te) >= 0 in s, got {self.obs_filter!r}")
         if self.history < 0 or self.plants < 1:
             raise ConfigError(f"train.history must be >= 0 and train.plants >= 1, got "
                               f"{self.history} and {self.plants}")
@@ -128,15 +135,20 @@ class TrainConfig:
         return self
 
 
-ACTORS = ("mlp", "linear")
-LINEAR_EDGE = 1.0 - 1e-4  # the linear head's clip, inside tanh's range (see linear_head)
+ACTORS = ("mlp", "linear", "pid")
+LINEAR_EDGE = 1.0 - 1e-4  # the clipped heads' edge, inside tanh's range (see with_actor_heads)
+# The RL-PID head stores its log gains divided by this. Adam moves a parameter by about the
+# learning rate per step, so at Table II's 10,240 steps of 3e-4 a log gain can move by up
+# to about 30 instead of 3: every gain of the PID search's box (its widest log range is
+# Kp's, log(1024 / 0.5) = 7.6) is within the optimiser's reach from any start in it.
+PID_LOG_SCALE = 10.0
 
 
 # ---- networks --------------------------------------------------------------------------
 def make_networks(env: BallBeamEnv, cfg: TrainConfig) -> ppo_networks.PPONetworks:
     """Actor on the task's observation, critic on the full 8 (privileged), tanh actions.
-    With a "linear" actor among ``cfg.actors``, the policy carries both heads and a per-run
-    flag that picks one (:func:`with_linear_head`)."""
+    With more actors than the MLP in ``cfg.actors`` ("linear", "pid"), the policy carries
+    every head and per-run flags pick one (:func:`with_actor_heads`)."""
     obs_size = {"state": (actor_size(env, cfg),), "privileged_state": (env.full_obs_size,)}
     nets = ppo_networks.make_ppo_networks(
         obs_size, 1, preprocess_observations_fn=running_statistics.normalize,
@@ -148,9 +160,10 @@ def make_networks(env: BallBeamEnv, cfg: TrainConfig) -> ppo_networks.PPONetwork
     dist = distribution.NormalTanhDistribution(
         event_size=1, var_scale=cfg.init_noise_std / math.log(2.0))
     nets = nets.replace(parametric_action_distribution=dist)
-    if "linear" in cfg.actors:
-        nets = nets.replace(policy_network=with_linear_head(nets.policy_network,
-                                                            actor_size(env, cfg)))
+    if set(cfg.actors) - {"mlp"}:
+        task = env.cfg.task
+        nets = nets.replace(policy_network=with_actor_heads(
+            nets.policy_network, cfg.actors, actor_size(env, cfg), task.dt, task.a_max))
     return nets
 
 
@@ -178,45 +191,92 @@ def actor_input(seen, mask, obs_idx):
     return (seen * mask)[:, obs_idx].reshape(-1)
 
 
-def with_linear_head(mlp: brax_networks.FeedForwardNetwork, obs_size: int):
-    """The MLP policy plus a linear head u = w . x_hat + b on the normalised actor inputs
-    x_hat, and a flag ``use_linear`` (0/1, never trained) that picks the head per run, so
-    linear and MLP actors train side by side in one vmapped program.
+def pid_gains(log_params) -> jnp.ndarray:
+    """(Kp, Ti, Td) of the RL-PID head's parameters (log gains over PID_LOG_SCALE)."""
+    return jnp.exp(PID_LOG_SCALE * log_params)
 
-    The linear head's Gaussian mean is atanh(clip(u, +-LINEAR_EDGE)): after the tanh of
-    the shared tanh-normal distribution its deterministic action is a_max clip(u, +-1),
-    i.e. clip(w' [e, e', e''] + b', +-a_max), the incremental PID's law and saturation
-    (the normaliser is affine, so u is affine in the raw inputs). Its exploration scale
-    is one learned number. The unused head gets zero gradients and does not move."""
+
+def pid_increment(gains, x, dt: float):
+    """The incremental PID law on x = [e, e', e'', ...]: Kp e' + Kp dt / Ti e + Kp Td / dt e''
+    (control/pid.py's increment, on the observation's differences)."""
+    kp, ti, td = gains[0], gains[1], gains[2]
+    return kp * x[..., 1] + kp * dt / ti * x[..., 0] + kp * td / dt * x[..., 2]
+
+
+def with_actor_heads(mlp: brax_networks.FeedForwardNetwork, actors: tuple[str, ...],
+                     obs_size: int, dt: float, a_max: float):
+    """The MLP policy plus the heads of ``actors`` beside it, each with a flag (0/1, never
+    trained) that picks it per run, so MLP, linear and PID actors train side by side in one
+    vmapped program. The unused heads get zero gradients and do not move.
+
+    "linear": u = w . x_hat + b on the normalised actor inputs x_hat (affine in the raw
+    inputs, since the normaliser is); "pid": u = the incremental PID law on the raw
+    [e, e', e''] with gains exp(PID_LOG_SCALE * params) over a_max. Either head's Gaussian
+    mean is atanh(clip(u, +-LINEAR_EDGE)): after the tanh of the shared tanh-normal
+    distribution its deterministic action is a_max clip(u, +-1), the incremental PID's law
+    and saturation. Its exploration scale is one learned number, as the MLP's starts.
+    The flags are ``use_linear`` and ``use_pid`` (the keys policy files have held since
+    the linear head)."""
 
     def init(key):
-        return {"mlp": mlp.init(key), "use_linear": jnp.zeros((), jnp.float32),
-                "linear": {"w": jnp.zeros((obs_size, 1), jnp.float32),
-                           "b": jnp.zeros((1,), jnp.float32),
-                           "scale": jnp.zeros((1,), jnp.float32)}}
+        params = {"mlp": mlp.init(key)}
+        if "linear" in actors:
+            params.update(use_linear=jnp.zeros((), jnp.float32),
+                          linear={"w": jnp.zeros((obs_size, 1), jnp.float32),
+                                  "b": jnp.zeros((1,), jnp.float32),
+                                  "scale": jnp.zeros((1,), jnp.float32)})
+        if "pid" in actors:
+            params.update(use_pid=jnp.zeros((), jnp.float32),
+                          pid={"log_gains": jnp.zeros((3,), jnp.float32),
+                               "scale": jnp.zeros((1,), jnp.float32)})
+        return params
+
+    def clipped(u, scale):
+        u = jnp.clip(u, -LINEAR_EDGE, LINEAR_EDGE)
+        return jnp.concatenate([jnp.arctanh(u), jnp.broadcast_to(scale, u.shape)], -1)
 
     def apply(normalizer_params, params, obs):
-        lin = params["linear"]
-        x = running_statistics.normalize(
-            obs["state"], brax_networks.normalizer_select(normalizer_params, "state"))
-        u = jnp.clip(x @ lin["w"] + lin["b"], -LINEAR_EDGE, LINEAR_EDGE)
-        linear = jnp.concatenate([jnp.arctanh(u), jnp.broadcast_to(lin["scale"], u.shape)], -1)
-        flag = jax.lax.stop_gradient(params["use_linear"])
-        return flag * linear + (1.0 - flag) * mlp.apply(normalizer_params, params["mlp"], obs)
+        out = mlp.apply(normalizer_params, params["mlp"], obs)
+        if "linear" in params:
+            lin = params["linear"]
+            x = running_statistics.normalize(
+                obs["state"], brax_networks.normalizer_select(normalizer_params, "state"))
+            flag = jax.lax.stop_gradient(params["use_linear"])
+            out = flag * clipped(x @ lin["w"] + lin["b"], lin["scale"]) + (1.0 - flag) * out
+        if "pid" in params:
+            head = params["pid"]
+            u = pid_increment(pid_gains(head["log_gains"]), obs["state"], dt)[..., None] / a_max
+            flag = jax.lax.stop_gradient(params["use_pid"])
+            out = flag * clipped(u, head["scale"]) + (1.0 - flag) * out
+        return out
 
     return brax_networks.FeedForwardNetwork(init=init, apply=apply)
 
 
 def learned_pid(params, dt: float, a_max: float) -> dict:
-    """The linear head as incremental-PID gains: with raw coefficients c on [e, e', e'']
-    (w over the normaliser's std, times a_max), a = c_e e + c_de e' + c_dde e'', so
-    Kp = c_de, Ti = Kp dt / c_e, Td = c_dde dt / Kp (control/pid.py's law). ``params``:
+    """The linear head as incremental-PID gains and a bias: with raw coefficients c on
+    [e, e', e''] (w over the normaliser's std, times a_max), a = c_e e + c_de e' + c_dde e''
+    + bias, so Kp = c_de, Ti = Kp dt / c_e, Td = c_dde dt / Kp (control/pid.py's law); the
+    bias (m/s per step, a_max (b - w . mean / std)) is what the PID law lacks. ``params``:
     one run's (normalizer, policy params, mask) on PID's inputs."""
     normalizer, policy, _ = params
-    c = [float(x) for x in a_max * policy["linear"]["w"][:, 0] / normalizer.std["state"]]
+    w = policy["linear"]["w"][:, 0] / normalizer.std["state"]
+    c = [float(x) for x in a_max * w]
+    bias = float(a_max * (policy["linear"]["b"][0] - jnp.sum(w * normalizer.mean["state"])))
     kp = c[1]
     ratio = lambda num, den: num / den if den != 0 else float("inf")
-    return {"kp": kp, "ti": ratio(kp * dt, c[0]), "td": ratio(c[2] * dt, kp)}
+    return {"kp": kp, "ti": ratio(kp * dt, c[0]), "td": ratio(c[2] * dt, kp), "bias": bias}
+
+
+def learned_gains(params, actor: str, dt: float, a_max: float) -> dict:
+    """A run's learned incremental-PID gains: the linear head's (with its bias,
+    :func:`learned_pid`) or the RL-PID head's own (Kp, Ti, Td); {} for the MLP."""
+    if actor == "linear":
+        return learned_pid(params, dt, a_max)
+    if actor == "pid":
+        kp, ti, td = (float(g) for g in pid_gains(params[1]["pid"]["log_gains"]))
+        return {"kp": kp, "ti": ti, "td": td}
+    return {}
 
 
 def observation(state: EnvState, seen=None) -> dict:
@@ -261,30 +321,41 @@ def make_optimizer(cfg: TrainConfig):
 
 
 # ---- the policy as a Controller (same rollout/metrics as PID) ---------------------------
-def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks) -> Controller:
+def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks,
+                           obs_filter: Optional[tuple[float, float]] = None) -> Controller:
     """params = (normalizer_params, policy_params, actor mask); action = a_max * tanh(mean).
     The mask (ones, or a subset's 0/1 over the full 8) is the one the policy trained with;
     a (K, 8) mask is a policy with memory: the controller keeps the last K observations it
-    was given (sensing.push, as training's sensors do), the first one in every frame."""
-    obs_idx, a_max = env.obs_idx, env.cfg.task.a_max
+    was given (sensing.push, as training's sensors do), the first one in every frame. A
+    policy trained through the filter (``obs_filter`` = (Tf, Te), TrainConfig.obs_filter)
+    reads what it is given through it too (sensing.filtered_obs, ahead of the frames).
+    The state is (filter state or (), frames or 0)."""
+    obs_idx, a_max, dt = env.obs_idx, env.cfg.task.a_max, env.cfg.task.dt
     dist = nets.parametric_action_distribution
 
     def init(params, full_obs):
-        if params[2].ndim == 1:
-            return jnp.zeros((), jnp.float32)
-        return sensing.initial_frames(full_obs, params[2].shape[0])
+        frames = (jnp.zeros((), jnp.float32) if params[2].ndim == 1
+                  else sensing.initial_frames(full_obs, params[2].shape[0]))
+        return (() if obs_filter is None else sensing.filter_init(full_obs[0])), frames
 
     def act(params, cstate, full_obs):
+        filt, frames = cstate
+        full_obs = jnp.asarray(full_obs, jnp.float32)
+        if obs_filter is not None:
+            full_obs, filt = sensing.filtered_obs(filt, full_obs, *obs_filter, dt)
         if params[2].ndim == 2:
-            cstate = sensing.push(cstate, jnp.asarray(full_obs, jnp.float32))
-        seen = full_obs if params[2].ndim == 1 else cstate
+            frames = sensing.push(frames, full_obs)
+        seen = full_obs if params[2].ndim == 1 else frames
         obs = {"state": actor_input(seen, params[2], obs_idx), "privileged_state": full_obs}
         logits = nets.policy_network.apply(params[0], params[1], obs)
-        return a_max * dist.mode(logits)[0], cstate
+        return a_max * dist.mode(logits)[0], (filt, frames)
 
     def retarget(params, cstate, shift):
         """A goal switch moves the remembered e's too (bumpless, as sensing.shift_goal)."""
-        return cstate if params[2].ndim == 1 else cstate.at[:, 0].add(shift)
+        filt, frames = cstate
+        if obs_filter is not None:
+            filt = filt.replace(ef=filt.ef + shift)
+        return filt, (frames if params[2].ndim == 1 else frames.at[:, 0].add(shift))
 
     return Controller(name="rl", init=init, act=act, retarget=retarget)
 
@@ -371,7 +442,9 @@ def make_batch_env(env: BallBeamEnv, cfg: TrainConfig) -> BatchEnv:
 
     def sense(sensed: Sensed, full_obs, mask) -> Sensed:
         """One step of the sensors (sensing.observe) on every env's true observation."""
-        seen, sensors = jax.vmap(sensing.observe)(sensed.sensors, full_obs, sensed.noise)
+        filt = None if cfg.obs_filter is None else (*cfg.obs_filter, env.cfg.task.dt)
+        seen, sensors = jax.vmap(lambda st, o, n: sensing.observe(st, o, n, filt=filt))(
+            sensed.sensors, full_obs, sensed.noise)
         obs = jax.vmap(actor_input, in_axes=(0, None, None))(seen, mask, env.obs_idx)
         return sensed.replace(sensors=sensors, obs=obs)
 
@@ -399,6 +472,7 @@ def make_batch_env(env: BallBeamEnv, cfg: TrainConfig) -> BatchEnv:
 def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
     """The pure functions of one seed's training (vmap them over seeds)."""
     cfg.validate()
+    check_failure_dominates(env.cfg.reward, cfg.discounting)
     nets = make_networks(env, cfg)
     dist = nets.parametric_action_distribution
     optimizer = make_optimizer(cfg)
@@ -412,18 +486,23 @@ def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
     batch = make_batch_env(env, cfg)
     fresh, v_step, sense = batch.fresh, batch.step, batch.sense
 
-    def init(key, v_max=None, obs_mask=None, use_linear=None, frames=None) -> TrainState:
+    def init(key, v_max=None, obs_mask=None, actor=None, frames=None,
+             pid_log_gains=None) -> TrainState:
         """A fresh learner; ``v_max`` (traced; inf = no cap) defaults to the env's cap,
-        ``obs_mask`` (traced, (8,)) to all ones, ``use_linear`` (traced 0/1, with a
-        linear head among the actors) to the first actor's, ``frames`` (traced, with a
-        frame stack) to all of the stack's."""
+        ``obs_mask`` (traced, (8,)) to all ones, ``actor`` (traced index into cfg.actors)
+        to the first, ``frames`` (traced, with a frame stack) to all of the stack's,
+        ``pid_log_gains`` (traced log (Kp, Ti, Td), with a PID head) to gains of 1."""
         v_max = jnp.asarray(env.v_max if v_max is None else v_max, jnp.float32)
         obs_mask = jnp.ones(8, jnp.float32) if obs_mask is None else obs_mask
         k_pol, k_val, k_env, key = jax.random.split(key, 4)
         policy = nets.policy_network.init(k_pol)
-        if "linear" in cfg.actors:
-            flag = float(cfg.actors[0] == "linear") if use_linear is None else use_linear
-            policy = dict(policy, use_linear=jnp.asarray(flag, jnp.float32))
+        actor = jnp.asarray(0 if actor is None else actor, jnp.int32)
+        for name in ("linear", "pid"):
+            if name in cfg.actors:
+                policy[f"use_{name}"] = (actor == cfg.actors.index(name)).astype(jnp.float32)
+        if "pid" in cfg.actors and pid_log_gains is not None:
+            log_params = jnp.asarray(pid_log_gains, jnp.float32) / PID_LOG_SCALE
+            policy["pid"] = dict(policy["pid"], log_gains=log_params)
         params = ppo_losses.PPONetworkParams(policy=policy, value=nets.value_network.init(k_val))
         obs_spec = {"state": specs.Array((actor_size(env, cfg),), jnp.dtype("float32")),
                     "privileged_state": specs.Array((env.full_obs_size,), jnp.dtype("float32"))}

@@ -9,7 +9,10 @@ composable stages:
 2. e' and e'' differenced from the NOISY e, as a real differentiator sees them (v_rz and
    a_prev are the drone's own command and increment: exact);
 3. an optional one-step delay (the controller sees the previous step's measurement);
-4. an optional history of the last K seen observations, frames NEWEST FIRST
+4. an optional filter (:func:`filtered_obs`): e, e' and e'' from a first-order low-pass on
+   e and one on its derivative, the ONE filter of every controller on PID's information
+   under noise (the filtered PID's law in control/pid.py, the noise-trained RL actors);
+5. an optional history of the last K seen observations, frames NEWEST FIRST
    (frame 0 is the current one), filled with the initial observation at episode start.
 
 A small state pytree (:class:`SensorState`) carries the previous noisy e's, the delayed
@@ -32,6 +35,42 @@ import jax.numpy as jnp
 NOISE_STD = (1e-3, 0.01, 0.005, 0.05)
 NOISY = (0, 3, 4, 5)  # the full-observation indices NOISE_STD applies to
 OBS_SIZE = 8
+# (Tf, Te) in s of the filter the noise-trained RL actors read e, e', e'' through: about
+# what the filtered PID's search picks at noise x1 (its own (Tf, Te) are searched gains).
+FILTER = (0.05, 0.05)
+
+
+@flax.struct.dataclass
+class FilterState:
+    ef: jnp.ndarray  # filtered e at k-1
+    d: jnp.ndarray  # filtered derivative D_{k-1} (m/s)
+
+
+def filter_init(e0) -> FilterState:
+    """At rest on e_0: filtered e = e_0, derivative 0 (as the env's e' and e'' start)."""
+    e0 = jnp.asarray(e0, jnp.float32)
+    return FilterState(ef=e0, d=jnp.zeros_like(e0))
+
+
+def filter_update(st: FilterState, e, tf, te, dt: float) -> FilterState:
+    """One step of the filter, by backward Euler: Te de_f/dt + e_f = e on e, and
+    Tf dD/dt + D = de_f/dt on its derivative:
+
+        e_f,k = e_k + Te / (Te + dt) (e_f,k-1 - e_k)
+        D_k   = (Tf D_k-1 + (e_f,k - e_f,k-1)) / (Tf + dt)
+
+    At Tf = Te = 0 it passes e through and D_k = e'_k / dt; the forms keep tiny constants
+    within rounding of that (the PID's Kp Td / dt amplifies an ulp of e hundreds of times)."""
+    ef = e + te / (te + dt) * (st.ef - e)
+    return FilterState(ef=ef, d=(tf * st.d + (ef - st.ef)) / (tf + dt))
+
+
+def filtered_obs(st: FilterState, obs, tf, te, dt: float):
+    """The observation with e, e', e'' replaced by the filter's: e_f, e_f - e_f,k-1 and
+    (D_k - D_k-1) dt (per-step differences, as the env's e' and e''). Returns (obs, state)."""
+    new = filter_update(st, obs[0], tf, te, dt)
+    head = jnp.stack([new.ef, new.ef - st.ef, (new.d - st.d) * dt])
+    return jnp.concatenate([head, obs[3:]]), new
 
 
 @flax.struct.dataclass
@@ -40,6 +79,7 @@ class SensorState:
     prev_seen: jnp.ndarray  # (8,) the last step's measurement (what a delayed sensor shows)
     frames: jnp.ndarray  # (K, 8) the last K observations the controller saw, newest first
     key: jnp.ndarray  # PRNG key of the noise
+    filt: FilterState  # the filter's state (used when observe is given one)
 
 
 def initial_frames(full_obs0, history: int) -> jnp.ndarray:
@@ -58,7 +98,7 @@ def init(full_obs0, key, history: int = 0) -> SensorState:
     full_obs0 = jnp.asarray(full_obs0, jnp.float32)
     e0 = full_obs0[0]
     return SensorState(prev_e=jnp.stack([e0, e0]), prev_seen=full_obs0,
-                       frames=initial_frames(full_obs0, history), key=key)
+                       frames=initial_frames(full_obs0, history), key=key, filt=filter_init(e0))
 
 
 def restart(state: SensorState, full_obs0, done=True) -> SensorState:
@@ -79,18 +119,22 @@ def measure(full_obs, prev_e, key, scale):
     return jnp.where(scale > 0, noisy, full_obs)
 
 
-def observe(state: SensorState, full_obs, scale, delay=0):
+def observe(state: SensorState, full_obs, scale, delay=0, filt=None):
     """One step of the pipeline: (what the controller sees, new state).
 
     ``scale`` multiplies NOISE_STD (0: exact); ``delay`` > 0 shows the previous step's
-    measurement. The result is the (8,) observation, or with K history frames the (K, 8)
-    stack of the last K, newest first."""
+    measurement; ``filt`` = (Tf, Te, dt) passes it through :func:`filtered_obs`. The
+    result is the (8,) observation, or with K history frames the (K, 8) stack of the last
+    K, newest first."""
     key, k_noise = jax.random.split(state.key)
     seen = measure(full_obs, state.prev_e, k_noise, scale)
     obs = jnp.where(jnp.asarray(delay) > 0, state.prev_seen, seen)
+    filt_state = state.filt
+    if filt is not None:
+        obs, filt_state = filtered_obs(state.filt, obs, *filt)
     frames = push(state.frames, obs)
     new = SensorState(prev_e=jnp.stack([seen[0], state.prev_e[0]]), prev_seen=seen,
-                      frames=frames, key=key)
+                      frames=frames, key=key, filt=filt_state)
     return (frames if frames.shape[0] else obs), new
 
 
@@ -98,7 +142,8 @@ def shift_goal(state: SensorState, shift) -> SensorState:
     """A goal change moves every stored e by ``shift`` (old goal - new goal), as if the new
     goal had always held: e' and e'' keep measuring the ball's motion (a bumpless switch)."""
     return state.replace(prev_e=state.prev_e + shift, prev_seen=state.prev_seen.at[0].add(shift),
-                         frames=state.frames.at[:, 0].add(shift))
+                         frames=state.frames.at[:, 0].add(shift),
+                         filt=state.filt.replace(ef=state.filt.ef + shift))
 
 
 def noise_keys(seed: int, episodes: int) -> jnp.ndarray:

@@ -34,9 +34,12 @@ class Variant:
     obs: str = "full"  # actor observation mode (config.OBS_MODES)
     v_max: Optional[float] = RL_V_MAX  # None: no cap
     curriculum: Optional[tuple[tuple[float, float], ...]] = None  # ((progress, e_goal), ...)
-    actor: str = "mlp"  # "mlp", or "linear": clip(w . inputs + b), an RL-tuned PID on "pid"
+    # "mlp"; "linear": clip(w . inputs + b); "pid": the incremental PID law with its three
+    # gains as log parameters (an RL-tuned PID), started at ``pid_start`` (rpo.with_actor_heads)
+    actor: str = "mlp"
     history: int = 0  # memory: the actor sees its last `history` observations (0: the current)
     tag: str = ""  # how it was trained, for the row's name (e.g. "noise-trained")
+    pid_start: Optional[tuple[float, float, float]] = None  # (Kp, Ti, Td) the "pid" actor starts at
 
     @property
     def name(self) -> str:
@@ -78,8 +81,9 @@ class Runs(NamedTuple):
     keys: jnp.ndarray  # [runs, 2]
     caps: jnp.ndarray  # [runs] float32, inf = no cap
     masks: jnp.ndarray  # [runs, 8]
-    linear: jnp.ndarray  # [runs] float32 1 = the linear actor head
+    actor: jnp.ndarray  # [runs] int32: the actor head, an index into the program's actors
     frames: jnp.ndarray  # [runs] int32: frames of the stack the actor is shown
+    pid_start: jnp.ndarray  # [runs, 3] float32: log (Kp, Ti, Td) a "pid" actor starts at
 
     @property
     def n(self) -> int:
@@ -88,14 +92,15 @@ class Runs(NamedTuple):
 
 def make_runs(env: BallBeamEnv, cfg: rpo.TrainConfig, variants: Sequence[Variant]) -> Runs:
     own = env.cfg.task.obs_mode
-    caps = [np.inf if v.v_max is None else v.v_max for v in variants for _ in cfg.seeds]
-    masks = [np.ones(8, np.float32) if v.obs == own else obs_mask(v.obs)
-             for v in variants for _ in cfg.seeds]
-    linear = [float(v.actor == "linear") for v in variants for _ in cfg.seeds]
-    frames = [max(1, v.history) for v in variants for _ in cfg.seeds]
+    per_run = lambda f: [f(v) for v in variants for _ in cfg.seeds]
+    caps = per_run(lambda v: np.inf if v.v_max is None else v.v_max)
+    masks = per_run(lambda v: np.ones(8, np.float32) if v.obs == own else obs_mask(v.obs))
+    starts = per_run(lambda v: np.log(v.pid_start) if v.pid_start else np.zeros(3))
     return Runs(tuple(variants), cfg.seeds, jnp.concatenate([rpo.seed_keys(cfg)] * len(variants)),
                 jnp.asarray(caps, jnp.float32), jnp.asarray(np.stack(masks)),
-                jnp.asarray(linear, jnp.float32), jnp.asarray(frames, jnp.int32))
+                jnp.asarray(per_run(lambda v: cfg.actors.index(v.actor)), jnp.int32),
+                jnp.asarray(per_run(lambda v: max(1, v.history)), jnp.int32),
+                jnp.asarray(np.stack(starts), jnp.float32))
 
 
 def actors(variants: Sequence[Variant]) -> tuple[str, ...]:
@@ -104,6 +109,12 @@ def actors(variants: Sequence[Variant]) -> tuple[str, ...]:
     want = {v.actor for v in variants}
     if want - set(rpo.ACTORS):
         raise ConfigError(f"unknown actor(s) {sorted(want - set(rpo.ACTORS))}: choose from {rpo.ACTORS}")
+    for v in variants:
+        start = v.pid_start
+        if (v.actor == "pid") != (start is not None) or (start is not None and not (
+                len(start) == 3 and all(g > 0 and np.isfinite(g) for g in start))):
+            raise ConfigError(f"{v.name}: the pid actor needs pid_start, three positive gains "
+                              f"(Kp, Ti, Td), and no other actor takes one; got {start!r}")
     return tuple(a for a in rpo.ACTORS if a in want)
 
 
@@ -148,9 +159,30 @@ class Loop:
     run_dir: Optional[Path] = None  # checkpoints (None: none written)
     resume: bool = False  # continue from the newest checkpoint in run_dir
     stop_when_sr: Optional[float] = None  # end once every run's monitoring SR reaches it
+    # end once every run has reached stop_when_sr or gone this many calls without raising
+    # its best monitoring SR by PLATEAU_GAIN points (None: never for a plateau)
+    plateau_calls: Optional[int] = None
     stop_after_calls: Optional[int] = None  # end after this many calls (an interruption)
     overlap_compile: Optional[bool] = None  # compile the monitor beside the first call
     # (default: on an accelerator; on 2 CPU cores the two compiles compete)
+
+
+PLATEAU_GAIN = 2.0  # SR points a run's best monitoring SR must gain to count as progress
+
+
+def finished(eval_sr: Sequence[Sequence[float]], loop: Loop) -> bool:
+    """Whether every run is done by the loop's rules after the calls so far (``eval_sr``:
+    per call, per run): solved (monitoring SR >= stop_when_sr), or, with plateau_calls = K,
+    no gain of PLATEAU_GAIN points over its best of the calls before the last K."""
+    if not eval_sr or (loop.stop_when_sr is None and loop.plateau_calls is None):
+        return False
+    sr = np.asarray(eval_sr, np.float64)  # [calls, runs]
+    solved = sr[-1] >= (np.inf if loop.stop_when_sr is None else loop.stop_when_sr)
+    k = loop.plateau_calls
+    if k is None or len(sr) <= k:
+        return bool(solved.all())
+    stalled = sr[-k:].max(0) < sr[:-k].max(0) + PLATEAU_GAIN
+    return bool((solved | stalled).all())
 
 
 def _monitor(env, controller, cfg: EvalConfig, caps) -> Callable:
@@ -168,7 +200,7 @@ def _monitor(env, controller, cfg: EvalConfig, caps) -> Callable:
 def _start(tr: rpo.Trainer, runs: Runs, loop: Loop, meta: dict):
     """(first call, state, history): fresh, or restored from the newest checkpoint."""
     v_init = jax.jit(jax.vmap(tr.init))
-    args = (runs.keys, runs.caps, runs.masks, runs.linear, runs.frames)
+    args = (runs.keys, runs.caps, runs.masks, runs.actor, runs.frames, runs.pid_start)
     if not loop.resume:
         return 0, v_init(*args), {k: [] for k in HISTORY_KEYS}
     abstract = jax.eval_shape(v_init, *args)
@@ -218,7 +250,7 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
     start, ts, history = _start(tr, runs, loop, meta)
     ts = shard_runs(ts, runs.n)
     chunk = chunk_program(tr, cfg.iterations_per_call)
-    controller = rpo.make_policy_controller(env, tr.nets)
+    controller = rpo.make_policy_controller(env, tr.nets, cfg.obs_filter)
     monitor = _monitor(env, controller, monitor_cfg, runs.caps)
     overlap = (jax.default_backend() != "cpu") if loop.overlap_compile is None else loop.overlap_compile
     # The monitor compiles (and runs once, result unused) in a second thread while the
@@ -239,7 +271,7 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
         _record(history, ts, metrics, sr, t_start, dt_call, time.time() - t1)
         if progress_fn is not None:
             progress_fn(call + 1, metrics, sr, history)
-        solved = loop.stop_when_sr is not None and min(sr) >= loop.stop_when_sr
+        solved = finished(history["eval_sr"], loop)
         last = call + 1 == cfg.num_calls or solved
         stopped = (loop.stop_after_calls is not None and not last
                    and call + 1 - start >= loop.stop_after_calls)

@@ -18,8 +18,9 @@ def test_ablation_smoke_pipeline(tmp_path):
     assert main(["ablation", "--preset", "smoke", "--episodes", "4", "--out-dir", str(out)]) == 0
     doc = json.loads((out / "table2.json").read_text())
     assert doc["table"] == "table2"
-    assert [r["name"] for r in doc["rows"]] == [c.name for c in ablation.TABLE2]
-    for r, c in zip(doc["rows"], ablation.TABLE2):
+    conds = ablation.table2()
+    assert [r["name"] for r in doc["rows"]] == [c.name for c in conds]
+    for r, c in zip(doc["rows"], conds):
         assert r["obs"] == "pid" and r["v_max"] == c.v_max and r["curriculum"]
         assert 0.0 <= r["SR"]["mean"] <= 100.0 and len(r["SR"]["per_seed"]) == 1
     prov = doc["provenance"]
@@ -29,8 +30,18 @@ def test_ablation_smoke_pipeline(tmp_path):
     # Every row names its policy file; re-evaluated from it, two rows (an MLP and a linear
     # actor) give their committed numbers (make eval's check).
     for r in doc["rows"]:
-        assert r["actor"] in ("mlp", "linear") and (out / "policies" / r["policy"].split("/")[-1]).is_file()
-    assert all(len(r["learned_pid"]["kp"]) == 1 for r in doc["rows"] if r["actor"] == "linear")
+        assert r["actor"] in ("mlp", "linear", "pid") and (out / "policies" / r["policy"].split("/")[-1]).is_file()
+        # each row records the config it was trained with (the program's: curriculum, actors)
+        train = r["provenance"]["config"]["train"]
+        assert train["curriculum"] and train["actors"] == ["mlp", "linear", "pid"]
+    assert all(len(r["learned_pid"]["kp"]) == 1 for r in doc["rows"] if r["actor"] != "mlp")
+    assert all("bias" in r["learned_pid"] for r in doc["rows"] if r["actor"] == "linear")
+    assert len({r["policy"] for r in doc["rows"]}) == len(doc["rows"])  # one file per row
+    # An RL-PID row started at the searched gains records that start.
+    searched = ablation.pid_search.load_gains()
+    for r in doc["rows"]:
+        if r["actor"] == "pid" and r["name"].find(ablation.SEARCHED_TAG) >= 0:
+            assert r["pid_start"]["kp"] == pytest.approx(float(searched[r["v_max"]].kp))
     for r in doc["rows"]:
         for k in ("SR", "CONT_s"):
             assert len(r[k]["ci95"]) == 2
@@ -42,42 +53,82 @@ def test_ablation_smoke_pipeline(tmp_path):
 
 
 def test_hypothesis_subsets():
-    assert {(c.v_max, c.actor) for c in ablation.conditions_for("H1")} == {
-        (0.1, "linear"), (0.3, "linear"), (0.5, "linear")}
+    h1 = ablation.conditions_for("H1")
+    assert {(c.v_max, c.actor, c.tag) for c in h1} == {
+        (cap, "pid", tag) for cap in (0.1, 0.3, 0.5)
+        for tag in (ablation.CENTRE_TAG, ablation.SEARCHED_TAG)}
+    centre = ablation.pid_search.box_centre()
+    searched = ablation.pid_search.load_gains()
+    for c in h1:
+        want = centre if c.tag == ablation.CENTRE_TAG else tuple(
+            float(getattr(searched[c.v_max], k)) for k in ("kp", "ti", "td"))
+        assert c.pid_start == pytest.approx(want)
     h2 = ablation.conditions_for("H2")
     assert len(h2) == 8 and {c.actor for c in h2} == {"mlp", "linear"}
     assert {c.obs for c in ablation.conditions_for("H3")} == {"pid", "full"}
     assert {c.curriculum for c in ablation.conditions_for("H3")} == {None}  # trained alike
     with pytest.raises(ConfigError):
         ablation.conditions_for("H4")
-    # MLP and linear actors on the same inputs train together: one program for Table II.
-    assert len(training.groups(ablation.TABLE2)) == 1
-    assert training.actors(ablation.TABLE2) == ("mlp", "linear")
+    # Every Table II actor on the same inputs trains together: one program.
+    conds = ablation.table2()
+    assert len(training.groups(conds)) == 1
+    assert training.actors(conds) == ("mlp", "linear", "pid")
+    # The box centre is the geometric centre of the PID search's box.
+    box = ablation.pid_search.SearchConfig().box
+    assert centre == pytest.approx([(lo * hi) ** 0.5 for lo, hi in box.values()])
 
 
-def _row(name, controller, obs, v_max, sr, se=5.0, cont=5.0, spread=0.0, actor="mlp"):
+def test_a_pid_actor_needs_its_start_and_only_it_takes_one():
+    bad = [training.Variant("pid", 0.1, actor="pid"),
+           training.Variant("pid", 0.1, actor="pid", pid_start=(1.0, -1.0, 1.0)),
+           training.Variant("pid", 0.1, actor="linear", pid_start=(1.0, 1.0, 1.0))]
+    for v in bad:
+        with pytest.raises(ConfigError, match="pid_start"):
+            training.actors([v])
+
+
+def _row(name, controller, obs, v_max, sr, se=5.0, cont=5.0, spread=0.0, actor="mlp", fr=0.0,
+         **extra):
     n = 5 if controller == "rl" else 1
     stat = lambda m: {"mean": m, "per_seed": [m + spread * (i - 2) for i in range(n)]
                       if n > 1 else [m]}
     return {"name": name, "controller": controller, "obs": obs, "v_max": v_max, "SR": stat(sr),
-            "SE_mm": stat(se), "CONT_s": stat(cont), "CLIT_s": stat(1.0), "FR": stat(0.0),
-            "actor": actor}
+            "SE_mm": stat(se), "CONT_s": stat(cont), "CLIT_s": stat(1.0), "FR": stat(fr),
+            "actor": actor, **extra}
 
 
 CAPS = (0.1, 0.3, 0.5, None)
 PID_SR = (100.0, 60.0, 15.0)
+PID_GAINS = ({"kp": 40.0, "ti": 1.4, "td": 0.46}, {"kp": 590.0, "ti": 0.58, "td": 0.79},
+             {"kp": 45.0, "ti": 0.79, "td": 0.85})
+CENTRE = {"kp": 22.6, "ti": 3.16, "td": 0.141}
 
 
-def _tables(linear_sr, mlp_sr, subsets_sr=(80.0, 100.0), cont=5.0):
-    """Table I (PID per cap), Table II (MLP and linear on PID's inputs per cap), Table III
-    (the `pid` and `full` subsets, identically trained)."""
-    t1 = {"rows": [_row(f"PID, v_max {c}", "pid", "pid", c, s, cont=2.6)
-                   for c, s in zip(CAPS, PID_SR)]
+def _pid_row(name, cap, sr, cont, start, learned):
+    """An RL-PID row: learned gains per seed (the same each), its start."""
+    return _row(name, "rl", "pid", cap, sr, cont=cont, actor="pid", pid_start=start,
+                learned_pid={k: [v] * 5 for k, v in learned.items()})
+
+
+def _tables(rlpid_sr, mlp_sr, subsets_sr=(80.0, 100.0), cont=5.0, linear_sr=(50.0, 5.0, 1.0, 1.0),
+            reached=False):
+    """Table I (PID per cap), Table II (per cap the MLP, the zero-initialised linear actor,
+    RL-PID from the box centre and, at PID's caps, from the searched gains, both at
+    ``rlpid_sr``), Table III (the `pid` and `full` subsets, identically trained)."""
+    t1 = {"rows": [_row(f"PID, v_max {c}", "pid", "pid", c, s, cont=2.6, gains=g)
+                   for c, s, g in zip(CAPS, PID_SR, PID_GAINS)]
           + [_row("RL (full obs), v_max 0.5", "rl", "full", 0.5, 100.0, cont=1.5)]}
+    searched = dict(zip(CAPS, PID_GAINS))
     t2 = {"rows": [_row(f"RL (pid obs), {c}", "rl", "pid", c, s, cont=cont)
                    for c, s in zip(CAPS, mlp_sr)]
-          + [_row(f"RL linear (pid obs), {c}", "rl", "pid", c, s, cont=cont, actor="linear")
-             for c, s in zip(CAPS, linear_sr)]}
+          + [_row(f"RL linear (pid obs), {c}", "rl", "pid", c, s, cont=cont, actor="linear",
+                  learned_pid={"kp": [3.0] * 5, "ti": [1.0] * 5, "td": [1.0] * 5, "bias": [0.0] * 5})
+             for c, s in zip(CAPS, linear_sr)]
+          + [_pid_row(f"RL-PID (pid obs, from the box centre), {c}", c, s, cont, CENTRE,
+                      searched[c] if reached and c in searched else CENTRE)
+             for c, s in zip(CAPS, rlpid_sr)]
+          + [_pid_row(f"RL-PID (pid obs, from the searched gains), {c}", c, s, cont, g, g)
+             for c, s, g in zip(CAPS[:3], rlpid_sr, PID_GAINS)]}
     t3 = {"rows": [_row(f"RL ({o} obs), v_max 0.5", "rl", o, 0.5, s, cont=1.5)
                    for o, s in zip(("pid", "full"), subsets_sr)]}
     return t1, t2, t3
@@ -97,15 +148,26 @@ def test_recheck_tolerance_scales_with_a_large_se():
 
 
 def test_report_verdicts_paper_shape():
-    """The paper's outcome: neither tuning nor the nonlinear map helps, information does."""
-    s = report.hypotheses(*_tables(linear_sr=(100.0, 60.0, 15.0, 2.0),
+    """The paper's outcome: neither tuning nor the nonlinear map helps, information does.
+    With no cap every controller fails: that cap carries no verdict."""
+    s = report.hypotheses(*_tables(rlpid_sr=(100.0, 60.0, 15.0, 2.0),
                                    mlp_sr=(100.0, 60.0, 15.0, 2.0)))
     assert "is not supported" in s[0] and "is not supported" in s[1] and "is supported" in s[2]
+    assert "no cap: no verdict (every controller fails" in s[1]
+    # H1 names what was compared, from which start, and whether the optimiser reached the
+    # searched gains (here it stayed at the centre: the log gap stays as it was).
+    assert "from two starts, the PID search box's geometric centre and the searched gains" in s[0]
+    assert "so it did not reach them" in s[0] and "so it reached them" not in s[0]
+    assert "zero-initialised linear actor" in s[0]
+    reached = report.hypotheses(*_tables(rlpid_sr=(100.0, 60.0, 15.0, 2.0),
+                                         mlp_sr=(100.0, 60.0, 15.0, 2.0), reached=True))[0]
+    assert "so it reached them" in reached and "so it did not reach them" not in reached
 
 
 def test_report_verdicts_opposite_shape():
-    """Tuning helps at every cap, the MLP beats the linear at every cap, information not."""
-    s = report.hypotheses(*_tables(linear_sr=(100.0, 90.0, 60.0, 20.0),
+    """Tuning helps at every cap, the MLP beats every linear controller but at v_max 0.1,
+    information not."""
+    s = report.hypotheses(*_tables(rlpid_sr=(100.0, 90.0, 60.0, 20.0),
                                    mlp_sr=(100.0, 100.0, 95.0, 90.0), subsets_sr=(100.0, 100.0),
                                    cont=1.0))
     assert "**H1** (" in s[0] and ") is supported" in s[0]
@@ -113,9 +175,37 @@ def test_report_verdicts_opposite_shape():
     assert "is not supported (level)" in s[2]
 
 
+def test_failed_trainings_carry_no_verdict():
+    """A trained row whose every seed ends early in most nominal episodes is a failed
+    training: left out of the best-of and of every verdict, named in the sentence."""
+    t1, t2, t3 = _tables(rlpid_sr=(100.0, 90.0, 60.0, 20.0), mlp_sr=(100.0, 100.0, 95.0, 90.0))
+    for r in t2["rows"]:
+        if r["v_max"] is None and r["actor"] == "mlp":
+            r["FR"] = {"mean": 100.0, "per_seed": [100.0] * 5}
+        if r["v_max"] == 0.3 and r["actor"] == "pid":
+            r["FR"] = {"mean": 90.0, "per_seed": [60.0, 100.0, 95.0, 100.0, 95.0]}
+    assert report.training_failed(next(r for r in t2["rows"] if r["v_max"] is None))
+    s = report.hypotheses(t1, t2, t3)
+    assert "no cap: no verdict (the MLP's training failed)" in s[1]
+    assert "v_max 0.3: no verdict (every RL-PID row's training failed)" in s[0]
+    t3["rows"][0]["FR"] = {"mean": 100.0, "per_seed": [100.0] * 5}
+    assert "has no verdict: the training of RL (pid obs), v_max 0.5 failed" in report.hypotheses(t1, t2, t3)[2]
+    not_all = dict(t2["rows"][0], FR={"mean": 60.0, "per_seed": [100.0, 100.0, 100.0, 0.0, 100.0]})
+    assert not report.training_failed(not_all)  # one seed works: a finding, not a failure
+    assert not report.training_failed(dict(t1["rows"][0], FR={"mean": 100.0, "per_seed": [100.0]}))
+
+
+def test_verdicts_that_the_interval_change_moved_are_listed():
+    """Seeds spread so that the percentile bootstrap's narrower interval calls a gain that
+    the t-interval does not: the report names that comparison."""
+    t1, t2, t3 = _tables(rlpid_sr=(100.0, 60.0, 15.0, 2.0), mlp_sr=(100.0, 60.0, 15.0, 2.0))
+    t3["rows"][0] = _row("RL (pid obs), v_max 0.5", "rl", "pid", 0.5, 94.5, cont=1.5, spread=3.0)
+    lines = report.interval_changes(t1, t2, t3)
+    assert lines and "RL (full obs), v_max 0.5 vs RL (pid obs), v_max 0.5: better -> level" in lines[0]
+    assert report.interval_changes(*_tables(rlpid_sr=(100.0, 60.0, 15.0, 2.0),
+                                            mlp_sr=(100.0, 60.0, 15.0, 2.0))) == []
 def test_overlapping_intervals_are_level():
     """A big mean difference whose seed intervals overlap is no verdict either way."""
-    t1, t2, t3 = _tables(linear_sr=(100.0, 60.0, 15.0, 2.0), mlp_sr=(100.0, 60.0, 15.0, 2.0))
     wide = _row("RL (pid obs), v_max 0.3", "rl", "pid", 0.3, 75.0, spread=20.0)
     narrow = _row("RL linear (pid obs), v_max 0.3", "rl", "pid", 0.3, 60.0, actor="linear")
     assert report.compare(wide, narrow)[0] == 0

@@ -38,17 +38,32 @@ def test_obs_subsets_share_one_program():
     assert [c.obs for c in groups[0]] == ["pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full"]
 
 
-def test_reference_row_only_for_an_identical_run(tmp_path):
-    """The full-8 subset is Table I's run when every training setting matches."""
+def test_reference_row_only_for_an_identical_run(tmp_path, monkeypatch):
+    """The full-8 subset is Table I's run when every training setting matches and the row
+    was made by this very code (its commit, clean)."""
+    from ballbeam_mjx import results
+    from ballbeam_mjx.experiments import recheck
     cond = ablation.OBS_SUBSETS[-1]
     env_cfg, train_cfg, ev = EnvConfig(), presets.TRAIN["gpu"], EvalConfig()
     rl_env = dataclasses.replace(env_cfg, task=dataclasses.replace(
         env_cfg.task, v_max=0.5, obs_mode="full", init_outside_goal=False))
     cfg = to_dict({"env": rl_env, "train": train_cfg, "eval": ev, "caps": [0.5]})
-    row = {"name": cond.name, "seeds": [0, 1, 2, 3, 4], "provenance": {"config": cfg}}
+    stat = {"mean": 1.0, "per_seed": [1.0] * 5}
+    row = {"name": cond.name, "seeds": [0, 1, 2, 3, 4], **{k: stat for k in results.METRIC_KEYS},
+           "provenance": {"config": cfg, "git_commit": "c0ffee"}}
     path = tmp_path / "table1.json"
     path.write_text(json.dumps({"rows": [row]}))
+    monkeypatch.setattr(results, "git_commit", lambda: "c0ffee")
     assert ablation.reference_row(cond, path, env_cfg, train_cfg, ev)["name"] == cond.name
+    for other in ("c0ffee+dirty", "beef"):  # another commit, or a tree that differs from it
+        monkeypatch.setattr(results, "git_commit", lambda: other)
+        assert ablation.reference_row(cond, path, env_cfg, train_cfg, ev) is None
+    monkeypatch.setattr(results, "git_commit", lambda: "c0ffee")
+    # A copy is checked against its source later: stale once the source row changed.
+    copy = dict(row, source="table1.json (identical config)")
+    assert recheck.stale_copy(copy, tmp_path) is None
+    path.write_text(json.dumps({"rows": [dict(row, SR={"mean": 1.0, "per_seed": [1.0, 1, 1, 1, 0.5]})]}))
+    assert "per-seed SR differ" in recheck.stale_copy(copy, tmp_path)
     other = dataclasses.replace(train_cfg, learning_rate=1e-3)
     assert ablation.reference_row(cond, path, env_cfg, other, ev) is None
     assert ablation.reference_row(ablation.OBS_SUBSETS[0], path, env_cfg, train_cfg, ev) is None

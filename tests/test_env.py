@@ -255,7 +255,7 @@ def test_reward_is_the_documented_sum(env, step, p_b, theta):
     s = step(s0, 0.03)
     e, _, _, v_b, _, _, v, a = (float(x) for x in np.asarray(s.full_obs))
     e_goal = float(s.e_goal)
-    expected = -rw.k1 * e**2 - rw.k2 * v_b**2 - rw.k3 * v**2 - rw.k4 * a**2
+    expected = max(-rw.k1 * e**2 - rw.k2 * v_b**2 - rw.k3 * v**2 - rw.k4 * a**2, -rw.cost_cap)
     expected -= rw.k5 if bool(s.done) else 0.0
     if abs(e) < e_goal:
         expected += (rw.c - (rw.c - rw.c_min) / e_goal * abs(e)) * np.exp(-rw.k6 * abs(v_b))
@@ -274,3 +274,23 @@ def test_unrolled_low_level_loop_is_the_same_step(env, step):
     want = step(state, a)
     for x, y in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_the_step_cost_is_capped_so_that_ending_early_never_pays():
+    """Far from the goal and moving fast, a step costs more than cost_cap without the cap;
+    with it, cost_cap / (1 - gamma) bounds every discounted future, and k5 is at least that
+    (the trainer refuses a reward that breaks it)."""
+    from ballbeam_mjx import rpo
+    from ballbeam_mjx.config import ConfigError, RewardConfig
+    from ballbeam_mjx.env import check_failure_dominates, reward_sum, reward_terms
+    rw = RewardConfig()
+    terms = reward_terms(rw, jnp.float32(0.5), jnp.float32(0.5), jnp.float32(0.5),
+                         jnp.float32(0.05), jnp.bool_(False), jnp.float32(0.05))
+    assert float(terms["r_object"] + terms["r_control"]) < -rw.cost_cap
+    assert float(reward_sum(rw, terms)) == pytest.approx(-rw.cost_cap)
+    gamma = rpo.TrainConfig().discounting
+    check_failure_dominates(rw, gamma)
+    steps = rpo.TrainConfig().discounting ** np.arange(300)
+    assert rw.cost_cap * steps.sum() < rw.k5  # every 5 s episode's cost to go is below k5
+    with pytest.raises(ConfigError, match="dropping the ball would pay"):
+        check_failure_dominates(dataclasses.replace(rw, k5=50.0), gamma)

@@ -122,3 +122,51 @@ def test_summarize_reports_percent_for_rates():
     assert s["CONT_s"] == pytest.approx((0.4 + 1.0 + 1.0 + 0.3) / 4, rel=1e-5)
     assert s["CLIT_s"] == pytest.approx((0.4 + 1.0 + 1.0 + 0.3) / 4, rel=1e-5)
     assert all(isinstance(v, float) for v in s.values())
+
+
+# ---- intervals (results.py) --------------------------------------------------------------
+def test_t_interval_covers_95_percent_at_five_seeds_and_the_bootstrap_does_not():
+    """2,000 repetitions of 5 normal samples: the t-interval of the mean covers the true
+    mean 95 +- 2% of the time; the percentile bootstrap over the 5 values covers clearly
+    less (what the tables used before)."""
+    from ballbeam_mjx import results
+    rng = np.random.default_rng(7)
+    samples = rng.normal(3.0, 2.0, (2000, 5))
+    covered = lambda ci: ci[0] <= 3.0 <= ci[1]
+    t_cov = np.mean([covered(results.t_interval(x)) for x in samples])
+    boot_cov = np.mean([covered(results.percentile_bootstrap(x, resamples=400)) for x in samples[:500]])
+    assert 0.93 <= t_cov <= 0.97, t_cov
+    assert boot_cov < 0.9, boot_cov
+    one = results.stat([4.0])
+    assert one["ci95"] == [4.0, 4.0] and one["std"] == 0.0
+    assert results.stat([1.0, 2.0, 3.0])["ci95"] == results.t_interval([1.0, 2.0, 3.0])
+
+
+def test_episode_intervals_cover_their_rate_and_mean():
+    """One run's intervals over its episodes: Wilson's for a rate covers the true rate
+    about 95% of the time at 1000 episodes, at a middling rate and at the edge (where
+    an interval of zero width would never cover); the bootstrap of a mean likewise."""
+    from ballbeam_mjx import results
+    rng = np.random.default_rng(3)
+    for p in (0.5, 0.995):
+        hits = [lo <= 100 * p <= hi for lo, hi in
+                (results.episode_interval("SR", rng.random(1000) < p) for _ in range(400))]
+        assert 0.92 <= np.mean(hits) <= 0.98, (p, np.mean(hits))
+    lo, hi = results.wilson(1000, 1000)
+    assert hi == 100.0 and lo < 100.0
+    hits = [lo <= 2.0 <= hi for lo, hi in
+            (results.episode_interval("CONT_s", rng.exponential(2.0, 1000)) for _ in range(200))]
+    assert 0.9 <= np.mean(hits) <= 0.99, np.mean(hits)
+
+
+def test_a_row_carries_episode_intervals_and_its_evaluation_seed_spread():
+    from ballbeam_mjx import results
+    ep = {"SR": np.r_[np.ones(90), np.zeros(10)], "SE_mm": np.linspace(1, 3, 100),
+          "CONT_s": np.full(100, 2.0), "CLIT_s": np.full(100, 1.0), "FR": np.zeros(100)}
+    summary = {k: (100 * v.mean() if k in ("SR", "FR") else v.mean()) for k, v in ep.items()}
+    row = results.make_row("PID, v_max 0.3", "pid", "pid", 0.3, [0], [summary], episodes=[ep],
+                           spread={12346: dict(summary, SR=80.0), 12347: dict(summary, SR=95.0)})
+    assert row["SR"]["ci95"] == results.wilson(90, 100) == row["SR"]["per_seed_ci95"][0]
+    assert row["SR"]["ci95"][0] < 90.0 < row["SR"]["ci95"][1]
+    assert row["SR"]["eval_seed_spread"] == [80.0, 95.0] and row["spread_eval_seeds"] == [12346, 12347]
+    assert row["CONT_s"]["ci95"] == [2.0, 2.0]

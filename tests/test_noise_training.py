@@ -68,32 +68,60 @@ def _policy(env, history):
     return nets, running_statistics.init_state(spec), nets.policy_network.init(jax.random.PRNGKey(1))
 
 
-def test_memory_policy_sees_what_the_training_sensors_show(env):
+@pytest.mark.parametrize("obs_filter", [None, sensing.FILTER])
+def test_memory_policy_sees_what_the_training_sensors_show(env, obs_filter):
     """The controller of a policy with memory keeps the frames as training's sensors do
-    (newest first, the first observation in every frame at episode start), so its action
-    is the network's on the same input; frames past ``frames`` are hidden; a goal switch
-    moves the remembered e's."""
+    (newest first, the first observation in every frame at episode start; through the
+    filter when the policy trained through it), so its action is the network's on the
+    same input; frames past ``frames`` are hidden; a goal switch moves the remembered e's."""
     nets, norm, policy = _policy(env, 4)
-    ctrl = rpo.make_policy_controller(env, nets)
+    ctrl = rpo.make_policy_controller(env, nets, obs_filter)
     obs = [jnp.arange(8, dtype=jnp.float32) * 0.01 + 0.1 * k for k in range(4)]
     mask = rpo.actor_mask(jnp.ones(8), 4)
-    frames = ctrl.init((norm, policy, mask), obs[0])
-    np.testing.assert_array_equal(frames, np.stack([obs[0]] * 4))
+    cstate = ctrl.init((norm, policy, mask), obs[0])
+    np.testing.assert_array_equal(cstate[1], np.stack([obs[0]] * 4))
     st = sensing.init(obs[0], jax.random.PRNGKey(0), 4)
+    filt = None if obs_filter is None else (*obs_filter, env.cfg.task.dt)
     apply = lambda x: nets.policy_network.apply(norm, policy, {"state": x, "privileged_state": obs[0]})
     for o in obs:
-        a, frames = ctrl.act((norm, policy, mask), frames, o)
-        seen, st = sensing.observe(st, o, 0.0)
-        np.testing.assert_array_equal(frames, seen)
+        a, cstate = ctrl.act((norm, policy, mask), cstate, o)
+        seen, st = sensing.observe(st, o, 0.0, filt=filt)
+        np.testing.assert_array_equal(cstate[1], seen)
         want = env.cfg.task.a_max * jnp.tanh(apply(rpo.actor_input(seen, mask, env.obs_idx))[0])
         np.testing.assert_allclose(a, want, rtol=1e-6)
-    np.testing.assert_array_equal(frames, np.stack(obs[::-1]))
+    frames = cstate[1]
+    if obs_filter is None:
+        np.testing.assert_array_equal(frames, np.stack(obs[::-1]))
+    else:  # the filter lags a rising e: the newest frame's e is behind the last e
+        assert obs[0][0] < frames[0, 0] < obs[-1][0]
+        np.testing.assert_array_equal(frames[:, 3:], np.stack(obs[::-1])[:, 3:])
     one = rpo.actor_mask(jnp.ones(8), 4, frames=1)
     x = rpo.actor_input(frames, one, env.obs_idx)
-    assert np.all(np.asarray(x[8:]) == 0) and np.array_equal(x[:8], obs[-1])
-    moved = ctrl.retarget((norm, policy, mask), frames, 0.2)
-    np.testing.assert_allclose(moved[:, 0], frames[:, 0] + 0.2)
-    np.testing.assert_array_equal(moved[:, 1:], frames[:, 1:])
+    assert np.all(np.asarray(x[8:]) == 0) and np.array_equal(x[:8], frames[0])
+    moved = ctrl.retarget((norm, policy, mask), cstate, 0.2)
+    np.testing.assert_allclose(moved[1][:, 0], frames[:, 0] + 0.2)
+    np.testing.assert_array_equal(moved[1][:, 1:], frames[:, 1:])
+    if obs_filter is not None:
+        np.testing.assert_allclose(moved[0].ef, cstate[0].ef + 0.2)
+
+
+def test_the_filtered_pid_is_the_pid_law_on_the_shared_filter():
+    """One filter: the filtered PID's increment is the plain incremental law applied to
+    what sensing.filtered_obs shows (e_f, e_f', e_f''), step after step."""
+    from ballbeam_mjx.control import pid
+    dt = 1.0 / 60.0
+    g = pid.FilteredPIDGains.make(12.0, 0.8, 0.9, 0.06, 0.04)
+    plain = pid.PIDGains.make(12.0, 0.8, 0.9)
+    ctrl = pid.make_filtered_controller(dt)
+    rng = np.random.default_rng(2)
+    es = 0.2 + np.cumsum(rng.normal(0, 0.003, 40))
+    full = lambda e: jnp.asarray([e, 0, 0, 0, 0, 0, 0, 0], jnp.float32)
+    st, fst = ctrl.init(g, full(es[0])), sensing.filter_init(es[0])
+    for e in es:
+        a, st = ctrl.act(g, st, full(e))
+        seen, fst = sensing.filtered_obs(fst, full(e), g.tf, g.te, dt)
+        law = plain.kp * seen[1] + plain.kp * dt / plain.ti * seen[0] + plain.kp * plain.td / dt * seen[2]
+        np.testing.assert_allclose(float(a), float(law), rtol=1e-4, atol=1e-7)
 
 
 def test_policy_without_memory_is_unchanged(env):
@@ -103,7 +131,7 @@ def test_policy_without_memory_is_unchanged(env):
     mask = jnp.ones(8).at[3:].set(0.0)
     o = jnp.arange(8, dtype=jnp.float32) * 0.1
     np.testing.assert_array_equal(rpo.actor_input(o, mask, env.obs_idx), o * mask)
-    assert ctrl.init((norm, policy, mask), o).shape == ()
+    assert ctrl.init((norm, policy, mask), o)[1].shape == ()
 
 
 def test_lqg_and_lqr_multiply_at_full_precision():

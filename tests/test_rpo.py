@@ -172,12 +172,46 @@ def test_linear_actor_is_the_clipped_incremental_pid():
         for _ in range(8):
             e, e1, e2 = rng.normal(0, scale, 3)
             full = jnp.asarray([e, e - e1, e - 2 * e1 + e2, 0, 0, 0, 0, 0], jnp.float32)
-            a, _ = ctrl.act((norm, policy, jnp.ones(8)), None, full)
+            params = (norm, policy, jnp.ones(8))
+            a, _ = ctrl.act(params, ctrl.init(params, full), full)
             want, _ = pid.increment(g, e, pid.PIDHistory(e1=e1, e2=e2), env.cfg.task.dt)
             want = np.clip(float(want), -env.cfg.task.a_max, env.cfg.task.a_max)
             assert abs(float(a) - want) <= 1e-4 * env.cfg.task.a_max + 1e-5 * abs(want), (scale, a, want)
     learned = rpo.learned_pid((norm, policy, jnp.ones(8)), env.cfg.task.dt, env.cfg.task.a_max)
     np.testing.assert_allclose([learned["kp"], learned["ti"], learned["td"]], gains, rtol=1e-5)
+    assert abs(learned["bias"]) < 1e-9  # the bias that makes the head the PID law exactly
+
+
+def test_pid_actor_starts_at_its_gains_and_is_the_clipped_incremental_pid():
+    """RL-PID: the trainer's init puts the start gains into the head (and the flag on for
+    it alone); its deterministic action is the PID law clipped at a_max, on the raw
+    inputs, and its gains are what learned_gains reads back."""
+    from ballbeam_mjx.control import pid
+    env = BallBeamEnv(EnvConfig(task=TaskConfig(obs_mode="pid")))
+    cfg = dataclasses.replace(SMOKE, actors=("mlp", "linear", "pid"))
+    t = rpo.make_trainer(env, cfg)
+    gains = (40.0, 1.4, 0.46)
+    keys = jnp.stack([jax.random.PRNGKey(0)] * 3)
+    starts = jnp.log(jnp.asarray([gains] * 3, jnp.float32))
+    ts = jax.jit(jax.vmap(t.init))(keys, jnp.full(3, 0.1), jnp.ones((3, 8)),
+                                   jnp.asarray([0, 1, 2]), None, starts)
+    policy = ts.params.policy
+    np.testing.assert_array_equal(policy["use_linear"], [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(policy["use_pid"], [0.0, 0.0, 1.0])
+    one = jax.tree_util.tree_map(lambda x: x[2], rpo.policy_params(ts))
+    got = rpo.learned_gains(one, "pid", env.cfg.task.dt, env.cfg.task.a_max)
+    np.testing.assert_allclose([got["kp"], got["ti"], got["td"]], gains, rtol=1e-5)
+    ctrl = rpo.make_policy_controller(env, t.nets)
+    rng = np.random.default_rng(1)
+    g = pid.PIDGains.make(*gains)
+    for scale in (1e-4, 1e-2):  # inside the linear range, and mostly saturated
+        for _ in range(8):
+            e, e1, e2 = rng.normal(0, scale, 3)
+            full = jnp.asarray([e, e - e1, e - 2 * e1 + e2, 0, 0, 0, 0, 0], jnp.float32)
+            a, _ = ctrl.act(one, ctrl.init(one, full), full)
+            want, _ = pid.increment(g, e, pid.PIDHistory(e1=e1, e2=e2), env.cfg.task.dt)
+            want = np.clip(float(want), -env.cfg.task.a_max, env.cfg.task.a_max)
+            assert abs(float(a) - want) <= 1e-4 * env.cfg.task.a_max + 1e-5 * abs(want), (scale, a, want)
 
 
 def test_linear_and_mlp_runs_share_a_program_and_keep_their_heads(rl_env):
@@ -185,7 +219,7 @@ def test_linear_and_mlp_runs_share_a_program_and_keep_their_heads(rl_env):
     cfg = dataclasses.replace(SMOKE, actors=("mlp", "linear"))
     t = rpo.make_trainer(env, cfg)
     keys = jnp.stack([jax.random.PRNGKey(0)] * 2)
-    ts0 = jax.jit(jax.vmap(t.init))(keys, jnp.full(2, 0.1), jnp.ones((2, 8)), jnp.asarray([0.0, 1.0]))
+    ts0 = jax.jit(jax.vmap(t.init))(keys, jnp.full(2, 0.1), jnp.ones((2, 8)), jnp.asarray([0, 1]))
     ts1, _ = jax.jit(jax.vmap(t.iterate))(ts0)
     # No weak-typed leaf: a checkpoint restores strong types, and a resumed run would
     # otherwise compile the training program again.

@@ -17,6 +17,7 @@ from __future__ import annotations
 import flax.struct
 import jax.numpy as jnp
 
+from .. import sensing
 from .base import Controller
 
 
@@ -90,29 +91,24 @@ class FilteredPIDGains:
         return cls(kp=f(kp), ti=f(ti), td=f(td), tf=f(tf), te=f(te))
 
 
-@flax.struct.dataclass
-class FilteredPIDState:
-    ef: jnp.ndarray  # filtered e at k-1
-    d: jnp.ndarray  # filtered derivative D_{k-1} (m/s)
+FilteredPIDState = sensing.FilterState  # the filter's state is all the controller keeps
 
 
 def filtered_increment(gains: FilteredPIDGains, e, st: FilteredPIDState, dt: float):
     """One step of the incremental PID with filtered derivative: returns (a_k, new state).
 
-    The positional law u = Kp (e_f + (1/Ti) int e_f + Td D) with the D filter
-    Tf dD/dt + D = de_f/dt and the e filter Te de_f/dt + e_f = e, both by backward Euler:
+    The positional law u = Kp (e_f + (1/Ti) int e_f + Td D) on the filter that every
+    controller on PID's information reads under noise (sensing.filter_update: e_f low-passed
+    with Te, its derivative D with Tf), so
 
-        e_f,k = e_k + Te / (Te + dt) (e_f,k-1 - e_k)
-        D_k   = (Tf D_k-1 + (e_f,k - e_f,k-1)) / (Tf + dt)
-        a_k   = u_k - u_k-1 = Kp (e_f,k - e_f,k-1) + Kp dt/Ti e_f,k + Kp Td (D_k - D_k-1)
+        a_k = u_k - u_k-1 = Kp (e_f,k - e_f,k-1) + Kp dt/Ti e_f,k + Kp Td (D_k - D_k-1)
 
-    At Tf = Te = 0 this is exactly the plain incremental law (e_f = e, D_k = e'_k / dt, so
-    D_k - D_k-1 = e''_k / dt); the forms are chosen so that tiny constants stay within
-    rounding of it (Kp Td / dt amplifies an ulp of e several hundred times)."""
-    ef = e + gains.te / (gains.te + dt) * (st.ef - e)
-    d = (gains.tf * st.d + (ef - st.ef)) / (gains.tf + dt)
-    a = gains.kp * (ef - st.ef) + gains.kp * dt / gains.ti * ef + gains.kp * gains.td * (d - st.d)
-    return a, FilteredPIDState(ef=ef, d=d)
+    At Tf = Te = 0 this is the plain incremental law (e_f = e, D_k = e'_k / dt, so
+    D_k - D_k-1 = e''_k / dt), within rounding."""
+    new = sensing.filter_update(st, e, gains.tf, gains.te, dt)
+    a = (gains.kp * (new.ef - st.ef) + gains.kp * dt / gains.ti * new.ef
+         + gains.kp * gains.td * (new.d - st.d))
+    return a, new
 
 
 def make_filtered_controller(dt: float) -> Controller:
@@ -120,7 +116,7 @@ def make_filtered_controller(dt: float) -> Controller:
     It starts at rest on e_0 (filtered e = e_0, derivative 0), like the plain PID."""
 
     def init(params, full_obs):
-        return FilteredPIDState(ef=full_obs[0], d=jnp.zeros_like(full_obs[0]))
+        return sensing.filter_init(full_obs[0])
 
     def act(params, st, full_obs):
         return filtered_increment(params, full_obs[0], st, dt)

@@ -6,11 +6,15 @@ The paper's claim: RL beats PID because it sees more (H3), not because it tunes 
 each velocity cap, and compare with PID (Table I) and with the full-observation RL row.
 
 Which conditions test which hypothesis (``make ablation H=...``):
-  H1  the linear actor on PID's inputs at PID's caps (0.1, 0.3, 0.5), an RL-tuned
-      incremental PID: if gradient-based tuning were the advantage, it would beat the
-      searched PID gains at the same cap.
-  H2  the MLP and the linear actor on PID's inputs at every cap including none, trained
-      identically: if the nonlinear map were the advantage, the MLP would beat the linear.
+  H1  RL-PID: an actor that IS the incremental PID law, its three gains log parameters,
+      trained by RPO at PID's caps (0.1, 0.3, 0.5) from two starts: the PID search box's
+      geometric centre (a neutral start) and the searched gains themselves. If RL tuned
+      better than the search, it would beat the searched PID at the same cap; from the
+      searched gains it can only improve on them or fall back (the decisive test).
+  H2  the MLP on PID's inputs at every cap including none vs the best linear controller
+      found by any method there (the searched PID, the RL-PID rows, the zero-initialised
+      linear actor clip(w . [e, e', e''] + b) trained in the same program): if the
+      nonlinear map were the advantage, the MLP would beat the best of them.
   H3  PID's inputs vs the full observation, trained identically (Table III's subsets,
       ``H=obs``): only the information differs. Table II's MLP row at the RL cap vs Table
       I's full-observation row is the paper's comparison, which also differs in curriculum.
@@ -26,35 +30,61 @@ from typing import Optional
 
 from .. import results, rpo, training
 from ..config import FULL_OBS_NAMES, OBS_MODES, ConfigError, EnvConfig, EvalConfig, shown
-from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, RL_V_MAX
+from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, PID_CAPS, RL_V_MAX
 from ..training import Variant
+from . import pid_search
 from .train import clear_run, export_policies, policy_file_name, train_and_evaluate
 
 # Table II: the paper's MLP actor on PID's inputs, and beside it (same program, same
-# training) the linear actor clip(w . [e, e', e''] + b): an RL-tuned incremental PID.
+# training) the linear actor clip(w . [e, e', e''] + b) from zero weights, and RL-PID (the
+# PID law, log gains) from the search box's centre and, at PID's caps, from the searched gains.
+LINEAR_TAG = "zero-initialised"
+CENTRE_TAG = "from the box centre"
+SEARCHED_TAG = "from the searched gains"
 TABLE2_MLP = tuple(Variant("pid", cap, PAPER_CURRICULUM) for cap in ABLATION_CAPS)
-TABLE2_LINEAR = tuple(Variant("pid", cap, PAPER_CURRICULUM, "linear") for cap in ABLATION_CAPS)
-TABLE2 = TABLE2_MLP + TABLE2_LINEAR
+TABLE2_LINEAR = tuple(Variant("pid", cap, PAPER_CURRICULUM, "linear", tag=LINEAR_TAG)
+                      for cap in ABLATION_CAPS)
+TABLE2_CENTRE = tuple(Variant("pid", cap, PAPER_CURRICULUM, "pid", tag=CENTRE_TAG,
+                              pid_start=pid_search.box_centre()) for cap in ABLATION_CAPS)
+
+
+def from_searched(gains: Optional[dict] = None) -> tuple[Variant, ...]:
+    """RL-PID started at the searched gains of each of PID's caps (``gains``: {cap: PIDGains},
+    default the committed experiments/configs/pid_gains.json)."""
+    gains = pid_search.load_gains() if gains is None else gains
+    return tuple(Variant("pid", cap, PAPER_CURRICULUM, "pid", tag=SEARCHED_TAG,
+                         pid_start=tuple(float(getattr(gains[cap], k)) for k in ("kp", "ti", "td")))
+                 for cap in PID_CAPS if cap in gains)
+
+
+def table2(gains: Optional[dict] = None) -> tuple[Variant, ...]:
+    """Every Table II condition (one program: one curriculum)."""
+    return TABLE2_MLP + TABLE2_LINEAR + TABLE2_CENTRE + from_searched(gains)
+
+
 # Beyond the paper (docs/beyond.md, table3.json): which signal carries the advantage? PID's inputs,
 # then + v_rz, + theta and omega, + v_b, then the full 8 (adds a_prev), all at the Table I
 # row's cap and training (no curriculum), one vmapped program (subsets as masks).
 OBS_SUBSETS = tuple(Variant(o, RL_V_MAX, None)
                     for o in ("pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full"))
-HYPOTHESES = {
-    "H1": TABLE2_LINEAR[:3],  # the linear actor vs the searched PID at PID's caps
-    "H2": TABLE2,  # the MLP vs the linear actor on the same inputs, every cap
-    "H3": tuple(v for v in OBS_SUBSETS if v.obs in ("pid", "full")),  # Table III's pair
-}
+HYPOTHESES = ("H1", "H2", "H3")
 
 
-def conditions_for(h: Optional[str]) -> tuple[Variant, ...]:
+def conditions_for(h: Optional[str], gains: Optional[dict] = None) -> tuple[Variant, ...]:
+    """The conditions ``make ablation H=h`` trains: H1 RL-PID from both starts at PID's
+    caps; H2 the MLP and the zero-initialised linear actor at every cap; H3 Table III's
+    `pid` and `full` subsets; all (Table II) or obs (Table III's subsets)."""
     if h in (None, "", "all"):
-        return TABLE2
+        return table2(gains)
     if h == "obs":
         return OBS_SUBSETS
-    if h not in HYPOTHESES:
-        raise ConfigError(f"unknown hypothesis {h!r}: choose H1, H2, H3, all or obs")
-    return HYPOTHESES[h]
+    if h == "H1":
+        return tuple(v for v in TABLE2_CENTRE if v.v_max in PID_CAPS) + from_searched(gains)
+    if h == "H2":
+        return TABLE2_MLP + TABLE2_LINEAR
+    if h == "H3":
+        return tuple(v for v in OBS_SUBSETS if v.obs in ("pid", "full"))
+    raise ConfigError(f"unknown hypothesis {h!r}: choose H1, H2, H3, all or obs")
 
 
 # Config entries that do not change what a run learns or how it is evaluated.
@@ -70,8 +100,10 @@ def _training_config(cfg):
 def reference_row(cond: Variant, table_path: Path, env_cfg: EnvConfig,
                   train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig) -> Optional[dict]:
     """The row for ``cond`` from another table (e.g. Table I's full-obs row) when it was
-    trained and evaluated with exactly this configuration (same seeds, so the same keys):
-    retraining it would repeat the same run. None when absent or different."""
+    trained and evaluated with exactly this configuration (same seeds, so the same keys)
+    by this very code (its commit is this run's, and clean): retraining it would repeat
+    the same run. None when absent or different. A copy stays checked against its source
+    after that: make eval flags one whose source row has changed (recheck.stale_copy)."""
     try:
         rows = json.loads(Path(table_path).read_text())["rows"]
     except (OSError, ValueError, KeyError, TypeError):
@@ -79,9 +111,13 @@ def reference_row(cond: Variant, table_path: Path, env_cfg: EnvConfig,
     want = _training_config(results.to_dict(
         {"env": training.env_config(env_cfg, [cond]),
          "train": dataclasses.replace(train_cfg, curriculum=cond.curriculum), "eval": eval_cfg}))
+    commit = results.git_commit()
     for row in rows:
-        got = (row.get("provenance") or {}).get("config") or {}
+        prov = row.get("provenance") or {}
+        got = prov.get("config") or {}
         if (row.get("name") == cond.name and row.get("seeds") == train_cfg.seeds
+                and prov.get("git_commit") == commit and not commit.endswith("+dirty")
+                and commit != "unknown"
                 and _training_config({k: got.get(k) for k in want}) == want):
             return row
     return None
@@ -96,12 +132,16 @@ def _annotate(row: dict, cond: Variant) -> dict:
 def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
         table_path: Path, fig_path: Optional[Path], run_root: Path, log=print,
         table_name: str = "table2", bar_path: Optional[Path] = None,
-        reuse_from: Optional[Path] = None, policy_dir: Optional[Path] = None) -> dict:
+        reuse_from: Optional[Path] = None, policy_dir: Optional[Path] = None,
+        stop: training.Loop = training.Loop()) -> dict:
     """Train every condition's seeds (same-curriculum conditions side by side, vmapped),
     evaluate on the shared evaluation set, merge rows into ``table_path``, draw Fig. 4-style
     series. With ``reuse_from``, a condition whose identical run is already a row there is
     copied (marked with ``source``) instead of trained again. Every trained row's policy
-    file goes to ``policy_dir`` (named by train.policy_file_name; its path in the row)."""
+    file goes to ``policy_dir`` (named by train.policy_file_name; its path in the row), and
+    every row carries the provenance of the program that trained it (its own config:
+    curriculum, actors). ``stop``: when a program may end before its budget (its
+    stop_when_sr and plateau_calls; the run directory is each group's own)."""
     t0 = time.time()
     rows, panels, reused = [], [], []
     if reuse_from is not None:
@@ -114,11 +154,11 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
         run_dir = Path(run_root) / f"{sub}_obs"
         clear_run(run_dir)
         out = train_and_evaluate(env_cfg, train_cfg, group, eval_cfg,
-                                 training.Loop(run_dir=run_dir), log=log)
+                                 dataclasses.replace(stop, run_dir=run_dir), log=log)
         if policy_dir is not None:
             export_policies(out, [Path(policy_dir) / policy_file_name(table_name, v) for v in group])
         for cond, row, example in zip(group, out["rows"], out["examples"]):
-            rows.append(_annotate(row, cond))
+            rows.append(_annotate(dict(row, provenance=out["provenance"]), cond))
             panels.append((cond.name, example))
     prov = results.provenance({"conditions": list(conditions), "env": env_cfg,
                                "train": train_cfg, "eval": eval_cfg},
@@ -126,7 +166,6 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
     rows = rows + reused  # reused rows keep the provenance of the run that produced them
     doc = results.write_table(table_path, table_name, rows, eval_cfg, env_cfg.task.p_g, prov)
     _figures(rows, panels, env_cfg, fig_path, bar_path)
-    log(results.format_table(rows))
     return doc
 
 
@@ -152,3 +191,32 @@ def _figures(rows, panels, env_cfg, fig_path, bar_path) -> None:
         obs_bars(rows, bar_path, "RL actor observation subsets (privileged critic), "
                  f"v_max {rows[0]['v_max']}, {len(rows[0]['seeds'])} seeds"
                  + (f", {steps / 1e6:.1f}M env steps each" if steps else ""))
+
+
+# ---- what `make ablation H=...` ends with --------------------------------------------------
+ANSWERS = {"H1": (0,), "H2": (1,), "H3": (2,), "all": (0, 1), "obs": (2,)}  # report.hypotheses' items
+
+
+def verdict_lines(h: str, doc: dict, cfg: rpo.TrainConfig, preset: str, table_path: Path,
+                  committed: Path = results.RESULTS_DIR) -> list[str]:
+    """The end of ``make ablation H=h``: this run's rows beside the committed rows they are
+    judged against (Table I's searched PID), the hypothesis's verdict computed as the
+    report computes it (report.hypotheses: this run's table in place of the committed
+    one), its budget and seeds, and where the table went."""
+    from . import report
+    h = "all" if h in (None, "") else h
+    load = lambda name: report._load(Path(committed) / name)
+    t1 = load("table1.json")
+    t2, t3 = (load("table2.json"), doc) if h in ("H3", "obs") else (doc, load("table3.json"))
+    trained = [r for r in doc["rows"] if "source" not in r]
+    against = [r for r in (t1 or {}).get("rows", []) if r["controller"] == "pid"] \
+        if h in ("H1", "H2", "all") else []
+    steps = max((r.get("env_steps_per_seed") or 0 for r in trained), default=0)
+    budget = (f"{steps:,.0f} env steps per run ({cfg.total_env_steps:,} at most), "
+              f"{cfg.num_seeds} seed(s), {preset} preset")
+    if preset != "gpu":
+        budget += " - indicative only: the paper's budget is 20M env steps x 5 seeds (gpu preset)"
+    lines = [f"== {h}: this run's rows" + (", then Table I's searched PID (committed)" if against else ""),
+             results.format_table(trained + against), ""]
+    lines += [report.hypotheses(t1, t2, t3)[i] for i in ANSWERS[h]]
+    return lines + ["", f"Budget: {budget}.", f"Wrote {shown(table_path)} (policies beside it)."]

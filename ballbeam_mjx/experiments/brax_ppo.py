@@ -30,6 +30,7 @@ from ..brax_env import BraxBallBeam
 from ..config import ConfigError, EnvConfig, EvalConfig, apply_overrides, shown
 from ..constants import RL_V_MAX
 from ..control.base import Controller
+from ..env import check_failure_dominates
 from ..evaluate import evaluate, summarize
 from ..results import RUNS_DIR
 
@@ -198,6 +199,7 @@ def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: P
     t_start = time.time()
     cfg.validate()
     eval_cfg.validate()
+    check_failure_dominates(env_cfg.reward, cfg.discounting)
     benv = BraxBallBeam(env_cfg.validate())
     task = env_cfg.task
     log(f"stock brax ppo.train: {cfg.num_seeds} seed(s) x {cfg.env_steps:,} env steps, "

@@ -21,10 +21,10 @@ import numpy as np
 
 from .. import results
 from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, shown
-from ..constants import LQR_ID_SEED, LQR_TUNE_SEED, PID_CAPS, RL_V_MAX
+from ..constants import LQR_ID_SEED, LQR_TUNE_SEED, PID_CAPS, RL_V_MAX, SPREAD_EVAL_SEEDS
 from ..control import lqr
 from ..env import BallBeamEnv
-from ..evaluate import evaluate, rollouts, summarize
+from ..evaluate import evaluate, on_other_sets, rollouts, summarize
 
 GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "lqr_gains.json"
 Q_E_SCALES = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)
@@ -126,14 +126,20 @@ def load_model(path: Path = GAINS_PATH) -> lqr.LinearModel:
         raise ConfigError(f"corrupt LQR gains file {shown(path)}: {err}") from err
 
 
-def lqr_rows(env_cfg: EnvConfig, gains: dict[float, np.ndarray], eval_cfg: EvalConfig):
-    """Every cap's gain on the evaluation set in one batched call: (rows, traces)."""
+def lqr_rows(env_cfg: EnvConfig, gains: dict[float, np.ndarray], eval_cfg: EvalConfig,
+             spread_seeds=SPREAD_EVAL_SEEDS):
+    """Every cap's gain on the evaluation set in one batched call: (rows, traces); each row
+    with its intervals over the episodes and its values on the further evaluation sets."""
     caps = sorted(gains)
-    per_ep, tr = evaluate(full_env(env_cfg), lqr.make_controller(),
-                          jnp.asarray(np.stack([gains[c] for c in caps])), eval_cfg,
-                          keep_traces=True, batch_params=True, v_max=np.asarray(caps, np.float32))
+    env, ctrl = full_env(env_cfg), lqr.make_controller()
+    Ks, v_max = jnp.asarray(np.stack([gains[c] for c in caps])), np.asarray(caps, np.float32)
+    per_ep, tr = evaluate(env, ctrl, Ks, eval_cfg, keep_traces=True, batch_params=True, v_max=v_max)
+    per_ep = jax.tree_util.tree_map(np.asarray, per_ep)
+    others = on_other_sets(env, ctrl, Ks, eval_cfg, spread_seeds, True, v_max)
+    one = lambda m, i: {k: v[i] for k, v in m.items()}
     rows = [results.make_row(results.row_name("lqr", c, "full"), "lqr", "full", c, [0],
-                             [summarize({k: v[i] for k, v in per_ep.items()})],
+                             [summarize(one(per_ep, i))], episodes=[one(per_ep, i)],
+                             spread={s: summarize(one(o, i)) for s, o in zip(spread_seeds, others)},
                              K=[float(x) for x in gains[c]])
             for i, c in enumerate(caps)]
     return rows, jax.tree_util.tree_map(np.asarray, tr)

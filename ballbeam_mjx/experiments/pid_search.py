@@ -34,10 +34,10 @@ import numpy as np
 
 from .. import results
 from ..config import REPO_ROOT, EnvConfig, EvalConfig
-from ..constants import PID_CAPS, PID_SEARCH_SEEDS
+from ..constants import PID_CAPS, PID_SEARCH_SEEDS, SPREAD_EVAL_SEEDS
 from ..control import pid
 from ..env import BallBeamEnv
-from ..evaluate import Disturbance, evaluate, summarize
+from ..evaluate import Disturbance, evaluate, on_other_sets, summarize
 
 GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "pid_gains.json"
 
@@ -74,6 +74,13 @@ class SearchConfig:
 
     def controller(self, dt: float):
         return CONTROLLER(dt)
+
+
+def box_centre(cfg: Optional[SearchConfig] = None) -> tuple[float, ...]:
+    """The search box's geometric centre, gain by gain (box order): a start that favours
+    no region of the box (RL-PID's neutral start, experiments/ablation.py)."""
+    box = (cfg or SearchConfig()).box
+    return tuple(float(np.sqrt(lo * hi)) for lo, hi in box.values())
 
 
 BOUND_MARGIN = 0.05  # a winner this close to a bound (fraction of the log range) widens the box
@@ -246,19 +253,25 @@ def pid_env(env_cfg: EnvConfig) -> BallBeamEnv:
         env_cfg.task, obs_mode="pid")))
 
 
-def pid_rows(env_cfg: EnvConfig, gains: dict[float, pid.PIDGains], eval_cfg: EvalConfig):
-    """Every cap's gains on the evaluation set in one batched call: (rows, traces per cap)."""
+def pid_rows(env_cfg: EnvConfig, gains: dict[float, pid.PIDGains], eval_cfg: EvalConfig,
+             spread_seeds=SPREAD_EVAL_SEEDS):
+    """Every cap's gains on the evaluation set in one batched call: (rows, traces per cap).
+    Each row carries its intervals over the episodes and its values on the further
+    evaluation sets of ``spread_seeds`` (results.make_row)."""
     env = pid_env(env_cfg)
     caps = sorted(gains)
-    per_ep, tr = evaluate(env, CONTROLLER(env.cfg.task.dt), _stack([gains[c] for c in caps]),
-                          eval_cfg, keep_traces=True, batch_params=True,
-                          v_max=np.asarray(caps, np.float32))
+    ctrl, stacked = CONTROLLER(env.cfg.task.dt), _stack([gains[c] for c in caps])
+    v_max = np.asarray(caps, np.float32)
+    per_ep, tr = evaluate(env, ctrl, stacked, eval_cfg, keep_traces=True, batch_params=True,
+                          v_max=v_max)
+    per_ep = jax.tree_util.tree_map(np.asarray, per_ep)
+    others = on_other_sets(env, ctrl, stacked, eval_cfg, spread_seeds, True, v_max)
     rows, traces = [], {}
     for i, cap in enumerate(caps):
-        g = gains[cap]
+        g, ep = gains[cap], {k: v[i] for k, v in per_ep.items()}
         rows.append(results.make_row(
-            results.row_name("pid", cap), "pid", "pid", cap, [0],
-            [summarize({k: v[i] for k, v in per_ep.items()})],
+            results.row_name("pid", cap), "pid", "pid", cap, [0], [summarize(ep)], episodes=[ep],
+            spread={s: summarize({k: v[i] for k, v in o.items()}) for s, o in zip(spread_seeds, others)},
             gains={"kp": float(g.kp), "ti": float(g.ti), "td": float(g.td)}))
         traces[cap] = jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tr)
     return rows, traces

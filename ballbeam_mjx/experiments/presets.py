@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 
+from .. import training
 from ..config import ConfigError
 from ..randomize import DEFAULT_RANGES
+from ..sensing import FILTER
 from ..rpo import TrainConfig
 from .brax_ppo import BraxPPOConfig
 from .lqr import LQRPreset
@@ -43,6 +45,15 @@ TRAIN = {
 # episodes as always. A preset not named here trains its whole budget (the GPU's Table I row).
 STOP_WHEN_SR = {"cpu": 100.0}
 
+# `make ablation H=...`: the training config and the stop of each preset. The cpu preset is
+# sized for an indicative verdict within 10 minutes on 2 cores (1 seed; the programs of H1
+# and H2 train 6 and 8 runs side by side): make train's networks and epochs, a monitoring
+# evaluation every 10 iterations, and every program ends once each run is solved or has
+# gone 3 calls without gaining 2 SR points (training.finished).
+ABLATION_TRAIN = dict(TRAIN, cpu=dataclasses.replace(
+    TRAIN["cpu"], total_env_steps=1_200_000, iterations_per_call=10))
+ABLATION_STOP = {"cpu": training.Loop(stop_when_sr=100.0, plateau_calls=3)}
+
 PID_SEARCH = {
     "gpu": SearchConfig(candidates=2048, episodes_stage1=256, finalists=32, episodes_stage2=1000,
                         refine_rounds=3, refine_candidates=48, chunk=1024),
@@ -72,7 +83,11 @@ _SENSING_FULL = SensingPreset(search=FilteredSearchConfig(
     refine_candidates=16, chunk=256, max_widen=0))
 # The noise-trained RL (Table V): noise scale ~ U[0, 3] x NOISE_STD per episode, ball and
 # beam mass +-30%, rope +-20% (a bank of 64 plants), at Table I's budget and seeds.
-NOISE_TRAINING = dict(obs_noise=(0.0, 3.0), randomize=DEFAULT_RANGES, plants=64)
+# The actor reads e, e', e'' through the filter of PID's information (sensing.FILTER), the
+# one the filtered PID's law uses: both RL actors see the same filtered derivatives, so
+# "full vs PID information under noise" differs in the information only.
+NOISE_TRAINING = dict(obs_noise=(0.0, 3.0), randomize=DEFAULT_RANGES, plants=64,
+                      obs_filter=FILTER)
 SENSING = {
     "full": _SENSING_FULL,
     # One GPU: the filtered PID searched at the PID search's scale; the noise-trained RL.

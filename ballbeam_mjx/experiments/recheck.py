@@ -1,7 +1,10 @@
-"""``make eval``: every committed RL row re-evaluated from its policy file, compared with
-the committed JSON. GPU training is not bit-reproducible, but its evaluation is a pure
-function of the policy: any device gives the same numbers up to a rounding that can flip
-an episode or two of 1000 (docs/protocol.md), which TOLERANCE allows and nothing more.
+"""``make eval``: every committed row of Tables I-III re-evaluated and compared with the
+committed JSON: an RL row from its policy file, a PID row from its gains, an LQR row from
+its K, each on its own table's protocol. GPU training is not bit-reproducible, but an
+evaluation is a pure function of the controller: any device gives the same numbers up to
+a rounding that can flip an episode or two of 1000 (docs/protocol.md), which TOLERANCE
+allows and nothing more. A row copied from another table (``source``) is checked against
+that table's row instead: the same commit and the same per-seed values, or it is stale.
 """
 
 from __future__ import annotations
@@ -10,10 +13,18 @@ import json
 from pathlib import Path
 from typing import Optional, Sequence
 
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
 from .. import results
-from ..config import REPO_ROOT, ConfigError, EvalConfig
+from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
+from ..control import lqr, pid
+from ..env import BallBeamEnv
 from ..evaluate import evaluate, summarize
-from ..policy import load_policy
+from ..policy import env_cfg_from_dict, load_policy
+from . import pid_search
 
 TABLES = ("table1.json", "table2.json", "table3.json")
 # |re-evaluated - committed| per metric mean. FLIP_SHARE: the share of episodes a rounding
@@ -34,38 +45,89 @@ def within(metric: str, got: float, committed: float) -> bool:
     return abs(got - committed) <= allowed
 
 
-def rows_with_policies(results_dir: Path, tables: Sequence[str] = TABLES) -> list[tuple[str, dict, dict]]:
-    """(table file, its eval section, row) for every RL row that names a policy file."""
+def checkable(row: dict) -> bool:
+    """A row make eval can rebuild: an RL row with a policy file, a PID row with its gains,
+    an LQR row with its K, or a copy of another table's row."""
+    return "source" in row or bool(row.get("policy")) or (
+        row.get("controller") == "pid" and "gains" in row) or (
+        row.get("controller") == "lqr" and "K" in row)
+
+
+def rows_to_check(results_dir: Path, tables: Sequence[str] = TABLES) -> list[tuple[str, dict, dict]]:
+    """(table file, its eval section, row) for every row make eval can rebuild."""
     out = []
     for name in tables:
         path = Path(results_dir) / name
         if not path.is_file():
             continue
         doc = json.loads(path.read_text())
-        out += [(name, doc["eval"], r) for r in doc["rows"] if r.get("controller") == "rl"
-                and r.get("policy")]
+        out += [(name, doc["eval"], r) for r in doc["rows"] if checkable(r)]
     return out
 
 
+def _row_env(row: dict, obs: str) -> BallBeamEnv:
+    """The env a PID or LQR row was evaluated in: its provenance's env config (the default
+    where it has none), with the observation its controller reads."""
+    env_cfg = (row.get("provenance") or {}).get("config", {}).get("env")
+    env_cfg = env_cfg_from_dict(env_cfg) if env_cfg else EnvConfig()
+    return BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
+        env_cfg.task, obs_mode=obs)))
+
+
 def reevaluate(row: dict, eval_cfg: EvalConfig) -> dict:
-    """The row's metrics from its policy file: {metric: mean over seeds}."""
-    path = Path(row["policy"])
-    env, ctrl, params, seeds, _ = load_policy(path if path.is_absolute() else REPO_ROOT / path)
-    if seeds != row["seeds"]:
-        raise ConfigError(f"{row['policy']} holds seeds {seeds}, the row {row['name']!r} {row['seeds']}")
-    per_ep, _ = evaluate(env, ctrl, params, eval_cfg, batch_params=True)
-    per_seed = [summarize({k: v[i] for k, v in per_ep.items()}) for i in range(len(seeds))]
-    return {k: results.stat([s[k] for s in per_seed])["mean"] for k in results.METRIC_KEYS}
+    """The row's metrics rebuilt from its policy file, gains or K: {metric: mean over seeds}."""
+    if row.get("policy"):
+        path = Path(row["policy"])
+        env, ctrl, params, seeds, _ = load_policy(path if path.is_absolute() else REPO_ROOT / path)
+        if seeds != row["seeds"]:
+            raise ConfigError(f"{row['policy']} holds seeds {seeds}, the row {row['name']!r} {row['seeds']}")
+        per_ep, _ = evaluate(env, ctrl, params, eval_cfg, batch_params=True)
+        per_seed = [summarize({k: v[i] for k, v in per_ep.items()}) for i in range(len(seeds))]
+        return {k: results.stat([s[k] for s in per_seed])["mean"] for k in results.METRIC_KEYS}
+    v_max = np.inf if row["v_max"] is None else row["v_max"]
+    if row["controller"] == "pid":
+        env = _row_env(row, "pid")
+        g = row["gains"]
+        ctrl, params = pid_search.CONTROLLER(env.cfg.task.dt), pid.PIDGains.make(g["kp"], g["ti"], g["td"])
+    else:
+        env, ctrl, params = _row_env(row, "full"), lqr.make_controller(), jnp.asarray(row["K"], jnp.float32)
+    per_ep, _ = evaluate(env, ctrl, params, eval_cfg, v_max=v_max)
+    return summarize(per_ep)
+
+
+def stale_copy(row: dict, results_dir: Path) -> Optional[str]:
+    """Why a copied row (``source``: "table1.json (...)") no longer is its source row
+    (missing, another commit, other per-seed values), or None when it still is."""
+    table = str(row["source"]).split(" ")[0]
+    try:
+        rows = json.loads((Path(results_dir) / table).read_text())["rows"]
+    except (OSError, ValueError, KeyError):
+        return f"its source {table} is missing"
+    src = next((r for r in rows if r.get("name") == row["name"] and "source" not in r), None)
+    if src is None:
+        return f"{table} has no row {row['name']!r}"
+    commit = lambda r: (r.get("provenance") or {}).get("git_commit")
+    if commit(src) != commit(row):
+        return f"made at {commit(row)}, {table}'s row at {commit(src)}"
+    differ = [k for k in results.METRIC_KEYS if src[k]["per_seed"] != row[k]["per_seed"]]
+    return f"its per-seed {', '.join(differ)} differ from {table}'s" if differ else None
 
 
 def recheck(results_dir: Path, eval_cfg: Optional[EvalConfig] = None,
             tables: Sequence[str] = TABLES, names: Optional[Sequence[str]] = None,
             log=print) -> list[dict]:
-    """Re-evaluate every RL row with a policy file (or those ``names``) on its table's
-    protocol (or ``eval_cfg``: then shown, not compared). Returns one record per row."""
+    """Re-evaluate every row make eval can rebuild (or those ``names``) on its table's
+    protocol (or ``eval_cfg``: then shown, not compared); a copied row is compared with
+    its source row instead. Returns one record per row."""
     records = []
-    for table, ev, row in rows_with_policies(results_dir, tables):
+    for table, ev, row in rows_to_check(results_dir, tables):
         if names is not None and row["name"] not in names:
+            continue
+        if "source" in row:
+            why = stale_copy(row, results_dir)
+            records.append({"table": table, "name": row["name"], "ok": why is None, "stale": why})
+            log(f"{table:<12} {row['name']:<34} copy of {row['source']}: "
+                + ("matches its source" if why is None else f"STALE ({why})"))
             continue
         cfg = eval_cfg or EvalConfig(episodes=ev["episodes"], duration_s=ev["duration_s"],
                                      seed=ev["seed"])

@@ -13,6 +13,8 @@ import re
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
+
 from .. import results
 from ..constants import ABLATION_CAPS, PID_CAPS
 
@@ -72,7 +74,8 @@ def table_md(doc: dict, paper: dict) -> str:
         ours = [_fmt(r[k], p) for k, p in zip(KEYS, (1, 3, 3, 3, 1))]
         pk = _paper_key(r, paper)
         theirs = [_paper(v, p) for v, p in zip(paper[pk], (1, 3, 3, 3))] if pk else ["–"] * 4
-        lines.append(f"| {r['name']} | " + " | ".join(ours + theirs) + " |")
+        mark = " (training failed)" if training_failed(r) else ""
+        lines.append(f"| {r['name']}{mark} | " + " | ".join(ours + theirs) + " |")
     return "\n".join(lines)
 
 
@@ -85,107 +88,252 @@ def _row(doc: Optional[dict], controller: str, obs: str, v_max) -> Optional[dict
     return None
 
 
-def _stat(row: dict, key: str) -> dict:
-    """A row's statistic recomputed from its per-seed values (results.stat: sample std,
-    bootstrap interval), so every table reads with one convention whatever wrote it."""
-    return results.stat(row[key]["per_seed"])
+def interval(row: dict, key: str) -> list[float]:
+    """The 95% interval a verdict reads for a row's metric, recomputed from what the row
+    holds so that every table reads with one convention whatever wrote it: over training
+    seeds the Student-t interval of the mean (results.seed_interval); a one-run row (PID, LQR)
+    its interval over the evaluation episodes (Wilson's for SR) widened to the values it
+    took on further evaluation sets (``eval_seed_spread``), or its point if it holds
+    neither (a row written before either existed)."""
+    st = row[key]
+    if len(st["per_seed"]) > 1:
+        return results.seed_interval(key, st["per_seed"])
+    lo, hi = st.get("ci95") or [st["mean"]] * 2
+    spread = st.get("eval_seed_spread") or []
+    return [min([lo] + spread), max([hi] + spread)]
+
+
+def old_interval(row: dict, key: str) -> list[float]:
+    """The convention the verdicts used before :func:`interval`: the percentile bootstrap
+    over seeds, a one-run row as its point (kept to list the verdicts that changed)."""
+    return results.percentile_bootstrap(row[key]["per_seed"])
+
+
+_INTERVAL = [interval]  # the convention compare() reads (changed only by with_interval)
+_SEEN: list = []  # compare() records (a, b, sign) here while verdicts_under() listens
 
 
 def _apart(a: dict, b: dict, key: str) -> bool:
-    """The 95% intervals of the two rows' means over seeds do not overlap."""
-    (lo_a, hi_a), (lo_b, hi_b) = _stat(a, key)["ci95"], _stat(b, key)["ci95"]
+    """The 95% intervals of the two rows' metric do not overlap."""
+    (lo_a, hi_a), (lo_b, hi_b) = _INTERVAL[0](a, key), _INTERVAL[0](b, key)
     return hi_a < lo_b or hi_b < lo_a
 
 
 def compare(a: dict, b: dict) -> tuple[int, str]:
     """(+1 a better, -1 b better, 0 level, why). SR decides if the means differ by more
-    than SR_MARGIN points and the 95% intervals do not overlap; otherwise CONT does, if it
-    differs by more than CONT_MARGIN of the larger one and the intervals do not overlap.
-    A one-run row (PID, LQR) is its point; the interval is over training seeds."""
-    sa, sb = _stat(a, "SR"), _stat(b, "SR")
-    d = sa["mean"] - sb["mean"]
-    ci = lambda st, p: ("" if st["ci95"][0] == st["ci95"][1] else
-                        f" [{st['ci95'][0]:.{p}f}, {st['ci95'][1]:.{p}f}]")
-    why = f"SR {sa['mean']:.1f}{ci(sa, 1)} vs {sb['mean']:.1f}{ci(sb, 1)}%"
+    than SR_MARGIN points and the 95% intervals (:func:`interval`) do not overlap;
+    otherwise CONT does, if it differs by more than CONT_MARGIN of the larger one and the
+    intervals do not overlap."""
+    mean = lambda r, k: float(np.mean(r[k]["per_seed"]))
+    ci = lambda r, k, p: (lambda lo, hi: "" if lo == hi else f" [{lo:.{p}f}, {hi:.{p}f}]")(
+        *_INTERVAL[0](r, k))
+    d = mean(a, "SR") - mean(b, "SR")
+    why = f"SR {mean(a, 'SR'):.1f}{ci(a, 'SR', 1)} vs {mean(b, 'SR'):.1f}{ci(b, 'SR', 1)}%"
+    sign = 0
     if abs(d) > SR_MARGIN and _apart(a, b, "SR"):
-        return (1 if d > 0 else -1), why
-    ca, cb = _stat(a, "CONT_s"), _stat(b, "CONT_s")
-    why += f", CONT {ca['mean']:.2f}{ci(ca, 2)} vs {cb['mean']:.2f}{ci(cb, 2)} s"
-    if (abs(ca["mean"] - cb["mean"]) > CONT_MARGIN * max(ca["mean"], cb["mean"])
-            and _apart(a, b, "CONT_s")):
-        return (1 if ca["mean"] < cb["mean"] else -1), why
-    return 0, why
+        sign = 1 if d > 0 else -1
+    else:
+        ca, cb = mean(a, "CONT_s"), mean(b, "CONT_s")
+        why += f", CONT {ca:.2f}{ci(a, 'CONT_s', 2)} vs {cb:.2f}{ci(b, 'CONT_s', 2)} s"
+        if abs(ca - cb) > CONT_MARGIN * max(ca, cb) and _apart(a, b, "CONT_s"):
+            sign = 1 if ca < cb else -1
+    _SEEN.append((a["name"], b["name"], sign))
+    return sign, why
+
+
+def verdicts_under(convention, build) -> dict:
+    """{(row a, row b): sign} of every comparison ``build()`` makes when the verdicts read
+    intervals by ``convention`` (interval or old_interval)."""
+    _INTERVAL[0], start = convention, len(_SEEN)
+    try:
+        build()
+        return {(a, b): sign for a, b, sign in _SEEN[start:]}
+    finally:
+        _INTERVAL[0] = interval
+        del _SEEN[start:]
+
+
+FAILED_FR = 50.0  # a trained row fails when FR >= this in every seed at the nominal condition
+
+
+def training_failed(row: dict) -> bool:
+    """A trained (RL) row whose every seed ends early in at least FAILED_FR% of the
+    nominal episodes: a training that failed (e.g. learned to drop the ball), not a
+    controller to judge. It is marked in the tables and carries no verdict."""
+    fr = row.get("FR", {}).get("per_seed") or []
+    return row.get("controller") == "rl" and bool(fr) and min(fr) >= FAILED_FR
+
+
+def _failed_note(rows) -> list[str]:
+    names = [r["name"] for r in rows if training_failed(r)]
+    if not names:
+        return []
+    return [f"Training failed (FR >= {FAILED_FR:g}% in every seed, nominal condition; left out "
+            f"of every verdict): {', '.join(names)}.", ""]
 
 
 def _cap(c) -> str:
     return "no cap" if c is None else f"v_max {c:g}"
 
 
+def _rl_rows(doc: Optional[dict], obs: str, v_max, actor: str) -> list[dict]:
+    """RPO's RL rows by actor inputs, cap and actor ("mlp" for rows written before the key)."""
+    return [r for r in (doc or {}).get("rows", [])
+            if r["controller"] == "rl" and r["obs"] == obs and r["v_max"] == v_max
+            and r.get("actor", "mlp") == actor and "trainer" not in r]
+
+
 def _rl(doc: Optional[dict], obs: str, v_max, actor: str) -> Optional[dict]:
-    """An RL row by actor inputs, cap and actor ("mlp" for rows written before the key)."""
-    for r in (doc or {}).get("rows", []):
-        if (r["controller"] == "rl" and r["obs"] == obs and r["v_max"] == v_max
-                and r.get("actor", "mlp") == actor and "trainer" not in r):  # RPO's rows
-            return r
-    return None
+    rows = _rl_rows(doc, obs, v_max, actor)
+    return rows[0] if rows else None
 
 
-def per_cap_verdict(claim: str, label: str, pairs: dict, what: str) -> str:
+def best(rows) -> Optional[dict]:
+    """The best row whose training did not fail: the one the most others are worse than
+    (:func:`compare`), ties by SR, then by CONT."""
+    live = [r for r in rows if r and not training_failed(r)]
+    if not live:
+        return None
+    score = lambda r: (sum(compare(r, o)[0] for o in live if o is not r),
+                       r["SR"]["mean"], -r["CONT_s"]["mean"])
+    return max(live, key=score)
+
+
+def per_cap_verdict(claim: str, label: str, pairs: dict, what: str,
+                    skipped: Optional[dict] = None) -> str:
     """One hypothesis judged cap by cap: ``pairs`` maps cap -> (row a, row b), and the
-    claim holds at a cap when a beats b there. Supported (every cap), not supported (no
-    cap) or mixed (listed per cap)."""
+    claim holds at a cap when a beats b there. Supported (every judged cap), not supported
+    (none) or mixed (listed per cap); ``skipped`` {cap: why} are caps with no verdict (a
+    failed training, every controller failing), named and left out."""
+    skipped = skipped or {}
     res = {c: compare(a, b) for c, (a, b) in pairs.items()}
     wins = [c for c in res if res[c][0] > 0]
     verdict = ("supported" if len(wins) == len(res) else "not supported" if not wins
                else "mixed (holds at " + ", ".join(_cap(c) for c in wins) + "; not at "
                + ", ".join(_cap(c) for c in res if c not in wins) + ")")
-    detail = "; ".join(f"{_cap(c)}: {_STEP[res[c][0]]} ({res[c][1]})" for c in res)
-    return f"**{label}** ({claim}) is {verdict}. Per cap, {what}: {detail}."
+    detail = "; ".join(f"{_cap(c)}: {_STEP[res[c][0]]} ({pairs[c][0]['name']} vs "
+                       f"{pairs[c][1]['name']}: {res[c][1]})" for c in res)
+    none = "; ".join(f"{_cap(c)}: no verdict ({why})" for c, why in skipped.items())
+    return (f"**{label}** ({claim}) is {verdict}. Per cap, {what}: {detail}"
+            + (f"; {none}" if none else "") + ".")
 
 
-def _learned_gains(rows) -> str:
-    """The linear actor's learned incremental-PID gains, mean over seeds, per cap."""
-    parts = []
-    for r in rows:
-        g = r.get("learned_pid")
-        if g:
-            mean = {k: sum(v) / len(v) for k, v in g.items()}
-            parts.append(f"{_cap(r['v_max'])}: Kp {mean['kp']:.3g}, Ti {mean['ti']:.3g} s, "
-                         f"Td {mean['td']:.3g} s")
-    return ("Its learned gains (mean over seeds): " + "; ".join(parts) + ".") if parts else ""
+def _mean_gains(row: dict) -> dict:
+    """A row's learned gains over seeds: the geometric mean of Kp, Ti, Td (they live on a
+    log scale), the arithmetic mean of a bias."""
+    g = row["learned_pid"]
+    return {k: float(np.mean(v)) if k == "bias" else float(np.exp(np.mean(np.log(np.abs(v)))))
+            * (1.0 if k == "bias" or min(v) > 0 else -1.0) for k, v in g.items()}
+
+
+def _gains_text(g: dict) -> str:
+    text = f"Kp {g['kp']:.3g}, Ti {g['ti']:.3g} s, Td {g['td']:.3g} s"
+    return text + (f", bias {g['bias']:.2g} m/s" if "bias" in g else "")
+
+
+REACHED = float(np.log(2.0))  # within a factor of 2 of every searched gain: reached
+
+
+def _log_gap(g: dict, ref: dict) -> float:
+    """The largest |log| ratio over Kp, Ti, Td of two gain sets."""
+    return max(abs(float(np.log(abs(g[k]) / ref[k]))) for k in ("kp", "ti", "td"))
+
+
+def _reach(row: dict, searched: Optional[dict]) -> str:
+    """Where an RL-PID row's optimiser went: its learned gains, and for a row that did not
+    start at the searched gains whether it reached them (every gain within a factor of 2)."""
+    g, start = _mean_gains(row), row.get("pid_start")
+    text = f"{row['name']}: learned {_gains_text(g)}"
+    if start:
+        text += f" from {_gains_text(start)}"
+    if searched and start and _log_gap(start, searched) > REACHED:
+        gap0, gap1 = _log_gap(start, searched), _log_gap(g, searched)
+        text += (f"; the largest log gap to the searched gains went from {gap0:.2f} to "
+                 f"{gap1:.2f}, " + ("so it reached them" if gap1 <= REACHED else "so it did not "
+                                    "reach them"))
+    elif searched and start:
+        text += f"; it moved from them by a largest log ratio of {_log_gap(g, start):.2f}"
+    return text
+
+
+def _h1(t1, t2) -> str:
+    """H1: per cap, the better RL-PID row (the PID law tuned by RPO from the box centre or
+    the searched gains) vs the searched PID."""
+    pid = {c: _row(t1, "pid", "pid", c) for c in PID_CAPS}
+    tuned = {c: _rl_rows(t2, "pid", c, "pid") for c in PID_CAPS}
+    if not all(pid.values()) or not any(tuned.values()):
+        return ("**H1** cannot be judged yet: it needs Table I's PID rows and Table II's RL-PID "
+                "rows (`make ablation-gpu`).")
+    pairs, skipped = {}, {}
+    for c in PID_CAPS:
+        if not tuned[c]:
+            skipped[c] = "no RL-PID row"
+        elif best(tuned[c]) is None:
+            skipped[c] = "every RL-PID row's training failed"
+        else:
+            pairs[c] = (best(tuned[c]), pid[c])
+    text = per_cap_verdict("RL finds better control parameters than PID tuning", "H1", pairs,
+                           "the better RL-tuned PID vs the searched PID", skipped)
+    text += (" Compared: RL-PID, the incremental PID law a = clip(Kp e' + Kp dt/Ti e + "
+             "Kp Td/dt e'', ±a_max) whose three gains are log parameters, trained by RPO in "
+             "Table II's program (curriculum, privileged critic, budget and seeds) from two "
+             "starts, the PID search box's geometric centre and the searched gains, the better "
+             "of the two per cap, vs the searched PID (Table I) at the same cap. ")
+    reach = [_reach(r, pid[c].get("gains")) for c in PID_CAPS for r in tuned[c]
+             if r.get("learned_pid")]
+    text += ("Where the optimiser went (geometric mean over seeds): " + "; ".join(reach) + "."
+             if reach else "")
+    linear = [r for c in PID_CAPS for r in _rl_rows(t2, "pid", c, "linear") if r.get("learned_pid")]
+    if linear:
+        text += (" Not an H1 test, kept for comparison: the zero-initialised linear actor "
+                 "clip(w·[e, e', e''] + b) from w = 0, b = 0, whose learned gains are "
+                 + "; ".join(f"{_cap(r['v_max'])}: {_gains_text(_mean_gains(r))}" for r in linear)
+                 + ".")
+    return text
+
+
+def _h2(t1, t2) -> Optional[str]:
+    """H2: per cap, the MLP on PID's inputs vs the best linear controller found by any
+    method there (the searched PID, any RL-PID row, the zero-initialised linear actor)."""
+    pairs, skipped = {}, {}
+    for c in ABLATION_CAPS:
+        mlp = _rl(t2, "pid", c, "mlp")
+        linear = ([_row(t1, "pid", "pid", c)] if c in PID_CAPS else []) + \
+            _rl_rows(t2, "pid", c, "pid") + _rl_rows(t2, "pid", c, "linear")
+        linear = [r for r in linear if r]
+        if not mlp or not linear:
+            continue
+        lin = best(linear)
+        if training_failed(mlp):
+            skipped[c] = "the MLP's training failed"
+        elif lin is None:
+            skipped[c] = "every linear controller's training failed"
+        elif max(mlp["SR"]["mean"], lin["SR"]["mean"]) < SR_MARGIN:
+            skipped[c] = f"every controller fails: SR below {SR_MARGIN:g}%"
+        else:
+            pairs[c] = (mlp, lin)
+    if not pairs and not skipped:
+        return None
+    return (per_cap_verdict("a nonlinear map of the same inputs is the advantage", "H2", pairs,
+                            "the MLP vs the best linear controller on the same inputs", skipped)
+            + " Compared: the MLP actor on PID's inputs (Table II) vs, per cap, the best of the "
+            "linear controllers found by any method on the same inputs: the searched PID "
+            "(Table I; caps 0.1-0.5), the RL-PID rows and the zero-initialised linear actor "
+            "(Table II, same RPO, critic, curriculum, budget and seeds as the MLP).")
 
 
 def hypotheses(t1: Optional[dict], t2: Optional[dict], t3: Optional[dict] = None) -> list[str]:
     """One computed verdict per hypothesis, cap by cap (or why it cannot be judged yet).
 
-    H1 (tuning): the RL-trained linear actor on PID's inputs (an RL-tuned incremental PID)
-    vs the searched PID, per cap. H2 (nonlinear map): the MLP actor vs the linear actor on
-    the same inputs, same training, per cap. H3 (information): Table III's identically
-    trained `pid` subset vs the full 8; Table II's comparison (the paper's setting) is
-    reported beside it, with the difference in curriculum named."""
-    pid = {c: _row(t1, "pid", "pid", c) for c in PID_CAPS}
-    lin = {c: _rl(t2, "pid", c, "linear") for c in ABLATION_CAPS}
-    mlp = {c: _rl(t2, "pid", c, "mlp") for c in ABLATION_CAPS}
-    out = []
-    if all(pid.values()) and all(lin[c] for c in PID_CAPS):
-        out.append(per_cap_verdict("RL finds better control parameters than PID tuning", "H1",
-                                   {c: (lin[c], pid[c]) for c in PID_CAPS}, "linear RL vs PID") + " Compared: the "
-                   "linear actor a = clip(w·[e, e', e''] + b) trained by RPO vs the searched PID "
-                   "gains, each at the same cap. " + _learned_gains(lin[c] for c in PID_CAPS))
-    else:
-        out.append("**H1** cannot be judged yet: it needs Table I's PID rows and Table II's "
-                   "linear-actor rows (`make ablation-gpu`).")
-    both = [c for c in ABLATION_CAPS if lin[c] and mlp[c]]
-    if both:
-        out.append(per_cap_verdict("a nonlinear map of the same inputs is the advantage", "H2",
-                                   {c: (mlp[c], lin[c]) for c in both}, "MLP vs linear") + " Compared: the MLP "
-                   "and the linear actor on PID's inputs, same RPO, critic, curriculum, budget "
-                   "and seeds.")
-    else:
-        out.append("**H2** cannot be judged yet: it needs Table II's MLP and linear-actor rows "
-                   "at the same caps (`make ablation-gpu`).")
-    out.append(_h3(t1, t2, t3))
-    return out
+    H1 (tuning): the better RL-PID row (the PID law with log gains tuned by RPO) vs the
+    searched PID, per cap. H2 (nonlinear map): the MLP actor vs the best linear controller
+    on the same inputs, per cap. H3 (information): Table III's identically trained `pid`
+    subset vs the full 8; Table II's comparison (the paper's setting) is reported beside
+    it, with the difference in curriculum named. Rows whose training failed carry no
+    verdict (:func:`training_failed`)."""
+    h2 = _h2(t1, t2) or ("**H2** cannot be judged yet: it needs Table II's MLP rows and a "
+                         "linear controller at the same caps (`make ablation-gpu`).")
+    return [_h1(t1, t2), h2, _h3(t1, t2, t3)]
 
 
 def _h3(t1, t2, t3) -> str:
@@ -194,6 +342,10 @@ def _h3(t1, t2, t3) -> str:
         return ("**H3** cannot be judged yet: it needs Table III's `pid` and `full` observation "
                 "subsets (`make obs-ablation-gpu`).")
     full, part = subsets["full"], subsets["pid"]
+    failed = [r["name"] for r in (full, part) if training_failed(r)]
+    if failed:
+        return (f"**H3** has no verdict: the training of {', '.join(failed)} failed "
+                f"(FR >= {FAILED_FR:g}% in every seed).")
     sign, why = compare(full, part)
     verdict = {1: "supported", 0: "not supported (level)", -1: "not supported"}[sign]
     text = (f"**H3** (the richer observation is the advantage) is {verdict}: trained "
@@ -201,7 +353,7 @@ def _h3(t1, t2, t3) -> str:
             f"full 8 is {_LEVEL[sign]} PID's inputs ({why})")
     rl_full = _rl(t1, "full", full["v_max"], "mlp")
     same = _rl(t2, "pid", full["v_max"], "mlp")
-    if rl_full and same:
+    if rl_full and same and not training_failed(rl_full) and not training_failed(same):
         s2, why2 = compare(rl_full, same)
         text += (f". In the paper's setting (Table I's full-observation row without a "
                  f"curriculum vs Table II's row on PID's inputs with one, so the two differ in "
@@ -277,9 +429,21 @@ def table3_md(t3: dict) -> str:
     return "\n".join(lines)
 
 
+NOMINAL = ("nominal", "noise x0")  # the conditions of Tables IV and V a training is judged at
+
+
+def failed_labels(doc: dict) -> set:
+    """The controllers of a condition grid (Tables IV, V) whose training failed, judged at
+    the nominal condition (:func:`training_failed`): marked, and in no verdict."""
+    return {r["controller_label"] for r in doc.get("rows", [])
+            if r.get("condition") in NOMINAL and training_failed(r)}
+
+
 def table4_md(t4: dict) -> str:
     labels, conds, cell = results.grid(t4["rows"])
-    lines = ["| condition | " + " | ".join(f"{l}: SR % / CONT s" for l in labels) + " |",
+    failed = failed_labels(t4)
+    shown = lambda l: l + (" (training failed)" if l in failed else "")
+    lines = ["| condition | " + " | ".join(f"{shown(l)}: SR % / CONT s" for l in labels) + " |",
              "|---|" + "---|" * len(labels)]
     for c in conds:
         vals = [(f"{cell[(l, c)]['SR']['mean']:.1f} / {cell[(l, c)]['CONT_s']['mean']:.2f}"
@@ -295,7 +459,9 @@ def table4_findings(t4: Optional[dict]) -> list[str]:
     if not t4 or not t4.get("rows"):
         return ["**Robustness** cannot be judged yet: table4.json is missing."]
     labels, conds, cell = results.grid(t4["rows"])
-    out = []
+    failed = failed_labels(t4)
+    labels = [l for l in labels if l not in failed]
+    out = [f"**{l}**: training failed, no verdict." for l in failed]
     for l in labels:
         srs = {c: cell[(l, c)]["SR"]["mean"] for c in conds if (l, c) in cell}
         worst = min(srs, key=srs.get)
@@ -319,7 +485,10 @@ def table5_findings(t5: dict) -> list[str]:
     """Per condition the best controller (SR, then CONT), the noise-x1 goal, and the H3
     question under noise (full-observation RL vs RL on PID's inputs, both noise-trained)."""
     labels, conds, cell = results.grid(t5["rows"])
-    out = []
+    failed = failed_labels(t5)
+    labels = [l for l in labels if l not in failed]
+    out = [f"**{l}**: its training failed (FR >= {FAILED_FR:g}% in every seed at noise x0): "
+           "marked, and left out of every finding below." for l in sorted(failed)]
     for c in conds:
         here = [cell[(l, c)] for l in labels if (l, c) in cell]
         best = max(here, key=lambda r: (r["SR"]["mean"], -r["CONT_s"]["mean"]))
@@ -348,25 +517,33 @@ def _noise_rl(t5: dict, obs: str, memory: int, condition: str) -> Optional[dict]
 
 def noise_trained_findings(t5: dict) -> list[str]:
     """H3 under noise (full observation vs PID's inputs, both noise-trained, same program
-    and seeds) and memory (the last frames vs the current observation), per condition."""
+    and seeds) and memory (the last frames vs the current observation), per condition. A
+    pair with a failed training (:func:`failed_labels`) has no verdict, and says so."""
     rows = [r for r in t5["rows"] if r.get("controller") == "rl" and r.get("noise_trained")]
     if not rows:
         return ["**Rich observations under noise** (full-observation RL vs RL on PID's inputs, "
                 "both trained with noise) cannot be judged yet: the noise-trained RL rows are "
                 "not in table5.json."]
+    failed = failed_labels(t5)
     memory = max(r.get("memory", 0) for r in rows)
     conds = list(dict.fromkeys(r["condition"] for r in rows))
+
+    def judged(a, b) -> Optional[str]:
+        if not (a and b):
+            return None
+        dead = [r["controller_label"] for r in (a, b) if r["controller_label"] in failed]
+        if dead:
+            return f"no verdict ({' and '.join(dead)}: training failed)"
+        v, why = compare(a, b)
+        return f"{_STEP[v]} ({why})"
+
     h3, mem = [], []
     for c in conds:
-        pair = _noise_rl(t5, "full", 0, c), _noise_rl(t5, "pid", 0, c)
-        if all(pair):
-            v, why = compare(*pair)
-            h3.append(f"{c}: {_STEP[v]} ({why})")
+        got = judged(_noise_rl(t5, "full", 0, c), _noise_rl(t5, "pid", 0, c))
+        h3 += [f"{c}: {got}"] if got else []
         for obs in ("full", "pid"):
-            pair = _noise_rl(t5, obs, memory, c), _noise_rl(t5, obs, 0, c)
-            if memory and all(pair):
-                v, why = compare(*pair)
-                mem.append(f"{obs} obs, {c}: {_STEP[v]} ({why})")
+            got = memory and judged(_noise_rl(t5, obs, memory, c), _noise_rl(t5, obs, 0, c))
+            mem += [f"{obs} obs, {c}: {got}"] if got else []
     out = []
     if h3:
         out.append("**Rich observations under noise (H3)**: trained identically through the "
@@ -407,11 +584,15 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
     parts = ["# Results report", "",
              "Generated by `make report` from the JSON files in this folder; do not edit by hand.",
              "Evaluation: 1000 episodes of 10 s from a fixed seed, p_g = 0.5 m; RL rows are "
-             "mean ± sample std (ddof 1) over training seeds. Verdicts compare 95% intervals of "
-             "the mean over seeds (percentile bootstrap, 10,000 resamples of the seeds); a "
+             "mean ± sample std (ddof 1) over training seeds. Verdicts compare 95% intervals: "
+             "over training seeds the Student-t interval of the mean; for a one-run row (PID, "
+             "LQR) Wilson's interval of its SR over the 1000 episodes (a bootstrap over them "
+             "for CONT) widened to its values on 3 further evaluation sets where recorded. A "
              "difference counts when the means differ by more than "
              f"{SR_MARGIN:g} SR points (or CONT by {100 * CONT_MARGIN:g}%) and the intervals do "
-             "not overlap. FR is the early-termination rate (the paper's hidden column). Paper "
+             "not overlap. A trained row whose every seed ends early in at least "
+             f"{FAILED_FR:g}% of the nominal episodes is a failed training: marked, and in no "
+             "verdict. FR is the early-termination rate (the paper's hidden column). Paper "
              "numbers: the paper's Tables I and II (Isaac Lab physics; ours is MuJoCo-MJX).",
              ""]
     if t1:
@@ -428,6 +609,7 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
                   "", table_md(t2, PAPER_T2), "", _prov_line(t2), ""]
     t3 = _load(results_dir / "table3.json")
     parts += ["## Hypotheses", ""] + [f"- {s}" for s in hypotheses(t1, t2, t3)] + [""]
+    parts += interval_changes(t1, t2, t3)
     t4 = _load(results_dir / "table4.json")
     if t3 or t4:
         parts += ["## Beyond the paper", ""]
@@ -456,6 +638,20 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
                   "evaluation episodes each)", ""]
         parts += [f"- {s}" for s in sim2sim_findings(s2s)] + ["", _prov_line(s2s), ""]
     return "\n".join(parts)
+
+
+def interval_changes(t1, t2, t3) -> list[str]:
+    """The comparisons of the hypotheses and Table III whose verdict differs between the
+    intervals used now (:func:`interval`) and the percentile bootstrap over seeds with
+    one-run rows as points used before (:func:`old_interval`)."""
+    build = lambda: (hypotheses(t1, t2, t3), table3_findings(t1, t3))
+    new, old = verdicts_under(interval, build), verdicts_under(old_interval, build)
+    changed = [f"{a} vs {b}: {_STEP[old[k]]} -> {_STEP[new[k]]}"
+               for k, (a, b) in ((k, k) for k in new) if k in old and old[k] != new[k]]
+    if not changed:
+        return []
+    return ["Verdicts that changed with the intervals (percentile bootstrap over seeds and "
+            "one-run rows as points -> the intervals above): " + "; ".join(changed) + ".", ""]
 
 
 README_START, README_END = "<!-- report:start -->", "<!-- report:end -->"

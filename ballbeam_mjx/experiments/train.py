@@ -6,6 +6,7 @@ then every run on the evaluation set, then the table row, policy file and figure
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 from pathlib import Path
 from typing import Callable, Optional, Sequence
@@ -52,13 +53,18 @@ def _fan_out(*fns) -> Callable:
 
 
 def _learned(res: training.TrainResult, variant: int, ns: int) -> dict:
-    """A linear actor's learned incremental-PID gains per seed (``learned_pid``)."""
-    if res.runs.variants[variant].actor != "linear":
+    """A linear or PID actor's learned incremental-PID gains per seed (rpo.learned_gains),
+    and a PID actor's start."""
+    v = res.runs.variants[variant]
+    if v.actor not in ("linear", "pid"):
         return {}
     task = res.env.cfg.task
-    per_seed = [rpo.learned_pid(jax.tree_util.tree_map(lambda x: x[variant * ns + s], res.params),
-                                task.dt, task.a_max) for s in range(ns)]
-    return {"learned_pid": {k: [g[k] for g in per_seed] for k in ("kp", "ti", "td")}}
+    per_seed = [rpo.learned_gains(jax.tree_util.tree_map(lambda x: x[variant * ns + s], res.params),
+                                  v.actor, task.dt, task.a_max) for s in range(ns)]
+    out = {"learned_pid": {k: [g[k] for g in per_seed] for k in per_seed[0]}}
+    if v.pid_start:
+        out["pid_start"] = dict(zip(("kp", "ti", "td"), v.pid_start))
+    return out
 
 
 def evaluate_runs(res: training.TrainResult, eval_cfg: EvalConfig):
@@ -68,11 +74,12 @@ def evaluate_runs(res: training.TrainResult, eval_cfg: EvalConfig):
     t0 = time.time()
     per_ep, traces = evaluate(res.env, res.controller, res.params, eval_cfg, keep_traces=True,
                               batch_params=True, v_max=res.runs.caps)
-    per_run = [summarize({k: v[s] for k, v in per_ep.items()}) for s in range(res.runs.n)]
+    episodes = [{k: np.asarray(v[s]) for k, v in per_ep.items()} for s in range(res.runs.n)]
+    per_run = [summarize(ep) for ep in episodes]
     ns, steps = len(res.runs.seeds), res.history["env_steps"][-1] if res.history["env_steps"] else 0
     rows = [results.make_row(v.name, "rl", v.obs, v.v_max, res.runs.seeds,
-                             per_run[i * ns:(i + 1) * ns], env_steps_per_seed=steps,
-                             actor=v.actor, **_learned(res, i, ns))
+                             per_run[i * ns:(i + 1) * ns], episodes=episodes[i * ns:(i + 1) * ns],
+                             env_steps_per_seed=steps, actor=v.actor, **_learned(res, i, ns))
             for i, v in enumerate(res.runs.variants)]
     traces = jax.tree_util.tree_map(np.asarray, traces)
     k = example_episode(traces["e"][0])
@@ -128,7 +135,10 @@ def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
         log("stopping early as asked; continue with --resume")
         return out
     if len(res.history["eval_sr"]) < res.cfg.num_calls and res.history["eval_sr"]:
-        log(f"solved: monitoring SR >= {loop.stop_when_sr:g}% after "
+        why = [f"monitoring SR >= {loop.stop_when_sr:g}%"] if loop.stop_when_sr is not None else []
+        why += [f"no gain of {training.PLATEAU_GAIN:g} SR points in {loop.plateau_calls} calls"
+                ] if loop.plateau_calls else []
+        log(f"ended early, every run done ({' or '.join(why)}) after "
             f"{res.history['env_steps'][-1]:,.0f} env steps; the final evaluation follows")
     rows, k, examples, eval_wall = evaluate_runs(res, eval_cfg)
     prov = run_provenance(res, variants, t0, eval_cfg, eval_wall_s=round(eval_wall, 2))
@@ -158,10 +168,12 @@ class Outputs:
 
 def policy_file_name(table: str, v: training.Variant) -> str:
     """The policy file of a table's row, e.g. table2_linear_pid_vmax0.1.msgpack,
-    table5_mlp_pid_vmax0.5_memory4.msgpack."""
+    table5_mlp_pid_vmax0.5_memory4.msgpack, table2_pid_pid_vmax0.3_from-the-searched-gains
+    .msgpack (RL-PID rows differ by their start, named by the tag)."""
     cap = "nocap" if v.v_max is None else f"vmax{v.v_max:g}"
     memory = f"_memory{v.history}" if v.history else ""
-    return f"{table}_{v.actor}_{v.obs.replace('+', '-')}_{cap}{memory}.msgpack"
+    start = "_" + re.sub(r"[^a-z0-9]+", "-", v.tag.lower()).strip("-") if v.pid_start else ""
+    return f"{table}_{v.actor}_{v.obs.replace('+', '-')}_{cap}{memory}{start}.msgpack"
 
 
 def write_policies(res: training.TrainResult, paths: Sequence[Path], prov: dict) -> None:
