@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime
 import functools
+import glob
 import json
 import os
 import re
@@ -15,6 +16,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
+from . import faults, runlock
 from .config import REPO_ROOT, ConfigError, EvalConfig, to_dict
 
 RESULTS_DIR = REPO_ROOT / "experiments" / "results"  # the committed results
@@ -55,13 +57,18 @@ def device_slug() -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
 
 
+def command_line() -> str:
+    """The command as the user gave it: BALLBEAM_COMMAND (the make target and its ARGS),
+    else the CLI's arguments."""
+    return os.environ.get("BALLBEAM_COMMAND") or " ".join(["python -m ballbeam_mjx"] + sys.argv[1:])
+
+
 def provenance(config: Any, wall_s: float, seeds: Optional[Sequence[int]] = None,
                command: Optional[str] = None) -> dict:
     import jax
     import mujoco
     return {
-        "command": command or os.environ.get("BALLBEAM_COMMAND") or " ".join(
-            ["python -m ballbeam_mjx"] + sys.argv[1:]),
+        "command": command or command_line(),
         "git_commit": git_commit(),
         "device": device_name(),
         "jax": jax.__version__,
@@ -87,20 +94,76 @@ def load_per_cap(path: Path, what: str, command: str, parse) -> dict:
         raise ConfigError(f"corrupt {what} file {path}: {err}") from err
 
 
+def _write_error(path: Path, err: OSError) -> ConfigError:
+    """A failed write (a full disk, a read-only folder) as the CLI's one line, exit 2."""
+    return ConfigError(f"cannot write {path}: {err.strerror or err}")
+
+
+def check_writable(dirs: Sequence[Optional[Path]]) -> None:
+    """Fail at the start, with one line, where an output folder cannot be written (create
+    it, write, fsync and remove a probe file): a job that found out at its first result
+    file would have spent its budget first."""
+    for d in dict.fromkeys(Path(x).resolve() for x in dirs if x is not None):
+        probe = d / f".probe.{os.getpid()}.tmp"
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            with open(probe, "wb") as f:
+                f.write(b"probe")
+                f.flush()
+                os.fsync(f.fileno())
+            probe.unlink()
+        except OSError as err:
+            if probe.is_file():
+                probe.unlink()
+            raise _write_error(d, err) from err
+
+
+_TEMP_TAIL = re.compile(r"(\d+)\.[^.]+\.tmp")  # <pid>.<mkstemp's random part>.tmp
+
+
+def _remove_stale_temps(path: Path) -> None:
+    """The temporaries of ``path`` that killed writers left (their PID is gone)."""
+    prefix = f".{path.name}."
+    for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        m = _TEMP_TAIL.fullmatch(tmp.name[len(prefix):])
+        if m is None:
+            continue
+        try:
+            os.kill(int(m.group(1)), 0)
+        except ProcessLookupError:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass  # alive (another user's process): its write is under way
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write to a temporary file in the same folder, then rename: never a half file."""
+    """Write to a temporary file in the same folder (fsynced), then rename: a reader sees
+    the old file or the new one, never half a file, whenever the writer dies. A killed
+    writer leaves its hidden temporary (.<name>.<pid>.<random>.tmp), which the next write
+    of the same file removes. A failed write is a one-line ConfigError naming the file,
+    the old file untouched."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_temps(path)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}.",
+                                   suffix=".tmp")
+    except OSError as err:
+        raise _write_error(path, err) from err
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            f.write(data[:len(data) // 2])
+            f.flush()
+            faults.point("write", path)  # a test's kill lands here, half the file written
+            f.write(data[len(data) // 2:])
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(err, OSError):
+            raise _write_error(path, err) from err
         raise
 
 
@@ -163,10 +226,21 @@ def make_row(name: str, controller: str, obs: str, v_max: Optional[float], seeds
     return row
 
 
+TABLE_LOCK_WAIT_S = 60.0  # a merge takes milliseconds: wait that long for another writer
+
+
 def write_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConfig, p_g: float,
                 prov: dict, replace_all: bool = False) -> dict:
     """Merge rows into a table file by name (other rows kept, with their own provenance).
-    A row with a ``source`` (copied from another table) keeps its own provenance too."""
+    A row with a ``source`` (copied from another table) keeps its own provenance too.
+    Under the folder's lock (runlock): two jobs merging one file at once would lose rows."""
+    with runlock.hold(Path(path).parent, wait_s=TABLE_LOCK_WAIT_S,
+                      hint="wait for it or write elsewhere (--out-dir)"):
+        return _merge_table(path, table, rows, eval_cfg, p_g, prov, replace_all)
+
+
+def _merge_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConfig,
+                 p_g: float, prov: dict, replace_all: bool) -> dict:
     path = Path(path)
     old_rows: list = []
     if path.exists() and not replace_all:
