@@ -96,11 +96,7 @@ def train_runs(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
     board = TensorBoard(logdir, train_cfg.iterations_per_call) if logdir is not None else None
     fns += [board] if board is not None else []
     monitor = monitor_config(eval_cfg, train_cfg)
-    try:
-        return training.train(env_cfg, train_cfg, variants, monitor, _fan_out(*fns), loop)
-    finally:
-        if board is not None:
-            board.close()
+    return training.train(env_cfg, train_cfg, variants, monitor, _fan_out(*fns), loop)
 
 
 def run_provenance(res: training.TrainResult, variants: Sequence[training.Variant],
