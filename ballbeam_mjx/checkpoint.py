@@ -4,7 +4,10 @@ Everything the next iteration depends on is saved (learner, optimiser, normalise
 the envs' physics and controller state, the running episode returns), so a resumed run
 continues bitwise where the interrupted one stopped. Orbax writes each step into a
 temporary folder and renames it when complete: a killed process never leaves half a
-checkpoint. The history of progress lines and the run's config travel in the same step.
+checkpoint (a save killed midway leaves its temporary folder, which listing the steps
+skips, so a resume takes the step before, and which that step's next save replaces;
+tests/test_faults.py kills one). The history of progress lines and the run's config
+travel in the same step.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import faults
 from .config import ConfigError
 
 KEEP = 2  # checkpoints kept: the newest, and one to fall back on if it is damaged
@@ -25,7 +29,8 @@ KEEP = 2  # checkpoints kept: the newest, and one to fall back on if it is damag
 def _manager(run_dir: Path, create: bool = True):
     import orbax.checkpoint as ocp
     options = ocp.CheckpointManagerOptions(max_to_keep=KEEP, create=create,
-                                           enable_async_checkpointing=False)
+                                           enable_async_checkpointing=False,
+                                           temporary_path_class=faults.checkpoint_temporary_path())
     return ocp.CheckpointManager(Path(run_dir).resolve() / "checkpoints", options=options)
 
 
@@ -60,14 +65,19 @@ def _rebuild(template, stored: dict):
 
 
 def save(run_dir: Path, call: int, ts, history: dict, meta: dict) -> None:
-    """Save the training state after ``call`` jitted calls; older steps beyond KEEP go."""
+    """Save the training state after ``call`` jitted calls; older steps beyond KEEP go. A
+    failed write (a full disk) is a one-line error; the steps saved before stay."""
     import orbax.checkpoint as ocp
-    mngr = _manager(run_dir)
-    mngr.save(call, args=ocp.args.Composite(
-        state=ocp.args.StandardSave(_leaves(jax.device_get(ts))),
-        extra=ocp.args.JsonSave({"call": call, "history": history, **meta})))
-    mngr.wait_until_finished()
-    mngr.close()
+    try:
+        mngr = _manager(run_dir)
+        mngr.save(call, args=ocp.args.Composite(
+            state=ocp.args.StandardSave(_leaves(jax.device_get(ts))),
+            extra=ocp.args.JsonSave({"call": call, "history": history, **meta})))
+        mngr.wait_until_finished()
+        mngr.close()
+    except OSError as err:
+        raise ConfigError(f"cannot write checkpoint {call} in {Path(run_dir) / 'checkpoints'}: "
+                          f"{err.strerror or err}") from err
 
 
 def _restore_step(mngr, step: int, abstract_ts):
@@ -78,12 +88,17 @@ def _restore_step(mngr, step: int, abstract_ts):
     return _rebuild(abstract_ts, got["state"]), got["extra"]
 
 
+def nothing_to_resume(run_dir: Path) -> ConfigError:
+    return ConfigError(f"no checkpoint to resume in {run_dir} (a run stopped before its first "
+                       "checkpoint starts again without --resume)")
+
+
 def restore(run_dir: Path, abstract_ts, meta: dict):
     """(call, training state, history) of the newest readable checkpoint. A damaged newest
     one falls back to the one before it, with a warning; none readable is a clear error."""
     found = steps(run_dir)
     if not found:
-        raise ConfigError(f"no checkpoint to resume in {run_dir}")
+        raise nothing_to_resume(run_dir)
     mngr = _manager(run_dir, create=False)
     errors = []
     for step in reversed(found):

@@ -261,9 +261,10 @@ def cmd_train(args, s: Settings) -> None:
     if out["stopped"]:
         return
     prov = out["provenance"]
-    print(f"done: {prov['wall_s']:.0f} s in all (training {prov['train_wall_s']:.0f} s, first call "
-          f"with compile {prov['compile_s']:.0f} s, evaluation {prov['eval_wall_s']:.0f} s); "
-          f"results in {home}")
+    first = ("no call left to train" if prov["compile_s"] is None  # resumed at the end
+             else f"first call with compile {prov['compile_s']:.0f} s")
+    print(f"done: {prov['wall_s']:.0f} s in all (training {prov['train_wall_s']:.0f} s, {first}, "
+          f"evaluation {prov['eval_wall_s']:.0f} s); results in {home}")
 
 
 def cmd_eval(args, s: Settings) -> None:

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import checkpoint, results, rpo
+from . import checkpoint, faults, results, rpo, runlock
 from .config import OBS_MODES, ConfigError, EnvConfig, EvalConfig, obs_mask, to_dict
 from .constants import RL_V_MAX
 from .env import BallBeamEnv
@@ -201,7 +201,18 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
     one vmapped program. After each jitted call of ``cfg.iterations_per_call`` iterations
     the policy is evaluated on ``monitor_cfg`` and ``progress_fn(call, metrics, sr,
     history)`` is called (metrics: per run and iteration); checkpoints every
-    ``cfg.checkpoint_every`` calls and at the end."""
+    ``cfg.checkpoint_every`` calls and at the end. The run directory is held (runlock)
+    for the whole training: a second process on it is refused at once."""
+    with runlock.hold(loop.run_dir):
+        return _train(env_cfg, cfg, variants, monitor_cfg, progress_fn, loop)
+
+
+def _solved(sr, stop_when_sr: Optional[float]) -> bool:
+    return stop_when_sr is not None and min(sr) >= stop_when_sr
+
+
+def _train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
+           monitor_cfg: EvalConfig, progress_fn: Optional[Callable], loop: Loop) -> TrainResult:
     t_start = time.time()
     cfg = dataclasses.replace(cfg, curriculum=variants[0].curriculum, actors=actors(variants),
                               history=max(v.history for v in variants)).validate()
@@ -216,6 +227,8 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
         raise ConfigError(f"{loop.run_dir} already holds checkpoints: pass --resume to "
                           "continue that run or --fresh to start over")
     start, ts, history = _start(tr, runs, loop, meta)
+    if history["eval_sr"] and _solved(history["eval_sr"][-1], loop.stop_when_sr):
+        start = cfg.num_calls  # resumed after the stop: nothing left to train
     ts = shard_runs(ts, runs.n)
     chunk = chunk_program(tr, cfg.iterations_per_call)
     controller = rpo.make_policy_controller(env, tr.nets)
@@ -230,6 +243,7 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
     for call in range(start, cfg.num_calls):
         t0 = time.time()
         ts, metrics = jax.block_until_ready(chunk(ts))
+        faults.point("train_call")
         dt_call, t1 = time.time() - t0, time.time()
         compile_s = dt_call if compile_s is None else compile_s
         if warm is not None:
@@ -239,7 +253,7 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
         _record(history, ts, metrics, sr, t_start, dt_call, time.time() - t1)
         if progress_fn is not None:
             progress_fn(call + 1, metrics, sr, history)
-        solved = loop.stop_when_sr is not None and min(sr) >= loop.stop_when_sr
+        solved = _solved(sr, loop.stop_when_sr)
         last = call + 1 == cfg.num_calls or solved
         stopped = (loop.stop_after_calls is not None and not last
                    and call + 1 - start >= loop.stop_after_calls)

@@ -13,7 +13,7 @@ from typing import Callable, Optional, Sequence
 import jax
 import numpy as np
 
-from .. import checkpoint, results, rpo, training
+from .. import checkpoint, faults, results, rpo, runlock, training
 from ..config import EnvConfig, EvalConfig, to_dict
 from ..constants import MONITOR_SEED
 from ..evaluate import evaluate, summarize
@@ -68,6 +68,7 @@ def evaluate_runs(res: training.TrainResult, eval_cfg: EvalConfig):
     t0 = time.time()
     per_ep, traces = evaluate(res.env, res.controller, res.params, eval_cfg, keep_traces=True,
                               batch_params=True, v_max=res.runs.caps)
+    faults.point("final_eval")
     per_run = [summarize({k: v[s] for k, v in per_ep.items()}) for s in range(res.runs.n)]
     ns, steps = len(res.runs.seeds), res.history["env_steps"][-1] if res.history["env_steps"] else 0
     rows = [results.make_row(v.name, "rl", v.obs, v.v_max, res.runs.seeds,
@@ -136,10 +137,11 @@ def clear_run(run_dir: Path) -> None:
     """``--fresh``: the run directory's checkpoints and the results an earlier run left."""
     import shutil
     run_dir = Path(run_dir)
-    checkpoint.clear(run_dir)
-    for pattern in RUN_OUTPUTS:
-        for p in run_dir.glob(pattern):
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    with runlock.hold(run_dir):  # never under a run that is still going
+        checkpoint.clear(run_dir)
+        for pattern in RUN_OUTPUTS:
+            for p in run_dir.glob(pattern):
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,13 +207,24 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, variant: training.Varian
     """The ``make train`` job: one variant's seeds, then its row, policy and figures.
     ``stop_when_sr``: end training once every seed's monitoring SR reaches it (the final
     evaluation still runs). TensorBoard events go to ``logdir`` (default: the run
-    directory's tensorboard/)."""
-    if fresh:
-        clear_run(run_dir)
-    loop = training.Loop(run_dir=run_dir, resume=resume, stop_after_calls=stop_after_calls,
-                         stop_when_sr=stop_when_sr)
-    out = train_and_evaluate(env_cfg, train_cfg, [variant], eval_cfg, loop,
-                             logdir=logdir or Path(run_dir) / "tensorboard", log=log)
-    if not out["stopped"]:
-        write_outputs(out, eval_cfg, where)
+    directory's tensorboard/).
+
+    The run directory is held for the whole job (runlock: a second process is refused at
+    once), and every output folder is checked writable before the first training call.
+    ``resume`` continues from the newest complete checkpoint; from the final one (a run
+    killed in its evaluation or while writing) it evaluates and writes again."""
+    if resume and not Path(run_dir).is_dir():  # said before any folder is made
+        raise checkpoint.nothing_to_resume(run_dir)
+    logdir = logdir or Path(run_dir) / "tensorboard"
+    with runlock.hold(run_dir):
+        outputs = (where.table, where.policy, where.curve, where.timeseries)
+        results.check_writable([run_dir, logdir] + [p.parent for p in outputs if p is not None])
+        if fresh:
+            clear_run(run_dir)
+        loop = training.Loop(run_dir=run_dir, resume=resume, stop_after_calls=stop_after_calls,
+                             stop_when_sr=stop_when_sr)
+        out = train_and_evaluate(env_cfg, train_cfg, [variant], eval_cfg, loop,
+                                 logdir=logdir, log=log)
+        if not out["stopped"]:
+            write_outputs(out, eval_cfg, where)
     return out
