@@ -4,13 +4,13 @@ Real process kills (SIGKILL, through the test-only hook ballbeam_mjx/faults.py) 
 drawn from a fixed seed: during a training call, while its TensorBoard events or its
 checkpoint are written, during the final evaluation, while the policy, the table and the
 figures are written. One training takes them in turn, each followed by ``--resume`` (the
-next kill hits that resumed process), with one simulated full disk among them; then a
-finished run is killed while rewriting its table, and ``make report`` while writing.
-After every kill every file under the run directory reads back (JSON, msgpack, PNG,
-TensorBoard events, every checkpoint), the file being written keeps its old bytes, and the
-run that ends is bitwise the uninterrupted run: table row, policy file, history, events,
-figures. A second process on a held run directory is refused with one line naming the
-holder; a killed holder's lock blocks nothing.
+next kill hits that resumed process), with one simulated full disk among them; ``make
+report`` is killed while writing. After every kill every file under the run directory
+reads back (JSON, msgpack, PNG, TensorBoard events, every checkpoint) and the file being
+written keeps its old bytes; the run that ends is bitwise the uninterrupted run: table
+row, policy file, history, events, figures. A second process on a held run directory is
+refused with one line naming the holder; a killed holder's lock blocks nothing. The
+subprocesses share the session's compilation cache; what they cost is tracing.
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ def _killed(proc: subprocess.CompletedProcess, spec: str) -> Path | None:
     """Assert the hook killed the process at ``spec``; the file it was writing, if any."""
     assert proc.returncode == -signal.SIGKILL, proc.stderr[-3000:]
     point, n = spec.split(":")[:2]
-    line = next(x for x in proc.stderr.splitlines() if x.startswith("fault: "))
+    line = next((x for x in proc.stderr.splitlines() if x.startswith("fault: ")), "")
     assert line.startswith(f"fault: kill at {point} #{n}"), line
     m = re.search(r"\((.*)\)$", line)
     return Path(m.group(1)) if m else None
