@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import checkpoint, results, rpo
+from . import checkpoint, faults, results, rpo, runlock
 from .config import OBS_MODES, ConfigError, EnvConfig, EvalConfig, obs_mask, to_dict
 from .constants import RL_V_MAX
 from .env import BallBeamEnv
@@ -233,7 +233,14 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
     one vmapped program. After each jitted call of ``cfg.iterations_per_call`` iterations
     the policy is evaluated on ``monitor_cfg`` and ``progress_fn(call, metrics, sr,
     history)`` is called (metrics: per run and iteration); checkpoints every
-    ``cfg.checkpoint_every`` calls and at the end."""
+    ``cfg.checkpoint_every`` calls and at the end. The run directory is held (runlock)
+    for the whole training: a second process on it is refused at once."""
+    with runlock.hold(loop.run_dir):
+        return _train(env_cfg, cfg, variants, monitor_cfg, progress_fn, loop)
+
+
+def _train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
+           monitor_cfg: EvalConfig, progress_fn: Optional[Callable], loop: Loop) -> TrainResult:
     t_start = time.time()
     cfg = dataclasses.replace(cfg, curriculum=variants[0].curriculum, actors=actors(variants),
                               history=max(v.history for v in variants)).validate()
@@ -248,6 +255,8 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
         raise ConfigError(f"{loop.run_dir} already holds checkpoints: pass --resume to "
                           "continue that run or --fresh to start over")
     start, ts, history = _start(tr, runs, loop, meta)
+    if finished(history["eval_sr"], loop):
+        start = cfg.num_calls  # resumed after the stop: nothing left to train
     ts = shard_runs(ts, runs.n)
     chunk = chunk_program(tr, cfg.iterations_per_call)
     controller = rpo.make_policy_controller(env, tr.nets, cfg.obs_filter)
@@ -262,6 +271,7 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
     for call in range(start, cfg.num_calls):
         t0 = time.time()
         ts, metrics = jax.block_until_ready(chunk(ts))
+        faults.point("train_call")
         dt_call, t1 = time.time() - t0, time.time()
         compile_s = dt_call if compile_s is None else compile_s
         if warm is not None:
