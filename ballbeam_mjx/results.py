@@ -307,8 +307,16 @@ TABLE_LOCK_WAIT_S = 60.0  # a merge takes milliseconds: wait that long for anoth
 def write_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConfig, p_g: float,
                 prov: dict, replace_all: bool = False) -> dict:
     """Merge rows into a table file by name (other rows kept, with their own provenance).
-from . import faults, runlock
-from .config import REPO_ROOT, ConfigError, EvalConfig, shown, to_dict
+    A row that has a provenance (copied from another table: ``source``; or trained by its
+    own program) keeps it; the others get ``prov``. Under the folder's lock (runlock): two
+    jobs merging one file at once would lose rows."""
+    with runlock.hold(Path(path).parent, wait_s=TABLE_LOCK_WAIT_S,
+                      hint="wait for it or write elsewhere (--out-dir)"):
+        return _merge_table(path, table, rows, eval_cfg, p_g, prov, replace_all)
+
+
+def _merge_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConfig,
+                 p_g: float, prov: dict, replace_all: bool) -> dict:
     path = Path(path)
     old_rows: list = []
     if path.exists() and not replace_all:
