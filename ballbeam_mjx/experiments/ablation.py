@@ -71,15 +71,15 @@ HYPOTHESES = ("H1", "H2", "H3")
 
 
 def conditions_for(h: Optional[str], gains: Optional[dict] = None) -> tuple[Variant, ...]:
-    """The conditions ``make ablation H=h`` trains: H1 RL-PID from both starts at PID's
-    caps; H2 the MLP and the zero-initialised linear actor at every cap; H3 Table III's
+    """The conditions ``make ablation H=h`` trains: H1 RL-PID from the box centre at every
+    cap and from the searched gains at PID's caps (the verdict reads PID's caps); H2 the MLP and the zero-initialised linear actor at every cap; H3 Table III's
     `pid` and `full` subsets; all (Table II) or obs (Table III's subsets)."""
     if h in (None, "", "all"):
         return table2(gains)
     if h == "obs":
         return OBS_SUBSETS
     if h == "H1":
-        return tuple(v for v in TABLE2_CENTRE if v.v_max in PID_CAPS) + from_searched(gains)
+        return TABLE2_CENTRE + from_searched(gains)
     if h == "H2":
         return TABLE2_MLP + TABLE2_LINEAR
     if h == "H3":
