@@ -6,7 +6,8 @@ return a Brax ``State`` whose
 * ``obs`` is ``{"state": actor observation, "privileged_state": the full 8}`` (the keys
   ``ppo_networks.make_ppo_networks(policy_obs_key=..., value_obs_key=...)`` reads);
 * ``reward`` and ``done`` (float32, as Brax's wrappers expect) are ``BallBeamEnv.step``'s;
-* ``metrics`` holds each reward term (r_object, r_control, r_failure, r_goal), which
+* ``metrics`` holds each reward term (r_object, r_control, r_failure, r_goal, and r_cap,
+  what the step-cost cap gives back), which
   Brax's EpisodeWrapper sums per episode and its evaluator reports as ``eval/episode_*``;
 * ``pipeline_state`` is the whole ``EnvState``: physics AND controller memory;
 * ``info["controller"]`` shows the controller memory after the step just taken (v_cmd,
@@ -29,13 +30,40 @@ from __future__ import annotations
 
 from typing import Union
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env, State
 
 from .config import EnvConfig
 from .env import BallBeamEnv, EnvState, reward_terms
 
-REWARD_TERMS = ("r_object", "r_control", "r_failure", "r_goal")
+# The reward's terms; r_cap is what the step-cost cap (RewardConfig.cost_cap) gives back, so
+# the terms add up to the reward (env.reward_sum).
+REWARD_TERMS = ("r_object", "r_control", "r_failure", "r_goal", "r_cap")
+
+
+def device_put_replicated(x, devices):
+    """``x`` (a pytree) replicated on ``devices``, stacked on a new leading axis: what
+    ``jax.device_put_replicated`` did before jax 0.10 removed it, written as brax's main
+    branch replaced it after 0.14.2 (a stack put with a NamedSharding over a 1-D mesh), so
+    stock ``ppo.train`` (brax 0.14.2, which calls it) runs on the GPU machine's jax 0.11."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    sharding = NamedSharding(Mesh(np.asarray(devices), ("devices",)), PartitionSpec("devices"))
+    return jax.tree_util.tree_map(
+        lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
+
+
+def ensure_device_put_replicated() -> bool:
+    """Install :func:`device_put_replicated` as ``jax.device_put_replicated`` where this jax
+    lacks it (0.10 and later raise AttributeError on the name); True if it was installed.
+    A jax that still has it keeps its own."""
+    try:
+        jax.device_put_replicated  # noqa: B018 (the lookup is the test)
+        return False
+    except AttributeError:
+        jax.device_put_replicated = device_put_replicated
+        return True
 
 
 def observation(s: EnvState) -> dict:
@@ -77,6 +105,7 @@ class BraxBallBeam(Env):
         s = self.env.step(prev, a)
         terms = reward_terms(self.env.cfg.reward, s.full_obs[0], s.full_obs[3], s.v_cmd,
                              s.a_prev, s.done, prev.e_goal)
+        terms["r_cap"] = s.reward - sum(terms.values())
         # Keep keys a wrapper added (EvalWrapper puts "reward" in metrics).
         metrics = dict(state.metrics, **{k: jnp.asarray(v, jnp.float32) for k, v in terms.items()})
         return self._state(s, metrics, state.info)

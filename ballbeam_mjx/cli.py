@@ -187,7 +187,8 @@ def _parse_report_bench(sub) -> None:
 
 # Commands defined beside what they run: each module has add_parser(sub, common).
 PLUGINS: tuple[str, ...] = (".export", ".experiments.video", ".experiments.brax_ppo",
-                            ".experiments.sim2sim", ".experiments.sensing", ".experiments.paper")
+                            ".experiments.sim2sim", ".experiments.sensing", ".experiments.returns",
+                            ".experiments.paper")
 
 
 def build_parser() -> argparse.ArgumentParser:

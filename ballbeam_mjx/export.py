@@ -90,7 +90,7 @@ def policy_arrays(env, params) -> dict:
 def jax_policy(controller, params):
     """The policy as the evaluation runs it: jitted, vmapped over [N, 8] -> [N]."""
     import jax
-    return jax.jit(jax.vmap(lambda o: controller.act(params, None, o)[0]))
+    return jax.jit(jax.vmap(lambda o: controller.act(params, controller.init(params, o), o)[0]))
 
 
 # ---- ONNX ---------------------------------------------------------------------------------

@@ -81,13 +81,55 @@ def _finite(tree):
     return all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(tree))
 
 
-def test_stock_ppo_train_runs_on_the_adapter(benv, tmp_path):
+def test_device_put_replicated_replacement_is_jaxs_own(monkeypatch):
+    """The adapter's replacement gives what jax's own gave (a stacked copy per device), and
+    is installed only where jax lacks the name (as jax >= 0.10 does)."""
+    import warnings
+    from ballbeam_mjx import brax_env
+    tree = {"w": jnp.arange(6.0).reshape(2, 3), "k": jnp.asarray(7, jnp.int32)}
+    devices = jax.local_devices()
+    ours = brax_env.device_put_replicated(tree, devices)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        theirs = jax.device_put_replicated(tree, devices)
+    for a, b in zip(jax.tree_util.tree_leaves(ours), jax.tree_util.tree_leaves(theirs)):
+        assert a.shape == b.shape and a.dtype == b.dtype and set(a.devices()) == set(b.devices())
+        np.testing.assert_array_equal(a, b)
+    assert brax_env.ensure_device_put_replicated() is False  # this jax still has its own
+    _without_device_put_replicated(monkeypatch)
+    try:
+        assert brax_env.ensure_device_put_replicated() is True
+        assert jax.device_put_replicated is brax_env.device_put_replicated
+    finally:
+        jax.__dict__.pop("device_put_replicated", None)
+
+
+def _without_device_put_replicated(monkeypatch):
+    """jax as of 0.10: the name raises AttributeError."""
+    known = jax.__getattr__
+
+    def gone(name):
+        if name == "device_put_replicated":
+            raise AttributeError("jax.device_put_replicated was removed")
+        return known(name)
+
+    monkeypatch.setattr(jax, "__getattr__", gone)
+
+
+def test_stock_ppo_train_runs_on_the_adapter(benv, tmp_path, monkeypatch):
     """A few iterations of unchanged ppo.train (Brax's wrappers, pmap, its logger) with the
-    actor on "state" and the critic on "privileged_state"; the training episodes' reward
-    terms come back through EpisodeWrapper and add up to the episode return."""
+    actor on "state" and the critic on "privileged_state", on a jax without
+    device_put_replicated (the GPU machine's: the adapter's replacement serves it); the
+    training episodes' reward terms come back through EpisodeWrapper and add up to the
+    episode return."""
     cfg = presets.BRAX_PPO["smoke"]
     assert cfg.num_epochs == 1 and cfg.episode_length * 2 <= cfg.num_timesteps // cfg.num_envs
-    make_policy, params, metrics, history = brax_ppo.train_seed(benv, cfg, seed=0, log=lambda _: None)
+    _without_device_put_replicated(monkeypatch)
+    try:
+        make_policy, params, metrics, history = brax_ppo.train_seed(benv, cfg, seed=0,
+                                                                    log=lambda _: None)
+    finally:
+        jax.__dict__.pop("device_put_replicated", None)
     assert metrics and _finite(metrics) and _finite(params)
     assert {"training/policy_loss", "training/v_loss"} <= set(metrics)
     episodes = [h for h in history if "episode/sum_reward" in h]
@@ -118,7 +160,8 @@ def test_stock_ppo_train_runs_on_the_adapter(benv, tmp_path):
     first = jax.tree_util.tree_map(lambda x: x[0], params2)
     for key in range(3):
         full = benv.reset(jax.random.PRNGKey(key)).obs["privileged_state"]
-        np.testing.assert_allclose(ctrl2.act(first, None, full)[0], ctrl.act(params, None, full)[0],
+        np.testing.assert_allclose(ctrl2.act(first, ctrl2.init(first, full), full)[0],
+                                   ctrl.act(params, ctrl.init(params, full), full)[0],
                                    rtol=1e-5, atol=1e-7)
 
 

@@ -42,7 +42,7 @@ def real_states(env, ctrl, params) -> np.ndarray:
     """Full observations along the policy's own closed-loop rollouts (4 starts x 60 steps)."""
     def run(p_b):
         def body(state, _):
-            nxt = env.step(state, ctrl.act(params, None, state.full_obs)[0])
+            nxt = env.step(state, ctrl.act(params, ctrl.init(params, state.full_obs), state.full_obs)[0])
             return nxt, nxt.full_obs
         return jax.lax.scan(body, env.reset_to(p_b), None, length=60)[1]
     starts = jnp.asarray([0.08, 0.3, 0.7, 0.92], jnp.float32)

@@ -139,7 +139,10 @@ def test_t_interval_covers_95_percent_at_five_seeds_and_the_bootstrap_does_not()
     assert boot_cov < 0.9, boot_cov
     one = results.stat([4.0])
     assert one["ci95"] == [4.0, 4.0] and one["std"] == 0.0
-    assert results.stat([1.0, 2.0, 3.0])["ci95"] == results.t_interval([1.0, 2.0, 3.0])
+    assert results.stat([11.0, 12.0, 13.0])["ci95"] == results.t_interval([11.0, 12.0, 13.0])
+    # within the metric's range: a rate's interval stops at 100%, others at 0
+    assert results.stat([99.0, 100.0, 100.0], key="SR")["ci95"][1] == 100.0
+    assert results.stat([0.1, 0.2, 3.0], key="SE_mm")["ci95"][0] == 0.0
 
 
 def test_episode_intervals_cover_their_rate_and_mean():

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import results
-from ..brax_env import BraxBallBeam
+from ..brax_env import BraxBallBeam, ensure_device_put_replicated
 from ..config import ConfigError, EnvConfig, EvalConfig, apply_overrides, shown
 from ..constants import RL_V_MAX
 from ..control.base import Controller
@@ -122,6 +122,7 @@ def train_seed(benv: BraxBallBeam, cfg: BraxPPOConfig, seed: int, log=print):
     result); ``log_training_metrics`` reports the training episodes' reward terms instead.
     Any exception from ``ppo.train`` becomes a ConfigError with its first line."""
     from brax.training.agents.ppo import train as ppo_train
+    ensure_device_put_replicated()  # brax 0.14.2 calls it; jax 0.10 removed it
     history: list[dict] = []
     t0 = time.time()
 
