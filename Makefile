@@ -15,7 +15,7 @@ RECORD = $@$(if $(ARGS), ARGS='$(ARGS)')
 
 .PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
 	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu sim2sim sensing sensing-full sensing-gpu notebook report bench bench-gpu \
-	video gl brax-ppo brax-ppo-gpu export paper paper-gpu noise-returns clean
+	video gl brax-ppo brax-ppo-gpu export paper paper-gpu noise-diagnosis clean
 
 install: $(VENV)/.installed
 

@@ -187,7 +187,7 @@ def _parse_report_bench(sub) -> None:
 
 # Commands defined beside what they run: each module has add_parser(sub, common).
 PLUGINS: tuple[str, ...] = (".export", ".experiments.video", ".experiments.brax_ppo",
-                            ".experiments.sim2sim", ".experiments.sensing", ".experiments.returns",
+                            ".experiments.sim2sim", ".experiments.sensing", ".experiments.noise_diagnosis",
                             ".experiments.paper")
 
 

@@ -555,6 +555,43 @@ def noise_trained_findings(t5: dict) -> list[str]:
     return out
 
 
+def noise_diagnosis_findings(doc: Optional[dict]) -> list[str]:
+    """Why Table V's baselines on PID's information failed, from noise_diagnosis.json:
+    whether dropping the ball paid (the noise-trained RL's discounted return against the
+    filtered PID's, without and with the step-cost cap), and what the filter costs."""
+    if not doc:
+        return []
+    out = []
+    for noise in sorted({r["noise"] for r in doc["returns"]}):
+        rl, fpid = (next(r for r in doc["returns"] if r["noise"] == noise and r["controller"].startswith(k))
+                    for k in ("RL", "PID filtered"))
+        paid = rl["return_without_cap"] > fpid["return_without_cap"]
+        out.append(
+            f"**Did dropping the ball pay (noise x{noise:g})?** "
+            + ("Yes" if paid else "No") + f": without the step-cost cap, {rl['controller']} "
+            f"(FR {rl['FR']:.1f}%) returned {rl['return_without_cap']:.1f} (discounted) against "
+            f"{fpid['return_without_cap']:.1f} for the filtered PID on the same information "
+            f"(FR {fpid['FR']:.1f}%); with the cap {rl['return_with_cap']:.1f} and "
+            f"{fpid['return_with_cap']:.1f}. " + (
+                "The early-termination exploit explains the collapse." if paid else
+                "So the early-termination exploit is not what happened: keeping the ball paid "
+                "better, and the collapse is a training that failed to find it."))
+    lag = {(r["gains"], r["filter"], r["noise"]): r for r in doc["filter_lag"]}
+    if lag:
+        cap = doc["filter_lag"][0]["v_max"]
+        g = lambda gains, filt, noise: lag[(gains, filt, noise)]
+        out.append(
+            f"**The filtered PID at noise x0 (v_max {cap:g})**: its gains reach SR "
+            f"{g('filtered design', False, 0.0)['SR']:.1f}% without the filter and "
+            f"{g('filtered design', True, 0.0)['SR']:.1f}% with it; the searched PID's gains "
+            f"{g('searched PID', False, 0.0)['SR']:.1f}% and {g('searched PID', True, 0.0)['SR']:.1f}%. "
+            f"At noise x1 both fail without the filter (FR {g('searched PID', False, 1.0)['FR']:.1f}% "
+            f"and {g('filtered design', False, 1.0)['FR']:.1f}%). The filter's lag is what costs "
+            "the PID at x0: on e alone the loop is at best a limit cycle, and a filter strong "
+            "enough for noise x1 delays the derivative it steers by.")
+    return out
+
+
 def sim2sim_findings(doc: Optional[dict]) -> list[str]:
     """One computed sentence per controller: MJX vs MuJoCo's C engine on the same episodes."""
     if not doc or not doc.get("rows"):
@@ -632,6 +669,11 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
                   "e' and e'' from the noisy e; the same noise draws for every controller; SR "
                   "on the true e.", "", table4_md(t5), "", _prov_line(t5), ""]
         parts += [f"- {s}" for s in table5_findings(t5)] + [""]
+        diagnosis = noise_diagnosis_findings(_load(results_dir / "noise_diagnosis.json"))
+        if diagnosis:
+            parts += ["Why the baselines on PID's information failed (`make noise-diagnosis`, "
+                      "200 training-like episodes):", ""] + [f"- {s}" for s in diagnosis] + [
+                "", _prov_line(_load(results_dir / "noise_diagnosis.json")), ""]
     s2s = _load(results_dir / "sim2sim.json")
     if s2s:
         parts += [f"### Engine cross-check: MJX vs MuJoCo's C engine ({s2s['eval']['episodes']} "
