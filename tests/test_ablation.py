@@ -56,7 +56,7 @@ def test_hypothesis_subsets():
     h1 = ablation.conditions_for("H1")
     assert {(c.v_max, c.actor, c.tag) for c in h1} == {
         (cap, "pid", tag) for cap in (0.1, 0.3, 0.5)
-        for tag in (ablation.CENTRE_TAG, ablation.SEARCHED_TAG)} | {(None, "pid", ablation.CENTRE_TAG)}
+        for tag in (ablation.CENTRE_TAG, ablation.SEARCHED_TAG)}
     centre = ablation.pid_search.box_centre()
     searched = ablation.pid_search.load_gains()
     for c in h1:

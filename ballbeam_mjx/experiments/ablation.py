@@ -71,15 +71,15 @@ HYPOTHESES = ("H1", "H2", "H3")
 
 
 def conditions_for(h: Optional[str], gains: Optional[dict] = None) -> tuple[Variant, ...]:
-    """The conditions ``make ablation H=h`` trains: H1 RL-PID from the box centre at every
-    cap and from the searched gains at PID's caps (the verdict reads PID's caps); H2 the MLP and the zero-initialised linear actor at every cap; H3 Table III's
+    """The conditions ``make ablation H=h`` trains: H1 RL-PID from both starts at PID's
+    caps (Table II's no-cap RL-PID row comes with all); H2 the MLP and the zero-initialised linear actor at every cap; H3 Table III's
     `pid` and `full` subsets; all (Table II) or obs (Table III's subsets)."""
     if h in (None, "", "all"):
         return table2(gains)
     if h == "obs":
         return OBS_SUBSETS
     if h == "H1":
-        return TABLE2_CENTRE + from_searched(gains)
+        return tuple(v for v in TABLE2_CENTRE if v.v_max in PID_CAPS) + from_searched(gains)
     if h == "H2":
         return TABLE2_MLP + TABLE2_LINEAR
     if h == "H3":
@@ -154,7 +154,8 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
         run_dir = Path(run_root) / f"{sub}_obs"
         clear_run(run_dir)
         out = train_and_evaluate(env_cfg, train_cfg, group, eval_cfg,
-                                 dataclasses.replace(stop, run_dir=run_dir), log=log)
+                                 dataclasses.replace(stop, run_dir=run_dir), log=log,
+                                 show_rows=False)
         if policy_dir is not None:
             export_policies(out, [Path(policy_dir) / policy_file_name(table_name, v) for v in group])
         for cond, row, example in zip(group, out["rows"], out["examples"]):

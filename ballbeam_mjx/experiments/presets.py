@@ -49,10 +49,11 @@ STOP_WHEN_SR = {"cpu": 100.0}
 # sized for an indicative verdict within 10 minutes on 2 cores (1 seed; the programs of H1
 # and H2 train 6 and 8 runs side by side): make train's networks and epochs, a monitoring
 # evaluation every 10 iterations, and every program ends once each run is solved or has
-# gone 3 calls without gaining 2 SR points (training.finished).
+# gone 2 calls without gaining 2 SR points (training.finished). Measured: H1's 6 runs ended
+# after 5 calls (410k env steps each) in about 10 minutes at load 3-4 with 3 calls to wait.
 ABLATION_TRAIN = dict(TRAIN, cpu=dataclasses.replace(
     TRAIN["cpu"], total_env_steps=1_200_000, iterations_per_call=10))
-ABLATION_STOP = {"cpu": training.Loop(stop_when_sr=100.0, plateau_calls=3)}
+ABLATION_STOP = {"cpu": training.Loop(stop_when_sr=100.0, plateau_calls=2)}
 
 PID_SEARCH = {
     "gpu": SearchConfig(candidates=2048, episodes_stage1=256, finalists=32, episodes_stage2=1000,

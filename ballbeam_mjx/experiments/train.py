@@ -122,9 +122,10 @@ def run_provenance(res: training.TrainResult, variants: Sequence[training.Varian
 def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
                        variants: Sequence[training.Variant], eval_cfg: EvalConfig,
                        loop: training.Loop = training.Loop(), logdir: Optional[Path] = None,
-                       log=print) -> dict:
+                       log=print, show_rows: bool = True) -> dict:
     """Train one group of variants, evaluate every run; nothing is written but checkpoints
-    and TensorBoard events. Returns rows, history, provenance, examples, the result."""
+    and TensorBoard events. Returns rows, history, provenance, examples, the result.
+    ``show_rows``: log the rows' table (a caller that shows them itself says no)."""
     t0 = time.time()
     res = train_runs(env_cfg, train_cfg, variants, eval_cfg, loop, logdir, log)
     out = {"result": res, "history": res.history, "compile_s": res.compile_s, "stopped": res.stopped}
@@ -139,7 +140,8 @@ def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
             f"{res.history['env_steps'][-1]:,.0f} env steps; the final evaluation follows")
     rows, k, examples, eval_wall = evaluate_runs(res, eval_cfg)
     prov = run_provenance(res, variants, t0, eval_cfg, eval_wall_s=round(eval_wall, 2))
-    log(results.format_table(rows))
+    if show_rows:
+        log(results.format_table(rows))
     return dict(out, rows=rows, provenance=prov, example_index=k, examples=examples)
 
 

@@ -4,7 +4,8 @@
 #        experiments/device/run.sh bench-gpu ARGS="--solve-only --tag solve"
 # Sets up the carried wheels (setup.sh), runs `make TARGET` under a time limit a little
 # shorter than the device's, logs to experiments/logs/TARGET.log, and packs every file the
-# run wrote under experiments/ into $OUT/TARGET.tar (with the log), so even a run cut off by
+# run wrote under experiments/ into $OUT/TARGET.tar (with the log and requirements-gpu.lock,
+# the packages as run there: setup.sh), so even a run cut off by
 # the limit brings back what it wrote. Unpack here with `tar -xf TARGET.tar`.
 set -u
 target=${1:?usage: experiments/device/run.sh TARGET [MAKE_VAR=VALUE ...]}
@@ -16,6 +17,7 @@ stamp=$(mktemp)
 log=experiments/logs/$target.log
 timeout "${RUN_LIMIT_S:-560}" make --no-print-directory "$target" "$@" 2>&1 | tee "$log"
 status=${PIPESTATUS[0]}
-find experiments -type f -newer "$stamp" -print0 | tar -cf "${OUT:-.}/$target.tar" --null -T -
+{ find experiments -type f -newer "$stamp" -print0; printf 'requirements-gpu.lock\0'; } |
+  tar -cf "${OUT:-.}/$target.tar" --null -T -
 echo "run.sh: make $target exited $status; $(tar -tf "${OUT:-.}/$target.tar" | wc -l) file(s) in $target.tar"
 exit "$status"

@@ -9,3 +9,5 @@ export PYTHONPATH=$PWD/.site:$PWD
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$PWD/.cache/jax
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
+# The tested package set, as run here (brought back by run.sh beside the results).
+python3 experiments/device/freeze.py > requirements-gpu.lock
