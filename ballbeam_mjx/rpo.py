@@ -11,6 +11,14 @@ that ``jax.vmap`` runs over seeds: five seeds train in one program.
 RPO differs from PPO in one place: in the update, the Gaussian mean of the stored action's
 log-probability is shifted by z ~ U(-alpha, alpha) (``rpo_network``). Rollouts sample from
 the unperturbed policy. alpha = 0 is exactly Brax's PPO loss.
+
+Read top to bottom: the config; the networks (the one factory, :func:`network_factory`,
+that stock Brax PPO and the export use too, and the extra actor heads); the policy as a
+Controller; RPO's loss; the training state and its start; the rollout (one unroll of every
+env); the update (epochs x minibatches of SGD); one iteration; :func:`make_trainer` and
+:func:`train`. Every piece is a module-level function of its static parts (config,
+networks, the batch env: bound by make_trainer) and of pytrees. The batch of episodes
+(resets, sensors, plants) is batch_env.py's.
 """
 
 from __future__ import annotations
@@ -30,11 +38,13 @@ from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 
 from . import randomize, sensing
-from .config import ConfigError
+from .batch_env import BatchEnv, actor_input, actor_mask, actor_size, make_batch_env, rows_where
+from .config import ConfigError, TaskConfig
 from .control.base import Controller
 from .env import BallBeamEnv, EnvState, check_failure_dominates
 
 
+# ---- config ------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """RPO hyperparameters; experiments/presets.py holds the CPU, GPU and smoke sizes."""
@@ -145,50 +155,47 @@ PID_LOG_SCALE = 10.0
 
 
 # ---- networks --------------------------------------------------------------------------
+ACTIVATION = "swish"  # the MLPs' (Brax's default); export.py writes the same law
+
+
+def network_factory(cfg: TrainConfig) -> Callable:
+    """THE actor-critic of this project, as stock ``ppo.train``'s ``network_factory``
+    (observation_size, action_size, preprocess_observations_fn): actor on "state", critic
+    on "privileged_state", ``cfg.hidden`` MLPs, tanh-normal actions. RPO's networks
+    (:func:`make_networks`), stock Brax PPO's (experiments/brax_ppo.py) and so every policy
+    file and its export (policy.py, export.py) come from here, so the two trainers' policies
+    load and export alike.
+
+    Brax's tanh-normal std is softplus(raw) + 0.001 with raw ~ 0 at init; var_scale sets
+    the initial std to ``cfg.init_noise_std``, so exploration does not swing the beam off
+    at once."""
+
+    def make(observation_size, action_size, preprocess_observations_fn):
+        nets = ppo_networks.make_ppo_networks(
+            observation_size, action_size, preprocess_observations_fn=preprocess_observations_fn,
+            policy_hidden_layer_sizes=cfg.hidden, value_hidden_layer_sizes=cfg.hidden,
+            activation=getattr(jax.nn, ACTIVATION),
+            policy_obs_key="state", value_obs_key="privileged_state",
+            distribution_type="tanh_normal")
+        dist = distribution.NormalTanhDistribution(
+            event_size=action_size, var_scale=cfg.init_noise_std / math.log(2.0))
+        return nets.replace(parametric_action_distribution=dist)
+
+    return make
+
+
 def make_networks(env: BallBeamEnv, cfg: TrainConfig) -> ppo_networks.PPONetworks:
-    """Actor on the task's observation, critic on the full 8 (privileged), tanh actions.
-    With more actors than the MLP in ``cfg.actors`` ("linear", "pid"), the policy carries
-    every head and per-run flags pick one (:func:`with_actor_heads`)."""
+    """RPO's networks: the factory's, the actor on the task's observation (a frame stack of
+    it with memory), the critic on the full 8 (privileged), one action. With more actors
+    than the MLP in ``cfg.actors`` ("linear", "pid"), the policy carries every head and
+    per-run flags pick one (:func:`with_actor_heads`)."""
     obs_size = {"state": (actor_size(env, cfg),), "privileged_state": (env.full_obs_size,)}
-    nets = ppo_networks.make_ppo_networks(
-        obs_size, 1, preprocess_observations_fn=running_statistics.normalize,
-        policy_hidden_layer_sizes=cfg.hidden, value_hidden_layer_sizes=cfg.hidden,
-        policy_obs_key="state", value_obs_key="privileged_state",
-        distribution_type="tanh_normal")
-    # Brax's tanh-normal std is softplus(raw) + 0.001 with raw ~ 0 at init; var_scale
-    # sets the initial exploration so it does not swing the beam off at once.
-    dist = distribution.NormalTanhDistribution(
-        event_size=1, var_scale=cfg.init_noise_std / math.log(2.0))
-    nets = nets.replace(parametric_action_distribution=dist)
+    nets = network_factory(cfg)(obs_size, 1, running_statistics.normalize)
     if set(cfg.actors) - {"mlp"}:
         task = env.cfg.task
         nets = nets.replace(policy_network=with_actor_heads(
             nets.policy_network, cfg.actors, actor_size(env, cfg), task.dt, task.a_max))
     return nets
-
-
-def actor_size(env: BallBeamEnv, cfg: TrainConfig) -> int:
-    """The actor's input size: the task's observation, times the frames of a stack."""
-    return env.obs_size * max(1, cfg.history)
-
-
-def actor_mask(obs_mask, history: int, frames=None):
-    """The actor's mask over what it is shown: ``obs_mask`` (8,) for one observation, or
-    with a ``history`` of K frames a (K, 8) mask that also hides frames >= ``frames``
-    (traced: runs with and without memory train side by side)."""
-    if history == 0:
-        return obs_mask
-    frames = history if frames is None else frames
-    shown = (jnp.arange(history) < frames).astype(jnp.float32)
-    return shown[:, None] * obs_mask[None, :]
-
-
-def actor_input(seen, mask, obs_idx):
-    """The actor's input from what it is shown: one observation (8,) with a mask (8,), or
-    the frame stack (K, 8), newest first, with a mask (K, 8), frames concatenated."""
-    if mask.ndim == 1:
-        return (seen * mask)[obs_idx]
-    return (seen * mask)[:, obs_idx].reshape(-1)
 
 
 def pid_gains(log_params) -> jnp.ndarray:
@@ -279,47 +286,6 @@ def learned_gains(params, actor: str, dt: float, a_max: float) -> dict:
     return {}
 
 
-def observation(state: EnvState, seen=None) -> dict:
-    """The networks' inputs: the actor's (the env's, or ``seen``: through the sensors),
-    the critic's (the true full 8, privileged)."""
-    return {"state": state.obs if seen is None else seen, "privileged_state": state.full_obs}
-
-
-def rpo_network(nets: ppo_networks.PPONetworks, alpha: float, key) -> ppo_networks.PPONetworks:
-    """The same networks, with the policy mean shifted by z ~ U(-alpha, alpha) (RPO)."""
-    apply = nets.policy_network.apply
-
-    def perturbed(normalizer_params, policy_params, obs):
-        logits = apply(normalizer_params, policy_params, obs)
-        loc, scale = jnp.split(logits, 2, axis=-1)
-        z = jax.random.uniform(key, loc.shape, minval=-alpha, maxval=alpha)
-        return jnp.concatenate([loc + z, scale], axis=-1)
-
-    return nets.replace(policy_network=brax_networks.FeedForwardNetwork(
-        init=nets.policy_network.init, apply=perturbed))
-
-
-def rpo_loss(params, normalizer_params, data: types.Transition, key, nets, cfg: TrainConfig):
-    """Brax's PPO loss on the RPO-perturbed policy; identical to PPO when alpha = 0."""
-    nets_rpo = rpo_network(nets, cfg.rpo_alpha, jax.random.fold_in(key, 7))
-    return ppo_losses.compute_ppo_loss(
-        params, normalizer_params, data, key, nets_rpo,
-        entropy_cost=cfg.entropy_cost, discounting=cfg.discounting,
-        reward_scaling=cfg.reward_scaling, gae_lambda=cfg.gae_lambda,
-        clipping_epsilon=cfg.clipping_epsilon, normalize_advantage=True,
-        vf_coefficient=cfg.vf_coefficient)
-
-
-def make_optimizer(cfg: TrainConfig):
-    """Adam after global-norm clipping; the rate constant, or decaying linearly to
-    ``learning_rate_end`` by the budget's last gradient step."""
-    lr = cfg.learning_rate
-    if cfg.learning_rate_end is not None:
-        lr = optax.linear_schedule(cfg.learning_rate, cfg.learning_rate_end,
-                                   cfg.num_iterations * cfg.num_epochs * cfg.num_minibatches)
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr))
-
-
 # ---- the policy as a Controller (same rollout/metrics as PID) ---------------------------
 def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks,
                            obs_filter: Optional[tuple[float, float]] = None) -> Controller:
@@ -360,14 +326,50 @@ def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks,
     return Controller(name="rl", init=init, act=act, retarget=retarget)
 
 
-# ---- training state and one iteration -----------------------------------------------------
+# ---- RPO's loss ------------------------------------------------------------------------
+def rpo_network(nets: ppo_networks.PPONetworks, alpha: float, key) -> ppo_networks.PPONetworks:
+    """The same networks, with the policy mean shifted by z ~ U(-alpha, alpha) (RPO)."""
+    apply = nets.policy_network.apply
+
+    def perturbed(normalizer_params, policy_params, obs):
+        logits = apply(normalizer_params, policy_params, obs)
+        loc, scale = jnp.split(logits, 2, axis=-1)
+        z = jax.random.uniform(key, loc.shape, minval=-alpha, maxval=alpha)
+        return jnp.concatenate([loc + z, scale], axis=-1)
+
+    return nets.replace(policy_network=brax_networks.FeedForwardNetwork(
+        init=nets.policy_network.init, apply=perturbed))
+
+
+def rpo_loss(params, normalizer_params, data: types.Transition, key, nets, cfg: TrainConfig):
+    """Brax's PPO loss on the RPO-perturbed policy; identical to PPO when alpha = 0."""
+    nets_rpo = rpo_network(nets, cfg.rpo_alpha, jax.random.fold_in(key, 7))
+    return ppo_losses.compute_ppo_loss(
+        params, normalizer_params, data, key, nets_rpo,
+        entropy_cost=cfg.entropy_cost, discounting=cfg.discounting,
+        reward_scaling=cfg.reward_scaling, gae_lambda=cfg.gae_lambda,
+        clipping_epsilon=cfg.clipping_epsilon, normalize_advantage=True,
+        vf_coefficient=cfg.vf_coefficient)
+
+
+def make_optimizer(cfg: TrainConfig):
+    """Adam after global-norm clipping; the rate constant, or decaying linearly to
+    ``learning_rate_end`` by the budget's last gradient step."""
+    lr = cfg.learning_rate
+    if cfg.learning_rate_end is not None:
+        lr = optax.linear_schedule(cfg.learning_rate, cfg.learning_rate_end,
+                                   cfg.num_iterations * cfg.num_epochs * cfg.num_minibatches)
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr))
+
+
+# ---- the training state and its start ------------------------------------------------------
 @flax.struct.dataclass
 class TrainState:
     params: ppo_losses.PPONetworkParams
     opt_state: Any
     normalizer: running_statistics.RunningStatisticsState
     env_state: EnvState  # batched over num_envs
-    sensed: Any  # Sensed (batched over num_envs) when training through sensors, else None
+    sensed: Any  # batch_env.Sensed (batched over num_envs) when training through sensors, else None
     actor_mask: jnp.ndarray  # (8,) or (K, 8): what the actor is shown (actor_mask)
     ep_return: jnp.ndarray  # running return of each env's current episode
     key: jnp.ndarray
@@ -385,220 +387,184 @@ def curriculum_e_goal(cfg: TrainConfig, default: float, progress):
     return e_goal
 
 
-@flax.struct.dataclass
-class Sensed:
-    """Per env, when training through the sensors: their state, this episode's noise
-    scale and plant (an index into the bank), and what the actor is shown now."""
+def init_state(env: BallBeamEnv, cfg: TrainConfig, nets: ppo_networks.PPONetworks,
+               optimizer, batch: BatchEnv, key, v_max=None, obs_mask=None, actor=None,
+               frames=None, pid_log_gains=None) -> TrainState:
+    """A fresh learner; ``v_max`` (traced; inf = no cap) defaults to the env's cap,
+    ``obs_mask`` (traced, (8,)) to all ones, ``actor`` (traced index into cfg.actors)
+    to the first, ``frames`` (traced, with a frame stack) to all of the stack's,
+    ``pid_log_gains`` (traced log (Kp, Ti, Td), with a PID head) to gains of 1. Traced, so
+    runs that differ in them (the ablations' conditions) start in one vmapped program."""
+    v_max = jnp.asarray(env.v_max if v_max is None else v_max, jnp.float32)
+    obs_mask = jnp.ones(8, jnp.float32) if obs_mask is None else obs_mask
+    k_pol, k_val, k_env, key = jax.random.split(key, 4)
+    policy = nets.policy_network.init(k_pol)
+    actor = jnp.asarray(0 if actor is None else actor, jnp.int32)
+    for name in ("linear", "pid"):
+        if name in cfg.actors:
+            policy[f"use_{name}"] = (actor == cfg.actors.index(name)).astype(jnp.float32)
+    if "pid" in cfg.actors and pid_log_gains is not None:
+        log_params = jnp.asarray(pid_log_gains, jnp.float32) / PID_LOG_SCALE
+        policy["pid"] = dict(policy["pid"], log_gains=log_params)
+    params = ppo_losses.PPONetworkParams(policy=policy, value=nets.value_network.init(k_val))
+    obs_spec = {"state": specs.Array((actor_size(env, cfg),), jnp.dtype("float32")),
+                "privileged_state": specs.Array((env.full_obs_size,), jnp.dtype("float32"))}
+    e_goal = curriculum_e_goal(cfg, env.cfg.task.e_goal, 0.0)
+    mask = actor_mask(obs_mask, cfg.history, frames)
+    env_state, sensed = batch.fresh(k_env, e_goal, v_max, obs_mask, mask)
+    # std_eps is a Python float in brax: a weak-typed leaf, which a restored
+    # checkpoint cannot reproduce (a resumed run would compile the program again).
+    normalizer = running_statistics.init_state(obs_spec)
+    normalizer = normalizer.replace(std_eps=jnp.asarray(normalizer.std_eps, jnp.float32))
+    return TrainState(
+        params=params, opt_state=optimizer.init(params),
+        normalizer=normalizer, env_state=env_state, sensed=sensed, actor_mask=mask,
+        ep_return=jnp.zeros(cfg.num_envs, jnp.float32), key=key,
+        iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.float32))
 
-    sensors: sensing.SensorState
-    noise: jnp.ndarray
-    plant: jnp.ndarray  # int32
-    obs: jnp.ndarray  # the actor's input (actor_input of what the sensors show)
+
+# ---- the rollout: one unroll of every env ---------------------------------------------------
+def observation(state: EnvState, seen=None) -> dict:
+    """The networks' inputs: the actor's (the env's, or ``seen``: through the sensors),
+    the critic's (the true full 8, privileged)."""
+    return {"state": state.obs if seen is None else seen, "privileged_state": state.full_obs}
 
 
-def _rows_where(cond, a, b):
-    """Per env (leading axis), a where ``cond`` else b, over whole pytrees."""
-    return jax.tree_util.tree_map(
-        lambda x, y: jnp.where(jnp.reshape(cond, cond.shape + (1,) * (y.ndim - 1)), x, y), a, b)
+def env_step(task: TaskConfig, nets: ppo_networks.PPONetworks, batch: BatchEnv, carry, _):
+    """One step of every env with an action sampled from the unperturbed policy (RPO
+    perturbs the update only): the transition Brax's loss reads, the episode statistics,
+    and every finished episode (failed or truncated) replaced by a fresh random one."""
+    state, sensed, ep_return, key, normalizer, policy_params, e_goal, mask = carry
+    dist = nets.parametric_action_distribution
+    key, k_act, k_reset = jax.random.split(key, 3)
+    seen = None if sensed is None else sensed.obs
+    obs = observation(state, seen)
+    logits = nets.policy_network.apply(normalizer, policy_params, obs)
+    raw = dist.sample_no_postprocessing(logits, k_act)
+    log_prob = dist.log_prob(logits, raw)
+    action = dist.postprocess(raw)
+    nxt = batch.step(state, task.a_max * action[:, 0], None if sensed is None else sensed.plant)
+    truncation = (nxt.t >= task.episode_steps) & ~nxt.done
+    finished = nxt.done | truncation
+    ep_return = ep_return + nxt.reward
+    transition = types.Transition(
+        observation=obs, action=raw, reward=nxt.reward,
+        # next_observation feeds only the critic's bootstrap (the privileged part)
+        discount=1.0 - nxt.done.astype(jnp.float32), next_observation=observation(nxt, seen),
+        extras={"policy_extras": {"log_prob": log_prob, "raw_action": raw,
+                                  "distribution_params": logits},
+                "state_extras": {"truncation": truncation.astype(jnp.float32)}})
+    stats = {"ret_sum": jnp.sum(jnp.where(finished, ep_return, 0.0)),
+             "ep_count": jnp.sum(finished.astype(jnp.float32)),
+             "fail_count": jnp.sum(nxt.done.astype(jnp.float32)),
+             "reward": jnp.mean(nxt.reward)}
+    new_state, new_sensed = batch.fresh(k_reset, e_goal, state.v_max[0], state.obs_mask[0], mask)
+    if sensed is not None:
+        sensed = rows_where(finished, new_sensed, batch.sense(sensed, nxt.full_obs, mask))
+    nxt = rows_where(finished, new_state, nxt)
+    ep_return = jnp.where(finished, 0.0, ep_return)
+    return (nxt, sensed, ep_return, key, normalizer, policy_params, e_goal, mask), (transition, stats)
 
 
+def collect(cfg: TrainConfig, task: TaskConfig, nets: ppo_networks.PPONetworks,
+            batch: BatchEnv, ts: TrainState, e_goal, key):
+    """``cfg.unroll_length`` steps of every env from ``ts``'s episodes: (env states, Sensed,
+    running returns after it; transitions and statistics [T, envs])."""
+    carry = (ts.env_state, ts.sensed, ts.ep_return, key, ts.normalizer, ts.params.policy,
+             e_goal, ts.actor_mask)
+    (env_state, sensed, ep_return, *_), (data, stats) = jax.lax.scan(
+        functools.partial(env_step, task, nets, batch), carry, None, length=cfg.unroll_length)
+    return env_state, sensed, ep_return, data, stats
+
+
+# ---- the update: epochs x minibatches of SGD on RPO's loss ----------------------------------
+def minibatch_step(gradient_update: Callable, normalizer, carry, minibatch):
+    """One gradient step of RPO's loss (:func:`rpo_loss`) on one minibatch of unrolls."""
+    opt_state, params, key = carry
+    key, k = jax.random.split(key)
+    (_, metrics), params, opt_state = gradient_update(params, normalizer, minibatch, k,
+                                                      optimizer_state=opt_state)
+    return (opt_state, params, key), metrics
+
+
+def sgd_epoch(cfg: TrainConfig, gradient_update: Callable, carry, _, data):
+    """One pass over the unrolls ``data`` [envs, T]: shuffled by env, cut into
+    ``cfg.num_minibatches`` minibatches, one gradient step each."""
+    opt_state, params, key, normalizer = carry
+    key, k_perm, k_mb = jax.random.split(key, 3)
+    perm = jax.random.permutation(k_perm, cfg.num_envs)
+    shuffled = jax.tree_util.tree_map(
+        lambda x: jnp.reshape(x[perm], (cfg.num_minibatches, -1) + x.shape[1:]), data)
+    (opt_state, params, _), metrics = jax.lax.scan(
+        functools.partial(minibatch_step, gradient_update, normalizer), (opt_state, params, k_mb),
+        shuffled)
+    return (opt_state, params, key, normalizer), metrics
+
+
+def update(cfg: TrainConfig, gradient_update: Callable, ts: TrainState, normalizer, data, key):
+    """``cfg.num_epochs`` epochs of SGD on one unroll's ``data`` [envs, T], the observations
+    normalised by ``normalizer`` (updated with this unroll): (opt state, params, losses)."""
+    (opt_state, params, _, _), losses = jax.lax.scan(
+        functools.partial(sgd_epoch, cfg, gradient_update, data=data),
+        (ts.opt_state, ts.params, key, normalizer), None, length=cfg.num_epochs)
+    return opt_state, params, losses
+
+
+# ---- one iteration: collect, then update ----------------------------------------------------
+LOSS_METRICS = ("total_loss", "policy_loss", "v_loss", "entropy_loss", "policy_dist_mean_std")
+
+
+def iterate(cfg: TrainConfig, task: TaskConfig, nets: ppo_networks.PPONetworks,
+            batch: BatchEnv, gradient_update: Callable, ts: TrainState):
+    """One iteration: the curriculum's e_goal at this progress, one unroll of every env,
+    the normaliser updated with it, then the update. -> (next state, metrics)."""
+    progress = ts.iteration.astype(jnp.float32) / cfg.num_iterations
+    e_goal = curriculum_e_goal(cfg, task.e_goal, progress)
+    key, k_unroll, k_sgd = jax.random.split(ts.key, 3)
+    env_state, sensed, ep_return, data, stats = collect(cfg, task, nets, batch, ts, e_goal,
+                                                        k_unroll)
+    normalizer = running_statistics.update(ts.normalizer, data.observation)
+    data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data)  # [envs, T]
+    opt_state, params, losses = update(cfg, gradient_update, ts, normalizer, data, k_sgd)
+    ep_count = jnp.sum(stats["ep_count"])
+    metrics = {
+        "reward_per_step": jnp.mean(stats["reward"]),
+        "episode_return": jnp.sum(stats["ret_sum"]) / jnp.maximum(ep_count, 1.0),
+        "episodes": ep_count,
+        "failure_rate": jnp.sum(stats["fail_count"]) / jnp.maximum(ep_count, 1.0),
+        "e_goal": e_goal,
+        **{k: jnp.mean(v) for k, v in losses.items() if k in LOSS_METRICS},
+    }
+    ts = TrainState(params=params, opt_state=opt_state, normalizer=normalizer,
+                    env_state=env_state, sensed=sensed, actor_mask=ts.actor_mask,
+                    ep_return=ep_return, key=key, iteration=ts.iteration + 1,
+                    env_steps=ts.env_steps + jnp.float32(cfg.steps_per_iteration))
+    return ts, metrics
+
+
+# ---- the trainer and the whole training -----------------------------------------------------
 class Trainer(NamedTuple):
     nets: ppo_networks.PPONetworks
-    init: Callable  # key -> TrainState
+    init: Callable  # key -> TrainState (init_state's traced options after it)
     iterate: Callable  # TrainState -> (TrainState, metrics): one collect-and-update iteration
 
 
-class BatchEnv(NamedTuple):
-    """A training run's num_envs episodes as pure functions (:func:`make_batch_env`)."""
-
-    fresh: Callable  # (key, e_goal, v_max, obs_mask, actor mask) -> (EnvState, Sensed or None)
-    step: Callable  # (states, actions, plant indices or None) -> EnvState
-    sense: Callable  # (Sensed, true full observations, actor mask) -> Sensed
-
-
-def make_batch_env(env: BallBeamEnv, cfg: TrainConfig) -> BatchEnv:
-    """Reset and step of num_envs episodes; through the sensors (cfg.sensed) each episode
-    also holds its noise scale, its plant of the bank (cfg.randomize) and its sensors."""
-    bank = randomize.make_bank(env.cfg.physics, cfg.randomize, cfg.plants, cfg.plant_seed)
-
-    def v_reset(keys, e_goal, v_max, obs_mask, plant=None):
-        """Fresh episodes (of the bank's plants ``plant``); the cap and the observation mask
-        are per training run, so runs that differ only in them (the ablations' conditions)
-        train side by side in one vmapped program."""
-        n = keys.shape[0]
-        if plant is None:
-            states = jax.vmap(env.reset, in_axes=(0, None))(keys, e_goal)
-        else:
-            states = jax.vmap(lambda k, i: env.reset(k, e_goal, randomize.pick(bank, i)))(keys, plant)
-        return states.replace(
-            v_max=jnp.full((n,), v_max, jnp.float32),
-            obs_mask=jnp.broadcast_to(jnp.asarray(obs_mask, jnp.float32), (n, 8)))
-
-    def v_step(state, action, plant=None):
-        if bank is None:
-            return jax.vmap(env.step)(state, action)
-        plant_step = lambda s, a, i: env.step(s, a, randomize.swap(env.model, randomize.pick(bank, i)))
-        return jax.vmap(plant_step)(state, action, plant)
-
-    def sense(sensed: Sensed, full_obs, mask) -> Sensed:
-        """One step of the sensors (sensing.observe) on every env's true observation."""
-        filt = None if cfg.obs_filter is None else (*cfg.obs_filter, env.cfg.task.dt)
-        seen, sensors = jax.vmap(lambda st, o, n: sensing.observe(st, o, n, filt=filt))(
-            sensed.sensors, full_obs, sensed.noise)
-        obs = jax.vmap(actor_input, in_axes=(0, None, None))(seen, mask, env.obs_idx)
-        return sensed.replace(sensors=sensors, obs=obs)
-
-    def fresh(key, e_goal, v_max, obs_mask, mask):
-        """num_envs new episodes: (env states, Sensed or None). Through the sensors, each
-        draws its plant and noise scale, and its sensors start on its first observation."""
-        n = cfg.num_envs
-        keys = jax.random.split(key, n)
-        if not cfg.sensed:
-            return v_reset(keys, e_goal, v_max, obs_mask), None
-        k_plant, k_noise, k_sens = jax.random.split(jax.random.fold_in(key, 1), 3)
-        plant = (jnp.zeros(n, jnp.int32) if bank is None
-                 else jax.random.randint(k_plant, (n,), 0, randomize.size(bank)))
-        lo, hi = cfg.obs_noise or (0.0, 0.0)
-        noise = jax.random.uniform(k_noise, (n,), minval=lo, maxval=hi)
-        state = v_reset(keys, e_goal, v_max, obs_mask, None if bank is None else plant)
-        sensors = jax.vmap(lambda o, k: sensing.init(o, k, cfg.history))(
-            state.full_obs, jax.random.split(k_sens, n))
-        blank = jnp.zeros((n, actor_size(env, cfg)), jnp.float32)
-        return state, sense(Sensed(sensors, noise, plant, blank), state.full_obs, mask)
-
-    return BatchEnv(fresh=fresh, step=v_step, sense=sense)
-
-
 def make_trainer(env: BallBeamEnv, cfg: TrainConfig) -> Trainer:
-    """The pure functions of one seed's training (vmap them over seeds)."""
+    """The pure functions of one seed's training (vmap them over seeds): init_state and
+    iterate with this env's and config's static parts bound (networks, optimiser, RPO's
+    gradient step, the batch env)."""
     cfg.validate()
     check_failure_dominates(env.cfg.reward, cfg.discounting)
     nets = make_networks(env, cfg)
-    dist = nets.parametric_action_distribution
     optimizer = make_optimizer(cfg)
-    a_max = env.cfg.task.a_max
-    episode_steps = env.cfg.task.episode_steps
-    e_goal_default = env.cfg.task.e_goal
-    n_iter = cfg.num_iterations
-    update = gradients.gradient_update_fn(
+    gradient_update = gradients.gradient_update_fn(
         functools.partial(rpo_loss, nets=nets, cfg=cfg), optimizer, pmap_axis_name=None,
         has_aux=True)
     batch = make_batch_env(env, cfg)
-    fresh, v_step, sense = batch.fresh, batch.step, batch.sense
-
-    def init(key, v_max=None, obs_mask=None, actor=None, frames=None,
-             pid_log_gains=None) -> TrainState:
-        """A fresh learner; ``v_max`` (traced; inf = no cap) defaults to the env's cap,
-        ``obs_mask`` (traced, (8,)) to all ones, ``actor`` (traced index into cfg.actors)
-        to the first, ``frames`` (traced, with a frame stack) to all of the stack's,
-        ``pid_log_gains`` (traced log (Kp, Ti, Td), with a PID head) to gains of 1."""
-        v_max = jnp.asarray(env.v_max if v_max is None else v_max, jnp.float32)
-        obs_mask = jnp.ones(8, jnp.float32) if obs_mask is None else obs_mask
-        k_pol, k_val, k_env, key = jax.random.split(key, 4)
-        policy = nets.policy_network.init(k_pol)
-        actor = jnp.asarray(0 if actor is None else actor, jnp.int32)
-        for name in ("linear", "pid"):
-            if name in cfg.actors:
-                policy[f"use_{name}"] = (actor == cfg.actors.index(name)).astype(jnp.float32)
-        if "pid" in cfg.actors and pid_log_gains is not None:
-            log_params = jnp.asarray(pid_log_gains, jnp.float32) / PID_LOG_SCALE
-            policy["pid"] = dict(policy["pid"], log_gains=log_params)
-        params = ppo_losses.PPONetworkParams(policy=policy, value=nets.value_network.init(k_val))
-        obs_spec = {"state": specs.Array((actor_size(env, cfg),), jnp.dtype("float32")),
-                    "privileged_state": specs.Array((env.full_obs_size,), jnp.dtype("float32"))}
-        e_goal = curriculum_e_goal(cfg, e_goal_default, 0.0)
-        mask = actor_mask(obs_mask, cfg.history, frames)
-        env_state, sensed = fresh(k_env, e_goal, v_max, obs_mask, mask)
-        # std_eps is a Python float in brax: a weak-typed leaf, which a restored
-        # checkpoint cannot reproduce (a resumed run would compile the program again).
-        normalizer = running_statistics.init_state(obs_spec)
-        normalizer = normalizer.replace(std_eps=jnp.asarray(normalizer.std_eps, jnp.float32))
-        return TrainState(
-            params=params, opt_state=optimizer.init(params),
-            normalizer=normalizer, env_state=env_state, sensed=sensed, actor_mask=mask,
-            ep_return=jnp.zeros(cfg.num_envs, jnp.float32), key=key,
-            iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.float32))
-
-    def env_step(carry, _):
-        state, sensed, ep_return, key, normalizer, policy_params, e_goal, mask = carry
-        key, k_act, k_reset = jax.random.split(key, 3)
-        seen = None if sensed is None else sensed.obs
-        obs = observation(state, seen)
-        logits = nets.policy_network.apply(normalizer, policy_params, obs)
-        raw = dist.sample_no_postprocessing(logits, k_act)
-        log_prob = dist.log_prob(logits, raw)
-        action = dist.postprocess(raw)
-        nxt = v_step(state, a_max * action[:, 0], None if sensed is None else sensed.plant)
-        truncation = (nxt.t >= episode_steps) & ~nxt.done
-        finished = nxt.done | truncation
-        ep_return = ep_return + nxt.reward
-        transition = types.Transition(
-            observation=obs, action=raw, reward=nxt.reward,
-            # next_observation feeds only the critic's bootstrap (the privileged part)
-            discount=1.0 - nxt.done.astype(jnp.float32), next_observation=observation(nxt, seen),
-            extras={"policy_extras": {"log_prob": log_prob, "raw_action": raw,
-                                      "distribution_params": logits},
-                    "state_extras": {"truncation": truncation.astype(jnp.float32)}})
-        stats = {"ret_sum": jnp.sum(jnp.where(finished, ep_return, 0.0)),
-                 "ep_count": jnp.sum(finished.astype(jnp.float32)),
-                 "fail_count": jnp.sum(nxt.done.astype(jnp.float32)),
-                 "reward": jnp.mean(nxt.reward)}
-        new_state, new_sensed = fresh(k_reset, e_goal, state.v_max[0], state.obs_mask[0], mask)
-        if sensed is not None:
-            sensed = _rows_where(finished, new_sensed, sense(sensed, nxt.full_obs, mask))
-        nxt = _rows_where(finished, new_state, nxt)
-        ep_return = jnp.where(finished, 0.0, ep_return)
-        return (nxt, sensed, ep_return, key, normalizer, policy_params, e_goal, mask), (transition, stats)
-
-    def sgd(carry, _, data):
-        opt_state, params, key, normalizer = carry
-        key, k_perm, k_mb = jax.random.split(key, 3)
-        perm = jax.random.permutation(k_perm, cfg.num_envs)
-        shuffled = jax.tree_util.tree_map(
-            lambda x: jnp.reshape(x[perm], (cfg.num_minibatches, -1) + x.shape[1:]), data)
-
-        def minibatch(c, mb):
-            opt_state, params, key = c
-            key, k = jax.random.split(key)
-            (_, metrics), params, opt_state = update(params, normalizer, mb, k,
-                                                     optimizer_state=opt_state)
-            return (opt_state, params, key), metrics
-
-        (opt_state, params, _), metrics = jax.lax.scan(
-            minibatch, (opt_state, params, k_mb), shuffled)
-        return (opt_state, params, key, normalizer), metrics
-
-    def iterate(ts: TrainState):
-        progress = ts.iteration.astype(jnp.float32) / n_iter
-        e_goal = curriculum_e_goal(cfg, e_goal_default, progress)
-        key, k_unroll, k_sgd = jax.random.split(ts.key, 3)
-        carry = (ts.env_state, ts.sensed, ts.ep_return, k_unroll, ts.normalizer, ts.params.policy,
-                 e_goal, ts.actor_mask)
-        (env_state, sensed, ep_return, *_), (data, stats) = jax.lax.scan(
-            env_step, carry, None, length=cfg.unroll_length)
-        normalizer = running_statistics.update(ts.normalizer, data.observation)
-        data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data)  # [envs, T]
-        (opt_state, params, _, _), losses = jax.lax.scan(
-            functools.partial(sgd, data=data), (ts.opt_state, ts.params, k_sgd, normalizer),
-            None, length=cfg.num_epochs)
-        ep_count = jnp.sum(stats["ep_count"])
-        metrics = {
-            "reward_per_step": jnp.mean(stats["reward"]),
-            "episode_return": jnp.sum(stats["ret_sum"]) / jnp.maximum(ep_count, 1.0),
-            "episodes": ep_count,
-            "failure_rate": jnp.sum(stats["fail_count"]) / jnp.maximum(ep_count, 1.0),
-            "e_goal": e_goal,
-            **{k: jnp.mean(v) for k, v in losses.items()
-               if k in ("total_loss", "policy_loss", "v_loss", "entropy_loss", "policy_dist_mean_std")},
-        }
-        ts = TrainState(params=params, opt_state=opt_state, normalizer=normalizer,
-                        env_state=env_state, sensed=sensed, actor_mask=ts.actor_mask,
-                        ep_return=ep_return, key=key,
-                        iteration=ts.iteration + 1,
-                        env_steps=ts.env_steps + jnp.float32(cfg.steps_per_iteration))
-        return ts, metrics
-
-    return Trainer(nets=nets, init=init, iterate=iterate)
+    return Trainer(nets=nets,
+                   init=functools.partial(init_state, env, cfg, nets, optimizer, batch),
+                   iterate=functools.partial(iterate, cfg, env.cfg.task, nets, batch,
+                                             gradient_update))
 
 
 def train(env: BallBeamEnv, cfg: TrainConfig, key):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from brax.training.acme import running_statistics, specs
 
-from ballbeam_mjx import randomize, rpo, sensing
+from ballbeam_mjx import batch_env, randomize, rpo, sensing
 from ballbeam_mjx.config import ConfigError, EnvConfig
 from ballbeam_mjx.control import lqr
 from ballbeam_mjx.env import BallBeamEnv
@@ -62,7 +62,7 @@ def test_bank_draws_inside_the_ranges_and_rejects_bad_ones():
 def _policy(env, history):
     cfg = rpo.TrainConfig(hidden=(8,), history=history)
     nets = rpo.make_networks(env, cfg)
-    size = rpo.actor_size(env, cfg)
+    size = batch_env.actor_size(env, cfg)
     spec = {"state": specs.Array((size,), jnp.dtype("float32")),
             "privileged_state": specs.Array((8,), jnp.dtype("float32"))}
     return nets, running_statistics.init_state(spec), nets.policy_network.init(jax.random.PRNGKey(1))
@@ -77,7 +77,7 @@ def test_memory_policy_sees_what_the_training_sensors_show(env, obs_filter):
     nets, norm, policy = _policy(env, 4)
     ctrl = rpo.make_policy_controller(env, nets, obs_filter)
     obs = [jnp.arange(8, dtype=jnp.float32) * 0.01 + 0.1 * k for k in range(4)]
-    mask = rpo.actor_mask(jnp.ones(8), 4)
+    mask = batch_env.actor_mask(jnp.ones(8), 4)
     cstate = ctrl.init((norm, policy, mask), obs[0])
     np.testing.assert_array_equal(cstate[1], np.stack([obs[0]] * 4))
     st = sensing.init(obs[0], jax.random.PRNGKey(0), 4)
@@ -87,7 +87,7 @@ def test_memory_policy_sees_what_the_training_sensors_show(env, obs_filter):
         a, cstate = ctrl.act((norm, policy, mask), cstate, o)
         seen, st = sensing.observe(st, o, 0.0, filt=filt)
         np.testing.assert_array_equal(cstate[1], seen)
-        want = env.cfg.task.a_max * jnp.tanh(apply(rpo.actor_input(seen, mask, env.obs_idx))[0])
+        want = env.cfg.task.a_max * jnp.tanh(apply(batch_env.actor_input(seen, mask, env.obs_idx))[0])
         np.testing.assert_allclose(a, want, rtol=1e-6)
     frames = cstate[1]
     if obs_filter is None:
@@ -95,8 +95,8 @@ def test_memory_policy_sees_what_the_training_sensors_show(env, obs_filter):
     else:  # the filter lags a rising e: the newest frame's e is behind the last e
         assert obs[0][0] < frames[0, 0] < obs[-1][0]
         np.testing.assert_array_equal(frames[:, 3:], np.stack(obs[::-1])[:, 3:])
-    one = rpo.actor_mask(jnp.ones(8), 4, frames=1)
-    x = rpo.actor_input(frames, one, env.obs_idx)
+    one = batch_env.actor_mask(jnp.ones(8), 4, frames=1)
+    x = batch_env.actor_input(frames, one, env.obs_idx)
     assert np.all(np.asarray(x[8:]) == 0) and np.array_equal(x[:8], frames[0])
     moved = ctrl.retarget((norm, policy, mask), cstate, 0.2)
     np.testing.assert_allclose(moved[1][:, 0], frames[:, 0] + 0.2)
@@ -130,7 +130,7 @@ def test_policy_without_memory_is_unchanged(env):
     ctrl = rpo.make_policy_controller(env, nets)
     mask = jnp.ones(8).at[3:].set(0.0)
     o = jnp.arange(8, dtype=jnp.float32) * 0.1
-    np.testing.assert_array_equal(rpo.actor_input(o, mask, env.obs_idx), o * mask)
+    np.testing.assert_array_equal(batch_env.actor_input(o, mask, env.obs_idx), o * mask)
     assert ctrl.init((norm, policy, mask), o)[1].shape == ()
 
 
