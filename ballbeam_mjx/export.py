@@ -4,7 +4,7 @@ The deployed policy is the deterministic one the evaluation uses (rpo.make_polic
 
     x      = (obs8 * obs_mask)[obs_indices]          # the task's actor inputs
     x      = (x - obs_mean) / obs_std                # Brax running_statistics.normalize
-    h      = swish(x @ W_i + b_i)  for hidden layers # Brax MLP, default activation swish
+    h      = swish(x @ W_i + b_i)  for hidden layers # Brax MLP (rpo.network_factory's)
     loc    = h @ W_last + b_last                     # the mean half of the tanh-normal head
     action = a_max * tanh(loc)                       # NormalTanhDistribution.mode, scaled
 
@@ -30,11 +30,11 @@ from pathlib import Path
 import numpy as np
 
 from .config import FULL_OBS_NAMES, ConfigError, shown
+from .rpo import ACTIVATION  # the networks' (rpo.network_factory); numpy_policy and the graph: swish
 
 DEFAULT_OUT_DIR = Path("runs") / "export"
 ONNX_OPSET = 17  # with IR version 8: readable by onnxruntime >= 1.11 and most embedded runtimes
 ONNX_IR_VERSION = 8
-ACTIVATION = "swish"  # brax ppo_networks.make_ppo_networks default; rpo.make_networks keeps it
 CHECK_TOL = 1e-6  # max |action| difference accepted between JAX, numpy and ONNX Runtime
 
 

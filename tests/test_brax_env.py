@@ -3,6 +3,8 @@ controller memory with the physics, and stock ``brax...ppo.train`` trains on it.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -163,6 +165,46 @@ def test_stock_ppo_train_runs_on_the_adapter(benv, tmp_path, monkeypatch):
         np.testing.assert_allclose(ctrl2.act(first, ctrl2.init(first, full), full)[0],
                                    ctrl.act(params, ctrl.init(params, full), full)[0],
                                    rtol=1e-5, atol=1e-7)
+
+
+def test_stock_ppo_and_rpo_build_the_same_networks(benv, monkeypatch):
+    """One network factory: what brax_ppo hands to stock ppo.train (called here as
+    ppo.train calls it) and what the policy file's config rebuilds (rpo.make_networks, as
+    policy.load_policy and the export do) are one set of networks: the same parameter trees
+    for the same key, the same outputs and action distribution for the same parameters."""
+    from brax.training.acme import running_statistics, specs
+    from brax.training.agents.ppo import train as ppo_train
+    from ballbeam_mjx import rpo
+    cfg = dataclasses.replace(presets.BRAX_PPO["smoke"], hidden=(16, 8), init_noise_std=0.2)
+    given = {}
+
+    def fake_train(environment, **kwargs):
+        given.update(kwargs)
+        return None, None, {}
+
+    monkeypatch.setattr(ppo_train, "train", fake_train)
+    brax_ppo.train_seed(benv, cfg, seed=0, log=lambda _: None)
+    stock = given["network_factory"](benv.observation_size, benv.action_size,
+                                     preprocess_observations_fn=running_statistics.normalize)
+    ours = rpo.make_networks(benv.env, brax_ppo.rpo_config(cfg))
+    obs = {k: jax.random.normal(jax.random.PRNGKey(i), (5,) + shape)
+           for i, (k, shape) in enumerate(benv.observation_size.items())}
+    spec = {k: specs.Array(shape, jnp.dtype("float32")) for k, shape in benv.observation_size.items()}
+    norm = running_statistics.update(running_statistics.init_state(spec), obs)
+    out = {}
+    for net in ("policy_network", "value_network"):
+        p, q = (getattr(n, net).init(jax.random.PRNGKey(7)) for n in (stock, ours))
+        assert jax.tree_util.tree_structure(p) == jax.tree_util.tree_structure(q)
+        for x, y in zip(jax.tree_util.tree_leaves(p), jax.tree_util.tree_leaves(q)):
+            np.testing.assert_array_equal(x, y)
+        out[net] = getattr(stock, net).apply(norm, p, obs)
+        np.testing.assert_array_equal(out[net], getattr(ours, net).apply(norm, p, obs))
+    logits, raw = out["policy_network"], jax.random.normal(jax.random.PRNGKey(3), (5, 1))
+    d_stock, d_ours = stock.parametric_action_distribution, ours.parametric_action_distribution
+    np.testing.assert_array_equal(d_stock.log_prob(logits, raw), d_ours.log_prob(logits, raw))
+    np.testing.assert_array_equal(d_stock.mode(logits), d_ours.mode(logits))
+    # the initial std (raw std parameter 0) is the config's init_noise_std
+    np.testing.assert_allclose(d_ours.create_dist(jnp.zeros((1, 2))).scale, 0.2, rtol=2e-3)
 
 
 def test_ppo_train_failure_is_one_config_error(benv, monkeypatch):

@@ -1,13 +1,13 @@
 """``brax-ppo``: stock Brax PPO (``brax.training.agents.ppo.train.train``) on the Brax adapter,
 evaluated on the project's protocol, as a Table I row "Brax PPO (stock), v_max 0.5".
 
-What differs from the RL row (rpo.py): the trainer only. The networks are the same
-(actor on the full 8, critic on the full 8, 256 x 256, tanh-normal with the same initial
-exploration std), and so are the hyperparameters and the batch per iteration
-(4096 envs x 32 steps at Table I's budget). What stock PPO does its own way: no RPO
-perturbation, Brax's AutoResetWrapper replays each env's first initial state (num_envs
-fixed starts instead of fresh draws), and its TrainingState is pmapped, so seeds run one
-after another instead of vmapped together.
+What differs from the RL row (rpo.py): the trainer only. The networks are the same, from
+the same function (``rpo.network_factory``: actor on the full 8, critic on the full 8,
+256 x 256, tanh-normal with the same initial exploration std), and so are the
+hyperparameters and the batch per iteration (4096 envs x 32 steps at Table I's budget).
+What stock PPO does its own way: no RPO perturbation, Brax's AutoResetWrapper replays each
+env's first initial state (num_envs fixed starts instead of fresh draws), and its
+TrainingState is pmapped, so seeds run one after another instead of vmapped together.
 
 If ``ppo.train`` fails (``jax.device_put_replicated`` is gone in jax >= 0.10: docs/task.md),
 the command stops with a ConfigError naming the error, so the failure can be reported.
@@ -19,13 +19,13 @@ import dataclasses
 import math
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import results
+from .. import results, rpo
 from ..brax_env import BraxBallBeam, ensure_device_put_replicated
 from ..config import ConfigError, EnvConfig, EvalConfig, apply_overrides, shown
 from ..constants import RL_V_MAX
@@ -95,24 +95,12 @@ class BraxPPOConfig:
         return self
 
 
-def network_factory(hidden: tuple[int, ...], init_noise_std: float) -> Callable:
-    """``ppo.train``'s ``network_factory``: actor on "state", critic on "privileged_state",
-    tanh-normal; the initial std set as rpo.make_networks does (Brax's tanh-normal std is
-    softplus(raw) + 0.001 with raw ~ 0 at init)."""
-    from brax.training import distribution
-    from brax.training.agents.ppo import networks as ppo_networks
-
-    def make(observation_size, action_size, preprocess_observations_fn):
-        nets = ppo_networks.make_ppo_networks(
-            observation_size, action_size, preprocess_observations_fn=preprocess_observations_fn,
-            policy_hidden_layer_sizes=hidden, value_hidden_layer_sizes=hidden,
-            policy_obs_key="state", value_obs_key="privileged_state",
-            distribution_type="tanh_normal")
-        dist = distribution.NormalTanhDistribution(
-            event_size=action_size, var_scale=init_noise_std / math.log(2.0))
-        return nets.replace(parametric_action_distribution=dist)
-
-    return make
+def rpo_config(cfg: BraxPPOConfig) -> rpo.TrainConfig:
+    """The RPO config of the same networks: ``ppo.train`` gets ``rpo.network_factory`` of it
+    (the one factory of RPO's networks), and the export writes it into the policy file, so
+    policy.load_policy rebuilds exactly the networks ppo.train trained."""
+    return rpo.TrainConfig(hidden=cfg.hidden, init_noise_std=cfg.init_noise_std,
+                           num_seeds=cfg.num_seeds, seed=cfg.seed)
 
 
 def train_seed(benv: BraxBallBeam, cfg: BraxPPOConfig, seed: int, log=print):
@@ -146,7 +134,7 @@ def train_seed(benv: BraxBallBeam, cfg: BraxPPOConfig, seed: int, log=print):
             gae_lambda=cfg.gae_lambda, clipping_epsilon=cfg.clipping_epsilon,
             reward_scaling=cfg.reward_scaling, max_grad_norm=cfg.max_grad_norm,
             normalize_observations=True,
-            network_factory=network_factory(cfg.hidden, cfg.init_noise_std),
+            network_factory=rpo.network_factory(rpo_config(cfg)),
             seed=seed, num_evals=cfg.num_epochs + 1, run_evals=False,
             log_training_metrics=True,
             training_metrics_steps=max(cfg.env_steps // 20, cfg.steps_per_training_step),
@@ -175,17 +163,15 @@ def policy_controller(benv: BraxBallBeam, make_policy) -> Controller:
 
 
 def _export(path: Path, env_cfg: EnvConfig, cfg: BraxPPOConfig, stacked, prov: dict) -> str:
-    """The trained seeds as a project policy file: ppo.train's networks are the ones
-    rpo.make_networks builds for these hidden sizes, so (normalizer, policy, full mask)
-    loads with policy.load_policy and re-evaluates with make eval. Returns its path."""
+    """The trained seeds as a project policy file: ppo.train's networks are
+    rpo.network_factory's of :func:`rpo_config`, which the sidecar holds, so
+    (normalizer, policy, full mask) loads with policy.load_policy and re-evaluates with
+    make eval. Returns its path."""
     from ..config import to_dict
     from ..policy import export_policy
-    from ..rpo import TrainConfig
     normalizer, policy = stacked[0], stacked[1]
     mask = jnp.ones((cfg.num_seeds, 8), jnp.float32)
-    export_policy(path, env_cfg, TrainConfig(hidden=cfg.hidden, num_seeds=cfg.num_seeds,
-                                             seed=cfg.seeds[0]), (normalizer, policy, mask),
-                  cfg.seeds, prov)
+    export_policy(path, env_cfg, rpo_config(cfg), (normalizer, policy, mask), cfg.seeds, prov)
     return to_dict(Path(path).resolve())
 
 
