@@ -2,6 +2,13 @@
 # tested set of exact versions; pyproject.toml holds the compatible ranges).
 # GPU targets (*-gpu) run on the GPU machine with PYTHONPATH set instead of the venv,
 # through experiments/device/run.sh TARGET (docs/gpu.md).
+#
+# The commands (train, tune-pid, ablation, ... and their -gpu twins) are one table, below
+# "the command table": one line per command, expanded by the macros `twin` and `cpu` into
+# the targets. make paper / make paper-gpu run the same commands as phases:
+# ballbeam_mjx/experiments/paper.py's PHASES name each phase's make target beside its
+# command line, and tests/test_paper.py holds every phase's command to what `make -n TARGET`
+# prints, so the two lists cannot drift apart unnoticed. `make help` lists the table.
 
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
@@ -13,9 +20,7 @@ export PYTHONUNBUFFERED := 1
 # The command a result file records: the target and its options.
 RECORD = $@$(if $(ARGS), ARGS='$(ARGS)')
 
-.PHONY: install test train train-gpu eval tune-pid tune-pid-gpu ablation ablation-gpu ablation-smoke \
-	lqr obs-ablation obs-ablation-gpu robustness robustness-full robustness-gpu sim2sim sensing sensing-full sensing-gpu notebook report bench bench-gpu \
-	video gl brax-ppo brax-ppo-gpu export paper paper-gpu noise-returns clean
+.PHONY: install lock gl test ablation-smoke notebook video export help clean
 
 install: $(VENV)/.installed
 
@@ -30,7 +35,6 @@ $(VENV)/.installed: pyproject.toml $(LOCK)
 	@$(PY) -c "from ballbeam_mjx import render; render.check_gl()" 2>/dev/null || $(MAKE) --no-print-directory gl
 	touch $@
 
-.PHONY: lock
 # Regenerate the lock from the current venv: after a deliberate change (pip install -U X,
 # tests pass), `make lock` records every installed package but the project itself.
 lock:
@@ -64,79 +68,101 @@ TEST_WORKERS ?= 2
 test: install
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal tests $(ARGS)
 
+# ---- the command table -------------------------------------------------------------------
+# $(call cpu,T,ARGUMENTS): target T runs `python -m ballbeam_mjx ARGUMENTS $(ARGS)` in the
+# .venv (after install); $(call gpu,T,ARGUMENTS) the same with the GPU machine's python3;
+# $(call twin,T,ARGUMENTS,GPU ARGUMENTS) both, as T and T-gpu. Each records its command line
+# (make T ARGS='...') in BALLBEAM_COMMAND, which every result file's provenance holds.
+define cpu
+.PHONY: $(1)
+TABLE += $(1)
+COMMAND.$(1) = $(2)
+$(1): install
+	BALLBEAM_COMMAND="make $$(RECORD)" $$(PY) -m ballbeam_mjx $(2) $$(ARGS)
+endef
+
+define gpu
+.PHONY: $(1)
+TABLE += $(1)
+COMMAND.$(1) = $(2)
+$(1):
+	BALLBEAM_COMMAND="make $$(RECORD)" python3 -m ballbeam_mjx $(2) $$(ARGS)
+endef
+
+define twin
+$(call cpu,$(1),$(2))
+$(call gpu,$(1)-gpu,$(3))
+endef
+
 # The main job: CPU-sized by default (minutes on 2 cores), GPU preset when a GPU is present.
 # Starts over unless ARGS has --resume (make train ARGS=--resume continues an interrupted run).
-train: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx train $(if $(findstring --resume,$(ARGS)),,--fresh) $(ARGS)
+# train-gpu: the committed Table I RL row, 5 seeds vmapped on one GPU.
+FRESH = $(if $(findstring --resume,$(ARGS)),,--fresh)
+$(eval $(call twin,train,train $$(FRESH),train --preset gpu --fresh --write-results))
 
-# The committed Table I RL row: 5 seeds vmapped on one GPU.
-train-gpu:
-	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx train --preset gpu --fresh --write-results $(ARGS)
+# The committed PID rows, and every committed RL row re-evaluated from its policy file.
+$(eval $(call cpu,eval,eval))
 
-eval: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx eval $(ARGS)
-
-tune-pid: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx tune-pid $(ARGS)
-
-tune-pid-gpu:
-	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx tune-pid --preset gpu $(ARGS)
+# Table I's PID rows (the gain search); LQR (Table III's LQR rows, beyond the paper:
+# docs/beyond.md) on the full observation, identified with the searched PID gains.
+$(eval $(call twin,tune-pid,tune-pid,tune-pid --preset gpu))
+$(eval $(call twin,lqr,lqr,lqr --preset gpu))
 
 # Table II (H1-H3). H=H1|H2|H3 runs the subset that tests that hypothesis (ablation.py).
 H ?= all
-ablation-gpu:
-	BALLBEAM_COMMAND="make $(RECORD) H=$(H)" python3 -m ballbeam_mjx ablation --preset gpu --hypothesis $(H) $(ARGS)
-
-ablation: install
-	BALLBEAM_COMMAND="make $(RECORD) H=$(H)" $(PY) -m ballbeam_mjx ablation --hypothesis $(H) $(ARGS)
-
-# The whole ablation pipeline on the CPU with tiny budgets (also run by the tests).
-ablation-smoke: install
-	$(PY) -m ballbeam_mjx ablation --preset smoke --episodes 8 --out-dir runs/ablation_smoke $(ARGS)
-
-# Beyond the paper (docs/beyond.md). LQR on the full observation: CPU is enough (rows in table3.json).
-lqr: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx lqr $(ARGS)
+ablation ablation-gpu: RECORD += H=$(H)
+$(eval $(call twin,ablation,ablation --hypothesis $$(H),ablation --preset gpu --hypothesis $$(H)))
 
 # Which signal carries the advantage: 5 actor observation subsets x 5 seeds, one program.
 # At Table I's budget (20M env steps per run) the full-8 subset is Table I's run (same config
 # and seeds) and is reused from table1.json, so 4 subsets x 5 seeds train in one program.
-obs-ablation-gpu:
-	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx ablation --preset gpu --hypothesis obs $(ARGS)
-
-obs-ablation: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx ablation --hypothesis obs $(ARGS)
+$(eval $(call twin,obs-ablation,ablation --hypothesis obs,ablation --preset gpu --hypothesis obs))
 
 # RL (committed policy), PID (v_max 0.1) and LQR under 16 conditions; CPU: 50 episodes
 # into runs/robustness_cpu; robustness-full / -gpu: the full protocol (1000 x 10 s) into
 # experiments/results (evaluation only: 37 minutes on 2 CPU cores).
-robustness: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx robustness $(ARGS)
-
-robustness-full: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx robustness --preset full $(ARGS)
-
-robustness-gpu:
-	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx robustness --preset gpu $(ARGS)
+$(eval $(call twin,robustness,robustness,robustness --preset gpu))
+$(eval $(call cpu,robustness-full,robustness --preset full))
 
 # Engine cross-check (docs/tools.md): RL, PID and LQR on the evaluation protocol (200 episodes)
 # in MuJoCo's C engine (mj_step, hierarchy on the host) beside MJX -> sim2sim.json (CPU).
-sim2sim: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx sim2sim $(ARGS)
+$(eval $(call cpu,sim2sim,sim2sim))
 
 # Table V (docs/beyond.md, realistic sensing; CPU part): the filtered PID searched under noise x1 and LQG designed,
 # then PID, filtered PID, LQR, LQG and the committed RL policy at noise x0/x0.3/x1/x3 and
 # x1 + latency. CPU: 50 episodes into runs/sensing_cpu; sensing-full: the protocol
 # (1000 x 10 s) into experiments/results (gains to experiments/configs). ARGS=--reuse-gains
 # evaluates the gains already there without searching.
-sensing: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx sensing $(ARGS)
+$(eval $(call twin,sensing,sensing,sensing --preset gpu))
+$(eval $(call cpu,sensing-full,sensing --preset full))
 
-sensing-full: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx sensing --preset full $(ARGS)
+# Why a policy on PID's inputs learned to drop the ball under noise (noise_returns.json).
+$(eval $(call cpu,noise-returns,noise-returns))
 
-sensing-gpu:
-	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx sensing --preset gpu $(ARGS)
+# REPORT.md and README's results block from the result files; speed: bench_<device>.json.
+$(eval $(call twin,report,report,report))
+$(eval $(call twin,bench,bench,bench --preset gpu))
+
+# Stock Brax PPO on the Brax adapter (brax_env.py): the "Brax PPO (stock)" row of table1.json.
+# brax-ppo: the CPU budget (1 seed, about 10 minutes on 2 cores); brax-ppo-gpu: Table I's.
+$(eval $(call twin,brax-ppo,brax-ppo --preset cpu --out-dir experiments/results,brax-ppo --preset gpu --out-dir experiments/results))
+
+# The whole paper in one command: every phase as its own command (a target of this table),
+# skipped when its results already carry this commit, so a call cut off by the GPU
+# machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
+# paper-gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, report (one GPU).
+# paper: brax-ppo (CPU budget), sim2sim, eval, report. ARGS="--only lqr,train" / "--force" /
+# "--time-limit-s 540" (start no phase that would not end in time, by its last recorded time).
+$(eval $(call twin,paper,paper --device cpu,paper --device gpu))
+
+# Every target of the table and its command (-gpu: python3 on the GPU machine; ARGS appended).
+help:
+	@$(foreach t,$(TABLE),printf 'make %-18s python -m ballbeam_mjx %s\n' '$(t)' '$(value COMMAND.$(t))';)
+
+# ---- other targets ---------------------------------------------------------------------------
+# The whole ablation pipeline on the CPU with tiny budgets (also run by the tests).
+ablation-smoke: install
+	$(PY) -m ballbeam_mjx ablation --preset smoke --episodes 8 --out-dir runs/ablation_smoke $(ARGS)
 
 # JupyterLab from its own lock (requirements-notebook.lock: exact versions of jupyterlab and
 # what it needs beyond requirements.lock), --no-deps: nothing outside the two locks.
@@ -147,35 +173,6 @@ $(VENV)/.notebook: $(VENV)/.installed $(NB_LOCK)
 
 notebook: $(VENV)/.notebook
 	$(VENV)/bin/jupyter lab experiments/notebooks/explore_rollouts.ipynb
-
-report: install
-	$(PY) -m ballbeam_mjx report $(ARGS)
-
-bench: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx bench $(ARGS)
-
-bench-gpu:
-	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx bench --preset gpu $(ARGS)
-
-# Stock Brax PPO on the Brax adapter (brax_env.py): the "Brax PPO (stock)" row of table1.json.
-# brax-ppo: the CPU budget (1 seed, about 10 minutes on 2 cores); brax-ppo-gpu: Table I's.
-brax-ppo: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx brax-ppo --preset cpu --out-dir experiments/results $(ARGS)
-
-brax-ppo-gpu:
-	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx brax-ppo --preset gpu --out-dir experiments/results $(ARGS)
-
-# The whole paper in one command (ballbeam_mjx/experiments/paper.py holds the phase lists):
-# every phase as its own command, skipped when its results already carry this commit, so a
-# call cut off by the GPU machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
-# paper-gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, report (one GPU).
-# paper: brax-ppo (CPU budget), sim2sim, eval, report. ARGS="--only lqr,train" / "--force" /
-# "--time-limit-s 540" (start no phase that would not end in time, by its last recorded time).
-paper-gpu:
-	BALLBEAM_COMMAND="make $(RECORD)" python3 -m ballbeam_mjx paper --device gpu $(ARGS)
-
-paper: install
-	BALLBEAM_COMMAND="make $(RECORD)" $(PY) -m ballbeam_mjx paper --device cpu $(ARGS)
 
 # RL (committed policy) and PID (v_max 0.1) from the same start, side by side, e(t) under
 # the frames: experiments/results/rl_vs_pid.mp4 and .gif (a few minutes on 2 CPU cores).

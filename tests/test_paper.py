@@ -5,13 +5,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import shlex
+import shutil
+import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
 from ballbeam_mjx import results
-from ballbeam_mjx.config import ConfigError, EvalConfig
+from ballbeam_mjx.config import REPO_ROOT, ConfigError, EvalConfig
 from ballbeam_mjx.experiments import paper
 
 COMMIT = "c0ffee" * 6 + "abcd"
@@ -150,6 +154,36 @@ def test_phase_lists_parse_and_depend_backwards():
             assert set(p.after) <= {q.name for q in phases[:i]} | {"*"}
             for o in p.outputs:
                 assert o.rows in (None, paper.ALL_ROWS) or all(isinstance(n, str) for n in o.rows())
+
+
+def _make_runs(target: str) -> tuple[str, list[str], str]:
+    """(interpreter, ballbeam_mjx arguments, BALLBEAM_COMMAND) of ``make TARGET`` with no
+    ARGS, from ``make -n`` (install taken as done; no outer make's flags or variables)."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES", "ARGS", "H")}
+    out = subprocess.run(["make", "-n", "--no-print-directory", "-o", ".venv/.installed",
+                          target, "ARGS="], cwd=REPO_ROOT, env=env, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    (line,) = [ln for ln in out.stdout.splitlines() if "-m ballbeam_mjx" in ln]
+    words = shlex.split(line)
+    at = words.index("-m")
+    assert words[at + 1] == "ballbeam_mjx" and at == 2 and words[0].startswith("BALLBEAM_COMMAND=")
+    return words[1], words[at + 2:], words[0].split("=", 1)[1]
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="no make")
+def test_every_phase_runs_its_make_target_command():
+    """One command table: each phase's command line is what its make target runs (the
+    Makefile's twin macro, printed by make -n), a GPU phase's target is a -gpu one (python3
+    on the GPU machine), a CPU phase's one of the .venv's python."""
+    for device, phases in paper.PHASES.items():
+        for p in phases:
+            python, args, command = _make_runs(p.target)
+            assert tuple(args) == p.argv[3:], f"{device} phase {p.name} vs make {p.target}"
+            assert command.split()[:2] == ["make", p.target]
+            assert p.target.endswith("-gpu") == (device == "gpu"), p.target
+            assert python == ("python3" if device == "gpu" else ".venv/bin/python")
 
 
 def test_shared_table_rows_checked_per_row(tmp_path):

@@ -8,6 +8,10 @@ same CLI its single make target uses: its GPU memory is freed when it ends, a fa
 its exit status, and its result files record ``BALLBEAM_COMMAND`` = "make paper-gpu (phase
 NAME)" and the commit this command read at its start (``BALLBEAM_GIT_COMMIT``).
 
+One command table: each phase names that make target (``Phase.target``, a line of the
+Makefile's command table) beside its command line, and tests/test_paper.py holds the two
+equal (what ``make -n TARGET`` prints), so a command changed in one place fails the tests.
+
 The skip rule, so that a run cut off by the GPU machine's 10-minute limit finishes in a
 second call: at a clean commit C, a phase is skipped when
 
@@ -72,6 +76,7 @@ class Phase:
     argv: tuple[str, ...]  # the child's command line
     outputs: tuple[Output, ...] = ()
     after: tuple[str, ...] = ()  # phases whose results this one reads ("*": every earlier one)
+    target: Optional[str] = None  # the make target that runs the same command (the table's)
 
 
 def cli(*args: str) -> tuple[str, ...]:
@@ -111,29 +116,34 @@ def _brax_row():
 PHASES: dict[str, tuple[Phase, ...]] = {
     "gpu": (
         Phase("tune-pid", cli("tune-pid", "--preset", "gpu"),
-              (Output(CONFIG_DIR / "pid_gains.json"), _table("table1.json", _pid_rows))),
+              (Output(CONFIG_DIR / "pid_gains.json"), _table("table1.json", _pid_rows)),
+              target="tune-pid-gpu"),
         Phase("lqr", cli("lqr", "--preset", "gpu"),
               (Output(CONFIG_DIR / "lqr_gains.json"), _table("table3.json", _lqr_rows)),
-              after=("tune-pid",)),
+              after=("tune-pid",), target="lqr-gpu"),
         Phase("train", cli("train", "--preset", "gpu", "--fresh", "--write-results"),
-              (_table("table1.json", _rl_row),)),
+              (_table("table1.json", _rl_row),), target="train-gpu"),
         Phase("sensing", cli("sensing", "--preset", "gpu"),
               (_table("table5.json", ALL_ROWS), Output(CONFIG_DIR / "pid_filtered_gains.json")),
-              after=("tune-pid", "lqr", "train")),
+              after=("tune-pid", "lqr", "train"), target="sensing-gpu"),
         Phase("robustness", cli("robustness", "--preset", "gpu"),
-              (_table("table4.json", ALL_ROWS),), after=("tune-pid", "lqr", "train")),
+              (_table("table4.json", ALL_ROWS),), after=("tune-pid", "lqr", "train"),
+              target="robustness-gpu"),
         Phase("ablation", cli("ablation", "--preset", "gpu", "--hypothesis", "all"),
-              (_table("table2.json", _ablation_rows("all")),)),
+              (_table("table2.json", _ablation_rows("all")),), target="ablation-gpu"),
         Phase("obs", cli("ablation", "--preset", "gpu", "--hypothesis", "obs"),
-              (_table("table3.json", _ablation_rows("obs")),), after=("train",)),
-        Phase("report", cli("report"), after=("*",)),
+              (_table("table3.json", _ablation_rows("obs")),), after=("train",),
+              target="obs-ablation-gpu"),
+        Phase("report", cli("report"), after=("*",), target="report-gpu"),
     ),
     "cpu": (
-        Phase("brax-ppo", cli("brax-ppo", "--preset", "cpu", "--out-dir", str(results.RESULTS_DIR)),
-              (_table("table1.json", _brax_row), _table("brax_ppo_history.json", None))),
-        Phase("sim2sim", cli("sim2sim"), (_table("sim2sim.json", None),)),
-        Phase("eval", cli("eval"), after=("brax-ppo",)),
-        Phase("report", cli("report"), after=("*",)),
+        Phase("brax-ppo", cli("brax-ppo", "--preset", "cpu", "--out-dir",
+                              results.RESULTS_DIR.relative_to(REPO_ROOT).as_posix()),
+              (_table("table1.json", _brax_row), _table("brax_ppo_history.json", None)),
+              target="brax-ppo"),
+        Phase("sim2sim", cli("sim2sim"), (_table("sim2sim.json", None),), target="sim2sim"),
+        Phase("eval", cli("eval"), after=("brax-ppo",), target="eval"),
+        Phase("report", cli("report"), after=("*",), target="report"),
     ),
 }
 
