@@ -159,9 +159,9 @@ ACTIVATION = "swish"  # the MLPs' (Brax's default); export.py writes the same la
 
 
 def network_factory(cfg: TrainConfig) -> Callable:
-    """THE actor-critic of this project, as stock ``ppo.train``'s ``network_factory``
-    (observation_size, action_size, preprocess_observations_fn): actor on "state", critic
-    on "privileged_state", ``cfg.hidden`` MLPs, tanh-normal actions. RPO's networks
+    """The one builder of this project's actor-critic, as stock ``ppo.train``'s
+    ``network_factory`` (observation_size, action_size, preprocess_observations_fn): actor
+    on "state", critic on "privileged_state", ``cfg.hidden`` MLPs, tanh-normal actions. RPO's networks
     (:func:`make_networks`), stock Brax PPO's (experiments/brax_ppo.py) and so every policy
     file and its export (policy.py, export.py) come from here, so the two trainers' policies
     load and export alike.
