@@ -132,8 +132,8 @@ def shard_runs(tree, n_runs: int):
         if isinstance(x, jax.Array) and x.ndim and x.shape[0] == n_runs else x, tree)
 
 
-HISTORY_KEYS = ("env_steps", "reward_per_step", "episode_return", "eval_sr", "failure_rate",
-                "wall_s", "train_call_s", "eval_call_s")
+HISTORY_KEYS = ("env_steps", "reward_per_step", "episode_return", "eval_sr", "eval_se_mm",
+                "eval_cont_s", "failure_rate", "wall_s", "train_call_s", "eval_call_s")
 
 
 class TrainResult(NamedTuple):
@@ -159,6 +159,10 @@ class Loop:
     run_dir: Optional[Path] = None  # checkpoints (None: none written)
     resume: bool = False  # continue from the newest checkpoint in run_dir
     stop_when_sr: Optional[float] = None  # end once every run's monitoring SR reaches it
+    # ... and, where given, its monitoring SE (mm) and CONT (s) are at most these: a policy
+    # that settles close and soon, not one at the edge of the success tolerance
+    stop_se_mm: Optional[float] = None
+    stop_cont_s: Optional[float] = None
     # end once every run has reached stop_when_sr or gone this many calls without raising
     # its best monitoring SR by PLATEAU_GAIN points (None: never for a plateau)
     plateau_calls: Optional[int] = None
@@ -170,14 +174,19 @@ class Loop:
 PLATEAU_GAIN = 2.0  # SR points a run's best monitoring SR must gain to count as progress
 
 
-def finished(eval_sr: Sequence[Sequence[float]], loop: Loop) -> bool:
-    """Whether every run is done by the loop's rules after the calls so far (``eval_sr``:
-    per call, per run): solved (monitoring SR >= stop_when_sr), or, with plateau_calls = K,
-    no gain of PLATEAU_GAIN points over its best of the calls before the last K."""
-    if not eval_sr or (loop.stop_when_sr is None and loop.plateau_calls is None):
+def finished(history: dict, loop: Loop) -> bool:
+    """Whether every run is done by the loop's rules after the calls so far (``history``'s
+    monitoring metrics: per call, per run): solved (monitoring SR >= stop_when_sr, SE <=
+    stop_se_mm and CONT <= stop_cont_s where given), or, with plateau_calls = K, no gain of
+    PLATEAU_GAIN SR points over its best of the calls before the last K."""
+    if not history["eval_sr"] or (loop.stop_when_sr is None and loop.plateau_calls is None):
         return False
-    sr = np.asarray(eval_sr, np.float64)  # [calls, runs]
+    sr = np.asarray(history["eval_sr"], np.float64)  # [calls, runs]
     solved = sr[-1] >= (np.inf if loop.stop_when_sr is None else loop.stop_when_sr)
+    for key, bound in (("eval_se_mm", loop.stop_se_mm), ("eval_cont_s", loop.stop_cont_s)):
+        if bound is not None:  # a history from before the key was kept: not solved yet
+            last = (history.get(key) or [[np.inf] * sr.shape[1]])[-1]
+            solved &= np.asarray(last, np.float64) <= bound
     k = loop.plateau_calls
     if k is None or len(sr) <= k:
         return bool(solved.all())
@@ -185,16 +194,21 @@ def finished(eval_sr: Sequence[Sequence[float]], loop: Loop) -> bool:
     return bool((solved | stalled).all())
 
 
+MONITOR_KEYS = ("SR", "SE_mm", "CONT_s")  # what the monitoring evaluation reports per run
+
+
 def _monitor(env, controller, cfg: EvalConfig, caps) -> Callable:
-    """Monitoring SR per run on ``cfg``'s episodes (a list of Python floats)."""
+    """The monitoring evaluation on ``cfg``'s episodes: {metric: per run (Python floats)}
+    for MONITOR_KEYS."""
     n = caps.shape[0]
 
-    def sr(ts):
+    def monitor(ts):
         per_ep, _ = evaluate(env, controller, rpo.policy_params(ts), cfg, batch_params=True,
                              v_max=caps)
-        return [summarize({k: v[s] for k, v in per_ep.items()})["SR"] for s in range(n)]
+        runs = [summarize({k: v[s] for k, v in per_ep.items()}) for s in range(n)]
+        return {k: [r[k] for r in runs] for k in MONITOR_KEYS}
 
-    return sr
+    return monitor
 
 
 def _start(tr: rpo.Trainer, runs: Runs, loop: Loop, meta: dict):
@@ -207,14 +221,16 @@ def _start(tr: rpo.Trainer, runs: Runs, loop: Loop, meta: dict):
     return checkpoint.restore(loop.run_dir, abstract, meta)
 
 
-def _record(history: dict, ts, metrics, sr, t_start: float, dt_call: float, dt_eval: float):
+def _record(history: dict, ts, metrics, mon: dict, t_start: float, dt_call: float,
+            dt_eval: float):
     last = {k: np.asarray(v)[:, -1] for k, v in metrics.items()}
     history["env_steps"].append(float(np.asarray(ts.env_steps)[0]))
     history["reward_per_step"].append(
         [float(x) for x in np.asarray(metrics["reward_per_step"]).mean(1)])
     history["episode_return"].append([float(x) for x in last["episode_return"]])
     history["failure_rate"].append([float(x) for x in last["failure_rate"]])
-    history["eval_sr"].append([float(x) for x in sr])
+    for key, name in (("eval_sr", "SR"), ("eval_se_mm", "SE_mm"), ("eval_cont_s", "CONT_s")):
+        history.setdefault(key, []).append([float(x) for x in mon[name]])
     history["wall_s"].append(time.time() - t_start)
     history["train_call_s"].append(dt_call)  # the first call includes the compile
     history["eval_call_s"].append(dt_eval)  # the first includes the monitor's compile
@@ -255,7 +271,7 @@ def _train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant]
         raise ConfigError(f"{loop.run_dir} already holds checkpoints: pass --resume to "
                           "continue that run or --fresh to start over")
     start, ts, history = _start(tr, runs, loop, meta)
-    if finished(history["eval_sr"], loop):
+    if finished(history, loop):
         start = cfg.num_calls  # resumed after the stop: nothing left to train
     ts = shard_runs(ts, runs.n)
     chunk = chunk_program(tr, cfg.iterations_per_call)
@@ -277,11 +293,11 @@ def _train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant]
         if warm is not None:
             warm.result()  # re-raises what the warm-up raised
             warm = None
-        sr = monitor(ts)  # Python floats: blocks until the evaluation is done
-        _record(history, ts, metrics, sr, t_start, dt_call, time.time() - t1)
+        mon = monitor(ts)  # Python floats: blocks until the evaluation is done
+        _record(history, ts, metrics, mon, t_start, dt_call, time.time() - t1)
         if progress_fn is not None:
-            progress_fn(call + 1, metrics, sr, history)
-        solved = finished(history["eval_sr"], loop)
+            progress_fn(call + 1, metrics, mon["SR"], history)
+        solved = finished(history, loop)
         last = call + 1 == cfg.num_calls or solved
         stopped = (loop.stop_after_calls is not None and not last
                    and call + 1 - start >= loop.stop_after_calls)

@@ -77,10 +77,12 @@ def test_training_stops_once_the_monitor_says_solved(tmp_path, monkeypatch):
     seen = []
 
     def fake_monitor(env, controller, cfg, caps):
-        def sr(ts):  # unsolved at the first call, solved from the second on
+        def monitor(ts):  # unsolved at the first call, solved from the second on
             seen.append(float(np.asarray(ts.env_steps)[0]))
-            return [presets.STOP_WHEN_SR["cpu"] if len(seen) >= 2 else 0.0] * caps.shape[0]
-        return sr
+            sr = presets.STOP_WHEN_SR["cpu"] if len(seen) >= 2 else 0.0
+            return {"SR": [sr] * caps.shape[0], "SE_mm": [1.0] * caps.shape[0],
+                    "CONT_s": [1.0] * caps.shape[0]}
+        return monitor
 
     monkeypatch.setattr(training, "_monitor", fake_monitor)
     assert "gpu" not in presets.STOP_WHEN_SR

@@ -37,6 +37,7 @@ def progress_printer(cfg: rpo.TrainConfig, n_runs: int, log=print) -> Callable:
             f"  ep return {np.mean(m['episode_return']):8.2f}"
             f"  fail {100 * np.mean(m['failure_rate']):5.1f}%  e_goal {float(m['e_goal'][0]):.2f}"
             f"  eval SR {np.mean(sr):5.1f}% (per run {' '.join(f'{x:.0f}' for x in sr)};"
+            f" SE {np.mean(history['eval_se_mm'][-1]):.1f} mm, CONT {np.mean(history['eval_cont_s'][-1]):.2f} s;"
             f" {history['eval_call_s'][-1]:.1f} s)  at {history['wall_s'][-1]:.0f} s")
 
     return show
