@@ -211,6 +211,60 @@ def initial_states(env: BallBeamEnv, seed: int, episodes: int, p_g=None) -> EnvS
     return jax.vmap(lambda p: env.reset_to(p, p_g=p_g))(p_b)
 
 
+def example_episode(e) -> int:
+    """The evaluation episode the figures show: the one whose ball starts farthest out
+    (``e``: error traces [episodes, T+1]; the initial states are the same for everyone)."""
+    return int(np.argmax(np.abs(np.asarray(e)[:, 0])))
+
+
+# The inputs of one episode's rollout, in the order every evaluation program takes them:
+# the controller's params, the velocity cap, the initial state, the disturbance (None: the
+# nominal protocol), the sensors' noise key and MJX model fields swapped into env.model.
+EPISODE_INPUTS = ("params", "v_max", "state", "disturbance", "key", "model")
+
+
+def along(*inputs: str) -> tuple:
+    """One vmap level's in_axes over EPISODE_INPUTS: axis 0 of the named inputs, the
+    others shared along it."""
+    unknown = set(inputs) - set(EPISODE_INPUTS)
+    if unknown:
+        raise ValueError(f"not an episode input: {sorted(unknown)}")
+    return tuple(0 if name in inputs else None for name in EPISODE_INPUTS)
+
+
+EPISODES = along("state", "key")  # each episode its initial state and noise key
+RUNS = along("params", "v_max")  # each run (seed, candidate, cap) its params and cap
+
+
+@functools.lru_cache(maxsize=64)
+def program(env: BallBeamEnv, controller: Controller, cfg: EvalConfig, axes: tuple,
+            keep_traces: bool = False, draw_set: bool = False):
+    """The jitted evaluation program ``fn(params, v_max, state, disturbance, key, model)``
+    (EPISODE_INPUTS): one ``cfg.duration_s`` episode of :func:`rollout`, vmapped once per
+    entry of ``axes``, innermost first, each entry the in_axes of a level (:func:`along`),
+    e.g. (EPISODES, RUNS); it returns (metrics, traces or None) with one leading axis per
+    level, outermost first. Every evaluation is one of these: the protocol
+    (:func:`evaluate`), the robustness suite (conditions as model fields, initial states,
+    disturbances and noise keys) and Table V's grid (runs x noise conditions).
+    ``draw_set``: ``fn(params, v_max)`` on the evaluation set of ``cfg.seed``, drawn inside
+    the program (the nominal protocol). Cached: one compile per env, controller, protocol
+    and axes."""
+    n_steps = int(round(cfg.duration_s * env.cfg.task.high_level_hz))
+
+    def one(params, v_max, state, dist, key, fields):
+        model = None if fields is None else env.model.replace(**fields)
+        return rollout(env, controller, params, state.replace(v_max=v_max), n_steps,
+                       keep_traces, cfg, dist, key, model)
+
+    run = one
+    for in_axes in axes:
+        run = jax.vmap(run, in_axes=in_axes)
+    if draw_set:
+        return jax.jit(lambda params, v_max: run(
+            params, v_max, initial_states(env, cfg.seed, cfg.episodes), None, None, None))
+    return jax.jit(run)
+
+
 @functools.lru_cache(maxsize=64)
 def make_evaluator(env: BallBeamEnv, controller: Controller, cfg: EvalConfig,
                    keep_traces: bool = False, batch_params: bool = False,
@@ -218,42 +272,17 @@ def make_evaluator(env: BallBeamEnv, controller: Controller, cfg: EvalConfig,
     """The jitted evaluation ``fn(params, v_max)`` on the fixed evaluation set (cached: one
     compile per env/controller/protocol, however often it is called). ``disturbed``:
     ``fn(params, v_max, disturbance)``, every episode with its own noise key
-    (sensing.noise_keys of the set's seed: the same draws for every controller)."""
+    (sensing.noise_keys of the set's seed: the same draws for every controller); its
+    program takes the initial states as an argument, so sets of one size from different
+    seeds (the search's two stages) share one compile."""
     cfg.validate()
-    if disturbed:
-        program = _disturbed_program(env, controller, dataclasses.replace(cfg, seed=0),
-                                     keep_traces, batch_params)
-        states = initial_states(env, cfg.seed, cfg.episodes)
-        keys = sensing.noise_keys(cfg.seed, cfg.episodes)
-        return lambda params, v_max, dist: program(params, v_max, dist, states, keys)
-    n_steps = int(round(cfg.duration_s * env.cfg.task.high_level_hz))
-
-    def one(p, v_max, s):
-        return rollout(env, controller, p, s.replace(v_max=v_max), n_steps, keep_traces, cfg)
-
-    run = jax.vmap(one, in_axes=(None, None, 0))
-    if batch_params:
-        run = jax.vmap(run, in_axes=(0, 0, None))
-    return jax.jit(lambda params, v_max: run(params, v_max,
-                                              initial_states(env, cfg.seed, cfg.episodes)))
-
-
-@functools.lru_cache(maxsize=16)
-def _disturbed_program(env: BallBeamEnv, controller: Controller, cfg: EvalConfig,
-                       keep_traces: bool, batch_params: bool):
-    """jit(fn(params, v_max, disturbance, initial states, noise keys)): the states are an
-    argument, so sets of one size from different seeds (the search's two stages) share
-    one compile."""
-    n_steps = int(round(cfg.duration_s * env.cfg.task.high_level_hz))
-
-    def one(p, v_max, d, s, k):
-        return rollout(env, controller, p, s.replace(v_max=v_max), n_steps, keep_traces, cfg,
-                       d, k)
-
-    run = jax.vmap(one, in_axes=(None, None, None, 0, 0))
-    if batch_params:
-        run = jax.vmap(run, in_axes=(0, 0, None, None, None))
-    return jax.jit(run)
+    axes = (EPISODES, RUNS) if batch_params else (EPISODES,)
+    if not disturbed:
+        return program(env, controller, cfg, axes, keep_traces, draw_set=True)
+    run = program(env, controller, dataclasses.replace(cfg, seed=0), axes, keep_traces)
+    states = initial_states(env, cfg.seed, cfg.episodes)
+    keys = sensing.noise_keys(cfg.seed, cfg.episodes)
+    return lambda params, v_max, dist: run(params, v_max, states, dist, keys, None)
 
 
 def evaluate(env: BallBeamEnv, controller: Controller, params: Any,
