@@ -9,11 +9,12 @@ import json
 import os
 import re
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
+import jax
+import mujoco
 import numpy as np
 
 from . import faults, runlock
@@ -43,7 +44,6 @@ def git_commit() -> str:
 
 
 def device_name() -> str:
-    import jax
     d = jax.devices()[0]
     return f"{d.platform}:{getattr(d, 'device_kind', d.platform)} x{jax.device_count()}"
 
@@ -51,24 +51,15 @@ def device_name() -> str:
 def device_slug() -> str:
     """The device as result file names spell it: 'cpu', 'nvidia_h100_80gb_hbm3' (bench_<slug>.json,
     paper_<slug>.json)."""
-    import jax
     if jax.default_backend() == "cpu":
         return "cpu"
     return re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
 
 
-def command_line() -> str:
-    """The command as the user gave it: BALLBEAM_COMMAND (the make target and its ARGS),
-    else the CLI's arguments."""
-    return os.environ.get("BALLBEAM_COMMAND") or " ".join(["python -m ballbeam_mjx"] + sys.argv[1:])
-
-
 def provenance(config: Any, wall_s: float, seeds: Optional[Sequence[int]] = None,
                command: Optional[str] = None) -> dict:
-    import jax
-    import mujoco
     return {
-        "command": command or command_line(),
+        "command": command or runlock.command_line(),
         "git_commit": git_commit(),
         "device": device_name(),
         "jax": jax.__version__,
@@ -191,7 +182,7 @@ def t_interval(values: Sequence[float], level: float = LEVEL) -> list[float]:
     Why not a bootstrap over seeds: at 5 seeds a percentile bootstrap of the mean covers
     about 83% of the time for a nominal 95% and is about 0.6 of this width; the t-interval's
     coverage is exact for normal values (tests/test_metrics.py measures both)."""
-    from scipy import stats
+    from scipy import stats  # lazy: half a second to import, and only intervals need it
     x = np.asarray(values, np.float64)
     half = stats.t.ppf(0.5 + level / 2, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x))
     return [float(x.mean() - half), float(x.mean() + half)]
@@ -201,7 +192,7 @@ def wilson(successes: float, n: int, level: float = LEVEL) -> list[float]:
     """Wilson's score interval of a rate (successes of n episodes), in %: close to its
     nominal coverage at any rate, 0% and 100% included (a normal interval has zero width
     there)."""
-    from scipy import stats
+    from scipy import stats  # lazy: half a second to import, and only intervals need it
     z = stats.norm.ppf(0.5 + level / 2)
     p = successes / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Iterator, Optional
@@ -25,6 +26,13 @@ from .config import ConfigError
 
 LOCK_NAME = ".lock"
 _held: dict = {}  # resolved directory -> [file descriptor, depth] of this process
+
+
+def command_line() -> str:
+    """The command as the user gave it: BALLBEAM_COMMAND (the make target and its ARGS),
+    else the CLI's arguments (a lock file names its holder by it, a result's provenance
+    records it)."""
+    return os.environ.get("BALLBEAM_COMMAND") or " ".join(["python -m ballbeam_mjx"] + sys.argv[1:])
 
 
 def _holder(fd: int) -> str:
@@ -39,7 +47,6 @@ def _holder(fd: int) -> str:
 
 
 def _acquire(d: Path, wait_s: float, hint: str) -> int:
-    from .results import command_line
     try:
         d.mkdir(parents=True, exist_ok=True)
         fd = os.open(d / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
