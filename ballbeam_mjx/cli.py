@@ -396,8 +396,8 @@ def cmd_bench(args, s: Settings) -> None:
                        else "profile" if args.profile else "")
     if args.profile:
         from .experiments import profile
-        bench.run_profile(train_cfg, s.eval, s.env, tag=tag,
-                          caps=profile.parse_caps(args.caps) if args.caps else None)
+        profile.run_profile(train_cfg, s.eval, s.env, tag=tag,
+                            caps=profile.parse_caps(args.caps) if args.caps else None)
         return
     bench.run(presets.BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=tag,
               solve_only=args.solve_only, eval_only=args.eval_only,

@@ -130,8 +130,8 @@ def test_profile_writes_after_every_cap(tmp_path, monkeypatch):
     monkeypatch.setattr(profile, "component_profile", lambda *a: {})
     monkeypatch.setattr(profile, "train_profile", lambda *a: {"full": {}})
     with pytest.raises(KeyboardInterrupt):
-        bench.run_profile(presets.TRAIN["smoke"], out_dir=tmp_path,
-                          caps=((4, 4, False), (1, 1, False)), log=lambda *_: None)
+        profile.run_profile(presets.TRAIN["smoke"], out_dir=tmp_path,
+                            caps=((4, 4, False), (1, 1, False)), log=lambda *_: None)
     doc = json.loads(bench.bench_path(tmp_path).read_text())["phases"]["profile"]
     assert doc["complete"] is False and [r["caps"] for r in doc["profile"]] == [[4, 4, False]]
     assert doc["profile"][0]["training"] == {"full": {}} and "git_commit" in doc["provenance"]

@@ -31,7 +31,8 @@ from .train import clear_run, train_and_evaluate
 SOLVE_SEEDS = (1, 5)  # time to solve: one seed, then this many vmapped seeds
 
 
-def _median_time(fn, *args, repeats: int = 3) -> float:
+def median_time(fn, *args, repeats: int = 3) -> float:
+    """The median wall time of ``repeats`` calls of ``fn(*args)``, each waited for."""
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -66,7 +67,7 @@ def env_throughput(env: BallBeamEnv, sizes, steps: int = 60, log=print) -> list[
             t0 = time.perf_counter()
             state = jax.block_until_ready(run(state))
             first = time.perf_counter() - t0
-            t = _median_time(run, state)
+            t = median_time(run, state)
         except Exception as err:  # out of memory: stop growing
             log(f"  env batch {n}: failed ({type(err).__name__}); stopping here")
             break
@@ -96,14 +97,14 @@ def _throughput(env_cfg: EnvConfig, rl_env: BallBeamEnv, sizes, train_cfg: rpo.T
     t0 = time.perf_counter()
     ts = jax.block_until_ready(chunk(ts))
     first = time.perf_counter() - t0
-    t_call = _median_time(chunk, ts, repeats=2)
+    t_call = median_time(chunk, ts, repeats=2)
     rate = train_cfg.iterations_per_call * train_cfg.steps_per_iteration / t_call
     log(f"  {rate:,.0f} env steps/s while training ({train_cfg.num_envs} envs); "
         f"compile {first - t_call:.1f} s")
     return env_rows, rate, first - t_call
 
 
-def _eval_time(env_cfg: EnvConfig, eval_cfg: EvalConfig, log):
+def eval_time(env_cfg: EnvConfig, eval_cfg: EvalConfig, log):
     """(median s, first call s) of the evaluation protocol with a PID."""
     log("evaluation time (1000 episodes x 10 s, PID)")
     pid_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
@@ -114,7 +115,7 @@ def _eval_time(env_cfg: EnvConfig, eval_cfg: EvalConfig, log):
     jax.block_until_ready(evaluate(pid_env, ctrl, gains, eval_cfg))
     first = time.perf_counter() - t0
     # Median of 3 calls on an accelerator; one on the CPU, where a call takes 20-40 s.
-    t = _median_time(evaluate, pid_env, ctrl, gains, eval_cfg,
+    t = median_time(evaluate, pid_env, ctrl, gains, eval_cfg,
                      repeats=1 if jax.default_backend() == "cpu" else 3)
     log(f"  {t:.2f} s (first call with compile {first:.1f} s)")
     return t, first
@@ -204,7 +205,7 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         m["env_rows"], m["train_rate"], m["compile_s"] = _throughput(env_cfg, rl_env, sizes,
                                                                      train_cfg, log)
     if not solve_only:
-        m["eval_s"], m["eval_first"] = _eval_time(env_cfg, eval_cfg, log)
+        m["eval_s"], m["eval_first"] = eval_time(env_cfg, eval_cfg, log)
     solve_cfg = None if eval_only else solve_cfg
     path, tag = bench_path(out_dir), tag or "default"
     # The throughput phases use PRNGKey(0); the time-to-solve runs use the solve config's seeds.
@@ -231,30 +232,6 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
     log(f"wrote {shown(path)} (phase {tag!r})")
     _summary(doc, {n: k for n, k in ((1, "time_to_solve_s"), (5, "time_to_solve_5_seeds_s"))
                    if n in solve}, log)
-    return doc
-
-
-def run_profile(train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig = EvalConfig(),
-                env_cfg: EnvConfig = EnvConfig(), out_dir: Path = results.RESULTS_DIR,
-                tag: str = "profile", caps=None, log=print) -> dict:
-    """experiments/profile.py's measurements as the bench phase ``tag``."""
-    from . import profile
-    caps = caps or profile.CAPS
-    t0 = time.time()
-
-    def write(body: dict, complete: bool) -> dict:
-        """After every cap (complete=False until the last), as the bench writes its phases."""
-        prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg,
-                                   "caps": [list(c) for c in caps]}, time.time() - t0,
-                                  seeds=train_cfg.seeds)
-        doc = dict(body, complete=complete, peak_memory_bytes=peak_memory(), provenance=prov)
-        write_phase(bench_path(out_dir), tag, doc)
-        return doc
-
-    body = profile.run(env_cfg, eval_cfg, train_cfg, caps_list=caps, log=log,
-                       on_row=lambda b: write(b, complete=False))
-    doc = write(body, complete=True)
-    log(f"wrote {shown(bench_path(out_dir))} (phase {tag!r})")
     return doc
 
 

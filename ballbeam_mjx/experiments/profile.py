@@ -1,4 +1,5 @@
-"""``make bench-gpu ARGS=--profile``: where a high-level step's time goes, per solver cap.
+"""``make bench-gpu ARGS=--profile``: where a high-level step's time goes, per solver cap
+(:func:`run_profile`: a phase of the device's bench file, experiments/bench.py).
 
 Why: the evaluation is latency-bound (600 sequential high-level steps, each 3 SE(3)
 controller steps + 3 ``mjx.step``) and training throughput saturates at large batch, so
@@ -31,14 +32,14 @@ import glob
 import re
 import tempfile
 import time
+from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-import jax.numpy as jnp
-
-from .. import rpo, training
-from ..config import ConfigError, EnvConfig, EvalConfig
+from .. import results, rpo, training
+from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import RL_V_MAX
 from ..control import geometric
 from ..env import BallBeamEnv, physics_step
@@ -103,7 +104,7 @@ def rollout_profile(env_cfg: EnvConfig, caps, sizes, log) -> dict:
         state = bench.reset_batch(env, n)
         compiled = run.lower(state).compile()
         state = jax.block_until_ready(compiled(state))
-        t = bench._median_time(compiled, state)
+        t = bench.median_time(compiled, state)
         tr = trace_summary(compiled, (state,))
         per_step = {k: tr[k] / STEPS for k in ("kernels", "busy_s") if tr.get(k) is not None}
         row = {"num_envs": n, "step_s": t / STEPS, "steps_per_s": n * STEPS / t,
@@ -173,7 +174,7 @@ def component_profile(env_cfg: EnvConfig, caps, n: int, cfg: rpo.TrainConfig, lo
     for name, fn in _component_programs(env, cfg).items():
         compiled = fn.lower(state).compile()
         jax.block_until_ready(compiled(state))
-        t = bench._median_time(compiled, state)
+        t = bench.median_time(compiled, state)
         tr = trace_summary(compiled, (state,), top=3)
         out[name] = {"step_s": t / STEPS, "hlo": hlo_counts(compiled.as_text()),
                      "kernels_per_step": None if tr.get("kernels") is None else tr["kernels"] / STEPS,
@@ -185,7 +186,7 @@ def component_profile(env_cfg: EnvConfig, caps, n: int, cfg: rpo.TrainConfig, lo
 
 
 def eval_profile(env_cfg: EnvConfig, caps, eval_cfg: EvalConfig, log) -> dict:
-    t, first = bench._eval_time(with_caps(env_cfg, caps), eval_cfg, log)
+    t, first = bench.eval_time(with_caps(env_cfg, caps), eval_cfg, log)
     return {"eval_s": t, "eval_first_call_s": first}
 
 
@@ -205,7 +206,7 @@ def train_profile(env_cfg: EnvConfig, caps, cfg: rpo.TrainConfig, log) -> dict:
         t0 = time.perf_counter()
         ts = jax.block_until_ready(chunk(ts))[0]
         first = time.perf_counter() - t0
-        t = bench._median_time(chunk, ts, repeats=2)
+        t = bench.median_time(chunk, ts, repeats=2)
         again = [jax.device_get(chunk(ts)) for _ in range(2)]  # same input twice: same bits?
         same = all(np.array_equal(a, b) for a, b in zip(*(jax.tree_util.tree_leaves(x)
                                                            for x in again)))
@@ -246,3 +247,27 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, train_cfg: rpo.TrainConfig,
         if on_row is not None:
             on_row({"profile": rows})
     return {"profile": rows}
+
+
+def run_profile(train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig = EvalConfig(),
+                env_cfg: EnvConfig = EnvConfig(), out_dir: Path = results.RESULTS_DIR,
+                tag: str = "profile", caps=None, log=print) -> dict:
+    """This module's measurements (:func:`run`) as the bench phase ``tag`` of the device's
+    bench file (bench.write_phase)."""
+    caps = caps or CAPS
+    t0 = time.time()
+
+    def write(body: dict, complete: bool) -> dict:
+        """After every cap (complete=False until the last), as the bench writes its phases."""
+        prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg,
+                                   "caps": [list(c) for c in caps]}, time.time() - t0,
+                                  seeds=train_cfg.seeds)
+        doc = dict(body, complete=complete, peak_memory_bytes=bench.peak_memory(), provenance=prov)
+        bench.write_phase(bench.bench_path(out_dir), tag, doc)
+        return doc
+
+    body = run(env_cfg, eval_cfg, train_cfg, caps_list=caps, log=log,
+               on_row=lambda b: write(b, complete=False))
+    doc = write(body, complete=True)
+    log(f"wrote {shown(bench.bench_path(out_dir))} (phase {tag!r})")
+    return doc
