@@ -2,17 +2,26 @@
 
 Every bad input (unknown option value, out-of-range physics, missing file, corrupt
 checkpoint) ends as one line on stderr and exit status 2.
+
+The command line is the entry point that composes the jobs (ballbeam_mjx/experiments/):
+it picks a preset (experiments/presets.py) and hands the job its config. A job's module
+loads only when its command runs, so ``--help`` and a bad option do not wait for every
+job's imports (training, orbax, matplotlib: a second or two on 2 cores); the import in
+each ``cmd_*`` says so.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib
+import os
 import sys
 from pathlib import Path
 from typing import Optional
 
-from .config import (OBS_MODES, ConfigError, EnvConfig, EvalConfig, GeometricConfig,
+from . import results
+from .config import (OBS_MODES, REPO_ROOT, ConfigError, EnvConfig, EvalConfig, GeometricConfig,
                      PhysicsConfig, RewardConfig, TaskConfig, apply_overrides, shown)
 from .constants import RL_V_MAX
 
@@ -155,6 +164,35 @@ def _parse_robustness(sub) -> None:
     p.set_defaults(func=cmd_robustness)
 
 
+def _parse_sensing(sub) -> None:
+    p = sub.add_parser("sensing", help="Table V: PID, filtered PID, LQR, LQG and RL under sensor "
+                                       "noise and latency -> table5.json + noise_sr.png")
+    _common(p)
+    p.add_argument("--preset", default="cpu",
+                   help="full (1000 episodes x 10 s; gpu: the same), cpu (default) or smoke")
+    p.add_argument("--policy", help="RL policy file (default experiments/results/policies/rl_full.msgpack)")
+    p.add_argument("--pid-gains", help="PID gains file (default experiments/configs/pid_gains.json)")
+    p.add_argument("--lqr-gains", help="LQR gains and model (default experiments/configs/lqr_gains.json)")
+    p.add_argument("--reuse-gains", action="store_true",
+                   help="skip the filtered PID search: evaluate the gains file already there")
+    p.add_argument("--out-dir", help="write table5.json, noise_sr.png and pid_filtered_gains.json "
+                                     "here (default: experiments/results and experiments/configs "
+                                     "for full and gpu, runs/sensing_<preset> otherwise)")
+    p.set_defaults(func=cmd_sensing)
+
+
+def _parse_brax_ppo(sub) -> None:
+    p = sub.add_parser("brax-ppo", help="train stock Brax PPO on the Brax adapter, evaluate, "
+                                        "write the 'Brax PPO (stock)' row of table1.json")
+    _common(p)
+    p.add_argument("--preset", default="cpu",
+                   help="gpu: Table I's budget (20M env steps x 5 seeds); cpu: ~10 min on 2 "
+                        "cores, 1 seed; smoke: seconds of training, to check the command")
+    p.add_argument("--out-dir", help="folder of table1.json and brax_ppo_history.json "
+                                     "(default runs/brax_ppo_<preset>)")
+    p.set_defaults(func=cmd_brax_ppo)
+
+
 def _parse_report_bench(sub) -> None:
     p = sub.add_parser("report", help="regenerate experiments/results/REPORT.md from the result files")
     _common(p)
@@ -186,9 +224,8 @@ def _parse_report_bench(sub) -> None:
 
 
 # Commands defined beside what they run: each module has add_parser(sub, common).
-PLUGINS: tuple[str, ...] = (".export", ".experiments.video", ".experiments.brax_ppo",
-                            ".experiments.sim2sim", ".experiments.sensing", ".experiments.returns",
-                            ".experiments.paper")
+PLUGINS: tuple[str, ...] = (".export", ".experiments.video", ".experiments.sim2sim",
+                            ".experiments.returns", ".experiments.paper")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -196,9 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
                      description="Drone ball-balancing in MuJoCo-MJX: PID, SE(3) control, RPO.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in (_parse_train, _parse_eval, _parse_design, _parse_ablation, _parse_robustness,
-                _parse_report_bench):
+                _parse_sensing, _parse_brax_ppo, _parse_report_bench):
         add(sub)
-    import importlib
     for name in PLUGINS:
         importlib.import_module(name, __package__).add_parser(sub, _common)
     return parser
@@ -229,7 +265,7 @@ def _settings(args) -> Settings:
 def _train_cfg(args, preset: str, base: Optional[dict] = None):
     """The preset's TrainConfig (of ``base``, default presets.TRAIN) with --steps, --seeds
     and --set train.* applied."""
-    from .experiments import presets
+    from .experiments import presets  # lazy: loads only when this command runs
     cfg = (base or presets.TRAIN)[preset]
     if args.steps is not None:
         cfg = dataclasses.replace(cfg, total_env_steps=args.steps)
@@ -239,8 +275,8 @@ def _train_cfg(args, preset: str, base: Optional[dict] = None):
 
 
 def cmd_train(args, s: Settings) -> None:
-    from . import results, training
-    from .experiments import presets, train
+    from . import training  # lazy: loads only when this command runs
+    from .experiments import presets, train  # lazy: loads only when this command runs
     if args.resume and args.fresh:
         raise ConfigError("--resume and --fresh exclude each other: continue a run or start over")
     preset = presets.pick(args.preset, presets.TRAIN)
@@ -273,10 +309,10 @@ def cmd_eval(args, s: Settings) -> None:
     """The PID gains (committed, or --pid-gains) on the evaluation set, then every committed
     row of Tables I-III rebuilt (RL from its policy, PID from its gains, LQR from its K)
     and compared with the committed JSON, copies with their source rows."""
-    from . import results
-    from .experiments import pid_search, recheck
+    from .design import pid_search  # lazy: loads only when this command runs
+    from .experiments import recheck, pid_search as tune_pid  # lazy: loads only when this command runs
     gains = pid_search.load_gains(Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH)
-    rows, _ = pid_search.pid_rows(s.env, gains, s.eval, spread_seeds=())
+    rows, _ = tune_pid.pid_rows(s.env, gains, s.eval, spread_seeds=())
     print(f"evaluation set: {s.eval.episodes} episodes x {s.eval.duration_s:g} s, seed {s.eval.seed}, "
           f"p_g = {s.task.p_g} m")
     print(results.format_table(rows))
@@ -297,7 +333,7 @@ def _out_paths(args, names: dict) -> dict:
 
 
 def cmd_tune(args, s: Settings) -> None:
-    from .experiments import pid_search, presets
+    from .experiments import pid_search, presets  # lazy: loads only when this command runs
     preset = presets.pick(args.preset, presets.PID_SEARCH)
     kw = _out_paths(args, {"gains_path": "pid_gains.json", "table_path": "table1.json",
                            "fig_path": "pid_timeseries.png"})
@@ -305,8 +341,7 @@ def cmd_tune(args, s: Settings) -> None:
 
 
 def cmd_lqr(args, s: Settings) -> None:
-    from . import results
-    from .experiments import lqr, presets
+    from .experiments import lqr, presets  # lazy: loads only when this command runs
     preset = presets.pick(args.preset, presets.LQR)
     kw = _out_paths(args, {"gains_path": "lqr_gains.json", "table_path": "table3.json",
                            "fig_path": "lqr_timeseries.png"})
@@ -315,8 +350,7 @@ def cmd_lqr(args, s: Settings) -> None:
 
 
 def cmd_ablation(args, s: Settings) -> None:
-    from . import results
-    from .experiments import ablation, presets
+    from .experiments import ablation, presets  # lazy: loads only when this command runs
     conditions = ablation.conditions_for(args.hypothesis)
     preset = presets.pick(args.preset, presets.TRAIN)
     cfg = _train_cfg(args, preset, presets.ABLATION_TRAIN)
@@ -339,7 +373,7 @@ def cmd_ablation(args, s: Settings) -> None:
 
 
 def _conditions(text: Optional[str]):
-    from .experiments import robustness
+    from .experiments import robustness  # lazy: loads only when this command runs
     if not text:
         return robustness.CONDITIONS
     known = {c.name: c for c in robustness.CONDITIONS}
@@ -351,8 +385,8 @@ def _conditions(text: Optional[str]):
 
 
 def cmd_robustness(args, s: Settings) -> None:
-    from . import results
-    from .experiments import lqr, pid_search, presets, robustness
+    from .design import controllers, lqr, pid_search  # lazy: loads only when this command runs
+    from .experiments import presets, robustness  # lazy: loads only when this command runs
     preset = presets.pick(args.preset, presets.ROBUSTNESS)
     episodes, duration = presets.ROBUSTNESS[preset]
     ev = dataclasses.replace(s.eval, duration_s=duration,
@@ -360,16 +394,61 @@ def cmd_robustness(args, s: Settings) -> None:
     out = Path(args.out_dir) if args.out_dir else (
         results.RESULTS_DIR if preset in ("gpu", "full") else results.RUNS_DIR / f"robustness_{preset}")
     robustness.run(s.env, ev, out / "table4.json", out / "robustness_sr.png",
-                   Path(args.policy) if args.policy else results.POLICY_DIR / "rl_full.msgpack",
+                   Path(args.policy) if args.policy else controllers.POLICY_PATH,
                    Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH,
                    Path(args.lqr_gains) if args.lqr_gains else lqr.GAINS_PATH,
                    _conditions(args.conditions))
 
 
+def _sensing_outputs(args, name: str, trains: bool):
+    """Where ``make sensing`` writes: --out-dir, the committed places (full, gpu), or
+    runs/sensing_<preset>; the noise-trained policies beside the table when it trains them."""
+    from .design.sensor_noise import FILTERED_GAINS_PATH  # lazy: loads only when this command runs
+    from .experiments.sensing import Outputs  # lazy: loads only when this command runs
+    if not args.out_dir and name in ("full", "gpu"):
+        return Outputs(results.RESULTS_DIR / "table5.json", results.RESULTS_DIR / "noise_sr.png",
+                       FILTERED_GAINS_PATH, results.POLICY_DIR)
+    d = Path(args.out_dir) if args.out_dir else results.RUNS_DIR / f"sensing_{name}"
+    return Outputs(d / "table5.json", d / "noise_sr.png", d / "pid_filtered_gains.json",
+                   d / "policies" if trains else results.POLICY_DIR)
+
+
+def cmd_sensing(args, s: Settings) -> None:
+    from .design import controllers, lqr, pid_search  # lazy: loads only when this command runs
+    from .experiments import presets, sensing  # lazy: loads only when this command runs
+    name = presets.pick(args.preset, presets.SENSING)
+    preset = presets.SENSING[name]
+    ev = dataclasses.replace(s.eval, duration_s=preset.duration_s,
+                             episodes=preset.episodes if args.episodes is None else args.episodes)
+    sensing.run(s.env, ev, preset, name, _sensing_outputs(args, name, preset.train is not None),
+                Path(args.policy) if args.policy else controllers.POLICY_PATH,
+                Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH,
+                Path(args.lqr_gains) if args.lqr_gains else lqr.GAINS_PATH,
+                reuse_gains=args.reuse_gains)
+
+
+def cmd_brax_ppo(args, s: Settings) -> None:
+    """Full observation, v_max 0.5 (Table I's RL row) unless --set task.v_max/obs_mode say
+    otherwise; --set train.FIELD=VALUE edits the preset (BraxPPOConfig's fields)."""
+    from .experiments import brax_ppo, presets  # lazy: loads only when this command runs
+    if args.preset not in presets.BRAX_PPO:
+        raise ConfigError(f"unknown preset {args.preset!r}: choose one of {sorted(presets.BRAX_PPO)}")
+    cfg = presets.BRAX_PPO[args.preset]
+    train_overrides = [o[len("train."):] for o in args.train_overrides]
+    cfg = apply_overrides(cfg, train_overrides).validate()
+    task = s.task
+    if not any(o.startswith("task.v_max") for o in args.overrides):
+        task = dataclasses.replace(task, v_max=RL_V_MAX)
+    env_cfg = dataclasses.replace(s.env, task=task).validate()
+    out_dir = Path(args.out_dir) if args.out_dir else results.RUNS_DIR / f"brax_ppo_{args.preset}"
+    budget = presets.BRAX_PPO_BUDGETS[args.preset] if not train_overrides else (
+        f"{args.preset} preset with {', '.join(train_overrides)}: {cfg.env_steps:,} env steps "
+        f"per seed, {cfg.num_seeds} seed(s)")
+    brax_ppo.run(env_cfg, cfg, s.eval, out_dir, budget)
+
+
 def cmd_report(args, s: Settings) -> None:
-    from . import results
-    from .config import REPO_ROOT
-    from .experiments import report
+    from .experiments import report  # lazy: loads only when this command runs
     if args.results_dir:
         path = report.write(Path(args.results_dir))
     else:  # the committed results also refresh the README's tables
@@ -378,7 +457,7 @@ def cmd_report(args, s: Settings) -> None:
 
 
 def cmd_bench(args, s: Settings) -> None:
-    from .experiments import bench, presets
+    from .experiments import bench, presets, profile  # lazy: loads only when this command runs
     preset = presets.pick(args.preset, presets.BENCH_SIZES)
     train_cfg = presets.TRAIN[preset]
     solve, seeds = None, bench.SOLVE_SEEDS
@@ -395,7 +474,6 @@ def cmd_bench(args, s: Settings) -> None:
     tag = args.tag or ("solve" if args.solve_only else "eval" if args.eval_only
                        else "profile" if args.profile else "")
     if args.profile:
-        from .experiments import profile
         profile.run_profile(train_cfg, s.eval, s.env, tag=tag,
                             caps=profile.parse_caps(args.caps) if args.caps else None)
         return
@@ -412,7 +490,6 @@ def deterministic_mode() -> None:
     """XLA's deterministic GPU ops (no atomics in reductions and scatters): the same seed on
     the same device gives the same bits. Read when the backend starts, so set before any
     computation; provenance records it (XLA_FLAGS). The CPU backend is deterministic anyway."""
-    import os
     flags = os.environ.get("XLA_FLAGS", "")
     if DETERMINISTIC_FLAG not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} {DETERMINISTIC_FLAG}".strip()
@@ -423,8 +500,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.deterministic:
         deterministic_mode()
-    from .results import git_commit
-    git_commit()  # the commit of the code that runs, read before the work starts
+    results.git_commit()  # the commit of the code that runs, read before the work starts
     try:
         settings = _settings(args)
         args.func(args, settings)

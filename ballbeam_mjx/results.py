@@ -348,3 +348,14 @@ def format_table(rows: Sequence[dict]) -> str:
             cells.append(f"{text:>{width}}")
         lines.append(f"{r['name']:<34} " + " ".join(cells))
     return "\n".join(lines)
+
+
+def format_grid(labels: Sequence[str], names: Sequence[str], sr) -> str:
+    """A controller x condition SR table as fixed-width text, a column per controller
+    (``sr[i][j]``: controller i under condition j): Tables IV and V's printed summary."""
+    w = max(len(n) for n in names)
+    head = f"{'condition':<{w}}  " + "  ".join(f"{l[:26]:>26}" for l in labels)
+    lines = [head, "-" * len(head)]
+    for j, n in enumerate(names):
+        lines.append(f"{n:<{w}}  " + "  ".join(f"{sr[i][j]:>26.1f}" for i in range(len(labels))))
+    return "\n".join(lines)

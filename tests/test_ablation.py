@@ -8,6 +8,7 @@ import json
 import pytest
 
 from ballbeam_mjx import training
+from ballbeam_mjx.design import pid_search
 from ballbeam_mjx.experiments import ablation, recheck, report
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import ConfigError
@@ -38,7 +39,7 @@ def test_ablation_smoke_pipeline(tmp_path):
     assert all("bias" in r["learned_pid"] for r in doc["rows"] if r["actor"] == "linear")
     assert len({r["policy"] for r in doc["rows"]}) == len(doc["rows"])  # one file per row
     # An RL-PID row started at the searched gains records that start.
-    searched = ablation.pid_search.load_gains()
+    searched = pid_search.load_gains()
     for r in doc["rows"]:
         if r["actor"] == "pid" and r["name"].find(ablation.SEARCHED_TAG) >= 0:
             assert r["pid_start"]["kp"] == pytest.approx(float(searched[r["v_max"]].kp))
@@ -57,8 +58,8 @@ def test_hypothesis_subsets():
     assert {(c.v_max, c.actor, c.tag) for c in h1} == {
         (cap, "pid", tag) for cap in (0.1, 0.3, 0.5)
         for tag in (ablation.CENTRE_TAG, ablation.SEARCHED_TAG)} | {(None, "pid", ablation.CENTRE_TAG)}
-    centre = ablation.pid_search.box_centre()
-    searched = ablation.pid_search.load_gains()
+    centre = pid_search.box_centre()
+    searched = pid_search.load_gains()
     for c in h1:
         want = centre if c.tag == ablation.CENTRE_TAG else tuple(
             float(getattr(searched[c.v_max], k)) for k in ("kp", "ti", "td"))
@@ -74,7 +75,7 @@ def test_hypothesis_subsets():
     assert len(training.groups(conds)) == 1
     assert training.actors(conds) == ("mlp", "linear", "pid")
     # The box centre is the geometric centre of the PID search's box.
-    box = ablation.pid_search.SearchConfig().box
+    box = pid_search.SearchConfig().box
     assert centre == pytest.approx([(lo * hi) ** 0.5 for lo, hi in box.values()])
 
 

@@ -8,7 +8,7 @@ import json
 import numpy as np
 
 from ballbeam_mjx.cli import main
-from ballbeam_mjx.experiments import pid_search
+from ballbeam_mjx.design import pid_search
 from ballbeam_mjx.experiments.presets import PID_SEARCH
 
 

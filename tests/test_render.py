@@ -21,7 +21,8 @@ import pytest
 from PIL import Image
 
 from ballbeam_mjx import cli, render
-from ballbeam_mjx.experiments import lqr, pid_search, video
+from ballbeam_mjx.design import lqr, pid_search
+from ballbeam_mjx.experiments import video
 from ballbeam_mjx.config import ConfigError, EnvConfig, PhysicsConfig
 from ballbeam_mjx.evaluate import TRACE_KEYS, rollout
 from ballbeam_mjx.model import load_mjmodel
@@ -149,7 +150,7 @@ class FakeViewer:
 
 def test_viewer_loop_steps_without_display(env, step, pid_pick):
     # conftest's env is the full-observation one that render uses; its jitted step is shared.
-    assert env.cfg == video.full_env(EnvConfig()).cfg
+    assert env.cfg == video.video_env(EnvConfig()).cfg
     loop = render.ControllerLoop(env, pid_pick, 0.2, seconds=4 / 60, env_step=step)
     viewers = []
 

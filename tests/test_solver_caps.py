@@ -12,7 +12,8 @@ import numpy as np
 from ballbeam_mjx.config import EnvConfig, EvalConfig, PhysicsConfig
 from ballbeam_mjx.env import BallBeamEnv
 from ballbeam_mjx.evaluate import evaluate
-from ballbeam_mjx.experiments import pid_search
+from ballbeam_mjx.design import pid_search
+from ballbeam_mjx.design.envs import pid_env
 from ballbeam_mjx.policy import load_policy
 from ballbeam_mjx.results import POLICY_DIR
 
@@ -47,7 +48,7 @@ def test_default_caps_are_4_4():
 
 
 def test_pid_rollouts_agree_under_both_caps():
-    env = pid_search.pid_env(EnvConfig())
+    env = pid_env(EnvConfig())
     gains = pid_search.load_gains()[0.1]
     _compare(env, pid_search.CONTROLLER(env.cfg.task.dt), gains, batch=False)
 

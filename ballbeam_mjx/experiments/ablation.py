@@ -31,8 +31,9 @@ from typing import Optional
 from .. import results, rpo, training
 from ..config import FULL_OBS_NAMES, OBS_MODES, ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, PID_CAPS, RL_V_MAX
+from ..design import pid_search
 from ..training import Variant
-from . import pid_search
+from . import plots, report
 from .train import clear_run, export_policies, policy_file_name, train_and_evaluate
 
 # Table II: the paper's MLP actor on PID's inputs, and beside it (same program, same
@@ -182,13 +183,11 @@ def _reused(conditions, reuse_from: Path, env_cfg, train_cfg, eval_cfg, log) -> 
 
 def _figures(rows, panels, env_cfg, fig_path, bar_path) -> None:
     if fig_path is not None and panels:
-        from .plots import timeseries
-        timeseries(panels, env_cfg.task.dt, fig_path,
+        plots.timeseries(panels, env_cfg.task.dt, fig_path,
                    "RL with PID-equivalent actor inputs (privileged critic, curriculum), seed 0")
     if bar_path is not None and rows:
-        from .plots import obs_bars
         steps = rows[0].get("env_steps_per_seed")
-        obs_bars(rows, bar_path, "RL actor observation subsets (privileged critic), "
+        plots.obs_bars(rows, bar_path, "RL actor observation subsets (privileged critic), "
                  f"v_max {rows[0]['v_max']}, {len(rows[0]['seeds'])} seeds"
                  + (f", {steps / 1e6:.1f}M env steps each" if steps else ""))
 
@@ -203,7 +202,6 @@ def verdict_lines(h: str, doc: dict, cfg: rpo.TrainConfig, preset: str, table_pa
     judged against (Table I's searched PID), the hypothesis's verdict computed as the
     report computes it (report.hypotheses: this run's table in place of the committed
     one), its budget and seeds, and where the table went."""
-    from . import report
     h = "all" if h in (None, "") else h
     load = lambda name: report._load(Path(committed) / name)
     t1 = load("table1.json")

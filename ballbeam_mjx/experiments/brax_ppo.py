@@ -15,7 +15,6 @@ the command stops with a ConfigError naming the error, so the failure can be rep
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from pathlib import Path
@@ -24,75 +23,16 @@ from typing import Callable, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
+from brax.training.agents.ppo import train as ppo_train
 
 from .. import results
-from ..brax_env import BraxBallBeam, ensure_device_put_replicated
-from ..config import ConfigError, EnvConfig, EvalConfig, apply_overrides, shown
-from ..constants import RL_V_MAX
+from ..brax_env import BraxBallBeam, BraxPPOConfig, ensure_device_put_replicated
+from ..config import ConfigError, EnvConfig, EvalConfig, shown, to_dict
 from ..control.base import Controller
 from ..env import check_failure_dominates
 from ..evaluate import evaluate, summarize
-from ..results import RUNS_DIR
-
-NAME = "brax-ppo"
-
-
-@dataclasses.dataclass(frozen=True)
-class BraxPPOConfig:
-    """Arguments of stock ``ppo.train`` (per seed), mirroring rpo.TrainConfig's defaults.
-
-    One training step collects ``batch_size * num_minibatches`` unrolls of ``unroll_length``
-    steps; with batch_size * num_minibatches = num_envs that is one unroll per env, as in
-    rpo.py's iteration."""
-
-    num_timesteps: int = 20_971_520  # per seed: Table I's budget, the RL row's exact 160 x 4096 x 32
-    num_envs: int = 4096
-    unroll_length: int = 32
-    batch_size: int = 256
-    num_minibatches: int = 16
-    num_updates_per_batch: int = 4
-    episode_length: Optional[int] = None  # None: the task's (5 s = 300 steps)
-    learning_rate: float = 3e-4
-    entropy_cost: float = 1e-3
-    discounting: float = 0.99
-    gae_lambda: float = 0.95
-    clipping_epsilon: float = 0.2
-    reward_scaling: float = 0.1
-    max_grad_norm: float = 1.0
-    init_noise_std: float = 0.3  # initial std of the pre-tanh Gaussian (rpo.py's)
-    hidden: tuple[int, ...] = (256, 256)
-    # ppo.train's epochs (pmapped calls; it calls this num_evals - 1). One: its second call
-    # compiles the epoch again (measured on the CPU: 38 s, the third call none), and the
-    # training-metrics logger prints progress lines from inside the epoch anyway.
-    num_epochs: int = 1
-    num_seeds: int = 5
-    seed: int = 0
-
-    @property
-    def seeds(self) -> list[int]:
-        return [self.seed + i for i in range(self.num_seeds)]
-
-    @property
-    def steps_per_training_step(self) -> int:
-        return self.batch_size * self.num_minibatches * self.unroll_length
-
-    @property
-    def env_steps(self) -> int:
-        """What ppo.train runs: whole training steps per epoch, at least num_timesteps."""
-        per_epoch = math.ceil(self.num_timesteps / (self.num_epochs * self.steps_per_training_step))
-        return self.num_epochs * per_epoch * self.steps_per_training_step
-
-    def validate(self) -> "BraxPPOConfig":
-        for name in ("num_timesteps", "num_envs", "unroll_length", "batch_size",
-                     "num_minibatches", "num_updates_per_batch", "num_epochs", "num_seeds"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"train.{name} must be >= 1, got {getattr(self, name)}")
-        if (self.batch_size * self.num_minibatches) % self.num_envs:
-            raise ConfigError("train.batch_size * train.num_minibatches must be a multiple of "
-                              "train.num_envs (ppo.train's rule)")
-        if not self.init_noise_std > 0:
-            raise ConfigError(f"train.init_noise_std must be positive, got {self.init_noise_std}")
-        return self
+from ..policy import export_policy
+from ..rpo import TrainConfig
 
 
 def network_factory(hidden: tuple[int, ...], init_noise_std: float) -> Callable:
@@ -121,7 +61,6 @@ def train_seed(benv: BraxBallBeam, cfg: BraxPPOConfig, seed: int, log=print):
     Brax's own evaluator is off (``run_evals=False``: the project's protocol evaluates the
     result); ``log_training_metrics`` reports the training episodes' reward terms instead.
     Any exception from ``ppo.train`` becomes a ConfigError with its first line."""
-    from brax.training.agents.ppo import train as ppo_train
     ensure_device_put_replicated()  # brax 0.14.2 calls it; jax 0.10 removed it
     history: list[dict] = []
     t0 = time.time()
@@ -178,9 +117,6 @@ def _export(path: Path, env_cfg: EnvConfig, cfg: BraxPPOConfig, stacked, prov: d
     """The trained seeds as a project policy file: ppo.train's networks are the ones
     rpo.make_networks builds for these hidden sizes, so (normalizer, policy, full mask)
     loads with policy.load_policy and re-evaluates with make eval. Returns its path."""
-    from ..config import to_dict
-    from ..policy import export_policy
-    from ..rpo import TrainConfig
     normalizer, policy = stacked[0], stacked[1]
     mask = jnp.ones((cfg.num_seeds, 8), jnp.float32)
     export_policy(path, env_cfg, TrainConfig(hidden=cfg.hidden, num_seeds=cfg.num_seeds,
@@ -236,37 +172,3 @@ def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: P
     log(f"done: {prov['wall_s']:.0f} s (training {train_wall:.0f} s, evaluation "
         f"{eval_wall:.0f} s); row in {shown(out_dir / 'table1.json')}")
     return {"row": row, "history": histories, "provenance": prov}
-
-
-# ---- CLI (wired into cli.py by the lead) --------------------------------------------------
-def add_parser(sub, common) -> None:
-    from . import presets
-    p = sub.add_parser(NAME, help="train stock Brax PPO on the Brax adapter, evaluate, "
-                                  "write the 'Brax PPO (stock)' row of table1.json")
-    common(p)
-    p.add_argument("--preset", default="cpu", choices=sorted(presets.BRAX_PPO),
-                   help="gpu: Table I's budget (20M env steps x 5 seeds); cpu: ~10 min on 2 "
-                        "cores, 1 seed; smoke: seconds of training, to check the command")
-    p.add_argument("--out-dir", help="folder of table1.json and brax_ppo_history.json "
-                                     "(default runs/brax_ppo_<preset>)")
-    p.set_defaults(func=cmd_brax_ppo)
-
-
-def cmd_brax_ppo(args, settings) -> None:
-    """Full observation, v_max 0.5 (Table I's RL row) unless --set task.v_max/obs_mode say
-    otherwise; --set train.FIELD=VALUE edits the preset (BraxPPOConfig's fields)."""
-    from . import presets
-    if args.preset not in presets.BRAX_PPO:
-        raise ConfigError(f"unknown preset {args.preset!r}: choose one of {sorted(presets.BRAX_PPO)}")
-    cfg = presets.BRAX_PPO[args.preset]
-    train_overrides = [o[len("train."):] for o in getattr(args, "train_overrides", [])]
-    cfg = apply_overrides(cfg, train_overrides).validate()
-    task = settings.task
-    if not any(o.startswith("task.v_max") for o in args.overrides):
-        task = dataclasses.replace(task, v_max=RL_V_MAX)
-    env_cfg = dataclasses.replace(settings.env, task=task).validate()
-    out_dir = Path(args.out_dir) if args.out_dir else RUNS_DIR / f"brax_ppo_{args.preset}"
-    budget = presets.BRAX_PPO_BUDGETS[args.preset] if not train_overrides else (
-        f"{args.preset} preset with {', '.join(train_overrides)}: {cfg.env_steps:,} env steps "
-        f"per seed, {cfg.num_seeds} seed(s)")
-    run(env_cfg, cfg, settings.eval, out_dir, budget)

@@ -1,29 +1,10 @@
-"""PID gain search (``make tune-pid``) and the PID rows of Table I.
-
-The paper tuned by hand; we search, so that no one can call the PID under-tuned. For each
-velocity cap, (Kp, Ti, Td) candidates drawn log-uniformly over a wide box (Kp 0.5-1024,
-Ti 0.1-100 s, Td 5 ms-4 s, plus the prototype's best, Kp=8, Ti=Td=1 s) are evaluated in
-parallel (vmap) on TRAINING initial states (seeds disjoint from the evaluation seed); the
-best are re-scored on 1000 other training episodes and refined locally around the best
-(log-normal steps, halving each round). A winner within 5% of a bound (in log range) widens
-the box on that side and the search runs again. The winner per cap is committed as config
-(experiments/configs/pid_gains.json, with its distance to each bound and the convergence,
-plotted beside it) and only then evaluated on the evaluation set.
-
-Objective (stated, fixed): score = SR% - FR% - 0.1 * CONT_s, i.e. success first, failures
-count against it, and among equals the one that settles sooner (at most 1 point).
-
-The search is generic over the gains it tunes: a SearchConfig names its box (``box``), how
-a column per gain becomes the controller's params (``gains``), the controller
-(``controller``), points always tried (``include``), lower bounds that mean "off" and never
-widen (``fixed_lower``), and the sensor noise every episode is scored under
-(``noise_scale``). The filtered PID of Table V (experiments/sensing.py) is a subclass.
-"""
+"""``make tune-pid``: the PID gain search per cap (design/pid_search.py), its winners
+committed as config (experiments/configs/pid_gains.json, with each winner's distance to
+the bounds and the convergence, plotted beside it), and only then Table I's PID rows on the
+evaluation set and the figure."""
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import time
 from pathlib import Path
 from typing import Optional
@@ -33,224 +14,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import results
-from ..config import REPO_ROOT, EnvConfig, EvalConfig
+from ..config import EnvConfig, EvalConfig
 from ..constants import PID_CAPS, PID_SEARCH_SEEDS, SPREAD_EVAL_SEEDS
 from ..control import pid
-from ..env import BallBeamEnv
-from ..evaluate import Disturbance, evaluate, on_other_sets, summarize
-
-GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "pid_gains.json"
-
-
-@dataclasses.dataclass(frozen=True)
-class SearchConfig:
-    """The search's size and box; experiments/presets.py holds the GPU, CPU and smoke sizes."""
-
-    candidates: int = 4096
-    episodes_stage1: int = 256
-    finalists: int = 32
-    episodes_stage2: int = 1000
-    refine_rounds: int = 3  # local refinement around the best, on stage 2's episodes
-    refine_candidates: int = 48  # per cap and round
-    refine_sigma: float = 0.25  # log-space step of the first round; halved each round
-    chunk: int = 512  # candidates per compiled call (memory)
-    kp_range: tuple[float, float] = (0.5, 1024.0)
-    ti_range: tuple[float, float] = (0.1, 100.0)  # s
-    td_range: tuple[float, float] = (0.005, 4.0)  # s
-    seed: int = 0
-    # The prototype's best point on a 27-point grid (docs/task.md, PID) is always a candidate.
-    include: tuple = ((8.0, 1.0, 1.0),)  # points (in box order) always among the candidates
-    noise_scale: float = 0.0  # sensor noise (x sensing.NOISE_STD) of every scored episode
-    fixed_lower: tuple = ()  # gains whose lower bound means "off": never widened
-    max_widen: int = 3  # times the box may widen and the search run again (0: never)
-
-    @property
-    def box(self) -> dict:
-        return {"kp": self.kp_range, "ti": self.ti_range, "td": self.td_range}
-
-    def gains(self, cols: dict):
-        """The controller's params from one column per gain of ``box``."""
-        return pid.PIDGains.make(cols["kp"], cols["ti"], cols["td"])
-
-    def controller(self, dt: float):
-        return CONTROLLER(dt)
-
-
-def box_centre(cfg: Optional[SearchConfig] = None) -> tuple[float, ...]:
-    """The search box's geometric centre, gain by gain (box order): a start that favours
-    no region of the box (RL-PID's neutral start, experiments/ablation.py)."""
-    box = (cfg or SearchConfig()).box
-    return tuple(float(np.sqrt(lo * hi)) for lo, hi in box.values())
-
-
-BOUND_MARGIN = 0.05  # a winner this close to a bound (fraction of the log range) widens the box
-WIDEN = 4.0  # ... by this factor on that side, and the search runs again (cfg.max_widen times at most)
-
-
-def score(summary: dict) -> float:
-    return summary["SR"] - summary["FR"] - 0.1 * summary["CONT_s"]
-
-
-def candidates(cfg: SearchConfig):
-    """``cfg.include``, then log-uniform draws in the box (one gain after the other)."""
-    rng = np.random.default_rng(cfg.seed)
-    n = cfg.candidates - len(cfg.include)
-    cols = {}
-    for i, (k, (lo, hi)) in enumerate(cfg.box.items()):
-        drawn = np.exp(rng.uniform(np.log(lo), np.log(hi), n))
-        cols[k] = np.r_[[float(p[i]) for p in cfg.include], drawn]
-    return cfg.gains(cols)
-
-
-def bound_distance(gains: dict, cfg: SearchConfig) -> dict:
-    """Each gain's distance to its lower and upper bound, as a fraction of the log range."""
-    out = {}
-    for k, (lo, hi) in cfg.box.items():
-        f = (np.log(gains[k]) - np.log(lo)) / (np.log(hi) - np.log(lo))
-        out[k] = [float(f), float(1.0 - f)]
-    return out
-
-
-def _near_bounds(found: dict, cfg: SearchConfig) -> dict:
-    """{gain: (widen low?, widen high?)} for gains some winner has within BOUND_MARGIN."""
-    near = {}
-    for g in found.values():
-        for k, (d_lo, d_hi) in g["bound_distance"].items():
-            lo, hi = near.get(k, (False, False))
-            near[k] = (lo or (d_lo < BOUND_MARGIN and k not in cfg.fixed_lower),
-                       hi or d_hi < BOUND_MARGIN)
-    return {k: v for k, v in near.items() if any(v)}
-
-
-def widened(cfg: SearchConfig, near: dict) -> SearchConfig:
-    kw = {}
-    for k, (lo_hit, hi_hit) in near.items():
-        lo, hi = cfg.box[k]
-        kw[f"{k}_range"] = (lo / WIDEN if lo_hit else lo, hi * WIDEN if hi_hit else hi)
-    return dataclasses.replace(cfg, **kw)
+from ..design.envs import pid_env
+from ..design.pid_search import (BOUND_MARGIN, CONTROLLER, GAINS_PATH, SearchConfig, load_gains,
+                                 search)
+from ..evaluate import evaluate, example_episode, on_other_sets, summarize
+from . import plots
 
 
 def _stack(gains_list) -> pid.PIDGains:
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *gains_list)
-
-
-def _score_many(env: BallBeamEnv, gains, caps: np.ndarray, seed: int, episodes: int,
-                eval_cfg: EvalConfig, chunk: int, search_cfg: SearchConfig) -> np.ndarray:
-    """Score of every (gains, cap) pair on training initial states, in chunks of one shape
-    (under the search's sensor noise, if any: the same noise keys for every candidate)."""
-    ctrl = search_cfg.controller(env.cfg.task.dt)
-    dist = (Disturbance.make(noise_scale=search_cfg.noise_scale)
-            if search_cfg.noise_scale > 0 else None)
-    cfg = dataclasses.replace(eval_cfg, seed=seed, episodes=episodes)
-    n = caps.shape[0]
-    out = []
-    for start in range(0, n, chunk):
-        idx = np.minimum(np.arange(start, start + chunk), n - 1)  # pad with the last one
-        part = jax.tree_util.tree_map(lambda x: x[idx], gains)
-        m = jax.device_get(evaluate(env, ctrl, part, cfg, batch_params=True, v_max=caps[idx],
-                                    disturbance=dist)[0])
-        for i in range(min(chunk, n - start)):
-            out.append(score(summarize({k: v[i] for k, v in m.items()})))
-    return np.asarray(out)
-
-
-def _refine(env, cfg: SearchConfig, eval_cfg, caps, pool: dict, log) -> None:
-    """Local refinement: each round samples around the cap's best few (log-normal steps,
-    halving), scores them on stage 2's episodes, and adds them to ``pool``, per cap a list
-    of (score, *gains in box order) on those episodes."""
-    rng = np.random.default_rng(cfg.seed + 1)
-    names = list(cfg.box)
-    lo = np.log([cfg.box[k][0] for k in names])
-    hi = np.log([cfg.box[k][1] for k in names])
-    for r in range(cfg.refine_rounds):
-        t0, sigma, pts = time.time(), cfg.refine_sigma / 2 ** r, []
-        for cap in caps:
-            best = np.log([p[1:] for p in sorted(pool[cap], reverse=True)[:4]])
-            centre = best[rng.integers(0, len(best), cfg.refine_candidates)]
-            pts.append(np.clip(centre + rng.normal(0, sigma, centre.shape), lo, hi))
-        pts = np.exp(np.concatenate(pts))
-        cap_of = np.repeat(np.asarray(caps, np.float32), cfg.refine_candidates)
-        scores = _score_many(env, cfg.gains({k: pts[:, i] for i, k in enumerate(names)}), cap_of,
-                             PID_SEARCH_SEEDS[1], cfg.episodes_stage2, eval_cfg,
-                             min(cfg.chunk, len(cap_of)), cfg)
-        for p, sc, cap in zip(pts, scores, np.repeat(caps, cfg.refine_candidates)):
-            pool[cap].append((float(sc), *map(float, p)))
-        log(f"  refinement {r + 1}/{cfg.refine_rounds}: {len(cap_of)} candidates, step "
-            f"{sigma:.3f} (log) in {time.time() - t0:.1f} s")
-
-
-def _stages(env, cfg: SearchConfig, eval_cfg, caps, log):
-    """Stages 1 and 2: (stage-1 scores [caps, n], candidates, pool per cap on stage 2's episodes)."""
-    cand, n = candidates(cfg), cfg.candidates
-    tile = lambda g, k: jax.tree_util.tree_map(lambda x: jnp.tile(x, k), g)
-    t0 = time.time()
-    caps1 = np.repeat(np.asarray(caps, np.float32), n)
-    s1 = _score_many(env, tile(cand, len(caps)), caps1, PID_SEARCH_SEEDS[0], cfg.episodes_stage1,
-                     eval_cfg, cfg.chunk, cfg).reshape(len(caps), n)
-    log(f"  stage 1: {n} candidates x {len(caps)} caps x {cfg.episodes_stage1} episodes "
-        f"in {time.time() - t0:.1f} s")
-    top = np.argsort(-s1, axis=1)[:, :cfg.finalists]  # [caps, finalists]
-    fin = jax.tree_util.tree_map(lambda x: np.asarray(x)[top.ravel()], cand)
-    caps2 = np.repeat(np.asarray(caps, np.float32), cfg.finalists)
-    t1 = time.time()
-    s2 = _score_many(env, fin, caps2, PID_SEARCH_SEEDS[1], cfg.episodes_stage2, eval_cfg,
-                     min(cfg.chunk, caps2.shape[0]), cfg)
-    log(f"  stage 2: {cfg.finalists} finalists x {len(caps)} caps x {cfg.episodes_stage2} "
-        f"episodes in {time.time() - t1:.1f} s")
-    pool = {cap: [] for cap in caps}
-    for j in range(len(caps2)):
-        pool[caps[j // cfg.finalists]].append(
-            (float(s2[j]), *(float(getattr(fin, k)[j]) for k in cfg.box)))
-    return s1, pool
-
-
-def search_once(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_CAPS,
-                log=print) -> tuple[dict, dict]:
-    """Random search, finalists on more episodes, local refinement, for every cap at once:
-    ({cap: winner}, {cap: best score so far per candidate evaluated}, the convergence)."""
-    s1, pool = _stages(env, cfg, eval_cfg, caps, log)
-    _refine(env, cfg, eval_cfg, caps, pool, log)
-    found, curves = {}, {}
-    for c, cap in enumerate(caps):
-        score_, *values = max(pool[cap])
-        g = dict(zip(cfg.box, values), train_score=score_)
-        found[f"{cap:g}"] = dict(g, bound_distance=bound_distance(g, cfg))
-        stage2 = [p[0] for p in pool[cap]]  # finalists, then each refinement round
-        curves[f"{cap:g}"] = {"stage1": np.maximum.accumulate(s1[c]).tolist(),
-                              "stage2_and_refinement": np.maximum.accumulate(stage2).tolist()}
-        log(f"  v_max {cap:g}: " + " ".join(f"{k}={v:.4g}" for k, v in zip(cfg.box, values))
-            + f" (train score {score_:.2f})")
-    return found, curves
-
-
-def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_CAPS,
-           log=print) -> tuple[dict, dict, SearchConfig]:
-    """:func:`search_once`, widening the box and searching again while a winner lies within
-    BOUND_MARGIN of a bound: (winners, convergence, the final box's config)."""
-    for attempt in range(cfg.max_widen + 1):
-        found, curves = search_once(env, cfg, eval_cfg, caps, log)
-        near = _near_bounds(found, cfg)
-        if not near or attempt == cfg.max_widen:
-            return found, curves, cfg
-        cfg = widened(cfg, near)
-        log(f"  a winner is within {BOUND_MARGIN:.0%} of a bound ({sorted(near)}): widened to "
-            f"{cfg.box}, searching again")
-    raise AssertionError("unreachable")
-
-
-def load_gains(path: Path = GAINS_PATH) -> dict[float, pid.PIDGains]:
-    """Committed gains per cap, with a clear error if the file is missing or corrupt."""
-    return results.load_per_cap(path, "PID gains", "make tune-pid",
-                                lambda g: pid.PIDGains.make(g["kp"], g["ti"], g["td"]))
-
-
-CONTROLLER = functools.lru_cache(maxsize=8)(pid.make_controller)
-
-
-def pid_env(env_cfg: EnvConfig) -> BallBeamEnv:
-    """The env PID runs in (PID-equivalent observation); the cap is set per run."""
-    return BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
-        env_cfg.task, obs_mode="pid")))
 
 
 def pid_rows(env_cfg: EnvConfig, gains: dict[float, pid.PIDGains], eval_cfg: EvalConfig,
@@ -277,12 +52,6 @@ def pid_rows(env_cfg: EnvConfig, gains: dict[float, pid.PIDGains], eval_cfg: Eva
     return rows, traces
 
 
-def example_episode(e) -> int:
-    """The evaluation episode the figures show: the one whose ball starts farthest out
-    (``e``: error traces [episodes, T+1]; the initial states are the same for everyone)."""
-    return int(np.argmax(np.abs(np.asarray(e)[:, 0])))
-
-
 def run(cfg: SearchConfig, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig,
         gains_path: Path = GAINS_PATH, table_path: Optional[Path] = None,
         fig_path: Optional[Path] = None, log=print) -> dict:
@@ -299,17 +68,15 @@ def run(cfg: SearchConfig, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig
         "gains": found, "objective": "SR% - FR% - 0.1*CONT_s on training initial states",
         "box": final.box, "bound_margin": BOUND_MARGIN, "convergence": curves,
         "preset": preset, "provenance": prov})
-    from .plots import convergence
-    convergence(curves, Path(gains_path).with_name("pid_search_convergence.png"),
-                f"PID search ({preset} preset): best objective vs candidates evaluated")
+    plots.convergence(curves, Path(gains_path).with_name("pid_search_convergence.png"),
+                      f"PID search ({preset} preset): best objective vs candidates evaluated")
     rows, traces = pid_rows(env_cfg, load_gains(gains_path), eval_cfg)
     prov = results.provenance({"search": cfg, "env": env_cfg, "eval": eval_cfg},
                               time.time() - t0, seeds=[0])
     results.write_table(table_path, "table1", rows, eval_cfg, env_cfg.task.p_g, prov)
     k = example_episode(traces[PID_CAPS[0]]["e"])
-    from .plots import timeseries
-    timeseries([(f"PID, |v_rz| <= {cap:g} m/s", jax.tree_util.tree_map(lambda x: x[k], traces[cap]))
-                for cap in sorted(traces)], env_cfg.task.dt, fig_path,
-               f"PID on evaluation episode {k} (p_b0 = {traces[PID_CAPS[0]]['e'][k, 0] + env_cfg.task.p_g:.3f} m)")
+    plots.timeseries([(f"PID, |v_rz| <= {cap:g} m/s", jax.tree_util.tree_map(lambda x: x[k], traces[cap]))
+                      for cap in sorted(traces)], env_cfg.task.dt, fig_path,
+                     f"PID on evaluation episode {k} (p_b0 = {traces[PID_CAPS[0]]['e'][k, 0] + env_cfg.task.p_g:.3f} m)")
     log(results.format_table(rows))
     return {"rows": rows, "gains": found}

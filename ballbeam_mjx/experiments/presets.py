@@ -1,6 +1,7 @@
 """Every pipeline's presets in one place: how big each run is on a GPU, on 2 CPU cores,
 and in the tests (smoke). The paper's own constants (caps, the RL cap, the curriculum,
-seeds) are in ballbeam_mjx/constants.py.
+seeds) are in ballbeam_mjx/constants.py. The config classes are the library's; the
+command line (cli.py) picks a preset and hands the job its config, so no job imports this.
 
 ``auto`` picks "gpu" when an accelerator is present and "cpu" otherwise.
 """
@@ -9,15 +10,17 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
+
 from .. import training
+from ..brax_env import BraxPPOConfig
 from ..config import ConfigError
+from ..design.lqr import LQRPreset
+from ..design.pid_search import SearchConfig
+from ..design.sensor_noise import FilteredSearchConfig, SensingPreset
 from ..randomize import DEFAULT_RANGES
-from ..sensing import FILTER
 from ..rpo import TrainConfig
-from .brax_ppo import BraxPPOConfig
-from .lqr import LQRPreset
-from .pid_search import SearchConfig
-from .sensing import FilteredSearchConfig, SensingPreset
+from ..sensing import FILTER
 
 TRAIN = {
     # 2 CPU cores, chosen for wall time to SR 100% (PERF.md, CPU section): 16 epochs on a
@@ -135,7 +138,6 @@ BRAX_PPO_BUDGETS = {
 def pick(name: str, known: dict) -> str:
     """The preset name: ``auto`` resolved by the backend; an unknown name is an error."""
     if name == "auto":
-        import jax
         name = "gpu" if jax.default_backend() == "gpu" else "cpu"
     if name not in known:
         raise ConfigError(f"unknown preset {name!r}: choose one of {sorted(known)} or auto")

@@ -21,10 +21,10 @@ import numpy as np
 from .. import results
 from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
 from ..control import lqr, pid
+from ..design.pid_search import CONTROLLER
 from ..env import BallBeamEnv
 from ..evaluate import evaluate, summarize
 from ..policy import env_cfg_from_dict, load_policy
-from . import pid_search
 
 TABLES = ("table1.json", "table2.json", "table3.json")
 # |re-evaluated - committed| per metric mean. FLIP_SHARE: the share of episodes a rounding
@@ -88,7 +88,7 @@ def reevaluate(row: dict, eval_cfg: EvalConfig) -> dict:
     if row["controller"] == "pid":
         env = _row_env(row, "pid")
         g = row["gains"]
-        ctrl, params = pid_search.CONTROLLER(env.cfg.task.dt), pid.PIDGains.make(g["kp"], g["ti"], g["td"])
+        ctrl, params = CONTROLLER(env.cfg.task.dt), pid.PIDGains.make(g["kp"], g["ti"], g["td"])
     else:
         env, ctrl, params = _row_env(row, "full"), lqr.make_controller(), jnp.asarray(row["K"], jnp.float32)
     per_ep, _ = evaluate(env, ctrl, params, eval_cfg, v_max=v_max)

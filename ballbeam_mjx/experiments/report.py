@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import results
 from ..constants import ABLATION_CAPS, PID_CAPS
+from . import plots
 
 PAPER_T1 = {  # controller -> (SR, SE mm, CONT s, CLIT s); RL rows as (mean, std)
     "RL (full obs)": ((100, 0), (1.290, 0.535), (1.702, 0.117), (1.383, 0.027)),
@@ -668,8 +669,7 @@ def write(results_dir: Path = results.RESULTS_DIR, readme: Optional[Path] = None
     results.atomic_write_bytes(path, text.encode())
     t5 = _load(Path(results_dir) / "table5.json")
     if t5 and t5.get("rows"):
-        from .plots import noise_sr_of_table
-        noise_sr_of_table(t5, Path(results_dir) / "noise_sr.png")
+        plots.noise_sr_of_table(t5, Path(results_dir) / "noise_sr.png")
     if readme is not None and Path(readme).is_file():
         old = Path(readme).read_text()
         if README_START in old and README_END in old:

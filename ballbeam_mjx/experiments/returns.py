@@ -23,10 +23,10 @@ import numpy as np
 
 from .. import results
 from ..config import EnvConfig, EvalConfig, RewardConfig, shown
+from ..design.sensor_noise import FILTERED_CONTROLLER, FILTERED_GAINS_PATH, load_filtered_gains
 from ..env import BallBeamEnv, reward_sum, reward_terms
 from ..evaluate import Disturbance, evaluate
 from ..policy import load_policy
-from . import sensing
 
 RETURNS_SEED = 97531  # training-like initial states, never the evaluation set
 NOISES = (0.0, 1.0)  # x sensing.NOISE_STD
@@ -57,7 +57,7 @@ def run(env_cfg: EnvConfig, policy_path: Path, filtered_gains_path: Path, out: P
     t0 = time.time()
     env, rl_ctrl, rl_params, seeds, meta = load_policy(policy_path)
     gamma, cap = meta["train"]["discounting"], meta["env"]["task"]["v_max"]
-    fpid = sensing.load_filtered_gains(filtered_gains_path)[cap]
+    fpid = load_filtered_gains(filtered_gains_path)[cap]
     ev = EvalConfig(episodes=episodes, duration_s=env.cfg.task.episode_s, seed=RETURNS_SEED)
     uncapped = dataclasses.replace(env_cfg.reward, cost_cap=float("inf"))
     rows = []
@@ -65,7 +65,7 @@ def run(env_cfg: EnvConfig, policy_path: Path, filtered_gains_path: Path, out: P
         dist = Disturbance.make(noise_scale=noise)
         for label, ctrl, params, batch in (
                 (f"RL (pid obs, noise-trained), {len(seeds)} seeds", rl_ctrl, rl_params, True),
-                ("PID filtered", sensing.FILTERED_CONTROLLER(env.cfg.task.dt), fpid, False)):
+                ("PID filtered", FILTERED_CONTROLLER(env.cfg.task.dt), fpid, False)):
             per_ep, tr = evaluate(env, ctrl, params, ev, keep_traces=True, batch_params=batch,
                                   v_max=cap, disturbance=dist)
             tr = jax.tree_util.tree_map(np.asarray, tr)
@@ -94,5 +94,5 @@ def add_parser(sub, common) -> None:
     p.add_argument("--policy", default=str(results.POLICY_DIR / "table5_mlp_pid_vmax0.5.msgpack"),
                    help="the policy (default: Table V's noise-trained RL on PID's inputs)")
     p.add_argument("--out", default=str(results.RESULTS_DIR / "noise_returns.json"))
-    p.set_defaults(func=lambda args, s: run(s.env, Path(args.policy), sensing.FILTERED_GAINS_PATH,
+    p.set_defaults(func=lambda args, s: run(s.env, Path(args.policy), FILTERED_GAINS_PATH,
                                             Path(args.out), args.episodes or 200))

@@ -22,9 +22,11 @@ import numpy as np
 
 from .. import randomize, results, sensing
 from ..config import ConfigError, EnvConfig, EvalConfig
-from ..constants import PID_CAPS
 from ..env import BallBeamEnv
-from ..evaluate import Disturbance, initial_states, rollout, summarize
+from ..design.controllers import load, suite
+from ..design.envs import full_env
+from ..evaluate import EPISODES, Disturbance, along, initial_states, program, summarize
+from . import plots
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,8 +63,7 @@ MODEL_FIELDS = randomize.MODEL_FIELDS
 def _env(env_cfg: EnvConfig, cond: Condition) -> BallBeamEnv:
     ph = env_cfg.physics
     ph = dataclasses.replace(ph, **{f: getattr(ph, f) * s for f, s in cond.physics})
-    task = dataclasses.replace(env_cfg.task, obs_mode="full")
-    return BallBeamEnv(dataclasses.replace(env_cfg, physics=ph, task=task))
+    return full_env(dataclasses.replace(env_cfg, physics=ph), env_cfg.task.v_max)
 
 
 def stack_conditions(env_cfg: EnvConfig, conds, eval_cfg: EvalConfig):
@@ -86,44 +87,15 @@ def stack_conditions(env_cfg: EnvConfig, conds, eval_cfg: EvalConfig):
 
 def evaluate_suite(env_cfg: EnvConfig, controller, params, v_max, eval_cfg: EvalConfig,
                    conds=CONDITIONS, batch_params: bool = False) -> dict:
-    """Per-episode metrics [params?, conditions, episodes] of one controller, one program."""
+    """Per-episode metrics [params?, conditions, episodes] of one controller, one program
+    (evaluate.program): per condition its model fields, initial states, disturbance and
+    noise keys."""
     env, fields, states, dists, keys = stack_conditions(env_cfg, conds, eval_cfg)
-    n_steps = int(round(eval_cfg.duration_s * env.cfg.task.high_level_hz))
+    axes = (EPISODES, along("state", "disturbance", "key", "model"))
+    axes += (along("params"),) if batch_params else ()
     v_max = jnp.float32(np.inf if v_max is None else v_max)
-
-    def one(p, f, s, d, k):
-        model = env.model.replace(**f)
-        return rollout(env, controller, p, s.replace(v_max=v_max), n_steps, False, eval_cfg,
-                       d, k, model)[0]
-
-    run = jax.vmap(jax.vmap(one, in_axes=(None, None, 0, None, 0)), in_axes=(None, 0, 0, 0, 0))
-    if batch_params:
-        run = jax.vmap(run, in_axes=(0, None, None, None, None))
-    out = jax.jit(run)(params, fields, states, dists, keys)
+    out = program(env, controller, eval_cfg, axes)(params, v_max, states, dists, keys, fields)[0]
     return jax.tree_util.tree_map(np.asarray, out)
-
-
-def controllers(env_cfg: EnvConfig, policy_path: Path, pid_gains_path: Path, lqr_gains_path: Path):
-    """[(label, controller, params, v_max, seeds or None)]: RL (all seeds), PID at the
-    tightest cap (the only one where it balances), LQR at the cap of the RL row."""
-    from ..control import lqr, pid
-    from ..policy import load_policy
-    from . import lqr as lqr_design, pid_search
-    _, rl_ctrl, rl_params, seeds, meta = load_policy(policy_path)
-    rl_cap = meta["env"]["task"]["v_max"]
-    pid_gains = pid_search.load_gains(pid_gains_path)
-    pid_cap = PID_CAPS[0]
-    if pid_cap not in pid_gains:
-        raise ConfigError(f"{pid_gains_path} has no gains for v_max {pid_cap:g}")
-    lqr_gains = lqr_design.load_gains(lqr_gains_path)
-    lqr_cap = rl_cap if rl_cap in lqr_gains else max(lqr_gains)
-    return [
-        (results.row_name("rl", rl_cap, "full"), rl_ctrl, rl_params, rl_cap, seeds),
-        (results.row_name("pid", pid_cap), pid.make_controller(env_cfg.task.dt),
-         pid_gains[pid_cap], pid_cap, None),
-        (results.row_name("lqr", lqr_cap, "full"), lqr.make_controller(),
-         jnp.asarray(lqr_gains[lqr_cap]), lqr_cap, None),
-    ]
 
 
 def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, table_path: Path, fig_path: Optional[Path],
@@ -131,8 +103,8 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, table_path: Path, fig_path: Op
         log=print) -> dict:
     t0 = time.time()
     rows, sr = [], []
-    for label, ctrl, params, cap, seeds in controllers(env_cfg, policy_path, pid_gains_path,
-                                                      lqr_gains_path):
+    members = suite(env_cfg, load(policy_path, pid_gains_path, lqr_gains_path))
+    for label, ctrl, params, cap, seeds in members:
         t1 = time.time()
         per_ep = evaluate_suite(env_cfg, ctrl, params, cap, eval_cfg, conds,
                                 batch_params=seeds is not None)
@@ -157,17 +129,7 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, table_path: Path, fig_path: Op
                               replace_all=True)
     labels = list(dict.fromkeys(r["controller_label"] for r in rows))
     if fig_path is not None:
-        from .plots import heatmap
-        heatmap(labels, [c.name for c in conds], sr, fig_path,
-                f"Robustness: SR (%) on {eval_cfg.episodes} episodes x {eval_cfg.duration_s:g} s")
-    log(format_grid(labels, [c.name for c in conds], sr))
+        plots.heatmap(labels, [c.name for c in conds], sr, fig_path,
+                      f"Robustness: SR (%) on {eval_cfg.episodes} episodes x {eval_cfg.duration_s:g} s")
+    log(results.format_grid(labels, [c.name for c in conds], sr))
     return doc
-
-
-def format_grid(labels, names, sr) -> str:
-    w = max(len(n) for n in names)
-    head = f"{'condition':<{w}}  " + "  ".join(f"{l[:26]:>26}" for l in labels)
-    lines = [head, "-" * len(head)]
-    for j, n in enumerate(names):
-        lines.append(f"{n:<{w}}  " + "  ".join(f"{sr[i][j]:>26.1f}" for i in range(len(labels))))
-    return "\n".join(lines)

@@ -1,13 +1,9 @@
 """``make sensing``: Table V, controllers designed for sensor noise (docs/beyond.md; CPU part).
 
-Design, on TRAINING initial states under the sensors at noise x1 (sensing.NOISE_STD):
-- PID with a filtered derivative (control/pid.py): (Kp, Ti, Td, Tf, Te) by the PID gain
-  search (pid_search.search: the same stages, refinement and objective), per cap; the
-  committed PID gains, practically unfiltered and with the textbook Tf = Td / 10, are
-  candidates too;
-- LQG (control/lqr.py): Table III's LQR gain per cap on a steady-state Kalman filter of
-  the identified model (experiments/configs/lqr_gains.json), measurement noise from the
-  noise model at x1, process noise from the identification's one-step residuals.
+Design (design/sensor_noise.py), on TRAINING initial states under the sensors at noise x1
+(sensing.NOISE_STD): PID with a filtered derivative, its (Kp, Ti, Td, Tf, Te) searched per
+cap by the PID gain search, and LQG, Table III's LQR gain per cap on a steady-state Kalman
+filter of the identified model.
 
 RL designed for noise (presets with a training config: gpu, smoke): the full-observation
 and the PID-input actor, each without and with memory (its last MEMORY observations),
@@ -26,7 +22,6 @@ compiled program: the controllers are members of a :func:`bank` indexed by data.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 from pathlib import Path
 from typing import Optional, Sequence
@@ -36,17 +31,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import results, rpo, sensing
-from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, to_dict
-from ..constants import PID_CAPS, RL_V_MAX
-from ..control import lqr, pid
+from ..config import ConfigError, EnvConfig, EvalConfig, to_dict
+from ..constants import PID_SEARCH_SEEDS, RL_V_MAX
+from ..control import lqr
 from ..control.base import Controller
+from ..design import controllers as committed, lqr as lqr_design, pid_search
+from ..design.envs import full_env
+from ..design.sensor_noise import (DESIGN_NOISE, FILTERED_CONTROLLER, SensingPreset,
+                                   design_filtered_pid, lqg_params, load_filtered_gains)
 from ..env import BallBeamEnv
-from ..evaluate import Disturbance, initial_states, rollout, summarize
+from ..evaluate import EPISODES, RUNS, Disturbance, along, initial_states, program, summarize
+from ..policy import load_policy
 from ..training import Variant
-from . import lqr as lqr_design, pid_search
-
-FILTERED_GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "pid_filtered_gains.json"
-DESIGN_NOISE = 1.0  # the noise scale both designs are made for
+from . import plots, train
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,43 +58,6 @@ CONDITIONS = (NoiseCondition("noise x0", 0.0), NoiseCondition("noise x0.3", 0.3)
               NoiseCondition("noise x1 + latency 1 step", 1.0, 1))
 
 
-# One Controller per dt, so the evaluator's cache (and its compile) is shared across calls.
-FILTERED_CONTROLLER = functools.lru_cache(maxsize=8)(pid.make_filtered_controller)
-
-
-@dataclasses.dataclass(frozen=True)
-class FilteredSearchConfig(pid_search.SearchConfig):
-    """The PID search's config for the filtered PID: the box adds the two filter time
-    constants (their lower bounds are practically "no filter": 0.18 and 0.06 of dt, and
-    never widen); every episode is scored under the sensors at DESIGN_NOISE."""
-
-    tf_range: tuple[float, float] = (0.003, 1.0)  # s, D filter time constant
-    te_range: tuple[float, float] = (0.001, 0.3)  # s, e filter
-    include: tuple = ()  # set by the design: the committed PID gains
-    noise_scale: float = DESIGN_NOISE
-    fixed_lower: tuple = ("tf", "te")
-
-    @property
-    def box(self) -> dict:
-        return dict(super().box, tf=self.tf_range, te=self.te_range)
-
-    def gains(self, cols: dict):
-        return pid.FilteredPIDGains.make(cols["kp"], cols["ti"], cols["td"], cols["tf"], cols["te"])
-
-    def controller(self, dt: float):
-        return FILTERED_CONTROLLER(dt)
-
-
-@dataclasses.dataclass(frozen=True)
-class SensingPreset:
-    """Sizes of the design and the evaluation; experiments/presets.py holds them."""
-
-    search: FilteredSearchConfig  # the filtered PID's search
-    episodes: int = 1000  # evaluation episodes
-    duration_s: float = 10.0  # of every episode, design and evaluation
-    train: Optional[rpo.TrainConfig] = None  # the noise-trained RL's (None: committed files)
-
-
 # ---- RL trained for noise ---------------------------------------------------------------------
 NOISE_TAG = "noise-trained"
 MEMORY = 4  # observations the memory variants see (a learned filter's window)
@@ -106,15 +66,13 @@ VARIANTS = tuple(Variant(obs, RL_V_MAX, tag=NOISE_TAG, history=h)
 
 
 def policy_paths(policy_dir: Path) -> list[Path]:
-    from .train import policy_file_name
-    return [Path(policy_dir) / policy_file_name("table5", v) for v in VARIANTS]
+    return [Path(policy_dir) / train.policy_file_name("table5", v) for v in VARIANTS]
 
 
 def train_noise_rl(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
                    policy_dir: Path, log=print) -> dict:
     """Every VARIANT x seed through the sensors, one program; a policy file per variant
     (evaluated by Table V's program, so no evaluation here). Returns the provenance."""
-    from . import train
     if train_cfg.obs_noise is None or not train_cfg.randomize:
         raise ConfigError("the noise-trained RL needs train.obs_noise and train.randomize")
     t0 = time.time()
@@ -127,7 +85,6 @@ def train_noise_rl(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Eva
 def noise_rl_runs(policy_dir: Path, log=print) -> tuple[list["Run"], Optional[Controller]]:
     """The noise-trained variants' runs (one per seed) from their policy files, and their
     shared controller (one program trained them: the same networks); none if absent."""
-    from ..policy import load_policy
     runs, ctrl = [], None
     for v, path in zip(VARIANTS, policy_paths(policy_dir)):
         if not path.is_file():
@@ -141,28 +98,6 @@ def noise_rl_runs(policy_dir: Path, log=print) -> tuple[list["Run"], Optional[Co
         runs += [Run(v.name, "rl_noise", v.obs, v.v_max, jax.tree_util.tree_map(lambda x: x[i], params),
                      seed=s, extra=extra) for i, s in enumerate(seeds)]
     return runs, ctrl
-
-
-# ---- design ----------------------------------------------------------------------------------
-def design_filtered_pid(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset,
-                        pid_gains: dict, log=print):
-    """pid_search.search's (winners, convergence, final config) for the filtered PID on
-    episodes of ``eval_cfg``'s duration; the committed PID gains, practically unfiltered
-    and with the textbook Tf = Td / 10, are always candidates."""
-    cfg = preset.search
-    tf0, te0 = cfg.tf_range[0], cfg.te_range[0]
-    include = tuple((float(g.kp), float(g.ti), float(g.td), tf, te0)
-                    for g in (pid_gains[c] for c in sorted(pid_gains))
-                    for tf in (tf0, max(tf0, float(g.td) / 10)))
-    if cfg.candidates <= len(include):
-        raise ConfigError(f"sensing search: {cfg.candidates} candidates, {len(include)} included")
-    cfg = dataclasses.replace(cfg, include=include)
-    return pid_search.search(pid_search.pid_env(env_cfg), cfg, eval_cfg, PID_CAPS, log)
-
-
-def load_filtered_gains(path: Path = FILTERED_GAINS_PATH) -> dict[float, pid.FilteredPIDGains]:
-    return results.load_per_cap(path, "filtered PID gains", "make sensing", lambda g: (
-        pid.FilteredPIDGains.make(g["kp"], g["ti"], g["td"], g["tf"], g["te"])))
 
 
 # ---- one program for every controller ---------------------------------------------------------
@@ -207,29 +142,25 @@ KINDS = ("pid", "pid_filtered", "lqr", "lqg", "rl", "rl_noise")
 
 def controllers(env_cfg: EnvConfig, fpid: dict, policy_path: Path, pid_gains_path: Path,
                 lqr_gains_path: Path, policy_dir: Path, log=print) -> tuple[list[Run], dict]:
-    """(runs, bank members by kind): Table IV's three unchanged (robustness.controllers:
+    """(runs, bank members by kind): Table IV's three unchanged (design.controllers.suite:
     PID at v_max 0.1, LQR and RL at the RL cap; one run per RL seed), then the filtered PID
     and LQG at every cap they were designed for, then the noise-trained RL found in
     ``policy_dir``."""
-    from . import robustness
-    old = robustness.controllers(env_cfg, policy_path, pid_gains_path, lqr_gains_path)
-    (rl_label, rl_ctrl, rl_params, rl_cap, seeds), (pid_label, pid_ctrl, g, pid_cap, _), \
-        (lqr_label, lqr_ctrl, K, lqr_cap, _) = old
+    loaded = committed.load(policy_path, pid_gains_path, lqr_gains_path)
+    rl, pid_m, lqr_m = committed.suite(env_cfg, loaded)
     gains = lambda x: (("gains", {f.name: float(getattr(x, f.name)) for f in dataclasses.fields(x)}),)
-    out = [Run(pid_label, "pid", "pid", pid_cap, g, extra=gains(g))]
+    out = [Run(pid_m.label, "pid", "pid", pid_m.v_max, pid_m.params, extra=gains(pid_m.params))]
     out += [Run(results.row_name("pid_filtered", c), "pid_filtered", "pid", c, fpid[c],
                 extra=gains(fpid[c])) for c in sorted(fpid)]
-    out.append(Run(lqr_label, "lqr", "full", lqr_cap, K))
-    model, Ks = lqr_design.load_model(lqr_gains_path), lqr_design.load_gains(lqr_gains_path)
-    out += [Run(results.row_name("lqg", c, "full"), "lqg", "full", c,
-                lqr.lqg_params(model, Ks[c], DESIGN_NOISE), extra=(("design_noise", DESIGN_NOISE),))
-            for c in sorted(Ks)]
+    out.append(Run(lqr_m.label, "lqr", "full", lqr_m.v_max, lqr_m.params))
+    lqg = lqg_params(lqr_design.load_model(lqr_gains_path), loaded.lqr_gains)
+    out += [Run(results.row_name("lqg", c, "full"), "lqg", "full", c, lqg[c],
+                extra=(("design_noise", DESIGN_NOISE),)) for c in sorted(lqg)]
     rl_extra = (("actor", "mlp"), ("policy", to_dict(Path(policy_path).resolve())))  # Table I's MLP
-    out += [Run(rl_label, "rl", "full", rl_cap, jax.tree_util.tree_map(lambda x: x[i], rl_params),
-                seed=s, extra=rl_extra) for i, s in enumerate(seeds)]
-    dt = env_cfg.task.dt
-    members = {"pid": pid_ctrl, "pid_filtered": FILTERED_CONTROLLER(dt), "lqr": lqr_ctrl,
-               "lqg": lqr.make_lqg_controller(), "rl": rl_ctrl}
+    out += [Run(rl.label, "rl", "full", rl.v_max, jax.tree_util.tree_map(lambda x: x[i], rl.params),
+                seed=s, extra=rl_extra) for i, s in enumerate(rl.seeds)]
+    members = {"pid": pid_m.controller, "pid_filtered": FILTERED_CONTROLLER(env_cfg.task.dt),
+               "lqr": lqr_m.controller, "lqg": lqr.make_lqg_controller(), "rl": rl.controller}
     noise_runs, noise_ctrl = noise_rl_runs(policy_dir, log)
     if noise_ctrl is not None:
         out, members = out + noise_runs, dict(members, rl_noise=noise_ctrl)
@@ -251,22 +182,15 @@ def bank_params(runs: Sequence[Run], kinds: Sequence[str]):
 
 
 def evaluate_grid(env: BallBeamEnv, ctrl: Controller, params, caps, conds, eval_cfg: EvalConfig):
-    """Per-episode metrics [runs, conditions, episodes], one compiled program: the same
-    initial states and noise keys for every run and condition."""
-    n_steps = int(round(eval_cfg.duration_s * env.cfg.task.high_level_hz))
+    """Per-episode metrics [runs, conditions, episodes], one compiled program
+    (evaluate.program): the same initial states and noise keys for every run and condition."""
     states = initial_states(env, eval_cfg.seed, eval_cfg.episodes)
     keys = sensing.noise_keys(eval_cfg.seed, eval_cfg.episodes)
     dists = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[
         Disturbance.make(noise_scale=c.noise, delay=c.delay) for c in conds])
-
-    def one(p, cap, d, s, k):
-        return rollout(env, ctrl, p, s.replace(v_max=cap), n_steps, False, eval_cfg, d, k)[0]
-
-    run = jax.vmap(one, in_axes=(None, None, None, 0, 0))
-    run = jax.vmap(run, in_axes=(None, None, 0, None, None))
-    run = jax.vmap(run, in_axes=(0, 0, None, None, None))
     caps = jnp.asarray([np.inf if c is None else c for c in caps], jnp.float32)
-    out = jax.jit(run)(params, caps, dists, states, keys)
+    run = program(env, ctrl, eval_cfg, (EPISODES, along("disturbance"), RUNS))
+    out = run(params, caps, states, dists, keys, None)[0]
     return jax.tree_util.tree_map(np.asarray, out)
 
 
@@ -293,28 +217,35 @@ class Outputs:
     policies: Path  # the noise-trained RL's policy files (written by training, or read)
 
 
+def design(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_name: str,
+           gains_path: Path, pid_gains_path: Path, log=print) -> None:
+    """The filtered PID's search under noise x DESIGN_NOISE: its gains file (the winners,
+    box, convergence, provenance) and the convergence figure beside it."""
+    t0 = time.time()
+    log(f"filtered PID search under noise x{DESIGN_NOISE:g} ({preset_name} preset)")
+    found, curves, final = design_filtered_pid(env_cfg, eval_cfg, preset.search,
+                                               pid_search.load_gains(pid_gains_path), log)
+    prov = results.provenance({"preset": preset, "final_box": final.box, "env": env_cfg,
+                               "eval": eval_cfg}, time.time() - t0,
+                              seeds=list(PID_SEARCH_SEEDS))
+    results.atomic_write_json(gains_path, {
+        "gains": found, "objective": "SR% - FR% - 0.1*CONT_s on training initial states "
+                                     f"under noise x{DESIGN_NOISE:g}",
+        "design_noise": DESIGN_NOISE, "box": final.box, "include": final.include,
+        "bound_margin": pid_search.BOUND_MARGIN, "convergence": curves,
+        "preset": preset_name, "provenance": prov})
+    plots.convergence(curves, gains_path.with_name("pid_filtered_search_convergence.png"),
+                      f"Filtered PID search ({preset_name} preset, noise x{DESIGN_NOISE:g})")
+
+
 def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_name: str,
         out: Outputs, policy_path: Path, pid_gains_path: Path, lqr_gains_path: Path,
         reuse_gains: bool = False, conds=CONDITIONS, log=print) -> dict:
     """Design (unless ``reuse_gains``: the gains file at out.gains), then Table V."""
     t0 = time.time()
-    design_cfg = dataclasses.replace(eval_cfg, duration_s=preset.duration_s)
     if not reuse_gains:
-        log(f"filtered PID search under noise x{DESIGN_NOISE:g} ({preset_name} preset)")
-        found, curves, final = design_filtered_pid(env_cfg, design_cfg, preset,
-                                                   pid_search.load_gains(pid_gains_path), log)
-        prov = results.provenance({"preset": preset, "final_box": final.box, "env": env_cfg,
-                                   "eval": design_cfg}, time.time() - t0,
-                                  seeds=list(pid_search.PID_SEARCH_SEEDS))
-        results.atomic_write_json(out.gains, {
-            "gains": found, "objective": "SR% - FR% - 0.1*CONT_s on training initial states "
-                                         f"under noise x{DESIGN_NOISE:g}",
-            "design_noise": DESIGN_NOISE, "box": final.box, "include": final.include,
-            "bound_margin": pid_search.BOUND_MARGIN, "convergence": curves,
-            "preset": preset_name, "provenance": prov})
-        from .plots import convergence
-        convergence(curves, out.gains.with_name("pid_filtered_search_convergence.png"),
-                    f"Filtered PID search ({preset_name} preset, noise x{DESIGN_NOISE:g})")
+        design(env_cfg, dataclasses.replace(eval_cfg, duration_s=preset.duration_s), preset,
+               preset_name, out.gains, pid_gains_path, log)
     trained = {}
     if preset.train is not None:
         log(f"noise-trained RL: {len(VARIANTS)} variants x {preset.train.num_seeds} seeds")
@@ -323,7 +254,7 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_
                                 pid_gains_path, lqr_gains_path, out.policies, log)
     kinds = [k for k in KINDS if k in members]
     t1 = time.time()
-    per_ep = evaluate_grid(lqr_design.full_env(env_cfg), bank([members[k] for k in kinds]),
+    per_ep = evaluate_grid(full_env(env_cfg), bank([members[k] for k in kinds]),
                            bank_params(runs, kinds), [r.v_max for r in runs], conds, eval_cfg)
     log(f"  {len(runs)} runs x {len(conds)} conditions x {eval_cfg.episodes} episodes "
         f"in {time.time() - t1:.1f} s")
@@ -341,50 +272,6 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_
     labels = list(dict.fromkeys(r["controller_label"] for r in rows))
     sr = [[r["SR"]["mean"] for r in rows if r["controller_label"] == l] for l in labels]
     if out.figure is not None:
-        from .plots import noise_sr_of_table
-        noise_sr_of_table(doc, out.figure)
-    from .robustness import format_grid
-    log(format_grid(labels, [c.name for c in conds], sr))
+        plots.noise_sr_of_table(doc, out.figure)
+    log(results.format_grid(labels, [c.name for c in conds], sr))
     return doc
-
-
-# ---- command ---------------------------------------------------------------------------------
-def add_parser(sub, common) -> None:
-    p = sub.add_parser("sensing", help="Table V: PID, filtered PID, LQR, LQG and RL under sensor "
-                                       "noise and latency -> table5.json + noise_sr.png")
-    common(p)
-    p.add_argument("--preset", default="cpu",
-                   help="full (1000 episodes x 10 s; gpu: the same), cpu (default) or smoke")
-    p.add_argument("--policy", help="RL policy file (default experiments/results/policies/rl_full.msgpack)")
-    p.add_argument("--pid-gains", help="PID gains file (default experiments/configs/pid_gains.json)")
-    p.add_argument("--lqr-gains", help="LQR gains and model (default experiments/configs/lqr_gains.json)")
-    p.add_argument("--reuse-gains", action="store_true",
-                   help="skip the filtered PID search: evaluate the gains file already there")
-    p.add_argument("--out-dir", help="write table5.json, noise_sr.png and pid_filtered_gains.json "
-                                     "here (default: experiments/results and experiments/configs "
-                                     "for full and gpu, runs/sensing_<preset> otherwise)")
-    p.set_defaults(func=cmd_sensing)
-
-
-def cmd_sensing(args, s) -> None:
-    from . import presets
-    name = presets.pick(args.preset, presets.SENSING)
-    preset = presets.SENSING[name]
-    ev = dataclasses.replace(s.eval, duration_s=preset.duration_s,
-                             episodes=preset.episodes if args.episodes is None else args.episodes)
-    if args.out_dir:
-        d = Path(args.out_dir)
-        out = Outputs(d / "table5.json", d / "noise_sr.png", d / "pid_filtered_gains.json",
-                      d / "policies" if preset.train is not None else results.POLICY_DIR)
-    elif name in ("full", "gpu"):
-        out = Outputs(results.RESULTS_DIR / "table5.json", results.RESULTS_DIR / "noise_sr.png",
-                      FILTERED_GAINS_PATH, results.POLICY_DIR)
-    else:
-        d = results.RUNS_DIR / f"sensing_{name}"
-        out = Outputs(d / "table5.json", d / "noise_sr.png", d / "pid_filtered_gains.json",
-                      d / "policies" if preset.train is not None else results.POLICY_DIR)
-    run(s.env, ev, preset, name, out,
-        Path(args.policy) if args.policy else results.POLICY_DIR / "rl_full.msgpack",
-        Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH,
-        Path(args.lqr_gains) if args.lqr_gains else lqr_design.GAINS_PATH,
-        reuse_gains=args.reuse_gains)

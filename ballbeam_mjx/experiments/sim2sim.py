@@ -39,8 +39,12 @@ import numpy as np
 from .. import results
 from ..config import ConfigError, EnvConfig, EvalConfig
 from ..constants import PID_CAPS, SIM2SIM_CONT_TOL_S, SIM2SIM_SR_TOL_PTS
-from ..control import geometric
+from ..control import geometric, lqr
 from ..control.base import Controller
+from ..design.controllers import POLICY_PATH, Committed, load
+from ..design.envs import full_env, pid_env
+from ..design.lqr import GAINS_PATH as LQR_GAINS_PATH
+from ..design.pid_search import CONTROLLER, GAINS_PATH as PID_GAINS_PATH
 from ..env import BallBeamEnv, EnvState
 from ..evaluate import (MetricAcc, evaluate, initial_states, metric_finish, metric_init,
                         metric_update, summarize)
@@ -241,50 +245,45 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
 
 
-def rl_group(policy_path: Path, n_seeds: Optional[int] = None) -> Group:
+def rl_group(loaded: Committed, n_seeds: Optional[int] = None) -> Group:
     """The committed policy (its first ``n_seeds`` seeds, or all) in its own env and cap."""
-    from ..policy import load_policy
-    env, ctrl, params, seeds, _ = load_policy(policy_path)
-    seeds = list(seeds)[:n_seeds]
-    params = jax.tree_util.tree_map(lambda x: x[:len(seeds)], params)
-    task = env.cfg.task
+    seeds = loaded.rl_seeds[:n_seeds]
+    params = jax.tree_util.tree_map(lambda x: x[:len(seeds)], loaded.rl_params)
+    task = loaded.rl_env.cfg.task
     cap = np.inf if task.v_max is None else task.v_max
     row = Row(results.row_name("rl", task.v_max, task.obs_mode), "rl", task.obs_mode, task.v_max,
               seeds, tuple(range(len(seeds))))
-    return Group(env, ctrl, params, np.full(len(seeds), cap, np.float32), (row,))
+    return Group(loaded.rl_env, loaded.rl, params, np.full(len(seeds), cap, np.float32), (row,))
 
 
 def pid_group(env_cfg: EnvConfig, gains: dict, caps=PID_CAPS) -> Group:
     """PID's committed gains at every cap (Table I's rows), one batch."""
-    from . import pid_search
     missing = [c for c in caps if c not in gains]
     if missing:
         raise ConfigError(f"no PID gains for v_max {missing}: run `make tune-pid`")
-    env = pid_search.pid_env(env_cfg)
+    env = pid_env(env_cfg)
     rows = tuple(Row(results.row_name("pid", c), "pid", "pid", c, [0], (i,))
                  for i, c in enumerate(caps))
-    return Group(env, pid_search.CONTROLLER(env.cfg.task.dt), _stack([gains[c] for c in caps]),
+    return Group(env, CONTROLLER(env.cfg.task.dt), _stack([gains[c] for c in caps]),
                  np.asarray(caps, np.float32), rows)
 
 
 def lqr_group(env_cfg: EnvConfig, gains: dict, cap: float) -> Group:
     """LQR's committed gain at the RL row's cap (Table III's row at that cap)."""
-    from ..control import lqr
-    from . import lqr as lqr_design
     if cap not in gains:
         raise ConfigError(f"no LQR gains for the RL cap v_max {cap}: run `make lqr`")
     row = Row(results.row_name("lqr", cap, "full"), "lqr", "full", cap, [0], (0,))
-    return Group(lqr_design.full_env(env_cfg, cap), lqr.make_controller(),
+    return Group(full_env(env_cfg, cap), lqr.make_controller(),
                  jnp.asarray(gains[cap])[None], np.asarray([cap], np.float32), (row,))
 
 
 def build_groups(env_cfg: EnvConfig, policy_path: Path, pid_gains_path: Path,
                  lqr_gains_path: Path, rl_seeds: Optional[int] = None) -> list[Group]:
     """RL, PID at every cap of PID_CAPS, LQR at the RL row's cap: Tables I and III's rows."""
-    from . import lqr as lqr_design, pid_search
-    rl = rl_group(policy_path, rl_seeds)
-    return [rl, pid_group(env_cfg, pid_search.load_gains(pid_gains_path)),
-            lqr_group(env_cfg, lqr_design.load_gains(lqr_gains_path), rl.rows[0].v_max)]
+    loaded = load(policy_path, pid_gains_path, lqr_gains_path)
+    rl = rl_group(loaded, rl_seeds)
+    return [rl, pid_group(env_cfg, loaded.pid_gains),
+            lqr_group(env_cfg, loaded.lqr_gains, rl.rows[0].v_max)]
 
 
 # ---- comparison -----------------------------------------------------------------------------
@@ -474,7 +473,6 @@ def cmd_sim2sim(args, settings) -> None:
     """--episodes (or --set eval.episodes=N) defaults to DEFAULT_EPISODES here, not to the
     1000 of Table I: 200 episodes resolve SR to a few points, enough for the 2-point target
     when the engines agree episode by episode."""
-    from . import lqr, pid_search
     if args.rl_seeds is not None and args.rl_seeds < 1:
         raise ConfigError(f"--rl-seeds must be >= 1, got {args.rl_seeds}")
     ev = settings.eval
@@ -483,6 +481,6 @@ def cmd_sim2sim(args, settings) -> None:
     print(f"sim2sim: {ev.episodes} episodes x {ev.duration_s:g} s (seed {ev.seed}) in MJX and "
           f"in MuJoCo's C engine")
     run(settings.env, ev, Path(args.out_dir) / "sim2sim.json",
-        Path(args.policy) if args.policy else results.POLICY_DIR / "rl_full.msgpack",
-        Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH,
-        Path(args.lqr_gains) if args.lqr_gains else lqr.GAINS_PATH, args.rl_seeds)
+        Path(args.policy) if args.policy else POLICY_PATH,
+        Path(args.pid_gains) if args.pid_gains else PID_GAINS_PATH,
+        Path(args.lqr_gains) if args.lqr_gains else LQR_GAINS_PATH, args.rl_seeds)

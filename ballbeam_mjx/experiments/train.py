@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import shutil
 import time
 from pathlib import Path
 from typing import Callable, Optional, Sequence
@@ -17,9 +18,10 @@ import numpy as np
 from .. import checkpoint, faults, results, rpo, runlock, training
 from ..config import EnvConfig, EvalConfig, to_dict
 from ..constants import MONITOR_SEED
-from ..evaluate import evaluate, summarize
+from ..evaluate import evaluate, example_episode, summarize
 from ..policy import export_policy
 from ..tensorboard import TensorBoard
+from . import plots
 
 # What a run directory holds besides its checkpoints; --fresh removes these too.
 RUN_OUTPUTS = ("table1.json", "*.msgpack", "rl_*.json", "*.png", "tensorboard")
@@ -70,7 +72,6 @@ def _learned(res: training.TrainResult, variant: int, ns: int) -> dict:
 def evaluate_runs(res: training.TrainResult, eval_cfg: EvalConfig):
     """Every run on the evaluation set at once: (rows per variant, example episode index,
     one example trace per variant, wall seconds)."""
-    from .pid_search import example_episode
     t0 = time.time()
     per_ep, traces = evaluate(res.env, res.controller, res.params, eval_cfg, keep_traces=True,
                               batch_params=True, v_max=res.runs.caps)
@@ -145,7 +146,6 @@ def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
 
 def clear_run(run_dir: Path) -> None:
     """``--fresh``: the run directory's checkpoints and the results an earlier run left."""
-    import shutil
     run_dir = Path(run_dir)
     with runlock.hold(run_dir):  # never under a run that is still going
         checkpoint.clear(run_dir)
@@ -194,7 +194,6 @@ def export_policies(out: dict, paths: Sequence[Path]) -> None:
 
 def write_outputs(out: dict, eval_cfg: EvalConfig, where: Outputs, table_name: str = "table1") -> None:
     """The policy file, the table row and the figures of a finished run."""
-    from . import plots
     res, rows, prov = out["result"], out["rows"], out["provenance"]
     if where.policy is not None:
         export_policies(out, [where.policy])

@@ -1,13 +1,12 @@
 """``make video`` and ``python -m ballbeam_mjx render|view``: the committed controllers
-(the same three as the robustness suite: RL from the committed policy's first seed, PID
-at its cap, LQR at the RL row's cap) rolled out from one start and drawn with the
-library's renderer (ballbeam_mjx/render.py), side by side, e(t) under the frames; or
-stepped live in MuJoCo's viewer.
+(design.controllers.suite, the robustness suite's three: RL from the committed policy's
+first seed, PID at its cap, LQR at the RL row's cap) rolled out from one start and drawn
+with the library's renderer (ballbeam_mjx/render.py), side by side, e(t) under the
+frames; or stepped live in MuJoCo's viewer.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 from pathlib import Path
@@ -18,33 +17,35 @@ import mujoco
 import numpy as np
 
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
-from ..env import BallBeamEnv
+from ..design import controllers
+from ..design.envs import full_env
+from ..design.lqr import GAINS_PATH as LQR_GAINS_PATH
+from ..design.pid_search import GAINS_PATH as PID_GAINS_PATH
 from ..evaluate import rollouts
 from ..render import (GIF_FPS, VIDEO_FPS, ControllerLoop, Pick, panel, prepare_gl,
                       require_display, side_by_side, view, write_gif, write_mp4)
-from ..results import POLICY_DIR, RUNS_DIR
+from ..results import RUNS_DIR
 
-CONTROLLERS = ("rl", "pid", "lqr")  # robustness.controllers' order
+CONTROLLERS = ("rl", "pid", "lqr")  # design.controllers.suite's order
 
 
 def pick_controller(name: str, env_cfg: EnvConfig, policy_path: Path, pid_gains_path: Path,
                     lqr_gains_path: Path) -> Pick:
-    """One of robustness.controllers (RL: its first seed), by name."""
-    from .robustness import controllers
+    """One of design.controllers.suite (RL: its first seed), by name."""
     if name not in CONTROLLERS:
         raise ConfigError(f"unknown controller {name!r}: choose from {', '.join(CONTROLLERS)}")
-    label, ctrl, params, cap, seeds = controllers(env_cfg, policy_path, pid_gains_path,
-                                                  lqr_gains_path)[CONTROLLERS.index(name)]
+    loaded = controllers.load(policy_path, pid_gains_path, lqr_gains_path)
+    label, ctrl, params, cap, seeds = controllers.suite(env_cfg, loaded)[CONTROLLERS.index(name)]
     if seeds is not None:
         params = jax.tree_util.tree_map(lambda x: x[0], params)
         label = f"{label}, seed {seeds[0]}"
     return Pick(label, ctrl, params, cap)
 
 
-def full_env(env_cfg: EnvConfig):
-    """Every controller runs in the full-observation env (each selects what it reads)."""
-    task = dataclasses.replace(env_cfg.task, obs_mode="full")
-    return BallBeamEnv(dataclasses.replace(env_cfg, task=task))
+def video_env(env_cfg: EnvConfig):
+    """Every controller runs in the full-observation env (each selects what it reads), at
+    the settings' own cap (each trajectory sets its controller's)."""
+    return full_env(env_cfg, env_cfg.task.v_max)
 
 
 def trajectory(env, pick: Pick, p_b0: float, seconds: float, eval_cfg: EvalConfig = EvalConfig()):
@@ -56,13 +57,12 @@ def trajectory(env, pick: Pick, p_b0: float, seconds: float, eval_cfg: EvalConfi
             {k: np.asarray(v[0]) for k, v in tr.items()})
 
 
-
 def render_video(names: Sequence[str], env_cfg: EnvConfig, eval_cfg: EvalConfig, p_b0: float,
                  seconds: float, out: Path, policy_path: Path, pid_gains_path: Path,
                  lqr_gains_path: Path, camera: str = "side", size=(480, 270), log=print):
     """Render each controller from the same start, side by side; write ``out`` (MP4) and
     the GIF beside it. Returns (mp4 path, gif path, {label: metrics})."""
-    env = full_env(env_cfg)
+    env = video_env(env_cfg)
     if mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
         raise ConfigError(f"the MJCF has no camera {camera!r} (assets/mjcf/drone_ballbeam.xml "
                           "has side and track)")
@@ -84,7 +84,6 @@ def render_video(names: Sequence[str], env_cfg: EnvConfig, eval_cfg: EvalConfig,
     mp4 = write_mp4(Path(out).with_suffix(".mp4"), video, fps=env.cfg.task.high_level_hz / every)
     gif = write_gif(mp4.with_suffix(".gif"), video[::max(1, int(round(VIDEO_FPS / GIF_FPS)))])
     return mp4, gif, summary
-
 
 
 # ---- command line (wired into cli.py by add_parser) ----------------------------------------------
@@ -118,7 +117,6 @@ def _controller_args(p, what: str) -> None:
 
 def _parsed(args, settings):
     """(controller names, p_b0, seconds, gain/policy paths), checked: bad values are one line."""
-    from . import lqr, pid_search
     names = [n.strip() for n in args.controller.split(",") if n.strip()]
     bad = [n for n in names if n not in CONTROLLERS]
     if not names or bad:
@@ -129,9 +127,9 @@ def _parsed(args, settings):
         raise ConfigError(f"--start {args.start} is off the beam (0, {length:g}) m")
     if not 0.0 < args.seconds <= 120.0:
         raise ConfigError(f"--seconds must be in (0, 120], got {args.seconds}")
-    paths = (Path(args.policy) if args.policy else POLICY_DIR / "rl_full.msgpack",
-             Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH,
-             Path(args.lqr_gains) if args.lqr_gains else lqr.GAINS_PATH)
+    paths = (Path(args.policy) if args.policy else controllers.POLICY_PATH,
+             Path(args.pid_gains) if args.pid_gains else PID_GAINS_PATH,
+             Path(args.lqr_gains) if args.lqr_gains else LQR_GAINS_PATH)
     return names, args.start, args.seconds, paths
 
 
@@ -165,7 +163,7 @@ def cmd_view(args, settings) -> None:
     if len(names) != 1:
         raise ConfigError("view shows one controller: --controller rl, pid or lqr")
     require_display()
-    env = full_env(settings.env)
+    env = video_env(settings.env)
     loop = ControllerLoop(env, pick_controller(names[0], settings.env, *paths), p_b0, seconds)
     print(f"viewer: {loop.pick.label} from p_b = {p_b0} m, restarting every {seconds:g} s "
           "(the first step compiles for a while); close the window to stop")
