@@ -12,6 +12,7 @@ travel in the same step.
 
 from __future__ import annotations
 
+import shutil
 import time
 import warnings
 from pathlib import Path
@@ -27,7 +28,7 @@ KEEP = 2  # checkpoints kept: the newest, and one to fall back on if it is damag
 
 
 def _manager(run_dir: Path, create: bool = True):
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp  # lazy: a third of a second to import, for checkpoints only
     options = ocp.CheckpointManagerOptions(max_to_keep=KEEP, create=create,
                                            enable_async_checkpointing=False,
                                            temporary_path_class=faults.checkpoint_temporary_path())
@@ -67,7 +68,7 @@ def _rebuild(template, stored: dict):
 def save(run_dir: Path, call: int, ts, history: dict, meta: dict) -> None:
     """Save the training state after ``call`` jitted calls; older steps beyond KEEP go. A
     failed write (a full disk) is a one-line error; the steps saved before stay."""
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp  # lazy: a third of a second to import, for checkpoints only
     try:
         mngr = _manager(run_dir)
         mngr.save(call, args=ocp.args.Composite(
@@ -81,7 +82,7 @@ def save(run_dir: Path, call: int, ts, history: dict, meta: dict) -> None:
 
 
 def _restore_step(mngr, step: int, abstract_ts):
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp  # lazy: a third of a second to import, for checkpoints only
     abstract = {k: jax.ShapeDtypeStruct(v.shape, v.dtype) for k, v in _leaves(abstract_ts).items()}
     got = mngr.restore(step, args=ocp.args.Composite(
         state=ocp.args.StandardRestore(abstract), extra=ocp.args.JsonRestore()))
@@ -119,5 +120,4 @@ def restore(run_dir: Path, abstract_ts, meta: dict):
 
 def clear(run_dir: Path) -> None:
     """Remove every checkpoint of the run (``--fresh``)."""
-    import shutil
     shutil.rmtree(Path(run_dir) / "checkpoints", ignore_errors=True)

@@ -13,6 +13,8 @@ import math
 from pathlib import Path
 from typing import Any, Optional
 
+import numpy as np
+
 from .constants import EVAL_SEED, PID_CAPS
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -178,7 +180,6 @@ OBS_MODES: dict[str, tuple[int, ...]] = {
 
 def obs_mask(mode: str):
     """The 0/1 mask over the full 8 that keeps ``mode``'s signals (absent ones read 0)."""
-    import numpy as np
     m = np.zeros(8, np.float32)
     m[list(OBS_MODES[mode])] = 1.0
     return m

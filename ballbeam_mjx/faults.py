@@ -68,7 +68,7 @@ def checkpoint_temporary_path():
     complete) with the point just before the rename, so a kill lands inside a save."""
     if _PLAN is None or _PLAN[0] != "checkpoint_save":
         return None
-    from orbax.checkpoint.path import atomicity
+    from orbax.checkpoint.path import atomicity  # lazy: only a test's armed fault needs orbax here
 
     class FaultBeforeRename(atomicity.AtomicRenameTemporaryPath):
         async def finalize(self, *args, **kwargs):

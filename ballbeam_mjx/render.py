@@ -19,9 +19,11 @@ naming what is missing (:data:`GL_HINT`).
 
 from __future__ import annotations
 
+import ctypes.util
 import dataclasses
 import importlib
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -42,10 +44,12 @@ GIF_SCALE = 0.75
 
 # ---- headless GL ---------------------------------------------------------------------------
 def _gl_module():
-    try:  # mujoco >= 4
-        from mujoco.rendering.classic import gl_context
-    except ImportError:  # older mujoco
-        from mujoco import gl_context
+    """MuJoCo's GL context module, imported when first needed: it reads MUJOCO_GL, which
+    :func:`prepare_gl` sets first."""
+    try:
+        from mujoco.rendering.classic import gl_context  # lazy (see above); mujoco >= 4
+    except ImportError:
+        from mujoco import gl_context  # lazy (see above); older mujoco
     return gl_context
 
 
@@ -66,7 +70,6 @@ def prepare_gl() -> str:
 
 def _gl_error(backend: str, err: Exception) -> ConfigError:
     """One line: what is missing (libEGL itself, or a driver that EGL can draw with)."""
-    import ctypes.util
     first = (str(err).splitlines() or [type(err).__name__])[0]
     if backend == "egl" and (ctypes.util.find_library("EGL") is None or "no EGL library" in first):
         what = "libEGL.so.1 is missing"
@@ -137,6 +140,7 @@ def _strip_rasters(t: np.ndarray, e: np.ndarray, frame_t: np.ndarray, width: int
     """The e(t) plot drawn twice (curve in colour, curve in grey) and the pixel column of
     each frame's time: a frame's strip is the colour raster left of it, grey right of it.
     Two matplotlib draws in all, however many frames."""
+    # lazy: matplotlib takes most of a second to import, and only a video's strip draws
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     fig = Figure(figsize=(width / 100, height / 100), dpi=100)
@@ -191,11 +195,9 @@ def side_by_side(panels: Sequence[np.ndarray], gap: int = 4) -> np.ndarray:
 # ---- files -----------------------------------------------------------------------------------
 def _mediapy():
     """mediapy, with the ffmpeg binary from the imageio-ffmpeg wheel unless one is on PATH."""
-    import shutil
-
-    import mediapy
+    import mediapy  # lazy: only writing a video file needs it
     if shutil.which("ffmpeg") is None:
-        import imageio_ffmpeg
+        import imageio_ffmpeg  # lazy: the wheel's ffmpeg, only where none is on PATH
         mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
     return mediapy
 
@@ -310,7 +312,7 @@ def view(loop: ControllerLoop, launch: Optional[Callable] = None, max_steps: Opt
     ``launch`` defaults to ``mujoco.viewer.launch_passive``; returns the steps taken."""
     if launch is None:
         require_display()
-        import mujoco.viewer
+        import mujoco.viewer  # lazy: the viewer needs a display, checked just above
         launch = mujoco.viewer.launch_passive
     dt = loop.env.cfg.task.dt
     steps = 0

@@ -22,18 +22,20 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tensorboardX.proto import event_pb2, summary_pb2
+from tensorboardX.record_writer import masked_crc32c
+
+from .results import atomic_write_bytes
 
 
 def _record(data: bytes) -> bytes:
     """One TFRecord: length (8 bytes), its masked CRC-32C (4), the data, its CRC (4)."""
-    from tensorboardX.record_writer import masked_crc32c
     header = struct.pack("<Q", len(data))
     return (header + struct.pack("<I", masked_crc32c(header)) + data
             + struct.pack("<I", masked_crc32c(data)))
 
 
 def _event(step: int, values: list, wall_time: float) -> bytes:
-    from tensorboardX.proto import event_pb2, summary_pb2
     summary = summary_pb2.Summary(value=[summary_pb2.Summary.Value(tag=t, simple_value=v)
                                          for t, v in values])
     return _record(event_pb2.Event(wall_time=wall_time, step=step,
@@ -48,8 +50,6 @@ class TensorBoard:
         self.per_call = iterations_per_call
 
     def __call__(self, call: int, metrics: dict, sr, history: dict) -> None:
-        from tensorboardX.proto import event_pb2
-        from .results import atomic_write_bytes
         now = time.time()
         values = {k: np.asarray(v) for k, v in metrics.items()}  # [runs, iterations]
         first = (call - 1) * self.per_call
@@ -70,8 +70,6 @@ def read_scalars(logdir: Path) -> dict[str, list[tuple[int, float]]]:
     """{tag: [(step, value), ...]} from the event files under ``logdir``, read with
     tensorboardX's own protobufs (for tests and notebooks; TensorBoard is not needed). A
     truncated or corrupt record is a ValueError naming the file."""
-    from tensorboardX.proto import event_pb2
-    from tensorboardX.record_writer import masked_crc32c
     out: dict = {}
     for f in sorted(Path(logdir).rglob("events.out.tfevents.*")):
         data, pos = f.read_bytes(), 0

@@ -31,6 +31,7 @@ import numpy as np
 import scipy.linalg
 
 from ..config import ConfigError, RewardConfig
+from ..sensing import NOISE_STD
 from .base import Controller
 
 DYNAMIC_ROWS = (0, 3, 4, 5)  # e, v_b, theta, omega: fitted; the rest follow exactly
@@ -160,7 +161,6 @@ def noise_covariances(model: LinearModel, noise_scale: float = 1.0):
     """(Qw, Rv) of the identified model in the full observation: process noise from the
     identification's one-step residuals (the e residual enters e, e' and e'' alike, as
     they are differences of e), measurement noise from the sensors' noise model."""
-    from ..sensing import NOISE_STD
     if not noise_scale > 0:
         raise ConfigError(f"LQG: the design noise scale must be positive (zero noise is LQR), "
                           f"got {noise_scale}")
