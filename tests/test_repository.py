@@ -90,7 +90,7 @@ def _layout_entries(readme: str, folder: str) -> str:
 
 
 def test_readme_layout_names_every_module():
-    """Under ballbeam_mjx/ every module (control/'s too) as ``name.py``; under
+    """Under ballbeam_mjx/ every module (control/'s and design/'s too) as ``name.py``; under
     ballbeam_mjx/experiments/ every job by its bare name, as the layout writes them."""
     readme = (REPO_ROOT / "README.md").read_text()
     package = REPO_ROOT / "ballbeam_mjx"
@@ -98,6 +98,7 @@ def test_readme_layout_names_every_module():
     for folder, entries, suffix in (
             (package, "ballbeam_mjx/", r"\.py\b"),
             (package / "control", "ballbeam_mjx/", r"\.py\b"),
+            (package / "design", "ballbeam_mjx/", r"\.py\b"),
             (package / "experiments", "ballbeam_mjx/experiments/", r"\b(?!\.py)")):
         text = _layout_entries(readme, entries)
         for p in sorted(folder.glob("*.py")):
