@@ -27,9 +27,12 @@ import io
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
+from . import results
 from .config import FULL_OBS_NAMES, ConfigError, shown
+from .policy import load_policy
 from .rpo import ACTIVATION  # the networks' (rpo.network_factory); numpy_policy and the graph: swish
 
 DEFAULT_OUT_DIR = Path("runs") / "export"
@@ -39,8 +42,7 @@ CHECK_TOL = 1e-6  # max |action| difference accepted between JAX, numpy and ONNX
 
 
 def default_policy_path() -> Path:
-    from .results import POLICY_DIR
-    return POLICY_DIR / "rl_full.msgpack"
+    return results.POLICY_DIR / "rl_full.msgpack"
 
 
 # ---- the reference inference: copy this function, it needs numpy only --------------------
@@ -89,13 +91,13 @@ def policy_arrays(env, params) -> dict:
 
 def jax_policy(controller, params):
     """The policy as the evaluation runs it: jitted, vmapped over [N, 8] -> [N]."""
-    import jax
     return jax.jit(jax.vmap(lambda o: controller.act(params, controller.init(params, o), o)[0]))
 
 
 # ---- ONNX ---------------------------------------------------------------------------------
 def onnx_model(p: dict, meta: dict | None = None):
     """An onnx.ModelProto: input "obs" float32 [N, 8], output "action" float32 [N, 1]."""
+    # onnx only for the export command: not imported at every start of the CLI
     from onnx import TensorProto, checker, helper, numpy_helper
     const = ("obs_mask", "obs_indices", "obs_mean", "obs_std", "a_max")
     inits = [numpy_helper.from_array(np.asarray(p[k]), name=k) for k in const]
@@ -131,7 +133,7 @@ def onnx_model(p: dict, meta: dict | None = None):
 
 def onnx_policy(model_bytes: bytes):
     """An ONNX Runtime (CPU) session as a function [N, 8] -> [N, 1]."""
-    import onnxruntime as ort
+    import onnxruntime as ort  # only the export command needs it: not at every CLI start
     session = ort.InferenceSession(model_bytes, providers=["CPUExecutionProvider"])
     return lambda obs: session.run(["action"], {"obs": np.asarray(obs, np.float32)})[0]
 
@@ -148,15 +150,12 @@ def check_observations(p: dict, n: int = 512, seed: int = 0) -> np.ndarray:
 
 def export(policy_path: Path, seed_index: int = 0, out_dir: Path = DEFAULT_OUT_DIR) -> dict:
     """Write <stem>_seed<S>.onnx, .npz and .json into out_dir; check all three against JAX."""
-    from . import results
-    from .policy import load_policy
     t0 = time.time()
     policy_path = Path(policy_path)
     env, controller, params, seeds, meta = load_policy(policy_path)
     if not 0 <= seed_index < len(seeds):
         raise ConfigError(f"--seed-index must be in [0, {len(seeds)}) for {policy_path.name} "
                           f"(seeds {seeds}), got {seed_index}")
-    import jax
     one = jax.tree_util.tree_map(lambda x: x[seed_index], params)
     p = policy_arrays(env, one)
     seed = seeds[seed_index]

@@ -18,6 +18,7 @@ from typing import Any, Callable, NamedTuple, Optional, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import checkpoint, faults, results, rpo, runlock
 from .config import OBS_MODES, ConfigError, EnvConfig, EvalConfig, obs_mask, to_dict
@@ -125,7 +126,6 @@ def shard_runs(tree, n_runs: int):
     devices = jax.local_devices()
     if len(devices) < 2 or n_runs % len(devices):
         return tree
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
     sharding = NamedSharding(Mesh(np.asarray(devices), ("runs",)), PartitionSpec("runs"))
     return jax.tree_util.tree_map(
         lambda x: jax.device_put(x, sharding)

@@ -28,10 +28,11 @@ from .. import results
 from ..config import EnvConfig, EvalConfig, RewardConfig, shown
 from ..constants import PID_CAPS
 from ..control import pid
+from ..design import envs, pid_search
+from ..design.sensor_noise import FILTERED_CONTROLLER, FILTERED_GAINS_PATH, load_filtered_gains
 from ..env import BallBeamEnv, reward_sum, reward_terms
 from ..evaluate import Disturbance, evaluate, summarize
 from ..policy import load_policy
-from . import pid_search, sensing
 
 RETURNS_SEED = 97531  # the diagnosis's initial states: not the evaluation set
 NOISES = (0.0, 1.0)  # x sensing.NOISE_STD
@@ -68,7 +69,7 @@ def returns(env_cfg: EnvConfig, policy_path: Path, fpid_gains: dict, episodes: i
         dist = Disturbance.make(noise_scale=noise)
         for label, ctrl, params, batch in (
                 (f"RL (pid obs, noise-trained), {len(seeds)} seeds", rl_ctrl, rl_params, True),
-                ("PID filtered", sensing.FILTERED_CONTROLLER(env.cfg.task.dt), fpid, False)):
+                ("PID filtered", FILTERED_CONTROLLER(env.cfg.task.dt), fpid, False)):
             per_ep, tr = evaluate(env, ctrl, params, ev, keep_traces=True, batch_params=batch,
                                   v_max=cap, disturbance=dist)
             tr = jax.tree_util.tree_map(np.asarray, tr)
@@ -87,8 +88,8 @@ def filter_lag(env_cfg: EnvConfig, pid_gains: dict, fpid_gains: dict, episodes: 
     """The plain PID's gains and the filtered design's, each with no filter (Tf = Te = 0)
     and with the design's filter, at noise x0 and x1: what the filter costs where there is
     no noise, and what leaving it out costs where there is."""
-    env = pid_search.pid_env(env_cfg)
-    ctrl, f = sensing.FILTERED_CONTROLLER(env.cfg.task.dt), fpid_gains[cap]
+    env = envs.pid_env(env_cfg)
+    ctrl, f = FILTERED_CONTROLLER(env.cfg.task.dt), fpid_gains[cap]
     ev = EvalConfig(episodes=episodes, seed=RETURNS_SEED)
     rows = []
     for gains_of, g in (("searched PID", pid_gains[cap]), ("filtered design", f)):
@@ -110,7 +111,7 @@ def run(env_cfg: EnvConfig, policy_path: Path, filtered_gains_path: Path, out: P
         episodes: int = 200, log=print) -> dict:
     """Both diagnoses into ``out`` (JSON with provenance)."""
     t0 = time.time()
-    fpid = sensing.load_filtered_gains(filtered_gains_path)
+    fpid = load_filtered_gains(filtered_gains_path)
     log("returns under noise, without and with the step-cost cap")
     ret = returns(env_cfg, policy_path, fpid, episodes, log)
     log("the filtered PID's filter, with and without noise")
@@ -134,5 +135,5 @@ def add_parser(sub, common) -> None:
     p.add_argument("--policy", default=str(results.POLICY_DIR / "table5_mlp_pid_vmax0.5.msgpack"),
                    help="the policy (default: Table V's noise-trained RL on PID's inputs)")
     p.add_argument("--out", default=str(results.RESULTS_DIR / "noise_diagnosis.json"))
-    p.set_defaults(func=lambda args, s: run(s.env, Path(args.policy), sensing.FILTERED_GAINS_PATH,
+    p.set_defaults(func=lambda args, s: run(s.env, Path(args.policy), FILTERED_GAINS_PATH,
                                             Path(args.out), args.episodes or 200))

@@ -103,13 +103,13 @@ def _rl_row():
 
 def _ablation_rows(hypothesis: str):
     def names():
-        from . import ablation
+        from . import ablation  # imports JAX: never at paper's start (its phases need the GPU)
         return [v.name for v in ablation.conditions_for(hypothesis)]
     return names
 
 
 def _brax_row():
-    from . import brax_ppo
+    from . import brax_ppo  # imports JAX: never at paper's start (its phases need the GPU)
     return [brax_ppo.row_name(RL_V_MAX)]
 
 

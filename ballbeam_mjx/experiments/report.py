@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import results
 from ..constants import ABLATION_CAPS, PID_CAPS
+from . import plots
 
 PAPER_T1 = {  # controller -> (SR, SE mm, CONT s, CLIT s); RL rows as (mean, std)
     "RL (full obs)": ((100, 0), (1.290, 0.535), (1.702, 0.117), (1.383, 0.027)),
@@ -662,24 +663,32 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
                   "", table4_md(t4), "",
                   _prov_line(t4), ""]
         parts += [f"- {s}" for s in table4_findings(t4)] + [""]
-    t5 = _load(results_dir / "table5.json")
-    if t5 and t5.get("rows"):
-        parts += ["### Table V: sensing noise and latency (SR % / CONT s)", "",
-                  "Noise x1: 1 mm on e, 0.01 m/s on v_b, 5 mrad on theta, 0.05 rad/s on omega; "
-                  "e' and e'' from the noisy e; the same noise draws for every controller; SR "
-                  "on the true e.", "", table4_md(t5), "", _prov_line(t5), ""]
-        parts += [f"- {s}" for s in table5_findings(t5)] + [""]
-        diagnosis = noise_diagnosis_findings(_load(results_dir / "noise_diagnosis.json"))
-        if diagnosis:
-            parts += ["Why the baselines on PID's information failed (`make noise-diagnosis`, "
-                      "200 training-like episodes):", ""] + [f"- {s}" for s in diagnosis] + [
-                "", _prov_line(_load(results_dir / "noise_diagnosis.json")), ""]
+    parts += _table5_part(results_dir)
     s2s = _load(results_dir / "sim2sim.json")
     if s2s:
         parts += [f"### Engine cross-check: MJX vs MuJoCo's C engine ({s2s['eval']['episodes']} "
                   "evaluation episodes each)", ""]
         parts += [f"- {s}" for s in sim2sim_findings(s2s)] + ["", _prov_line(s2s), ""]
     return "\n".join(parts)
+
+
+def _table5_part(results_dir: Path) -> list[str]:
+    """Table V, its findings, and the diagnosis of its baselines on PID's information."""
+    t5 = _load(results_dir / "table5.json")
+    if not (t5 and t5.get("rows")):
+        return []
+    parts = ["### Table V: sensing noise and latency (SR % / CONT s)", "",
+             "Noise x1: 1 mm on e, 0.01 m/s on v_b, 5 mrad on theta, 0.05 rad/s on omega; "
+             "e' and e'' from the noisy e; the same noise draws for every controller; SR "
+             "on the true e.", "", table4_md(t5), "", _prov_line(t5), ""]
+    parts += [f"- {s}" for s in table5_findings(t5)] + [""]
+    doc = _load(results_dir / "noise_diagnosis.json")
+    diagnosis = noise_diagnosis_findings(doc)
+    if diagnosis:
+        parts += ["Why the baselines on PID's information failed (`make noise-diagnosis`, "
+                  "200 training-like episodes):", ""] + [f"- {s}" for s in diagnosis] + [
+            "", _prov_line(doc), ""]
+    return parts
 
 
 def interval_changes(t1, t2, t3) -> list[str]:
@@ -710,8 +719,7 @@ def write(results_dir: Path = results.RESULTS_DIR, readme: Optional[Path] = None
     results.atomic_write_bytes(path, text.encode())
     t5 = _load(Path(results_dir) / "table5.json")
     if t5 and t5.get("rows"):
-        from .plots import noise_sr_of_table
-        noise_sr_of_table(t5, Path(results_dir) / "noise_sr.png")
+        plots.noise_sr_of_table(t5, Path(results_dir) / "noise_sr.png")
     if readme is not None and Path(readme).is_file():
         old = Path(readme).read_text()
         if README_START in old and README_END in old:
