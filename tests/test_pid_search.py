@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.design import pid_search
@@ -56,3 +57,41 @@ def test_tune_pid_smoke_writes_gains_bounds_convergence_and_rows(tmp_path):
     assert (out / "pid_search_convergence.png").stat().st_size > 10_000
     rows = json.loads((out / "table1.json").read_text())["rows"]
     assert [r["name"] for r in rows] == ["PID, v_max 0.1", "PID, v_max 0.3", "PID, v_max 0.5"]
+
+
+def test_successive_halving_keeps_the_best_of_each_rung(monkeypatch):
+    """Rungs score the best of the rung before on more episodes; the last rung's episodes
+    are stage 2's (the refinement's). With a score that is a known function of the gains,
+    the survivors of every rung are that rung's best, and the pool is the last rung's."""
+    import numpy as np
+    from ballbeam_mjx.design import pid_search as ps
+    calls = []
+
+    def fake_score(env, gains, caps, seed, episodes, eval_cfg, chunk, cfg):
+        calls.append((len(caps), seed, episodes))
+        return -np.abs(np.log(np.asarray(gains.kp)) - np.log(40.0)) - 0.01 * np.asarray(caps)
+
+    monkeypatch.setattr(ps, "_score_many", fake_score)
+    cfg = ps.SearchConfig(candidates=64, episodes_stage2=100, refine_rounds=0,
+                          rungs=((64, 4), (16, 16), (4, 100)))
+    first, pool = ps._stages(None, cfg, None, (0.1, 0.3), lambda *a: None)
+    assert calls == [(128, ps.PID_SEARCH_SEEDS[0], 4), (32, ps.PID_SEARCH_SEEDS[0], 16),
+                     (8, ps.PID_SEARCH_SEEDS[1], 100)]
+    kp = np.asarray(ps.candidates(cfg).kp)
+    best4 = sorted(np.abs(np.log(kp) - np.log(40.0)))[:4]
+    for cap in (0.1, 0.3):
+        got = sorted(abs(np.log(p[1]) - np.log(40.0)) for p in pool[cap])
+        np.testing.assert_allclose(got, best4, rtol=1e-6)
+    assert first.shape == (2, 64)
+    assert ps.episodes_per_cap(cfg) == 64 * 4 + 16 * 16 + 4 * 100
+    with pytest.raises(ValueError, match="rungs"):
+        ps.stage_plan(ps.SearchConfig(candidates=64, episodes_stage2=100, rungs=((32, 4), (4, 100))))
+
+
+def test_the_gpu_search_costs_a_quarter_of_the_grid():
+    from ballbeam_mjx.design.pid_search import episodes_per_cap
+    from ballbeam_mjx.experiments import presets
+    grid, halving = presets.PID_SEARCH["gpu-grid"], presets.PID_SEARCH["gpu"]
+    assert episodes_per_cap(halving) <= 0.25 * episodes_per_cap(grid)
+    assert (halving.candidates, halving.kp_range, halving.ti_range, halving.td_range) == (
+        grid.candidates, grid.kp_range, grid.ti_range, grid.td_range)  # the same box and draws

@@ -63,6 +63,11 @@ class SearchConfig:
     noise_scale: float = 0.0  # sensor noise (x sensing.NOISE_STD) of every scored episode
     fixed_lower: tuple = ()  # gains whose lower bound means "off": never widened
     max_widen: int = 3  # times the box may widen and the search run again (0: never)
+    # Successive halving: ((candidates, episodes), ...) per rung, each rung scoring the best
+    # of the one before on more episodes (the first rung: every candidate; the last: stage
+    # 2's episodes, which the refinement scores on too). () is the two-stage grid
+    # ((candidates, episodes_stage1), (finalists, episodes_stage2)).
+    rungs: tuple = ()
 
     @property
     def box(self) -> dict:
@@ -74,6 +79,23 @@ class SearchConfig:
 
     def controller(self, dt: float):
         return CONTROLLER(dt)
+
+
+def stage_plan(cfg: SearchConfig) -> tuple:
+    """The rungs the search scores: ``cfg.rungs``, or the two-stage grid's two."""
+    plan = cfg.rungs or ((cfg.candidates, cfg.episodes_stage1),
+                         (cfg.finalists, cfg.episodes_stage2))
+    ns = [n for n, _ in plan]
+    if ns[0] != cfg.candidates or plan[-1][1] != cfg.episodes_stage2 or ns != sorted(ns, reverse=True):
+        raise ValueError(f"search rungs {plan!r}: the first must score all {cfg.candidates} "
+                         f"candidates, the last on {cfg.episodes_stage2} episodes, fewer each rung")
+    return tuple(plan)
+
+
+def episodes_per_cap(cfg: SearchConfig) -> int:
+    """What the search costs per cap: candidate-episodes of every rung and refinement round."""
+    return (sum(n * e for n, e in stage_plan(cfg))
+            + cfg.refine_rounds * cfg.refine_candidates * cfg.episodes_stage2)
 
 
 def box_centre(cfg: Optional[SearchConfig] = None) -> tuple[float, ...]:
@@ -176,28 +198,28 @@ def _refine(env, cfg: SearchConfig, eval_cfg, caps, pool: dict, log) -> None:
 
 
 def _stages(env, cfg: SearchConfig, eval_cfg, caps, log):
-    """Stages 1 and 2: (stage-1 scores [caps, n], candidates, pool per cap on stage 2's episodes)."""
-    cand, n = candidates(cfg), cfg.candidates
-    tile = lambda g, k: jax.tree_util.tree_map(lambda x: jnp.tile(x, k), g)
-    t0 = time.time()
-    caps1 = np.repeat(np.asarray(caps, np.float32), n)
-    s1 = _score_many(env, tile(cand, len(caps)), caps1, PID_SEARCH_SEEDS[0], cfg.episodes_stage1,
-                     eval_cfg, cfg.chunk, cfg).reshape(len(caps), n)
-    log(f"  stage 1: {n} candidates x {len(caps)} caps x {cfg.episodes_stage1} episodes "
-        f"in {time.time() - t0:.1f} s")
-    top = np.argsort(-s1, axis=1)[:, :cfg.finalists]  # [caps, finalists]
-    fin = jax.tree_util.tree_map(lambda x: np.asarray(x)[top.ravel()], cand)
-    caps2 = np.repeat(np.asarray(caps, np.float32), cfg.finalists)
-    t1 = time.time()
-    s2 = _score_many(env, fin, caps2, PID_SEARCH_SEEDS[1], cfg.episodes_stage2, eval_cfg,
-                     min(cfg.chunk, caps2.shape[0]), cfg)
-    log(f"  stage 2: {cfg.finalists} finalists x {len(caps)} caps x {cfg.episodes_stage2} "
-        f"episodes in {time.time() - t1:.1f} s")
-    pool = {cap: [] for cap in caps}
-    for j in range(len(caps2)):
-        pool[caps[j // cfg.finalists]].append(
-            (float(s2[j]), *(float(getattr(fin, k)[j]) for k in cfg.box)))
-    return s1, pool
+    """The rungs of :func:`stage_plan`: (first rung's scores [caps, candidates], pool per cap
+    of (score, *gains) on the last rung's episodes). Each rung keeps, per cap, the best of
+    the one before; every rung but the last scores on the stage-1 seed's episodes, the last
+    on stage 2's (the refinement's too). The two-stage grid is the plan of two rungs."""
+    cand, plan, k = candidates(cfg), stage_plan(cfg), len(caps)
+    ranked = np.tile(np.arange(cfg.candidates), (k, 1))  # per cap, best first after a rung
+    first = None
+    for r, (n, episodes) in enumerate(plan):
+        t0, keep = time.time(), ranked[:, :n]
+        last = r == len(plan) - 1
+        params = jax.tree_util.tree_map(lambda x: np.asarray(x)[keep.ravel()], cand)
+        cap_of = np.repeat(np.asarray(caps, np.float32), n)
+        s = _score_many(env, params, cap_of, PID_SEARCH_SEEDS[1 if last else 0], episodes,
+                        eval_cfg, min(cfg.chunk, len(cap_of)), cfg).reshape(k, n)
+        first = s if first is None else first
+        ranked = np.take_along_axis(keep, np.argsort(-s, axis=1), 1)
+        log(f"  rung {r + 1}/{len(plan)}: {n} candidates x {k} caps x {episodes} episodes "
+            f"in {time.time() - t0:.1f} s")
+    # The last rung's scores in the order it scored them (the convergence curve's order).
+    pool = {cap: [(float(s[c, j]), *(float(getattr(cand, g)[keep[c, j]]) for g in cfg.box))
+                  for j in range(keep.shape[1])] for c, cap in enumerate(caps)}
+    return first, pool
 
 
 def search_once(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_CAPS,

@@ -18,8 +18,8 @@ from ..config import EnvConfig, EvalConfig
 from ..constants import PID_CAPS, PID_SEARCH_SEEDS, SPREAD_EVAL_SEEDS
 from ..control import pid
 from ..design.envs import pid_env
-from ..design.pid_search import (BOUND_MARGIN, CONTROLLER, GAINS_PATH, SearchConfig, load_gains,
-                                 search)
+from ..design.pid_search import (BOUND_MARGIN, CONTROLLER, GAINS_PATH, SearchConfig,
+                                 episodes_per_cap, load_gains, search, stage_plan)
 from ..evaluate import evaluate, example_episode, on_other_sets, summarize
 from . import plots
 
@@ -60,13 +60,15 @@ def run(cfg: SearchConfig, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig
     table_path = table_path or results.RESULTS_DIR / "table1.json"
     fig_path = fig_path or results.RESULTS_DIR / "pid_timeseries.png"
     t0 = time.time()
-    log(f"PID search over v_max in {PID_CAPS} m/s ({preset} preset)")
+    log(f"PID search over v_max in {PID_CAPS} m/s ({preset} preset): rungs {stage_plan(cfg)}, "
+        f"{episodes_per_cap(cfg):,} candidate-episodes per cap")
     found, curves, final = search(pid_env(env_cfg), cfg, eval_cfg, PID_CAPS, log)
     prov = results.provenance({"search": cfg, "final_box": final.box, "env": env_cfg,
                                "eval": eval_cfg}, time.time() - t0, seeds=list(PID_SEARCH_SEEDS))
     results.atomic_write_json(gains_path, {
         "gains": found, "objective": "SR% - FR% - 0.1*CONT_s on training initial states",
         "box": final.box, "bound_margin": BOUND_MARGIN, "convergence": curves,
+        "rungs": stage_plan(cfg), "episodes_per_cap": episodes_per_cap(cfg),
         "preset": preset, "provenance": prov})
     plots.convergence(curves, Path(gains_path).with_name("pid_search_convergence.png"),
                       f"PID search ({preset} preset): best objective vs candidates evaluated")

@@ -58,9 +58,18 @@ ABLATION_TRAIN = dict(TRAIN, cpu=dataclasses.replace(
     TRAIN["cpu"], total_env_steps=1_200_000, iterations_per_call=10))
 ABLATION_STOP = {"cpu": training.Loop(stop_when_sr=100.0, plateau_calls=2)}
 
+# The GPU's search: successive halving on the grid's box and candidates (2048 draws, rungs
+# of 8 -> 32 -> 128 -> 1000 episodes keeping a quarter each time, then 2 rounds of
+# refinement): 145,152 candidate-episodes per cap, 21% of the two-stage grid's 700,288
+# (gpu-grid, the search the committed gains came from). Whether its winners score as the
+# grid's (within the rows' intervals) is measured on the GPU (PERF.md, PID search).
 PID_SEARCH = {
-    "gpu": SearchConfig(candidates=2048, episodes_stage1=256, finalists=32, episodes_stage2=1000,
-                        refine_rounds=3, refine_candidates=48, chunk=1024),
+    "gpu": SearchConfig(candidates=2048, episodes_stage1=8, finalists=32, episodes_stage2=1000,
+                        refine_rounds=2, refine_candidates=32, chunk=1024,
+                        rungs=((2048, 8), (512, 32), (128, 128), (32, 1000))),
+    "gpu-grid": SearchConfig(candidates=2048, episodes_stage1=256, finalists=32,
+                             episodes_stage2=1000, refine_rounds=3, refine_candidates=48,
+                             chunk=1024),
     "cpu": SearchConfig(candidates=48, episodes_stage1=16, finalists=4, episodes_stage2=64,
                         refine_rounds=1, refine_candidates=8, chunk=48),
     "smoke": SearchConfig(candidates=4, episodes_stage1=2, finalists=2, episodes_stage2=2,
