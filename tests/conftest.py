@@ -59,6 +59,17 @@ def pytest_configure(config):
                       float(os.environ[MIN_COMPILE_ENV]))
 
 
+def pytest_collection_modifyitems(session, config, items):
+    """The end-to-end tests (marked ``heavy``: whole jobs, subprocesses) first, dealt
+    alternately to the two halves of the list: xdist's worksteal gives each worker one
+    contiguous half, so each starts with its share of them and the light tests fill the
+    end. Started last, one of them would leave the other worker idle for minutes."""
+    heavy = [i for i in items if i.get_closest_marker("heavy")]
+    light = [i for i in items if not i.get_closest_marker("heavy")]
+    half = len(light) // 2
+    items[:] = heavy[0::2] + light[:half] + heavy[1::2] + light[half:]
+
+
 def pytest_unconfigure(config):
     if _own_cache is not None:
         shutil.rmtree(_own_cache, ignore_errors=True)

@@ -14,6 +14,7 @@ from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import ConfigError
 
 
+@pytest.mark.heavy
 def test_ablation_smoke_pipeline(tmp_path):
     out = tmp_path / "abl"
     assert main(["ablation", "--preset", "smoke", "--episodes", "4", "--out-dir", str(out)]) == 0

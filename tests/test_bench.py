@@ -12,6 +12,7 @@ from ballbeam_mjx.experiments import bench, presets
 from ballbeam_mjx.config import EvalConfig
 
 
+@pytest.mark.heavy
 def test_bench_writes_complete_json(tmp_path):
     train = rpo.TrainConfig(num_envs=16, unroll_length=4, num_minibatches=2, num_epochs=1,
                             hidden=(16,), iterations_per_call=1, total_env_steps=64, num_seeds=1)

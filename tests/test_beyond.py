@@ -152,6 +152,7 @@ def test_physics_conditions_touch_only_the_listed_model_fields():
     assert seen == set(robustness.MODEL_FIELDS)
 
 
+@pytest.mark.heavy
 def test_lqr_and_robustness_cli_smoke(tmp_path):
     """``make lqr`` and ``make robustness`` end to end at smoke size."""
     out = tmp_path / "lqr"

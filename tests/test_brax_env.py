@@ -118,6 +118,7 @@ def _without_device_put_replicated(monkeypatch):
     monkeypatch.setattr(jax, "__getattr__", gone)
 
 
+@pytest.mark.heavy
 def test_stock_ppo_train_runs_on_the_adapter(benv, tmp_path, monkeypatch):
     """A few iterations of unchanged ppo.train (Brax's wrappers, pmap, its logger) with the
     actor on "state" and the critic on "privileged_state", on a jax without

@@ -246,6 +246,7 @@ def _kill(cut: Path, event: tuple, resumed_at: int, calls: int, capsys) -> int:
     return newest
 
 
+@pytest.mark.heavy
 def test_fault_campaign_resumes_bitwise_and_leaves_no_damaged_file(tmp_path, capsys):
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     calls = dataclasses.replace(presets.TRAIN["smoke"], total_env_steps=STEPS).num_calls

@@ -9,6 +9,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from ballbeam_mjx.config import REPO_ROOT
 
 SCRIPT = textwrap.dedent("""
@@ -45,6 +47,7 @@ def _result(proc: subprocess.Popen) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+@pytest.mark.heavy
 def test_sharded_runs_match_one_device(tmp_path):
     procs = [_start(tmp_path, 1), _start(tmp_path, 4)]  # side by side: compiling is mostly serial
     try:

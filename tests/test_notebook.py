@@ -5,11 +5,13 @@ from __future__ import annotations
 import os
 
 import nbformat
+import pytest
 from nbclient import NotebookClient
 
 from ballbeam_mjx.config import REPO_ROOT
 
 
+@pytest.mark.heavy
 def test_explore_rollouts_notebook_runs(monkeypatch):
     path = REPO_ROOT / "experiments" / "notebooks" / "explore_rollouts.ipynb"
     nb = nbformat.read(path, as_version=4)

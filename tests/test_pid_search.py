@@ -39,6 +39,7 @@ def test_a_winner_at_a_bound_widens_the_box_and_searches_again(monkeypatch):
     assert min(min(v) for v in found["0.1"]["bound_distance"].values()) >= pid_search.BOUND_MARGIN
 
 
+@pytest.mark.heavy
 def test_tune_pid_smoke_writes_gains_bounds_convergence_and_rows(tmp_path):
     out = tmp_path / "pid"
     assert main(["tune-pid", "--preset", "smoke", "--episodes", "4", "--set",

@@ -99,6 +99,7 @@ def test_rpo_alpha_perturbs_update_logprob_not_rollout_actions(batch):
     np.testing.assert_array_equal(a1, a2)
 
 
+@pytest.mark.heavy
 def test_vmapped_seeds_equal_each_seed_alone(rl_env):
     cfg = dataclasses.replace(SMOKE, total_env_steps=2 * SMOKE.steps_per_iteration)
     keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
@@ -111,11 +112,12 @@ def test_vmapped_seeds_equal_each_seed_alone(rl_env):
                                    np.asarray(m_v["reward_per_step"])[i], rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.heavy
 def test_short_training_improves_reward(rl_env):
-    """A learning signal on 2 CPU cores in about a minute: the mean reward per step of the
+    """A learning signal on 2 CPU cores in under a minute (27 iterations): the mean reward per step of the
     last iterations clearly beats the untrained policy's (which drops the ball)."""
     cfg = dataclasses.replace(presets.TRAIN["cpu"], num_envs=128, unroll_length=32,
-                              total_env_steps=200_000, iterations_per_call=1)
+                              total_env_steps=110_000, iterations_per_call=1)
     _, m = jax.jit(lambda k: rpo.train(rl_env, cfg, k))(jax.random.PRNGKey(0))
     r = np.asarray(m["reward_per_step"])
     fail = np.asarray(m["failure_rate"])
@@ -124,6 +126,7 @@ def test_short_training_improves_reward(rl_env):
     assert fail[-5:].mean() < 0.5 * fail[:3].mean(), (fail[:3], fail[-5:])
 
 
+@pytest.mark.heavy
 def test_committed_policy_reproduces_the_table1_row():
     """`make eval` path: the committed 5-seed policy loads and balances every seed's
     episodes (Table I: SR 100% on all 1000), at the row's cap."""
@@ -214,6 +217,7 @@ def test_pid_actor_starts_at_its_gains_and_is_the_clipped_incremental_pid():
             assert abs(float(a) - want) <= 1e-4 * env.cfg.task.a_max + 1e-5 * abs(want), (scale, a, want)
 
 
+@pytest.mark.heavy
 def test_linear_and_mlp_runs_share_a_program_and_keep_their_heads(rl_env):
     env = BallBeamEnv(EnvConfig(task=TaskConfig(obs_mode="pid")))
     cfg = dataclasses.replace(SMOKE, actors=("mlp", "linear"))

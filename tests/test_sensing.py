@@ -189,6 +189,7 @@ def test_lqg_without_noise_is_lqr():
 
 
 # ---- make sensing --------------------------------------------------------------------------
+@pytest.mark.heavy
 def test_sensing_command_smoke(tmp_path):
     """``make sensing`` end to end at smoke size: gains, the noise-trained RL (four
     variants in one program, a policy file each), a table with a noise field per row
