@@ -351,8 +351,9 @@ def cmd_lqr(args, s: Settings) -> None:
 
 def cmd_ablation(args, s: Settings) -> None:
     from .experiments import ablation, presets  # lazy: loads only when this command runs
-    conditions = ablation.conditions_for(args.hypothesis)
     preset = presets.pick(args.preset, presets.TRAIN)
+    conditions = ablation.conditions_for(
+        args.hypothesis, caps=presets.ABLATION_CAPS.get((preset, args.hypothesis)))
     cfg = _train_cfg(args, preset, presets.ABLATION_TRAIN)
     stop = presets.ABLATION_STOP.get(preset, presets.training.Loop())
     out = Path(args.out_dir) if args.out_dir else (

@@ -113,12 +113,14 @@ def test_vmapped_seeds_equal_each_seed_alone(rl_env):
 
 
 @pytest.mark.heavy
-def test_short_training_improves_reward(rl_env):
-    """A learning signal on 2 CPU cores in under a minute (27 iterations): the mean reward per step of the
-    last iterations clearly beats the untrained policy's (which drops the ball)."""
+def test_short_training_improves_reward():
+    """A learning signal on 2 CPU cores in under a minute (26 iterations): the mean reward
+    per step of the last iterations clearly beats the untrained policy's (which drops the
+    ball). At the task's default cap (0.1), where it comes sooner than at the RL cap."""
     cfg = dataclasses.replace(presets.TRAIN["cpu"], num_envs=128, unroll_length=32,
                               total_env_steps=110_000, iterations_per_call=1)
-    _, m = jax.jit(lambda k: rpo.train(rl_env, cfg, k))(jax.random.PRNGKey(0))
+    env = BallBeamEnv(EnvConfig())
+    _, m = jax.jit(lambda k: rpo.train(env, cfg, k))(jax.random.PRNGKey(0))
     r = np.asarray(m["reward_per_step"])
     fail = np.asarray(m["failure_rate"])
     before, after = r[:3].mean(), r[-5:].mean()

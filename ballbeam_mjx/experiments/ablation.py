@@ -71,10 +71,18 @@ OBS_SUBSETS = tuple(Variant(o, RL_V_MAX, None)
 HYPOTHESES = ("H1", "H2", "H3")
 
 
-def conditions_for(h: Optional[str], gains: Optional[dict] = None) -> tuple[Variant, ...]:
+def conditions_for(h: Optional[str], gains: Optional[dict] = None,
+                   caps: Optional[tuple] = None) -> tuple[Variant, ...]:
     """The conditions ``make ablation H=h`` trains: H1 RL-PID from both starts at PID's
-    caps (Table II's no-cap RL-PID row comes with all); H2 the MLP and the zero-initialised linear actor at every cap; H3 Table III's
-    `pid` and `full` subsets; all (Table II) or obs (Table III's subsets)."""
+    caps (Table II's no-cap RL-PID row comes with all); H2 the MLP and the
+    zero-initialised linear actor at every cap; H3 Table III's `pid` and `full` subsets;
+    all (Table II) or obs (Table III's subsets). ``caps``: only the conditions at these
+    velocity caps (a preset's smaller run, presets.ABLATION_CAPS)."""
+    conds = _conditions_for(h, gains)
+    return conds if caps is None else tuple(c for c in conds if c.v_max in caps)
+
+
+def _conditions_for(h: Optional[str], gains: Optional[dict]) -> tuple[Variant, ...]:
     if h in (None, "", "all"):
         return table2(gains)
     if h == "obs":

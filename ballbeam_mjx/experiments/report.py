@@ -293,17 +293,23 @@ def _h1(t1, t2) -> str:
     return text
 
 
+_H2_LINEAR = {"searched": "the searched PID (Table I; caps 0.1-0.5)", "pid": "the RL-PID rows",
+              "linear": "the zero-initialised linear actor"}
+
+
 def _h2(t1, t2) -> Optional[str]:
     """H2: per cap, the MLP on PID's inputs vs the best linear controller found by any
-    method there (the searched PID, any RL-PID row, the zero-initialised linear actor)."""
-    pairs, skipped = {}, {}
+    method there (the searched PID, any RL-PID row, the zero-initialised linear actor);
+    the closing sentence names the kinds of linear controller there were to compare."""
+    pairs, skipped, kinds = {}, {}, set()
     for c in ABLATION_CAPS:
         mlp = _rl(t2, "pid", c, "mlp")
-        linear = ([_row(t1, "pid", "pid", c)] if c in PID_CAPS else []) + \
-            _rl_rows(t2, "pid", c, "pid") + _rl_rows(t2, "pid", c, "linear")
-        linear = [r for r in linear if r]
+        found = {"searched": [_row(t1, "pid", "pid", c)] if c in PID_CAPS else [],
+                 "pid": _rl_rows(t2, "pid", c, "pid"), "linear": _rl_rows(t2, "pid", c, "linear")}
+        linear = [r for rows in found.values() for r in rows if r]
         if not mlp or not linear:
             continue
+        kinds |= {k for k, rows in found.items() if any(rows)}
         lin = best(linear)
         if training_failed(mlp):
             skipped[c] = "the MLP's training failed"
@@ -315,12 +321,18 @@ def _h2(t1, t2) -> Optional[str]:
             pairs[c] = (mlp, lin)
     if not pairs and not skipped:
         return None
+    named = [v for k, v in _H2_LINEAR.items() if k in kinds]
+    same = (" (Table II, same RPO, critic, curriculum, budget and seeds as the MLP)"
+            if kinds & {"pid", "linear"} else "")
     return (per_cap_verdict("a nonlinear map of the same inputs is the advantage", "H2", pairs,
                             "the MLP vs the best linear controller on the same inputs", skipped)
             + " Compared: the MLP actor on PID's inputs (Table II) vs, per cap, the best of the "
-            "linear controllers found by any method on the same inputs: the searched PID "
-            "(Table I; caps 0.1-0.5), the RL-PID rows and the zero-initialised linear actor "
-            "(Table II, same RPO, critic, curriculum, budget and seeds as the MLP).")
+            f"linear controllers found by any method on the same inputs: {_and(named)}{same}.")
+
+
+def _and(items: list) -> str:
+    """'a', 'a and b', 'a, b and c'."""
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
 
 
 def hypotheses(t1: Optional[dict], t2: Optional[dict], t3: Optional[dict] = None) -> list[str]:
