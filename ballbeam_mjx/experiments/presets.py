@@ -61,7 +61,7 @@ ABLATION_STOP = {"cpu": training.Loop(stop_when_sr=100.0, plateau_calls=2)}
 # cores: its 8 runs (MLP and linear at 4 caps) do not fit 10 minutes; at 0.1 and 0.5 (the
 # caps where PID does best and worst of those it is judged at; with no cap every
 # controller fails, so no verdict is drawn there) its 4 runs do.
-ABLATION_CAPS = {("cpu", "H2"): (0.1, 0.5)}
+ABLATION_CAPS = {("cpu", "H1"): (0.1, 0.5), ("cpu", "H2"): (0.1, 0.5)}
 
 # The GPU's search: successive halving on the grid's box and candidates (2048 draws, rungs
 # of 8 -> 32 -> 128 -> 1000 episodes keeping a quarter each time, then 2 rounds of
