@@ -355,7 +355,8 @@ def cmd_ablation(args, s: Settings) -> None:
     conditions = ablation.conditions_for(
         args.hypothesis, caps=presets.ABLATION_CAPS.get((preset, args.hypothesis)))
     cfg = _train_cfg(args, preset, presets.ABLATION_TRAIN)
-    stop = presets.ABLATION_STOP.get(preset, presets.training.Loop())
+    stop = presets.ABLATION_STOP.get((preset, args.hypothesis),
+                                     presets.ABLATION_STOP.get(preset, presets.training.Loop()))
     out = Path(args.out_dir) if args.out_dir else (
         results.RESULTS_DIR if preset == "gpu" else results.RUNS_DIR / f"ablation_{preset}")
     if args.hypothesis in ("obs", "H3"):  # identically trained subsets: Table III

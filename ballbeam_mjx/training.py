@@ -178,10 +178,7 @@ def finished(history: dict, loop: Loop) -> bool:
     """Whether every run is done by the loop's rules after the calls so far (``history``'s
     monitoring metrics: per call, per run): solved (monitoring SR >= stop_when_sr, SE <=
     stop_se_mm and CONT <= stop_cont_s where given), or, with plateau_calls = K, no gain of
-    PLATEAU_GAIN SR points over its best of the calls before the last K. A run whose
-    monitoring SR has been 0 at every call is not on a plateau: it is still learning to
-    hold the ball (its return rising while SR stays 0, as the full observation's first
-    400k env steps on the CPU preset show), and goes on to its budget."""
+    PLATEAU_GAIN SR points over its best of the calls before the last K."""
     if not history["eval_sr"] or (loop.stop_when_sr is None and loop.plateau_calls is None):
         return False
     sr = np.asarray(history["eval_sr"], np.float64)  # [calls, runs]
@@ -193,7 +190,7 @@ def finished(history: dict, loop: Loop) -> bool:
     k = loop.plateau_calls
     if k is None or len(sr) <= k:
         return bool(solved.all())
-    stalled = (sr[-k:].max(0) < sr[:-k].max(0) + PLATEAU_GAIN) & (sr.max(0) > 0)
+    stalled = sr[-k:].max(0) < sr[:-k].max(0) + PLATEAU_GAIN
     return bool((solved | stalled).all())
 
 

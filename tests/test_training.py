@@ -110,9 +110,9 @@ def test_training_stops_once_the_monitor_says_solved(tmp_path, monkeypatch):
     assert (run_dir / "rl_full.msgpack").read_bytes() == policy
 
 
-def test_a_run_ends_when_solved_or_on_a_plateau_but_not_before_it_first_succeeds():
+def test_a_run_ends_when_solved_or_on_a_plateau():
     """training.finished: every run solved, or (plateau_calls = 2) without a gain of
-    PLATEAU_GAIN SR points in its last 2 calls; a run at SR 0 so far is still learning."""
+    PLATEAU_GAIN SR points in its last 2 calls."""
     loop = training.Loop(stop_when_sr=100.0, plateau_calls=2)
     gain = training.PLATEAU_GAIN
     hist = lambda *calls: {"eval_sr": [list(c) for c in calls]}
@@ -122,6 +122,4 @@ def test_a_run_ends_when_solved_or_on_a_plateau_but_not_before_it_first_succeeds
     assert training.finished(stalled, loop)
     rising = hist([100.0, 50.0], [100.0, 50.0], [100.0, 50.0 + gain])
     assert not training.finished(rising, loop)
-    learning = hist([100.0, 0.0], [100.0, 0.0], [100.0, 0.0])  # SR 0 at every call so far
-    assert not training.finished(learning, loop)
     assert not training.finished(stalled, training.Loop(stop_when_sr=100.0))  # no plateau rule

@@ -56,7 +56,11 @@ STOP_WHEN_SR = {"cpu": 100.0}
 # after 5 calls (410k env steps each) in about 10 minutes at load 3-4 with 3 calls to wait.
 ABLATION_TRAIN = dict(TRAIN, cpu=dataclasses.replace(
     TRAIN["cpu"], total_env_steps=1_200_000, iterations_per_call=10))
-ABLATION_STOP = {"cpu": training.Loop(stop_when_sr=100.0, plateau_calls=2)}
+ABLATION_STOP = {"cpu": training.Loop(stop_when_sr=100.0, plateau_calls=2),
+                 # H3's 2 runs fit the budget in 10 minutes; the plateau rule read the full
+                 # observation's slow start (monitoring SR 0, 0, 6, 0, 0, 0 over the first
+                 # 490k env steps while its return rose from -155 to 8) as a plateau.
+                 ("cpu", "H3"): training.Loop(stop_when_sr=100.0)}
 # (preset, hypothesis) -> the velocity caps it trains at, where not all of them. H2 on 2
 # cores: its 8 runs (MLP and linear at 4 caps) do not fit 10 minutes; at 0.1 and 0.5 (the
 # caps where PID does best and worst of those it is judged at; with no cap every
