@@ -352,11 +352,9 @@ def cmd_lqr(args, s: Settings) -> None:
 def cmd_ablation(args, s: Settings) -> None:
     from .experiments import ablation, presets  # lazy: loads only when this command runs
     preset = presets.pick(args.preset, presets.TRAIN)
-    conditions = ablation.conditions_for(
-        args.hypothesis, caps=presets.ABLATION_CAPS.get((preset, args.hypothesis)))
-    cfg = _train_cfg(args, preset, presets.ABLATION_TRAIN)
-    stop = presets.ABLATION_STOP.get((preset, args.hypothesis),
-                                     presets.ABLATION_STOP.get(preset, presets.training.Loop()))
+    plan = presets.ablation_plan(preset, args.hypothesis)
+    conditions = ablation.conditions_for(args.hypothesis, caps=plan.caps)
+    cfg, stop = _train_cfg(args, preset, {preset: plan.train}), plan.stop
     out = Path(args.out_dir) if args.out_dir else (
         results.RESULTS_DIR if preset == "gpu" else results.RUNS_DIR / f"ablation_{preset}")
     if args.hypothesis in ("obs", "H3"):  # identically trained subsets: Table III
@@ -371,7 +369,8 @@ def cmd_ablation(args, s: Settings) -> None:
         doc = ablation.run(conditions, s.env, cfg, s.eval, table, out / "ablation_timeseries.png",
                            results.RUNS_DIR / f"ablation_{preset}", policy_dir=out / "policies",
                            stop=stop)
-    print("\n".join(ablation.verdict_lines(args.hypothesis, doc, cfg, preset, table)))
+    print("\n".join(ablation.verdict_lines(args.hypothesis, doc, cfg, preset, table,
+                                            names=[c.name for c in conditions])))
 
 
 def _conditions(text: Optional[str]):

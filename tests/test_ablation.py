@@ -217,3 +217,23 @@ def test_overlapping_intervals_are_level():
 def test_report_without_tables_says_so():
     s = report.hypotheses(None, None, None)
     assert all("cannot be judged yet" in x for x in s)
+
+
+def test_the_ablation_ends_with_this_runs_rows_only(tmp_path):
+    """`make ablation H=H2` after an H1 run into the same table: the rows H1 merged there
+    are neither shown nor judged, and the budget is this run's."""
+    h1 = _row("RL-PID (pid obs, from the searched gains), v_max 0.1", "rl", "pid", 0.1, 100.0,
+              actor="pid", env_steps_per_seed=300_000)
+    mlp = _row("RL (pid obs), v_max 0.1", "rl", "pid", 0.1, 100.0, cont=1.5,
+               env_steps_per_seed=900_000)
+    for r in (h1, mlp):  # format_table shows mean ± std
+        r.update({k: dict(r[k], std=0.0) for k in ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")})
+    doc = {"rows": [h1, mlp]}
+    cfg = training.rpo.TrainConfig(num_seeds=1, total_env_steps=1_000_000)
+    lines = ablation.verdict_lines("H2", doc, cfg, "cpu", tmp_path / "table2.json",
+                                   names=[mlp["name"]])
+    text = "\n".join(lines)
+    assert mlp["name"] in text and h1["name"] not in text
+    assert "900,000 env steps per run" in text and "**H2**" in text
+    shown_all = "\n".join(ablation.verdict_lines("H2", doc, cfg, "cpu", tmp_path / "t.json"))
+    assert h1["name"] in shown_all  # without names: every row of the file

@@ -77,7 +77,7 @@ def conditions_for(h: Optional[str], gains: Optional[dict] = None,
     caps (Table II's no-cap RL-PID row comes with all); H2 the MLP and the
     zero-initialised linear actor at every cap; H3 Table III's `pid` and `full` subsets;
     all (Table II) or obs (Table III's subsets). ``caps``: only the conditions at these
-    velocity caps (a preset's smaller run, presets.ABLATION_CAPS)."""
+    velocity caps (a preset's smaller run: presets.ablation_plan)."""
     conds = _conditions_for(h, gains)
     return conds if caps is None else tuple(c for c in conds if c.v_max in caps)
 
@@ -206,12 +206,16 @@ ANSWERS = {"H1": (0,), "H2": (1,), "H3": (2,), "all": (0, 1), "obs": (2,)}  # re
 
 
 def verdict_lines(h: str, doc: dict, cfg: rpo.TrainConfig, preset: str, table_path: Path,
-                  committed: Path = results.RESULTS_DIR) -> list[str]:
+                  committed: Path = results.RESULTS_DIR, names=None) -> list[str]:
     """The end of ``make ablation H=h``: this run's rows beside the committed rows they are
     judged against (Table I's searched PID), the hypothesis's verdict computed as the
-    report computes it (report.hypotheses: this run's table in place of the committed
-    one), its budget and seeds, and where the table went."""
+    report computes it (report.hypotheses: this run's rows in place of the committed
+    table), its budget and seeds, and where the table went. ``names``: this run's
+    conditions (default every row of ``doc``); rows an earlier run merged into the same
+    file are neither shown nor judged."""
     h = "all" if h in (None, "") else h
+    if names is not None:
+        doc = dict(doc, rows=[r for r in doc["rows"] if r["name"] in set(names)])
     load = lambda name: report._load(Path(committed) / name)
     t1 = load("table1.json")
     t2, t3 = (load("table2.json"), doc) if h in ("H3", "obs") else (doc, load("table3.json"))

@@ -9,6 +9,7 @@ command line (cli.py) picks a preset and hands the job its config, so no job imp
 from __future__ import annotations
 
 import dataclasses
+from typing import Optional
 
 import jax
 
@@ -48,24 +49,46 @@ TRAIN = {
 # episodes as always. A preset not named here trains its whole budget (the GPU's Table I row).
 STOP_WHEN_SR = {"cpu": 100.0}
 
-# `make ablation H=...`: the training config and the stop of each preset. The cpu preset is
-# sized for an indicative verdict within 10 minutes on 2 cores (1 seed; the programs of H1
-# and H2 train 6 and 8 runs side by side): make train's networks and epochs, a monitoring
-# evaluation every 10 iterations, and every program ends once each run is solved or has
-# gone 2 calls without gaining 2 SR points (training.finished). Measured: H1's 6 runs ended
-# after 5 calls (410k env steps each) in about 10 minutes at load 3-4 with 3 calls to wait.
-ABLATION_TRAIN = dict(TRAIN, cpu=dataclasses.replace(
-    TRAIN["cpu"], total_env_steps=1_200_000, iterations_per_call=10))
-ABLATION_STOP = {"cpu": training.Loop(stop_when_sr=100.0, plateau_calls=2),
-                 # H3's 2 runs fit the budget in 10 minutes; the plateau rule read the full
-                 # observation's slow start (monitoring SR 0, 0, 6, 0, 0, 0 over the first
-                 # 490k env steps while its return rose from -155 to 8) as a plateau.
-                 ("cpu", "H3"): training.Loop(stop_when_sr=100.0)}
-# (preset, hypothesis) -> the velocity caps it trains at, where not all of them. H2 on 2
-# cores: its 8 runs (MLP and linear at 4 caps) do not fit 10 minutes; at 0.1 and 0.5 (the
-# caps where PID does best and worst of those it is judged at; with no cap every
-# controller fails, so no verdict is drawn there) its 4 runs do.
-ABLATION_CAPS = {("cpu", "H1"): (0.1, 0.5), ("cpu", "H2"): (0.1, 0.5)}
+# `make ablation H=...`: what each preset trains, how long, and when it stops. On a GPU
+# every condition at the paper's budget (Table I's TrainConfig, the whole budget). The cpu
+# preset is sized for an indicative verdict within 10 minutes on 2 cores (1 seed): make
+# train's networks and epochs, a monitoring evaluation every 10 iterations, and (H1, H2)
+# every program ends once each run is solved or has gone 2 calls without gaining 2 SR
+# points (training.finished); H1 and H2 train at 2 of the caps. Measured times: PERF.md.
+@dataclasses.dataclass(frozen=True)
+class AblationPlan:
+    """The training of one `make ablation H=...` on one preset."""
+
+    train: TrainConfig
+    stop: training.Loop = training.Loop()
+    caps: Optional[tuple] = None  # the velocity caps it trains at (None: every cap)
+
+
+_ABLATION_CPU = AblationPlan(
+    dataclasses.replace(TRAIN["cpu"], total_env_steps=1_200_000, iterations_per_call=10),
+    training.Loop(stop_when_sr=100.0, plateau_calls=2))
+ABLATION = {
+    "cpu": _ABLATION_CPU,
+    # H1's and H2's programs hold 6 and 8 runs at the 4 caps, too many for 10 minutes: at
+    # 0.1 and 0.5 (the caps where PID does best and worst of those it is judged at; with no
+    # cap every controller fails, so no verdict is drawn there) they hold 4.
+    ("cpu", "H1"): dataclasses.replace(_ABLATION_CPU, caps=(0.1, 0.5)),
+    ("cpu", "H2"): dataclasses.replace(_ABLATION_CPU, caps=(0.1, 0.5)),
+    # H3's 2 runs: the full observation's budget on this preset (make train solves after
+    # 1-1.6M env steps; at 1.2M this program's full-observation run had not), and no
+    # plateau stop: the 64-episode monitor read its slow start (SR 0, 0, 6, 0, 0, 0 over
+    # the first 490k env steps while its return rose from -155 to 8) as a plateau.
+    ("cpu", "H3"): AblationPlan(dataclasses.replace(_ABLATION_CPU.train,
+                                                    total_env_steps=2_000_000),
+                                training.Loop(stop_when_sr=100.0)),
+}
+
+
+def ablation_plan(preset: str, hypothesis: Optional[str]) -> AblationPlan:
+    """The plan of ``make ablation H=hypothesis`` on ``preset``: its own entry, else the
+    preset's, else the preset's Table I training at its whole budget."""
+    return ABLATION.get((preset, hypothesis)) or ABLATION.get(preset) or AblationPlan(TRAIN[preset])
+
 
 # The GPU's search: successive halving on the grid's box and candidates (2048 draws, rungs
 # of 8 -> 32 -> 128 -> 1000 episodes keeping a quarter each time, then 2 rounds of
