@@ -17,8 +17,9 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from . import randomize, sensing
+from . import observation, randomize, sensing
 from .env import BallBeamEnv
+from .observation import actor_input  # the one selection of the actor's inputs (here for its callers)
 
 if TYPE_CHECKING:
     from .rpo import TrainConfig
@@ -31,22 +32,14 @@ def actor_size(env: BallBeamEnv, cfg: "TrainConfig") -> int:
 
 
 def actor_mask(obs_mask, history: int, frames=None):
-    """The actor's mask over what it is shown: ``obs_mask`` (8,) for one observation, or
-    with a ``history`` of K frames a (K, 8) mask that also hides frames >= ``frames``
+    """The actor's mask over what it is shown: ``obs_mask`` [SIZE] for one observation, or
+    with a ``history`` of K frames a [K, SIZE] mask that also hides frames >= ``frames``
     (traced: runs with and without memory train side by side)."""
     if history == 0:
         return obs_mask
     frames = history if frames is None else frames
     shown = (jnp.arange(history) < frames).astype(jnp.float32)
     return shown[:, None] * obs_mask[None, :]
-
-
-def actor_input(seen, mask, obs_idx):
-    """The actor's input from what it is shown: one observation (8,) with a mask (8,), or
-    the frame stack (K, 8), newest first, with a mask (K, 8), frames concatenated."""
-    if mask.ndim == 1:
-        return (seen * mask)[obs_idx]
-    return (seen * mask)[:, obs_idx].reshape(-1)
 
 
 # ---- the batch of episodes --------------------------------------------------------------
@@ -92,7 +85,7 @@ def make_batch_env(env: BallBeamEnv, cfg: "TrainConfig") -> BatchEnv:
             states = jax.vmap(lambda k, i: env.reset(k, e_goal, randomize.pick(bank, i)))(keys, plant)
         return states.replace(
             v_max=jnp.full((n,), v_max, jnp.float32),
-            obs_mask=jnp.broadcast_to(jnp.asarray(obs_mask, jnp.float32), (n, 8)))
+            obs_mask=jnp.broadcast_to(jnp.asarray(obs_mask, jnp.float32), (n, observation.SIZE)))
 
     def v_step(state, action, plant=None):
         if bank is None:

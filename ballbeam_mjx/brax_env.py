@@ -3,7 +3,7 @@
 ``BraxBallBeam`` follows ``brax.envs.base.Env``: ``reset(rng)`` and ``step(state, action)``
 return a Brax ``State`` whose
 
-* ``obs`` is ``{"state": actor observation, "privileged_state": the full 8}`` (the keys
+* ``obs`` is ``{"state": actor observation, "privileged_state": the whole vector}`` (the keys
   ``ppo_networks.make_ppo_networks(policy_obs_key=..., value_obs_key=...)`` reads);
 * ``reward`` and ``done`` (float32, as Brax's wrappers expect) are ``BallBeamEnv.step``'s;
 * ``metrics`` holds each reward term (r_object, r_control, r_failure, r_goal, and r_cap,
@@ -40,6 +40,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .config import ConfigError, EnvConfig
 from .env import BallBeamEnv, EnvState, reward_terms
+from .observation import IDX, SIZE
 
 # The reward's terms; r_cap is what the step-cost cap (RewardConfig.cost_cap) gives back, so
 # the terms add up to the reward (env.reward_sum).
@@ -105,7 +106,7 @@ class BraxBallBeam(Env):
         prev: EnvState = state.pipeline_state
         a = self.a_max * jnp.reshape(jnp.asarray(action, jnp.float32), ())
         s = self.env.step(prev, a)
-        terms = reward_terms(self.env.cfg.reward, s.full_obs[0], s.full_obs[3], s.v_cmd,
+        terms = reward_terms(self.env.cfg.reward, s.full_obs[IDX.e], s.full_obs[IDX.v_b], s.v_cmd,
                              s.a_prev, s.done, prev.e_goal)
         terms["r_cap"] = s.reward - sum(terms.values())
         # Keep keys a wrapper added (EvalWrapper puts "reward" in metrics).
@@ -114,7 +115,7 @@ class BraxBallBeam(Env):
 
     @property
     def observation_size(self) -> dict:
-        return {"state": (self.env.obs_size,), "privileged_state": (self.env.full_obs_size,)}
+        return {"state": (self.env.obs_size,), "privileged_state": (SIZE,)}
 
     @property
     def action_size(self) -> int:

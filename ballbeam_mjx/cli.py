@@ -20,8 +20,8 @@ import sys
 from pathlib import Path
 from typing import Optional
 
-from . import results
-from .config import (OBS_MODES, REPO_ROOT, ConfigError, EnvConfig, EvalConfig, GeometricConfig,
+from . import observation, results
+from .config import (REPO_ROOT, ConfigError, EnvConfig, EvalConfig, GeometricConfig,
                      PhysicsConfig, RewardConfig, TaskConfig, apply_overrides, shown)
 from .constants import RL_V_MAX
 
@@ -88,7 +88,7 @@ def _parse_train(sub) -> None:
     p = sub.add_parser("train", help="train RPO (seeds vmapped), evaluate, print the Table I line")
     _common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto (gpu if one is present)")
-    p.add_argument("--obs", choices=sorted(OBS_MODES), help="actor observation (default full)")
+    p.add_argument("--obs", choices=sorted(observation.SUBSETS), help="actor observation (default full)")
     p.add_argument("--v-max", type=_v_max, default=_UNSET,
                    help=f"velocity cap in m/s, or 'none' (default {RL_V_MAX})")
     p.add_argument("--steps", type=int, help="env steps per seed")
@@ -246,7 +246,7 @@ def _settings(args) -> Settings:
     s = apply_overrides(s, [o for o in args.overrides if not o.startswith("train.")])
     task = s.task
     if getattr(args, "obs", None):
-        task = dataclasses.replace(task, obs_mode=args.obs)
+        task = dataclasses.replace(task, obs=args.obs)
     if getattr(args, "v_max", _UNSET) is not _UNSET:
         task = dataclasses.replace(task, v_max=args.v_max)
     if args.goal is not None:
@@ -283,7 +283,7 @@ def cmd_train(args, s: Settings) -> None:
     cap = args.v_max
     if cap is _UNSET:  # --set task.v_max=... also sets the cap; else the RL row's
         cap = s.task.v_max if any(o.startswith("task.v_max") for o in args.overrides) else RL_V_MAX
-    variant = training.Variant(obs=args.obs or s.task.obs_mode, v_max=cap)
+    variant = training.Variant(obs=args.obs or s.task.obs, v_max=cap)
     training.env_config(s.env, [variant])  # a bad cap or observation fails here, at once
     name = f"rl_{variant.obs}"
     run_dir = Path(args.run_dir) if args.run_dir else results.RUNS_DIR / f"train_{preset}_{name}"
@@ -428,7 +428,7 @@ def cmd_sensing(args, s: Settings) -> None:
 
 
 def cmd_brax_ppo(args, s: Settings) -> None:
-    """Full observation, v_max 0.5 (Table I's RL row) unless --set task.v_max/obs_mode say
+    """Full observation, v_max 0.5 (Table I's RL row) unless --set task.v_max/obs say
     otherwise; --set train.FIELD=VALUE edits the preset (BraxPPOConfig's fields)."""
     from .experiments import brax_ppo, presets  # lazy: loads only when this command runs
     if args.preset not in presets.BRAX_PPO:

@@ -13,8 +13,7 @@ import math
 from pathlib import Path
 from typing import Any, Optional
 
-import numpy as np
-
+from . import observation
 from .constants import EVAL_SEED, PID_CAPS
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -114,7 +113,7 @@ class TaskConfig:
     v_max: Optional[float] = PID_CAPS[0]  # m/s velocity cap; None = no cap
     a_max: float = 0.05  # m/s per 60 Hz step: the bound on |a| for every controller
     velocity_mode: str = "integrated"  # "integrated" (v_k = v_{k-1} + a) or "measured"
-    obs_mode: str = "full"  # actor observation: "full" (8) or "pid" ([e, e', e''])
+    obs: str = "full"  # the actor's observation: a subset of observation.SUBSETS ("full", "pid", ...)
     theta_max: float = 0.3  # rad, termination
     episode_s: float = 5.0  # training episode length
     init_low: float = 0.05  # m, ball initial position range
@@ -135,8 +134,8 @@ class TaskConfig:
         return int(round(self.episode_s * self.high_level_hz))
 
     def validate(self, physics: PhysicsConfig) -> None:
-        if self.obs_mode not in OBS_MODES:
-            raise ConfigError(f"task.obs_mode must be one of {sorted(OBS_MODES)}, got {self.obs_mode!r}")
+        if self.obs not in observation.SUBSETS:
+            raise ConfigError(f"task.obs must be one of {sorted(observation.SUBSETS)}, got {self.obs!r}")
         if self.velocity_mode not in ("integrated", "measured"):
             raise ConfigError(
                 f"task.velocity_mode must be 'integrated' or 'measured', got {self.velocity_mode!r}")
@@ -163,27 +162,6 @@ class TaskConfig:
             raise ConfigError(f"task.episode_s must be positive, got {self.episode_s!r}")
         if not self.e_goal > 0:
             raise ConfigError(f"task.e_goal must be positive, got {self.e_goal!r}")
-
-
-# Actor observation modes: name -> indices into the full 8-vector
-# [e, e', e'', v_b, theta, omega, v_rz, a_prev]. "full" and "pid" are the paper's; the
-# others are the observation-subset ablation's (docs/beyond.md): PID's inputs plus, in turn, the
-# velocity command, the beam angle and rate, the ball velocity.
-OBS_MODES: dict[str, tuple[int, ...]] = {
-    "full": (0, 1, 2, 3, 4, 5, 6, 7),
-    "pid": (0, 1, 2),
-    "pid+vz": (0, 1, 2, 6),
-    "pid+vz+beam": (0, 1, 2, 6, 4, 5),
-    "pid+vz+beam+vb": (0, 1, 2, 6, 4, 5, 3),
-}
-
-
-def obs_mask(mode: str):
-    """The 0/1 mask over the full 8 that keeps ``mode``'s signals (absent ones read 0)."""
-    m = np.zeros(8, np.float32)
-    m[list(OBS_MODES[mode])] = 1.0
-    return m
-FULL_OBS_NAMES = ("e", "de", "dde", "v_b", "theta", "omega", "v_rz", "a_prev")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -291,6 +269,23 @@ def _parse_value(text: str, current: Any, where: str) -> Any:
     return value
 
 
+# Fields renamed since result files and checkpoints were written: {section: {old: new}}.
+# Readers of a stored config (policy sidecars, --set) take the old spelling; writers write
+# the new one.
+RENAMED = {"task": {"obs_mode": "obs"}}
+
+
+def current_names(section: str, values: dict) -> dict:
+    """A stored config section's {field: value} with renamed fields under their new names
+    (the new name wins where a file holds both)."""
+    renamed = RENAMED.get(section, {})
+    out = {renamed.get(k, k): v for k, v in values.items() if k not in renamed}
+    for old, new in renamed.items():
+        if old in values:
+            out.setdefault(new, values[old])
+    return out
+
+
 def apply_overrides(cfg: Any, overrides: list[str] | tuple[str, ...]) -> Any:
     """Apply ``section.field=value`` strings to a nested frozen dataclass."""
     for item in overrides:
@@ -298,6 +293,8 @@ def apply_overrides(cfg: Any, overrides: list[str] | tuple[str, ...]) -> Any:
             raise ConfigError(f"override {item!r} is not of the form section.field=value")
         path, text = item.split("=", 1)
         keys = path.strip().split(".")
+        if len(keys) == 2:  # a renamed field by its old name (RENAMED)
+            keys[1] = RENAMED.get(keys[0], {}).get(keys[1], keys[1])
         cfg = _replace_path(cfg, keys, text.strip(), path)
     return cfg
 

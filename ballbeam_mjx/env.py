@@ -18,7 +18,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from .config import OBS_MODES, ConfigError, EnvConfig, RewardConfig
+from . import observation
+from .config import ConfigError, EnvConfig, RewardConfig
 from .control import geometric
 from .model import load_mjmodel, static_rope_tension
 
@@ -34,9 +35,9 @@ class EnvState:
     p_g: jnp.ndarray  # goal (per episode, so goal switches are a state edit)
     e_goal: jnp.ndarray  # goal neighbourhood (per episode, for the curriculum)
     v_max: jnp.ndarray  # velocity cap (inf = none); state, so one compile serves every cap
-    obs_mask: jnp.ndarray  # (8,) 0/1: signals the actor may read (state, so subsets vmap)
-    obs: jnp.ndarray  # actor observation (full 8 or a subset), masked
-    full_obs: jnp.ndarray  # the full 8, for the privileged critic and for logging
+    obs_mask: jnp.ndarray  # [SIZE] 0/1: fields the actor may read (state, so subsets vmap)
+    obs: jnp.ndarray  # actor observation: observation.actor_input of the layout's fields
+    full_obs: jnp.ndarray  # the whole vector (observation.py), for the critic and for logging
     reward: jnp.ndarray
     done: jnp.ndarray  # terminated (beam over theta_max or ball off the beam)
     t: jnp.ndarray  # high-level steps since reset (int32)
@@ -68,9 +69,10 @@ class BallBeamEnv:
         self.n_low = task.n_low
         self.n_sub = int(round((1.0 / task.low_level_hz) / cfg.physics.physics_dt))
         self.geo = geometric.make_params(cfg.physics, cfg.geometric, 1.0 / task.low_level_hz)
-        self.obs_idx = np.asarray(OBS_MODES[task.obs_mode])
-        self.obs_size = len(self.obs_idx)
-        self.full_obs_size = 8
+        # The actor's layout: the slots of its network (observation.actor_input).
+        self.layout = observation.subset(task.obs)
+        self.obs_idx = np.asarray(self.layout.indices)
+        self.obs_size = self.layout.size
         data = mujoco.MjData(self.mj_model)
         mujoco.mj_forward(self.mj_model, data)
         # Host round trip: uncommitted arrays, so reset's output and step's output hit the
@@ -107,7 +109,8 @@ class BallBeamEnv:
         p_b = jnp.asarray(p_b, jnp.float32)
         p_g = jnp.asarray(task.p_g if p_g is None else p_g, jnp.float32)
         e_goal = jnp.asarray(task.e_goal if e_goal is None else e_goal, jnp.float32)
-        mask = jnp.ones(8, jnp.float32) if obs_mask is None else jnp.asarray(obs_mask, jnp.float32)
+        mask = (jnp.ones(observation.SIZE, jnp.float32) if obs_mask is None
+                else jnp.asarray(obs_mask, jnp.float32))
         data = self._data0
         if plant is None:
             qpos = data.qpos.at[self.idx.ball_qpos].set(p_b)
@@ -120,11 +123,11 @@ class BallBeamEnv:
         data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel), ctrl=thrusts)
         e0 = p_b - p_g
         zero = jnp.zeros((), jnp.float32)
-        full = jnp.stack([e0, zero, zero, zero, zero, zero, zero, zero])
+        full = observation.vector(observation.Fields(*[zero] * observation.SIZE)._replace(e=e0))
         state = EnvState(
             data=data, geo=geo_state, v_cmd=zero, a_prev=zero, e1=e0, e2=e0, p_g=p_g,
             e_goal=e_goal, v_max=jnp.asarray(self.v_max, jnp.float32), obs_mask=mask,
-            obs=(full * mask)[self.obs_idx], full_obs=full, reward=zero,
+            obs=observation.actor_input(full, mask, self.obs_idx), full_obs=full, reward=zero,
             done=jnp.zeros((), bool), t=jnp.zeros((), jnp.int32),
             tension=jnp.asarray(load, jnp.float32))
         return _strong(state)
@@ -180,7 +183,8 @@ class BallBeamEnv:
         e = p_b - state.p_g
         de = e - state.e1
         dde = e - 2.0 * state.e1 + state.e2
-        full = jnp.stack([e, de, dde, v_b, theta, omega, v_cmd, a])
+        full = observation.vector(observation.Fields(
+            e=e, de=de, dde=dde, v_b=v_b, theta=theta, omega=omega, v_rz=v_cmd, a_prev=a))
 
         L = self.cfg.physics.beam_length
         done = (jnp.abs(theta) > task.theta_max) | (p_b < 0.0) | (p_b > L)
@@ -188,7 +192,8 @@ class BallBeamEnv:
         reward = reward_sum(rw, r)
         return state.replace(
             data=data, geo=geo_state, v_cmd=v_cmd, a_prev=a, e1=e, e2=state.e1,
-            obs=(full * state.obs_mask)[self.obs_idx], full_obs=full, reward=reward.astype(jnp.float32), done=done,
+            obs=observation.actor_input(full, state.obs_mask, self.obs_idx), full_obs=full,
+            reward=reward.astype(jnp.float32), done=done,
             t=state.t + 1, tension=rope_tension(data))
 
     def with_config(self, **sections) -> "BallBeamEnv":

@@ -24,10 +24,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import sensing
+from . import observation, sensing
 from .config import EvalConfig
 from .control.base import Controller
 from .env import BallBeamEnv, EnvState
+from .observation import IDX
 
 
 @flax.struct.dataclass
@@ -124,7 +125,7 @@ def perturb(env: BallBeamEnv, controller: Controller, params: Any, dist: Disturb
     jumping by the goal change. Returns (state, sensor state, controller state)."""
     p_g = jnp.where(k == dist.switch_step, dist.switch_to, state.p_g)
     shift = state.p_g - p_g  # e = p_b - p_g: every stored e moves by this
-    state = state.replace(p_g=p_g, full_obs=state.full_obs.at[0].add(shift),
+    state = state.replace(p_g=p_g, full_obs=state.full_obs.at[IDX.e].add(shift),
                           e1=state.e1 + shift, e2=state.e2 + shift)
     kick = jnp.where(k == dist.impulse_step, dist.impulse_dv, 0.0)
     qvel = state.data.qvel.at[env.idx.ball_dof].add(kick)
@@ -151,8 +152,9 @@ def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: E
     dist = Disturbance.make() if disturbance is None and history > 0 else disturbance
 
     def record(state: EnvState, a):
-        return {"e": state.full_obs[0], "a": a, "v_rz": state.v_cmd, "theta": state.full_obs[4],
-                "omega": state.full_obs[5], "v_b": state.full_obs[3],
+        f = observation.fields(state.full_obs)
+        return {"e": f.e, "a": a, "v_rz": state.v_cmd, "theta": f.theta, "omega": f.omega,
+                "v_b": f.v_b,
                 "v_drone": state.data.qvel[dz], "tension": state.tension,
                 **({"qpos": state.data.qpos} if keep_qpos else {})}
 
@@ -167,11 +169,11 @@ def rollout(env: BallBeamEnv, controller: Controller, params: Any, init_state: E
         nxt = jax.tree_util.tree_map(lambda old, new: jnp.where(state.done, old, new), state, nxt)
         cstate_new = jax.tree_util.tree_map(
             lambda old, new: jnp.where(state.done, old, new), cstate, cstate_new)
-        acc = metric_update(acc, k, jnp.abs(nxt.full_obs[0]), nxt.done, eval_cfg.settle_tol)
+        acc = metric_update(acc, k, jnp.abs(nxt.full_obs[IDX.e]), nxt.done, eval_cfg.settle_tol)
         out = record(nxt, jnp.where(state.done, 0.0, nxt.a_prev)) if keep_traces else None
         return (nxt, cstate_new, acc, sens), out
 
-    acc = metric_update(metric_init(), 0, jnp.abs(init_state.full_obs[0]), init_state.done,
+    acc = metric_update(metric_init(), 0, jnp.abs(init_state.full_obs[IDX.e]), init_state.done,
                         eval_cfg.settle_tol)
     cstate = controller.init(params, init_state.full_obs)
     sens = ()

@@ -2,15 +2,15 @@
 
 The deployed policy is the deterministic one the evaluation uses (rpo.make_policy_controller):
 
-    x      = (obs8 * obs_mask)[obs_indices]          # the task's actor inputs
+    x      = (obs * obs_mask)[obs_indices]           # the actor's inputs (observation.actor_input)
     x      = (x - obs_mean) / obs_std                # Brax running_statistics.normalize
     h      = swish(x @ W_i + b_i)  for hidden layers # Brax MLP (rpo.network_factory's)
     loc    = h @ W_last + b_last                     # the mean half of the tanh-normal head
     action = a_max * tanh(loc)                       # NormalTanhDistribution.mode, scaled
 
-Both files take the FULL 8-vector observation (config.FULL_OBS_NAMES order: e, de, dde, v_b,
-theta, omega, v_rz, a_prev) so a deployment feeds the same vector whatever subset the policy
-was trained on; the mask and indices inside do the selection.
+Both files take the WHOLE observation vector (observation.NAMES order: e, de, dde, v_b,
+theta, omega, v_rz, a_prev; the .npz holds the names) so a deployment feeds the same vector
+whatever subset the policy was trained on; the mask and indices inside do the selection.
 
 Why the ONNX graph is written with onnx.helper and not traced by jax2onnx: jax2onnx 0.14 to
 0.17.1 require orbax-checkpoint<0.11.37 (this project runs 0.12.13); 0.13.0 exports this
@@ -30,8 +30,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from . import results
-from .config import FULL_OBS_NAMES, ConfigError, shown
+from . import observation, results
+from .config import ConfigError, shown
 from .policy import load_policy
 from .rpo import ACTIVATION  # the networks' (rpo.network_factory); numpy_policy and the graph: swish
 
@@ -46,11 +46,12 @@ def default_policy_path() -> Path:
 
 
 # ---- the reference inference: copy this function, it needs numpy only --------------------
-def numpy_policy(p, obs8):
-    """Action of the exported policy for a full 8-dim observation ([8] or [N, 8]).
+def numpy_policy(p, obs):
+    """Action of the exported policy for whole observation vectors ([SIZE] or [N, SIZE],
+    SIZE = len(p["obs_names"])).
 
     ``p`` is the dict of the .npz (``dict(np.load(path))``). Returns [1] or [N, 1]."""
-    x = np.asarray(obs8, np.float32) * p["obs_mask"]
+    x = np.asarray(obs, np.float32) * p["obs_mask"]
     x = (x[..., p["obs_indices"]] - p["obs_mean"]) / p["obs_std"]
     n = int(p["num_layers"])
     for i in range(n):
@@ -78,7 +79,7 @@ def policy_arrays(env, params) -> dict:
         "a_max": np.asarray(env.cfg.task.a_max, np.float32),
         "num_layers": np.asarray(len(names), np.int64),
         "activation": np.asarray(ACTIVATION),
-        "obs_names": np.asarray(FULL_OBS_NAMES),
+        "obs_names": np.asarray(observation.NAMES),
     }
     for i, name in enumerate(names):
         kernel = np.asarray(layers[name]["kernel"], np.float32)
@@ -90,13 +91,13 @@ def policy_arrays(env, params) -> dict:
 
 
 def jax_policy(controller, params):
-    """The policy as the evaluation runs it: jitted, vmapped over [N, 8] -> [N]."""
+    """The policy as the evaluation runs it: jitted, vmapped over [N, SIZE] -> [N]."""
     return jax.jit(jax.vmap(lambda o: controller.act(params, controller.init(params, o), o)[0]))
 
 
 # ---- ONNX ---------------------------------------------------------------------------------
 def onnx_model(p: dict, meta: dict | None = None):
-    """An onnx.ModelProto: input "obs" float32 [N, 8], output "action" float32 [N, 1]."""
+    """An onnx.ModelProto: input "obs" float32 [N, SIZE], output "action" float32 [N, 1]."""
     # onnx only for the export command: not imported at every start of the CLI
     from onnx import TensorProto, checker, helper, numpy_helper
     const = ("obs_mask", "obs_indices", "obs_mean", "obs_std", "a_max")
@@ -119,20 +120,20 @@ def onnx_model(p: dict, meta: dict | None = None):
     action_size = int(np.shape(p[f"bias_{n - 1}"])[0])
     graph = helper.make_graph(
         nodes, "ballbeam_policy",
-        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", len(FULL_OBS_NAMES)])],
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", observation.SIZE])],
         [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["N", action_size])],
         initializer=inits)
     model = helper.make_model(graph, producer_name="ballbeam_mjx",
                               opset_imports=[helper.make_opsetid("", ONNX_OPSET)])
     model.ir_version = ONNX_IR_VERSION
-    props = {"obs_names": ",".join(FULL_OBS_NAMES), **{k: str(v) for k, v in (meta or {}).items()}}
+    props = {"obs_names": ",".join(observation.NAMES), **{k: str(v) for k, v in (meta or {}).items()}}
     helper.set_model_props(model, props)
     checker.check_model(model, full_check=True)
     return model
 
 
 def onnx_policy(model_bytes: bytes):
-    """An ONNX Runtime (CPU) session as a function [N, 8] -> [N, 1]."""
+    """An ONNX Runtime (CPU) session as a function [N, SIZE] -> [N, 1]."""
     import onnxruntime as ort  # only the export command needs it: not at every CLI start
     session = ort.InferenceSession(model_bytes, providers=["CPUExecutionProvider"])
     return lambda obs: session.run(["action"], {"obs": np.asarray(obs, np.float32)})[0]
@@ -140,12 +141,13 @@ def onnx_policy(model_bytes: bytes):
 
 # ---- the command --------------------------------------------------------------------------
 def check_observations(p: dict, n: int = 512, seed: int = 0) -> np.ndarray:
-    """[n, 8] float32 observations spread 3 training stds around the normaliser's mean (on
-    the actor inputs; unused inputs random too, the mask must ignore them)."""
+    """[n, SIZE] float32 observations spread 3 training stds around the normaliser's mean
+    (on the actor inputs; unused inputs random too, the mask must ignore them)."""
     rng = np.random.default_rng(seed)
-    mean, std = np.zeros(8, np.float32), np.full(8, 0.1, np.float32)
+    size = observation.SIZE
+    mean, std = np.zeros(size, np.float32), np.full(size, 0.1, np.float32)
     mean[p["obs_indices"]], std[p["obs_indices"]] = p["obs_mean"], p["obs_std"]
-    return (mean + 3.0 * std * rng.standard_normal((n, 8))).astype(np.float32)
+    return (mean + 3.0 * std * rng.standard_normal((n, size))).astype(np.float32)
 
 
 def export(policy_path: Path, seed_index: int = 0, out_dir: Path = DEFAULT_OUT_DIR) -> dict:
@@ -159,7 +161,7 @@ def export(policy_path: Path, seed_index: int = 0, out_dir: Path = DEFAULT_OUT_D
     one = jax.tree_util.tree_map(lambda x: x[seed_index], params)
     p = policy_arrays(env, one)
     seed = seeds[seed_index]
-    info = {"source": policy_path.name, "seed": seed, "obs_mode": env.cfg.task.obs_mode,
+    info = {"source": policy_path.name, "seed": seed, "obs": env.cfg.task.obs,
             "a_max": float(env.cfg.task.a_max)}
     model = onnx_model(p, info).SerializeToString()
     obs = check_observations(p)
@@ -173,8 +175,9 @@ def export(policy_path: Path, seed_index: int = 0, out_dir: Path = DEFAULT_OUT_D
     np.savez(buf, **p)
     files = {"onnx": stem.with_suffix(".onnx"), "npz": stem.with_suffix(".npz"),
              "json": stem.with_suffix(".json")}
-    summary = {**info, "seed_index": seed_index, "inputs": list(FULL_OBS_NAMES),
-               "onnx": {"input": "obs [N, 8] float32", "output": "action [N, 1] float32",
+    summary = {**info, "seed_index": seed_index, "inputs": list(observation.NAMES),
+               "onnx": {"input": f"obs [N, {observation.SIZE}] float32",
+                        "output": "action [N, 1] float32",
                         "opset": ONNX_OPSET, "ir_version": ONNX_IR_VERSION},
                "max_abs_diff_vs_jax": diff, "checked_observations": len(obs),
                "files": {k: v.name for k, v in files.items()}}
@@ -207,10 +210,10 @@ def cmd_export(args: argparse.Namespace, settings=None) -> None:
     policy = Path(args.policy) if args.policy else default_policy_path()
     out = export(policy, args.seed_index, Path(args.out_dir))
     d = out["max_abs_diff_vs_jax"]
-    print(f"exported {out['source']} seed {out['seed']} ({out['obs_mode']} obs, "
+    print(f"exported {out['source']} seed {out['seed']} ({out['obs']} obs, "
           f"a_max {out['a_max']:g}):")
     for kind in ("onnx", "npz", "json"):
         print(f"  {shown(out['paths'][kind])}")
     print(f"max |action - JAX action| on {out['checked_observations']} observations: "
           f"numpy {d['numpy']:.1e}, onnxruntime {d['onnxruntime']:.1e}")
-    print(f"input obs [N, 8] float32 ({', '.join(out['inputs'])}); output action [N, 1] float32")
+    print(f"input obs [N, {observation.SIZE}] float32 ({', '.join(out['inputs'])}); output action [N, 1] float32")

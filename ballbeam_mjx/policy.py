@@ -16,9 +16,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import results, rpo
+from . import observation, results, rpo
 from .config import (ConfigError, EnvConfig, GeometricConfig, PhysicsConfig, RewardConfig,
-                     TaskConfig, shown, to_dict)
+                     TaskConfig, current_names, shown, to_dict)
 from .env import BallBeamEnv
 
 
@@ -45,10 +45,13 @@ def _build(cls, values: dict):
 
 
 def env_cfg_from_dict(d: dict) -> EnvConfig:
-    """The EnvConfig of a sidecar; the MJCF is this checkout's (the path is not kept)."""
+    """The EnvConfig of a sidecar; the MJCF is this checkout's (the path is not kept).
+    Fields renamed since the file was written are read under their old names too
+    (config.RENAMED: a sidecar's task.obs_mode is task.obs)."""
     physics = _build(PhysicsConfig, {k: v for k, v in d["physics"].items() if k != "mjcf_path"})
     return EnvConfig(physics=physics, geometric=_build(GeometricConfig, d["geometric"]),
-                     task=_build(TaskConfig, d["task"]), reward=_build(RewardConfig, d["reward"]))
+                     task=_build(TaskConfig, current_names("task", d["task"])),
+                     reward=_build(RewardConfig, d["reward"]))
 
 
 def _params_template(env: BallBeamEnv, train_cfg: rpo.TrainConfig, n_seeds: int):
@@ -80,7 +83,7 @@ def load_policy(path: Path):
         nets, template = _params_template(env, train_cfg, len(seeds))
         state = flax.serialization.msgpack_restore(path.read_bytes())
         if "2" not in state:  # files written before observation masks: the full mask
-            state["2"] = np.ones((len(seeds), 8), np.float32)
+            state["2"] = np.ones((len(seeds), observation.SIZE), np.float32)
         params = flax.serialization.from_state_dict(template, state)
         params = jax.tree_util.tree_map(jnp.asarray, params)
     except ConfigError:

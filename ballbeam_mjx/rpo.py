@@ -38,10 +38,11 @@ from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 
 from . import randomize, sensing
-from .batch_env import BatchEnv, actor_input, actor_mask, actor_size, make_batch_env, rows_where
+from .batch_env import BatchEnv, actor_mask, actor_size, make_batch_env, rows_where
 from .config import ConfigError, TaskConfig
 from .control.base import Controller
 from .env import BallBeamEnv, EnvState, check_failure_dominates
+from .observation import IDX, PID, SIZE, actor_input
 
 
 # ---- config ------------------------------------------------------------------------------
@@ -186,10 +187,10 @@ def network_factory(cfg: TrainConfig) -> Callable:
 
 def make_networks(env: BallBeamEnv, cfg: TrainConfig) -> ppo_networks.PPONetworks:
     """RPO's networks: the factory's, the actor on the task's observation (a frame stack of
-    it with memory), the critic on the full 8 (privileged), one action. With more actors
+    it with memory), the critic on the whole vector (privileged), one action. With more actors
     than the MLP in ``cfg.actors`` ("linear", "pid"), the policy carries every head and
     per-run flags pick one (:func:`with_actor_heads`)."""
-    obs_size = {"state": (actor_size(env, cfg),), "privileged_state": (env.full_obs_size,)}
+    obs_size = {"state": (actor_size(env, cfg),), "privileged_state": (SIZE,)}
     nets = network_factory(cfg)(obs_size, 1, running_statistics.normalize)
     if set(cfg.actors) - {"mlp"}:
         task = env.cfg.task
@@ -207,7 +208,9 @@ def pid_increment(gains, x, dt: float):
     """The incremental PID law on x = [e, e', e'', ...]: Kp e' + Kp dt / Ti e + Kp Td / dt e''
     (control/pid.py's increment, on the observation's differences)."""
     kp, ti, td = gains[0], gains[1], gains[2]
-    return kp * x[..., 1] + kp * dt / ti * x[..., 0] + kp * td / dt * x[..., 2]
+    # The actor's inputs start with PID's fields (every Subset of observation.py does).
+    e, de, dde = (x[..., i] for i in range(PID.size))
+    return kp * de + kp * dt / ti * e + kp * td / dt * dde
 
 
 def with_actor_heads(mlp: brax_networks.FeedForwardNetwork, actors: tuple[str, ...],
@@ -290,8 +293,8 @@ def learned_gains(params, actor: str, dt: float, a_max: float) -> dict:
 def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks,
                            obs_filter: Optional[tuple[float, float]] = None) -> Controller:
     """params = (normalizer_params, policy_params, actor mask); action = a_max * tanh(mean).
-    The mask (ones, or a subset's 0/1 over the full 8) is the one the policy trained with;
-    a (K, 8) mask is a policy with memory: the controller keeps the last K observations it
+    The mask (its subset's 0/1 over the vector) is the one the policy trained with;
+    a [K, SIZE] mask is a policy with memory: the controller keeps the last K observations it
     was given (sensing.push, as training's sensors do), the first one in every frame. A
     policy trained through the filter (``obs_filter`` = (Tf, Te), TrainConfig.obs_filter)
     reads what it is given through it too (sensing.filtered_obs, ahead of the frames).
@@ -302,7 +305,7 @@ def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks,
     def init(params, full_obs):
         frames = (jnp.zeros((), jnp.float32) if params[2].ndim == 1
                   else sensing.initial_frames(full_obs, params[2].shape[0]))
-        return (() if obs_filter is None else sensing.filter_init(full_obs[0])), frames
+        return (() if obs_filter is None else sensing.filter_init(full_obs[IDX.e])), frames
 
     def act(params, cstate, full_obs):
         filt, frames = cstate
@@ -321,7 +324,7 @@ def make_policy_controller(env: BallBeamEnv, nets: ppo_networks.PPONetworks,
         filt, frames = cstate
         if obs_filter is not None:
             filt = filt.replace(ef=filt.ef + shift)
-        return filt, (frames if params[2].ndim == 1 else frames.at[:, 0].add(shift))
+        return filt, (frames if params[2].ndim == 1 else frames.at[:, IDX.e].add(shift))
 
     return Controller(name="rl", init=init, act=act, retarget=retarget)
 
@@ -370,7 +373,7 @@ class TrainState:
     normalizer: running_statistics.RunningStatisticsState
     env_state: EnvState  # batched over num_envs
     sensed: Any  # batch_env.Sensed (batched over num_envs) when training through sensors, else None
-    actor_mask: jnp.ndarray  # (8,) or (K, 8): what the actor is shown (actor_mask)
+    actor_mask: jnp.ndarray  # [SIZE] or [K, SIZE]: what the actor is shown (actor_mask)
     ep_return: jnp.ndarray  # running return of each env's current episode
     key: jnp.ndarray
     iteration: jnp.ndarray  # int32
@@ -391,12 +394,12 @@ def init_state(env: BallBeamEnv, cfg: TrainConfig, nets: ppo_networks.PPONetwork
                optimizer, batch: BatchEnv, key, v_max=None, obs_mask=None, actor=None,
                frames=None, pid_log_gains=None) -> TrainState:
     """A fresh learner; ``v_max`` (traced; inf = no cap) defaults to the env's cap,
-    ``obs_mask`` (traced, (8,)) to all ones, ``actor`` (traced index into cfg.actors)
+    ``obs_mask`` (traced, [SIZE]) to all ones, ``actor`` (traced index into cfg.actors)
     to the first, ``frames`` (traced, with a frame stack) to all of the stack's,
     ``pid_log_gains`` (traced log (Kp, Ti, Td), with a PID head) to gains of 1. Traced, so
     runs that differ in them (the ablations' conditions) start in one vmapped program."""
     v_max = jnp.asarray(env.v_max if v_max is None else v_max, jnp.float32)
-    obs_mask = jnp.ones(8, jnp.float32) if obs_mask is None else obs_mask
+    obs_mask = jnp.ones(SIZE, jnp.float32) if obs_mask is None else obs_mask
     k_pol, k_val, k_env, key = jax.random.split(key, 4)
     policy = nets.policy_network.init(k_pol)
     actor = jnp.asarray(0 if actor is None else actor, jnp.int32)
@@ -408,7 +411,7 @@ def init_state(env: BallBeamEnv, cfg: TrainConfig, nets: ppo_networks.PPONetwork
         policy["pid"] = dict(policy["pid"], log_gains=log_params)
     params = ppo_losses.PPONetworkParams(policy=policy, value=nets.value_network.init(k_val))
     obs_spec = {"state": specs.Array((actor_size(env, cfg),), jnp.dtype("float32")),
-                "privileged_state": specs.Array((env.full_obs_size,), jnp.dtype("float32"))}
+                "privileged_state": specs.Array((SIZE,), jnp.dtype("float32"))}
     e_goal = curriculum_e_goal(cfg, env.cfg.task.e_goal, 0.0)
     mask = actor_mask(obs_mask, cfg.history, frames)
     env_state, sensed = batch.fresh(k_env, e_goal, v_max, obs_mask, mask)
@@ -426,7 +429,7 @@ def init_state(env: BallBeamEnv, cfg: TrainConfig, nets: ppo_networks.PPONetwork
 # ---- the rollout: one unroll of every env ---------------------------------------------------
 def observation(state: EnvState, seen=None) -> dict:
     """The networks' inputs: the actor's (the env's, or ``seen``: through the sensors),
-    the critic's (the true full 8, privileged)."""
+    the critic's (the true whole vector, privileged)."""
     return {"state": state.obs if seen is None else seen, "privileged_state": state.full_obs}
 
 

@@ -30,11 +30,13 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from . import observation
+from .observation import IDX
+
 # Observation noise at scale 1: e (m), v_b (m/s), theta (rad), omega (rad/s): about a 1 mm
 # position sensor, an encoder on the hinge and their differentiated rates.
 NOISE_STD = (1e-3, 0.01, 0.005, 0.05)
-NOISY = (0, 3, 4, 5)  # the full-observation indices NOISE_STD applies to
-OBS_SIZE = 8
+NOISY = observation.index("e", "v_b", "theta", "omega")  # the fields NOISE_STD applies to
 # (Tf, Te) in s of the filter the noise-trained RL actors read e, e', e'' through: about
 # what the filtered PID's search picks at noise x1 (its own (Tf, Te) are searched gains).
 FILTER = (0.05, 0.05)
@@ -68,23 +70,23 @@ def filter_update(st: FilterState, e, tf, te, dt: float) -> FilterState:
 def filtered_obs(st: FilterState, obs, tf, te, dt: float):
     """The observation with e, e', e'' replaced by the filter's: e_f, e_f - e_f,k-1 and
     (D_k - D_k-1) dt (per-step differences, as the env's e' and e''). Returns (obs, state)."""
-    new = filter_update(st, obs[0], tf, te, dt)
-    head = jnp.stack([new.ef, new.ef - st.ef, (new.d - st.d) * dt])
-    return jnp.concatenate([head, obs[3:]]), new
+    new = filter_update(st, obs[IDX.e], tf, te, dt)
+    f = observation.fields(obs)._replace(e=new.ef, de=new.ef - st.ef, dde=(new.d - st.d) * dt)
+    return observation.vector(f), new
 
 
 @flax.struct.dataclass
 class SensorState:
     prev_e: jnp.ndarray  # (2,) the last two measured e's: e_{k-1}, e_{k-2}
-    prev_seen: jnp.ndarray  # (8,) the last step's measurement (what a delayed sensor shows)
-    frames: jnp.ndarray  # (K, 8) the last K observations the controller saw, newest first
+    prev_seen: jnp.ndarray  # [SIZE] the last step's measurement (what a delayed sensor shows)
+    frames: jnp.ndarray  # [K, SIZE] the last K observations the controller saw, newest first
     key: jnp.ndarray  # PRNG key of the noise
     filt: FilterState  # the filter's state (used when observe is given one)
 
 
 def initial_frames(full_obs0, history: int) -> jnp.ndarray:
     """The history at episode start: the initial observation in every frame."""
-    return jnp.broadcast_to(jnp.asarray(full_obs0, jnp.float32), (history, OBS_SIZE))
+    return jnp.broadcast_to(jnp.asarray(full_obs0, jnp.float32), (history, observation.SIZE))
 
 
 def push(frames, obs) -> jnp.ndarray:
@@ -96,7 +98,7 @@ def init(full_obs0, key, history: int = 0) -> SensorState:
     """The state at episode start: an error history at rest on e_0, the initial observation
     as the delayed measurement and in every history frame."""
     full_obs0 = jnp.asarray(full_obs0, jnp.float32)
-    e0 = full_obs0[0]
+    e0 = full_obs0[IDX.e]
     return SensorState(prev_e=jnp.stack([e0, e0]), prev_seen=full_obs0,
                        frames=initial_frames(full_obs0, history), key=key, filt=filter_init(e0))
 
@@ -111,12 +113,13 @@ def restart(state: SensorState, full_obs0, done=True) -> SensorState:
 def measure(full_obs, prev_e, key, scale):
     """The full observation through noisy sensors: noise on e, v_b, theta, omega; e' and
     e'' from the noisy e and the previous noisy e's; v_rz, a_prev exact."""
-    z = jax.random.normal(key, (4,)) * jnp.asarray(NOISE_STD, jnp.float32) * scale
-    e = full_obs[0] + z[0]
+    z = jax.random.normal(key, (len(NOISY),)) * jnp.asarray(NOISE_STD, jnp.float32) * scale
+    f = observation.fields(full_obs)
+    e = f.e + z[0]
     de, dde = e - prev_e[0], e - 2.0 * prev_e[0] + prev_e[1]
-    noisy = jnp.stack([e, de, dde, full_obs[3] + z[1], full_obs[4] + z[2], full_obs[5] + z[3],
-                       full_obs[6], full_obs[7]])
-    return jnp.where(scale > 0, noisy, full_obs)
+    noisy = f._replace(e=e, de=de, dde=dde, v_b=f.v_b + z[1], theta=f.theta + z[2],
+                       omega=f.omega + z[3])
+    return jnp.where(scale > 0, observation.vector(noisy), full_obs)
 
 
 def observe(state: SensorState, full_obs, scale, delay=0, filt=None):
@@ -124,7 +127,7 @@ def observe(state: SensorState, full_obs, scale, delay=0, filt=None):
 
     ``scale`` multiplies NOISE_STD (0: exact); ``delay`` > 0 shows the previous step's
     measurement; ``filt`` = (Tf, Te, dt) passes it through :func:`filtered_obs`. The
-    result is the (8,) observation, or with K history frames the (K, 8) stack of the last
+    result is the [SIZE] observation, or with K history frames the [K, SIZE] stack of the last
     K, newest first."""
     key, k_noise = jax.random.split(state.key)
     seen = measure(full_obs, state.prev_e, k_noise, scale)
@@ -133,7 +136,7 @@ def observe(state: SensorState, full_obs, scale, delay=0, filt=None):
     if filt is not None:
         obs, filt_state = filtered_obs(state.filt, obs, *filt)
     frames = push(state.frames, obs)
-    new = SensorState(prev_e=jnp.stack([seen[0], state.prev_e[0]]), prev_seen=seen,
+    new = SensorState(prev_e=jnp.stack([seen[IDX.e], state.prev_e[0]]), prev_seen=seen,
                       frames=frames, key=key, filt=filt_state)
     return (frames if frames.shape[0] else obs), new
 
@@ -141,8 +144,9 @@ def observe(state: SensorState, full_obs, scale, delay=0, filt=None):
 def shift_goal(state: SensorState, shift) -> SensorState:
     """A goal change moves every stored e by ``shift`` (old goal - new goal), as if the new
     goal had always held: e' and e'' keep measuring the ball's motion (a bumpless switch)."""
-    return state.replace(prev_e=state.prev_e + shift, prev_seen=state.prev_seen.at[0].add(shift),
-                         frames=state.frames.at[:, 0].add(shift),
+    return state.replace(prev_e=state.prev_e + shift,
+                         prev_seen=state.prev_seen.at[IDX.e].add(shift),
+                         frames=state.frames.at[:, IDX.e].add(shift),
                          filt=state.filt.replace(ef=state.filt.ef + shift))
 
 

@@ -20,8 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import checkpoint, faults, results, rpo, runlock
-from .config import OBS_MODES, ConfigError, EnvConfig, EvalConfig, obs_mask, to_dict
+from . import checkpoint, faults, observation, results, rpo, runlock
+from .config import ConfigError, EnvConfig, EvalConfig, to_dict
 from .constants import RL_V_MAX
 from .env import BallBeamEnv
 from .evaluate import evaluate, summarize
@@ -30,9 +30,9 @@ from .evaluate import evaluate, summarize
 @dataclasses.dataclass(frozen=True)
 class Variant:
     """One training condition, a table row: what the actor sees, the velocity cap, the
-    e_goal curriculum. The critic always sees the full 8 (privileged)."""
+    e_goal curriculum. The critic always sees the whole vector (privileged)."""
 
-    obs: str = "full"  # actor observation mode (config.OBS_MODES)
+    obs: str = "full"  # the actor's observation: a subset of observation.SUBSETS
     v_max: Optional[float] = RL_V_MAX  # None: no cap
     curriculum: Optional[tuple[tuple[float, float], ...]] = None  # ((progress, e_goal), ...)
     # "mlp"; "linear": clip(w . inputs + b); "pid": the incremental PID law with its three
@@ -58,17 +58,18 @@ def groups(variants: Sequence[Variant]) -> list[tuple[Variant, ...]]:
 
 
 def env_config(env_cfg: EnvConfig, variants: Sequence[Variant]) -> EnvConfig:
-    """The env that ``variants`` (one group) train in: their actor observation when they
-    share one, else the full 8 with per-run masks; their cap when they share one (the
-    policy file's default); with a curriculum, episodes start outside the goal."""
-    obs = {v.obs for v in variants}
+    """The env that ``variants`` (one group) train in: the actor layout of their subsets
+    (observation.layout: their subset when they share one, else the whole vector with
+    per-run masks); their cap when they share one (the policy file's default); with a
+    curriculum, episodes start outside the goal."""
     if len({v.curriculum for v in variants}) != 1:
         raise ConfigError("variants with different curricula train in separate programs")
-    for o in obs:
-        if o not in OBS_MODES:
-            raise ConfigError(f"unknown actor observation {o!r}: choose one of {sorted(OBS_MODES)}")
+    try:
+        layout = observation.layout(v.obs for v in variants)
+    except KeyError as err:
+        raise ConfigError(err.args[0]) from None
     caps = {v.v_max for v in variants}
-    task = dataclasses.replace(env_cfg.task, obs_mode=obs.pop() if len(obs) == 1 else "full",
+    task = dataclasses.replace(env_cfg.task, obs=layout.name,
                                init_outside_goal=variants[0].curriculum is not None,
                                v_max=caps.pop() if len(caps) == 1 else env_cfg.task.v_max)
     return dataclasses.replace(env_cfg, task=task).validate()
@@ -81,7 +82,7 @@ class Runs(NamedTuple):
     seeds: list[int]
     keys: jnp.ndarray  # [runs, 2]
     caps: jnp.ndarray  # [runs] float32, inf = no cap
-    masks: jnp.ndarray  # [runs, 8]
+    masks: jnp.ndarray  # [runs, SIZE]: each run's subset's mask (observation.Subset.mask)
     actor: jnp.ndarray  # [runs] int32: the actor head, an index into the program's actors
     frames: jnp.ndarray  # [runs] int32: frames of the stack the actor is shown
     pid_start: jnp.ndarray  # [runs, 3] float32: log (Kp, Ti, Td) a "pid" actor starts at
@@ -92,10 +93,9 @@ class Runs(NamedTuple):
 
 
 def make_runs(env: BallBeamEnv, cfg: rpo.TrainConfig, variants: Sequence[Variant]) -> Runs:
-    own = env.cfg.task.obs_mode
     per_run = lambda f: [f(v) for v in variants for _ in cfg.seeds]
     caps = per_run(lambda v: np.inf if v.v_max is None else v.v_max)
-    masks = per_run(lambda v: np.ones(8, np.float32) if v.obs == own else obs_mask(v.obs))
+    masks = per_run(lambda v: observation.subset(v.obs).mask())
     starts = per_run(lambda v: np.log(v.pid_start) if v.pid_start else np.zeros(3))
     return Runs(tuple(variants), cfg.seeds, jnp.concatenate([rpo.seed_keys(cfg)] * len(variants)),
                 jnp.asarray(caps, jnp.float32), jnp.asarray(np.stack(masks)),

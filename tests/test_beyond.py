@@ -13,28 +13,28 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from ballbeam_mjx import training
+from ballbeam_mjx import observation, training
 from ballbeam_mjx.experiments import ablation, presets, report, robustness
 from ballbeam_mjx.cli import main
-from ballbeam_mjx.config import OBS_MODES, EnvConfig, EvalConfig, obs_mask, to_dict
+from ballbeam_mjx.config import EnvConfig, EvalConfig, to_dict
 from ballbeam_mjx.control import lqr, pid
 from ballbeam_mjx.evaluate import Disturbance, rollout
 
 
 # ---- observation subsets as masks -------------------------------------------------------
-@pytest.mark.parametrize("mode", sorted(OBS_MODES))
+@pytest.mark.parametrize("mode", sorted(observation.SUBSETS))
 def test_obs_mask_zeroes_the_absent_signals(env, mode):
-    s = env.reset_to(jnp.float32(0.3), obs_mask=obs_mask(mode))
-    assert s.obs.shape == (8,)
-    keep = np.zeros(8, bool)
-    keep[list(OBS_MODES[mode])] = True
+    s = env.reset_to(jnp.float32(0.3), obs_mask=observation.subset(mode).mask())
+    assert s.obs.shape == (observation.SIZE,)
+    keep = np.zeros(observation.SIZE, bool)
+    keep[list(observation.subset(mode).indices)] = True
     np.testing.assert_allclose(np.asarray(s.obs)[keep], np.asarray(s.full_obs)[keep])
     assert not np.any(np.asarray(s.obs)[~keep])
 
 
 def test_obs_subsets_share_one_program():
     groups = training.groups(ablation.OBS_SUBSETS)
-    assert len(groups) == 1 and training.env_config(EnvConfig(), groups[0]).task.obs_mode == "full"
+    assert len(groups) == 1 and training.env_config(EnvConfig(), groups[0]).task.obs == "full"
     assert [c.obs for c in groups[0]] == ["pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full"]
 
 
@@ -46,7 +46,7 @@ def test_reference_row_only_for_an_identical_run(tmp_path, monkeypatch):
     cond = ablation.OBS_SUBSETS[-1]
     env_cfg, train_cfg, ev = EnvConfig(), presets.TRAIN["gpu"], EvalConfig()
     rl_env = dataclasses.replace(env_cfg, task=dataclasses.replace(
-        env_cfg.task, v_max=0.5, obs_mode="full", init_outside_goal=False))
+        env_cfg.task, v_max=0.5, obs="full", init_outside_goal=False))
     cfg = to_dict({"env": rl_env, "train": train_cfg, "eval": ev, "caps": [0.5]})
     stat = {"mean": 1.0, "per_seed": [1.0] * 5}
     row = {"name": cond.name, "seeds": [0, 1, 2, 3, 4], **{k: stat for k in results.METRIC_KEYS},

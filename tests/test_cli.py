@@ -25,7 +25,8 @@ def cli(*args):
     (["eval", "--mjcf", "/nonexistent/model.xml"], "no MJCF file"),
     (["train", "--set", "physics.ball_mass=-1"], "physics.ball_mass must be a positive"),
     (["train", "--set", "task.bogus=1"], "unknown option"),
-    (["train", "--set", "task.obs_mode=rgb"], "task.obs_mode must be one of"),
+    (["train", "--set", "task.obs=rgb"], "task.obs must be one of"),
+    (["train", "--set", "task.obs_mode=rgb"], "task.obs must be one of"),  # the old name
     (["train", "--preset", "huge"], "unknown preset"),
     (["eval", "--pid-gains", "/nonexistent/gains.json"], "no PID gains file"),
     (["train", "--preset", "smoke", "--resume", "--run-dir", "/nonexistent/run"], "no checkpoint"),

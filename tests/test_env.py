@@ -125,7 +125,7 @@ def test_init_outside_goal(env, keys, e_goal):
 def test_observation_sizes(env):
     s = env.reset_to(0.3)
     assert env.obs_size == 8 and s.obs.shape == (8,) and s.full_obs.shape == (8,)
-    task = dataclasses.replace(env.cfg.task, obs_mode="pid")
+    task = dataclasses.replace(env.cfg.task, obs="pid")
     env_pid = env.with_config(task=task)
     s = env_pid.reset_to(0.3)
     assert env_pid.obs_size == 3 and s.obs.shape == (3,) and s.full_obs.shape == (8,)

@@ -160,7 +160,7 @@ def _linear_params(nets, env, gains, mu, sigma):
 
 def test_linear_actor_is_the_clipped_incremental_pid():
     from ballbeam_mjx.control import pid
-    env = BallBeamEnv(EnvConfig(task=TaskConfig(obs_mode="pid")))
+    env = BallBeamEnv(EnvConfig(task=TaskConfig(obs="pid")))
     cfg = dataclasses.replace(SMOKE, actors=("mlp", "linear"))
     nets = rpo.make_networks(env, cfg)
     gains, mu, sigma = (8.0, 1.5, 0.4), np.array([0.01, 0.001, 0.0]), np.array([0.2, 0.01, 0.002])
@@ -187,7 +187,7 @@ def test_pid_actor_starts_at_its_gains_and_is_the_clipped_incremental_pid():
     it alone); its deterministic action is the PID law clipped at a_max, on the raw
     inputs, and its gains are what learned_gains reads back."""
     from ballbeam_mjx.control import pid
-    env = BallBeamEnv(EnvConfig(task=TaskConfig(obs_mode="pid")))
+    env = BallBeamEnv(EnvConfig(task=TaskConfig(obs="pid")))
     cfg = dataclasses.replace(SMOKE, actors=("mlp", "linear", "pid"))
     t = rpo.make_trainer(env, cfg)
     gains = (40.0, 1.4, 0.46)
@@ -215,7 +215,7 @@ def test_pid_actor_starts_at_its_gains_and_is_the_clipped_incremental_pid():
 
 
 def test_linear_and_mlp_runs_share_a_program_and_keep_their_heads(rl_env):
-    env = BallBeamEnv(EnvConfig(task=TaskConfig(obs_mode="pid")))
+    env = BallBeamEnv(EnvConfig(task=TaskConfig(obs="pid")))
     cfg = dataclasses.replace(SMOKE, actors=("mlp", "linear"))
     t = rpo.make_trainer(env, cfg)
     keys = jnp.stack([jax.random.PRNGKey(0)] * 2)

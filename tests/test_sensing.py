@@ -12,7 +12,7 @@ import pytest
 
 from pathlib import Path
 
-from ballbeam_mjx import batch_env, config, sensing
+from ballbeam_mjx import batch_env, observation, sensing
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.control import lqr, pid
 from ballbeam_mjx.evaluate import Disturbance, perturb
@@ -211,7 +211,7 @@ def test_sensing_command_smoke(tmp_path):
     assert {Path(r["policy"]).name for r in trained} == {p.name for p in (tmp_path / "policies").glob("*.msgpack")}
     from ballbeam_mjx.policy import load_policy
     params = load_policy(tmp_path / "policies" / "table5_mlp_pid_vmax0.5_memory4.msgpack")[2]
-    np.testing.assert_array_equal(params[2][0], batch_env.actor_mask(jnp.asarray(config.obs_mask("pid")), 4))
+    np.testing.assert_array_equal(params[2][0], batch_env.actor_mask(jnp.asarray(observation.PID.mask()), 4))
     assert len(rows) == len(labels) * 5
     assert {(r["noise"], r["delay"]) for r in rows} == {(0.0, 0), (0.3, 0), (1.0, 0), (3.0, 0),
                                                         (1.0, 1)}

@@ -14,8 +14,9 @@ hook for a bumpless goal switch:
 where ``shift`` (old goal - new goal) is added to every stored error; the default keeps
 the state (a controller that stores no error).
 
-``full_obs`` is the full 8-vector [e, e', e'', v_b, theta, omega, v_rz, a_prev]; a
-controller that sees less (PID, an RL actor with PID-equivalent inputs) selects from it.
+``full_obs`` is the whole observation vector (ballbeam_mjx/observation.py: e, e', e'', v_b,
+theta, omega, v_rz, a_prev); a controller that sees less (PID, an RL actor with
+PID-equivalent inputs) selects from it by field.
 The action is the velocity increment a in m/s; the environment clips it to +-a_max.
 """
 

@@ -1,6 +1,6 @@
 """A full-observation linear controller: discrete LQR on a model identified from rollouts.
 
-The question it answers (docs/beyond.md): with the full 8 signals but a LINEAR law, how close does
+The question it answers (docs/beyond.md): with every observed signal but a LINEAR law, how close does
 a controller get to the RL policy? If it matches, RL's edge is the information, not the
 nonlinearity.
 
@@ -30,29 +30,33 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
+from .. import observation
 from ..config import ConfigError, RewardConfig
+from ..observation import IDX, SIZE
 from ..sensing import NOISE_STD
 from .base import Controller
 
-DYNAMIC_ROWS = (0, 3, 4, 5)  # e, v_b, theta, omega: fitted; the rest follow exactly
+# e, v_b, theta, omega: fitted; the rest follow exactly
+DYNAMIC_ROWS = observation.index("e", "v_b", "theta", "omega")
 
 
 class LinearModel(NamedTuple):
-    A: np.ndarray  # (8, 8)
-    B: np.ndarray  # (8,)
+    A: np.ndarray  # [SIZE, SIZE]
+    B: np.ndarray  # [SIZE]
     residual_std: np.ndarray  # (4,) one-step prediction error of the fitted rows
     samples: int
 
 
 def observations_from_traces(tr: dict) -> tuple[np.ndarray, np.ndarray]:
     """Rebuild the full observations o_k and applied increments a_k from rollout traces
-    (arrays [episodes, T+1]); returns (o [episodes, T+1, 8], a [episodes, T+1])."""
+    (arrays [episodes, T+1]); returns (o [episodes, T+1, SIZE], a [episodes, T+1])."""
     e = np.asarray(tr["e"], np.float64)
     e1 = np.concatenate([e[:, :1], e[:, :-1]], axis=1)
     e2 = np.concatenate([e1[:, :1], e1[:, :-1]], axis=1)
     a = np.asarray(tr["a"], np.float64)
-    o = np.stack([e, e - e1, e - 2 * e1 + e2, tr["v_b"], tr["theta"], tr["omega"], tr["v_rz"], a],
-                 axis=-1)
+    o = np.stack(observation.Fields(e=e, de=e - e1, dde=e - 2 * e1 + e2, v_b=tr["v_b"],
+                                    theta=tr["theta"], omega=tr["omega"], v_rz=tr["v_rz"],
+                                    a_prev=a), axis=-1)
     return o, a
 
 
@@ -65,32 +69,32 @@ def fit(o: np.ndarray, a: np.ndarray, valid: np.ndarray, ridge: float = 1e-8) ->
     Y = o[:, 3:][use][:, list(DYNAMIC_ROWS)]
     scale = np.maximum(X.std(0), 1e-12)
     Xs = X / scale
-    theta = np.linalg.solve(Xs.T @ Xs + ridge * len(Xs) * np.eye(9), Xs.T @ Y) / scale[:, None]
+    theta = np.linalg.solve(Xs.T @ Xs + ridge * len(Xs) * np.eye(SIZE + 1), Xs.T @ Y) / scale[:, None]
     res = Y - X @ theta
-    A, B = np.zeros((8, 8)), np.zeros(8)
+    A, B, eye = np.zeros((SIZE, SIZE)), np.zeros(SIZE), np.eye(SIZE)
     for r, i in enumerate(DYNAMIC_ROWS):
-        A[i], B[i] = theta[:8, r], theta[8, r]
-    A[1] = A[0] - np.eye(8)[0]  # e'_{k+1} = e_{k+1} - e_k
-    B[1] = B[0]
-    A[2] = A[0] - np.eye(8)[0] - np.eye(8)[1]  # e''_{k+1} = e_{k+1} - e_k - e'_k
-    B[2] = B[0]
-    A[6, 6], B[6] = 1.0, 1.0  # v_rz,k+1 = v_rz,k + a (inside the cap)
-    B[7] = 1.0  # a_prev,k+1 = a
+        A[i], B[i] = theta[:SIZE, r], theta[SIZE, r]
+    A[IDX.de] = A[IDX.e] - eye[IDX.e]  # e'_{k+1} = e_{k+1} - e_k
+    B[IDX.de] = B[IDX.e]
+    A[IDX.dde] = A[IDX.e] - eye[IDX.e] - eye[IDX.de]  # e''_{k+1} = e_{k+1} - e_k - e'_k
+    B[IDX.dde] = B[IDX.e]
+    A[IDX.v_rz, IDX.v_rz], B[IDX.v_rz] = 1.0, 1.0  # v_rz,k+1 = v_rz,k + a (inside the cap)
+    B[IDX.a_prev] = 1.0  # a_prev,k+1 = a
     return LinearModel(A=A, B=B, residual_std=res.std(0), samples=len(X))
 
 
 def weights(q_e_scale: float = 1.0, rw: RewardConfig = RewardConfig()):
     """Q and R from the reward's quadratic terms (k1 e^2, k2 v_b^2, k3 v_rz^2, k4 a^2), the
     error weight scaled by ``q_e_scale`` (the one knob the design searches)."""
-    q = np.full(8, 1e-6)
-    q[0] += rw.k1 * q_e_scale
-    q[3] += rw.k2
-    q[6] += rw.k3
+    q = np.full(SIZE, 1e-6)
+    q[IDX.e] += rw.k1 * q_e_scale
+    q[IDX.v_b] += rw.k2
+    q[IDX.v_rz] += rw.k3
     return np.diag(q), np.array([[rw.k4]])
 
 
 def dlqr(model: LinearModel, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """The discrete LQR gain K (8,) for a = -K o."""
+    """The discrete LQR gain K [SIZE] for a = -K o."""
     A, B = model.A, model.B[:, None]
     P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
@@ -110,7 +114,7 @@ HIGHEST = jax.lax.Precision.HIGHEST
 
 
 def make_controller() -> Controller:
-    """LQR as a Controller: params are K (8,); reads the full observation; stateless."""
+    """LQR as a Controller: params are K [SIZE]; reads the whole observation; stateless."""
 
     def init(params, full_obs):
         return jnp.zeros((), jnp.float32)
@@ -122,7 +126,8 @@ def make_controller() -> Controller:
 
 
 # ---- LQG: the LQR gain on a steady-state Kalman estimate (Table V) ---------------------------
-MEASURED = (0, 3, 4, 5, 6, 7)  # e, v_b, theta, omega (noisy sensors); v_rz, a_prev (exact)
+# e, v_b, theta, omega (noisy sensors, in NOISE_STD's order); v_rz, a_prev (exact)
+MEASURED = observation.index("e", "v_b", "theta", "omega", "v_rz", "a_prev")
 # v_rz and a_prev are known exactly, but the model's rows for them are wrong whenever the
 # cap or the clip acts: a process noise of about one increment and a measurement noise
 # 1e4 times smaller make the filter take them as measured (gain 1 - 1e-8).
@@ -133,10 +138,10 @@ COV_FLOOR = 1e-20  # on the process covariance's diagonal: keeps the Riccati equ
 
 @flax.struct.dataclass
 class LQGParams:
-    K: jnp.ndarray  # (8,) the LQR gain, a = -K x_hat
-    A: jnp.ndarray  # (8, 8) the identified model the filter predicts with
-    B: jnp.ndarray  # (8,)
-    L: jnp.ndarray  # (8, 6) steady-state Kalman gain on the MEASURED channels
+    K: jnp.ndarray  # [SIZE] the LQR gain, a = -K x_hat
+    A: jnp.ndarray  # [SIZE, SIZE] the identified model the filter predicts with
+    B: jnp.ndarray  # [SIZE]
+    L: jnp.ndarray  # [SIZE, len(MEASURED)] steady-state Kalman gain on the MEASURED channels
 
 
 def kalman_gain(A: np.ndarray, C: np.ndarray, Qw: np.ndarray, Rv: np.ndarray):
@@ -164,18 +169,19 @@ def noise_covariances(model: LinearModel, noise_scale: float = 1.0):
     if not noise_scale > 0:
         raise ConfigError(f"LQG: the design noise scale must be positive (zero noise is LQR), "
                           f"got {noise_scale}")
-    G = np.zeros((8, 4))
-    G[[0, 1, 2], 0] = 1.0
-    G[3, 1] = G[4, 2] = G[5, 3] = 1.0
+    G = np.zeros((SIZE, len(DYNAMIC_ROWS)))  # residual (a fitted row) -> the fields it enters
+    G[list(observation.index("e", "de", "dde")), 0] = 1.0
+    for col, i in enumerate(DYNAMIC_ROWS[1:], 1):
+        G[i, col] = 1.0
     Qw = G @ np.diag(np.asarray(model.residual_std, np.float64) ** 2) @ G.T
-    Qw[6, 6] = Qw[7, 7] = BOOKKEEPING_STD**2
-    Qw += COV_FLOOR * np.eye(8)
+    Qw[IDX.v_rz, IDX.v_rz] = Qw[IDX.a_prev, IDX.a_prev] = BOOKKEEPING_STD**2
+    Qw += COV_FLOOR * np.eye(SIZE)
     std = np.r_[noise_scale * np.asarray(NOISE_STD, np.float64), EXACT_STD, EXACT_STD]
     return Qw, np.diag(std**2)
 
 
 def measurement_matrix() -> np.ndarray:
-    return np.eye(8)[list(MEASURED)]
+    return np.eye(SIZE)[list(MEASURED)]
 
 
 def lqg_params(model: LinearModel, K: np.ndarray, noise_scale: float = 1.0) -> LQGParams:
@@ -186,7 +192,7 @@ def lqg_params(model: LinearModel, K: np.ndarray, noise_scale: float = 1.0) -> L
 
 
 def make_lqg_controller() -> Controller:
-    """LQG as a Controller: params LQGParams, state the estimate x_hat (8,). The filter
+    """LQG as a Controller: params LQGParams, state the estimate x_hat [SIZE]. The filter
     predicts with the increment the drone reports as applied (a_prev, after the clip),
     and starts on the initial observation (the system at rest there)."""
     C = jnp.asarray(measurement_matrix(), jnp.float32)
@@ -196,11 +202,11 @@ def make_lqg_controller() -> Controller:
 
     def act(params, x_prev, full_obs):
         y = jnp.matmul(C, full_obs, precision=HIGHEST)
-        x = kalman_update(params.A, params.B, params.L, C, x_prev, full_obs[7], y)
+        x = kalman_update(params.A, params.B, params.L, C, x_prev, full_obs[IDX.a_prev], y)
         return -jnp.dot(params.K, x, precision=HIGHEST), x
 
     def retarget(params, x, shift):
-        return x.at[0].add(shift)
+        return x.at[IDX.e].add(shift)
 
     return Controller(name="lqg", init=init, act=act, retarget=retarget)
 
@@ -210,7 +216,7 @@ def dithered(base: Controller, amplitude: float) -> Controller:
     identification rollouts (the key comes from the episode's initial error)."""
 
     def init(params, full_obs):
-        seed = jax.lax.bitcast_convert_type(full_obs[0], jnp.int32)
+        seed = jax.lax.bitcast_convert_type(full_obs[IDX.e], jnp.int32)
         return base.init(params, full_obs), jax.random.PRNGKey(seed)
 
     def act(params, cstate, full_obs):

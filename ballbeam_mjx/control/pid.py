@@ -18,6 +18,7 @@ import flax.struct
 import jax.numpy as jnp
 
 from .. import sensing
+from ..observation import IDX
 from .base import Controller
 
 
@@ -61,11 +62,11 @@ def make_controller(dt: float) -> Controller:
     """PID as a Controller: params are PIDGains, the state its error history; reads e only."""
 
     def init(params, full_obs):
-        e0 = full_obs[0]
+        e0 = full_obs[IDX.e]
         return PIDHistory(e1=e0, e2=e0)
 
     def act(params, hist, full_obs):
-        return increment(params, full_obs[0], hist, dt)
+        return increment(params, full_obs[IDX.e], hist, dt)
 
     def retarget(params, hist, shift):
         return PIDHistory(e1=hist.e1 + shift, e2=hist.e2 + shift)
@@ -116,10 +117,10 @@ def make_filtered_controller(dt: float) -> Controller:
     It starts at rest on e_0 (filtered e = e_0, derivative 0), like the plain PID."""
 
     def init(params, full_obs):
-        return sensing.filter_init(full_obs[0])
+        return sensing.filter_init(full_obs[IDX.e])
 
     def act(params, st, full_obs):
-        return filtered_increment(params, full_obs[0], st, dt)
+        return filtered_increment(params, full_obs[IDX.e], st, dt)
 
     def retarget(params, st, shift):
         return st.replace(ef=st.ef + shift)

@@ -16,11 +16,11 @@ from ..env import BallBeamEnv
 def pid_env(env_cfg: EnvConfig) -> BallBeamEnv:
     """The env PID runs in (PID-equivalent observation); the cap is set per run."""
     return BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
-        env_cfg.task, obs_mode="pid")))
+        env_cfg.task, obs="pid")))
 
 
 def full_env(env_cfg: EnvConfig, v_max: Optional[float] = RL_V_MAX) -> BallBeamEnv:
     """The full-observation env with the default cap ``v_max`` (the RL row's unless given;
     the evaluations set each run's cap, so it is only the env's default)."""
     return BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
-        env_cfg.task, obs_mode="full", v_max=v_max)))
+        env_cfg.task, obs="full", v_max=v_max)))

@@ -28,8 +28,8 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from .. import results, rpo, training
-from ..config import FULL_OBS_NAMES, OBS_MODES, ConfigError, EnvConfig, EvalConfig, shown
+from .. import observation, results, rpo, training
+from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, PID_CAPS, RL_V_MAX
 from ..design import pid_search
 from ..training import Variant
@@ -64,10 +64,9 @@ def table2(gains: Optional[dict] = None) -> tuple[Variant, ...]:
 
 
 # Beyond the paper (docs/beyond.md, table3.json): which signal carries the advantage? PID's inputs,
-# then + v_rz, + theta and omega, + v_b, then the full 8 (adds a_prev), all at the Table I
+# then + v_rz, + theta and omega, + v_b, then the whole vector (adds a_prev), all at the Table I
 # row's cap and training (no curriculum), one vmapped program (subsets as masks).
-OBS_SUBSETS = tuple(Variant(o, RL_V_MAX, None)
-                    for o in ("pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full"))
+OBS_SUBSETS = tuple(Variant(o, RL_V_MAX, None) for o in observation.ABLATION_ORDER)
 HYPOTHESES = ("H1", "H2", "H3")
 
 
@@ -88,6 +87,7 @@ def conditions_for(h: Optional[str], gains: Optional[dict] = None) -> tuple[Vari
     raise ConfigError(f"unknown hypothesis {h!r}: choose H1, H2, H3, all or obs")
 
 
+CRITIC = f"privileged (full {observation.SIZE})"  # what the rows say the critic reads
 # Config entries that do not change what a run learns or how it is evaluated.
 _NOT_TRAINING = {"mjcf_path", "iterations_per_call", "eval_episodes", "checkpoint_every"}
 
@@ -126,8 +126,8 @@ def reference_row(cond: Variant, table_path: Path, env_cfg: EnvConfig,
 
 def _annotate(row: dict, cond: Variant) -> dict:
     """What an ablation row says beyond the metrics: curriculum, critic, actor inputs."""
-    return dict(row, curriculum=cond.curriculum, critic="privileged (full 8)",
-                actor_inputs=[FULL_OBS_NAMES[i] for i in OBS_MODES[cond.obs]])
+    return dict(row, curriculum=cond.curriculum, critic=CRITIC,
+                actor_inputs=list(observation.subset(cond.obs).fields))
 
 
 def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig,

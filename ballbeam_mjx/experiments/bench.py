@@ -108,7 +108,7 @@ def eval_time(env_cfg: EnvConfig, eval_cfg: EvalConfig, log):
     """(median s, first call s) of the evaluation protocol with a PID."""
     log("evaluation time (1000 episodes x 10 s, PID)")
     pid_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
-        env_cfg.task, obs_mode="pid")))
+        env_cfg.task, obs="pid")))
     gains = pid.PIDGains.make(8.0, 1.0, 1.0)
     ctrl = pid.make_controller(pid_env.cfg.task.dt)
     t0 = time.perf_counter()

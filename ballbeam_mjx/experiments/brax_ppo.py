@@ -2,7 +2,7 @@
 evaluated on the project's protocol, as a Table I row "Brax PPO (stock), v_max 0.5".
 
 What differs from the RL row (rpo.py): the trainer only. The networks are the same, from
-the same function (``rpo.network_factory``: actor on the full 8, critic on the full 8,
+the same function (``rpo.network_factory``: actor and critic on the whole observation vector,
 256 x 256, tanh-normal with the same initial exploration std), and so are the
 hyperparameters and the batch per iteration (4096 envs x 32 steps at Table I's budget).
 What stock PPO does its own way: no RPO perturbation, Brax's AutoResetWrapper replays each
@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.training.agents.ppo import train as ppo_train
 
-from .. import results, rpo
+from .. import observation, results, rpo
 from ..brax_env import BraxBallBeam, BraxPPOConfig, ensure_device_put_replicated
 from ..config import ConfigError, EnvConfig, EvalConfig, shown, to_dict
 from ..control.base import Controller
@@ -89,12 +89,14 @@ def policy_controller(benv: BraxBallBeam, make_policy) -> Controller:
     """The trained policy as a Controller (as rpo.make_policy_controller): params are ppo.train's
     (normalizer, policy, value); action = a_max * the deterministic (tanh of the mean) action."""
     obs_idx, a_max = benv.env.obs_idx, benv.env.cfg.task.a_max
+    shown = jnp.ones(observation.SIZE, jnp.float32)  # what it trained on: every field
 
     def init(params, full_obs):
         return jnp.zeros((), jnp.float32)
 
     def act(params, cstate, full_obs):
-        obs = {"state": full_obs[obs_idx], "privileged_state": full_obs}
+        obs = {"state": observation.actor_input(full_obs, shown, obs_idx),
+               "privileged_state": full_obs}
         action, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))
         return a_max * action[0], cstate
 
@@ -107,7 +109,7 @@ def _export(path: Path, env_cfg: EnvConfig, cfg: BraxPPOConfig, stacked, prov: d
     (normalizer, policy, full mask) loads with policy.load_policy and re-evaluates with
     make eval. Returns its path."""
     normalizer, policy = stacked[0], stacked[1]
-    mask = jnp.ones((cfg.num_seeds, 8), jnp.float32)
+    mask = jnp.ones((cfg.num_seeds, observation.SIZE), jnp.float32)
     export_policy(path, env_cfg, rpo_config(cfg), (normalizer, policy, mask), cfg.seeds, prov)
     return to_dict(Path(path).resolve())
 
@@ -143,7 +145,7 @@ def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: P
                 for i in range(cfg.num_seeds)]
     eval_wall = time.time() - t_eval
 
-    row = results.make_row(row_name(task.v_max), "rl", task.obs_mode, task.v_max, cfg.seeds,
+    row = results.make_row(row_name(task.v_max), "rl", task.obs, task.v_max, cfg.seeds,
                            per_seed, actor="mlp", trainer="brax ppo.train",
                            env_steps_per_seed=cfg.env_steps, budget=budget)
     prov = results.provenance({"env": env_cfg, "train": cfg, "eval": eval_cfg},

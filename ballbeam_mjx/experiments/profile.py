@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import results, rpo, training
+from .. import observation, results, rpo, training
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import RL_V_MAX
 from ..control import geometric
@@ -130,7 +130,7 @@ def _component_programs(env: BallBeamEnv, cfg: rpo.TrainConfig) -> dict:
     params = nets.policy_network.init(jax.random.PRNGKey(0))
     normalizer = rpo.running_statistics.init_state(
         {"state": rpo.specs.Array((env.obs_size,), jnp.dtype("float32")),
-         "privileged_state": rpo.specs.Array((env.full_obs_size,), jnp.dtype("float32"))})
+         "privileged_state": rpo.specs.Array((observation.SIZE,), jnp.dtype("float32"))})
 
     def physics(s):
         def body(d, _):

@@ -71,7 +71,7 @@ def _row_env(row: dict, obs: str) -> BallBeamEnv:
     env_cfg = (row.get("provenance") or {}).get("config", {}).get("env")
     env_cfg = env_cfg_from_dict(env_cfg) if env_cfg else EnvConfig()
     return BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
-        env_cfg.task, obs_mode=obs)))
+        env_cfg.task, obs=obs)))
 
 
 def reevaluate(row: dict, eval_cfg: EvalConfig) -> dict:

@@ -15,7 +15,7 @@ from typing import Optional
 
 import numpy as np
 
-from .. import results
+from .. import observation, results
 from ..constants import ABLATION_CAPS, PID_CAPS
 from . import plots
 
@@ -329,7 +329,7 @@ def hypotheses(t1: Optional[dict], t2: Optional[dict], t3: Optional[dict] = None
     H1 (tuning): the better RL-PID row (the PID law with log gains tuned by RPO) vs the
     searched PID, per cap. H2 (nonlinear map): the MLP actor vs the best linear controller
     on the same inputs, per cap. H3 (information): Table III's identically trained `pid`
-    subset vs the full 8; Table II's comparison (the paper's setting) is reported beside
+    subset vs the whole vector; Table II's comparison (the paper's setting) is reported beside
     it, with the difference in curriculum named. Rows whose training failed carry no
     verdict (:func:`training_failed`)."""
     h2 = _h2(t1, t2) or ("**H2** cannot be judged yet: it needs Table II's MLP rows and a "
@@ -351,7 +351,7 @@ def _h3(t1, t2, t3) -> str:
     verdict = {1: "supported", 0: "not supported (level)", -1: "not supported"}[sign]
     text = (f"**H3** (the richer observation is the advantage) is {verdict}: trained "
             f"identically ({_cap(full['v_max'])}, no curriculum, same budget and seeds), the "
-            f"full 8 is {_LEVEL[sign]} PID's inputs ({why})")
+            f"{FULL} is {_LEVEL[sign]} PID's inputs ({why})")
     rl_full = _rl(t1, "full", full["v_max"], "mlp")
     same = _rl(t2, "pid", full["v_max"], "mlp")
     if rl_full and same and not training_failed(rl_full) and not training_failed(same):
@@ -363,7 +363,8 @@ def _h3(t1, t2, t3) -> str:
 
 
 # The observation subsets in the order the ablation adds signals (ablation.OBS_SUBSETS).
-SUBSET_ORDER = ("pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full")
+SUBSET_ORDER = observation.ABLATION_ORDER
+FULL = f"full {observation.SIZE}"  # how the sentences name the whole observation vector
 
 
 def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
@@ -395,7 +396,7 @@ def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
         gains = [f"`{a}` -> `{b}`" for a, b in zip(have, have[1:]) if into[b] > 0]
         first = next(o for o in have if compare(subsets[o], subsets["full"])[0] >= 0)
         text = (f"**Observation subsets**: the smallest actor input set that is level with "
-                f"the full 8 is `{first}`")
+                f"the {FULL} is `{first}`")
         if first == have[0]:
             text += ", so PID's inputs alone suffice at this cap and training"
         else:
@@ -407,7 +408,7 @@ def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
                 "; no single step is a clear gain (the gap closes within noise step by step)"
             if into_first == 0:
                 text += (f"; the step `{prev}` -> `{first}` is itself level, so `{prev}` "
-                         f"misses the full 8 by a margin within noise of that step")
+                         f"misses the {FULL} by a margin within noise of that step")
             elif into_first < 0:
                 text += (f"; the step `{prev}` -> `{first}` is itself worse, so these "
                          f"levels are within noise of each other, not ordered")
@@ -421,7 +422,7 @@ def table3_md(t3: dict) -> str:
     lines = ["| controller | actor inputs | env steps per seed | SR % | SE mm | CONT s | CLIT s | FR % |",
              "|---|---|---|---|---|---|---|---|"]
     for r in t3["rows"]:
-        inputs = ", ".join(r.get("actor_inputs") or (["full 8"] if r["obs"] == "full" else [r["obs"]]))
+        inputs = ", ".join(r.get("actor_inputs") or ([FULL] if r["obs"] == "full" else [r["obs"]]))
         ours = [_fmt(r[k], p) for k, p in zip(KEYS, (1, 3, 3, 3, 1))]
         n = r.get("env_steps_per_seed")
         steps = "–" if not n else f"{n / 1e6:.1f}M" if n >= 1e5 else f"{int(n):,}"

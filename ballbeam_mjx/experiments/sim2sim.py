@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from .. import results
+from .. import observation, results
 from ..config import ConfigError, EnvConfig, EvalConfig
 from ..constants import PID_CAPS, SIM2SIM_CONT_TOL_S, SIM2SIM_SR_TOL_PTS
 from ..control import geometric, lqr
@@ -48,6 +48,7 @@ from ..design.pid_search import CONTROLLER, GAINS_PATH as PID_GAINS_PATH
 from ..env import BallBeamEnv, EnvState
 from ..evaluate import (MetricAcc, evaluate, initial_states, metric_finish, metric_init,
                         metric_update, summarize)
+from ..observation import IDX
 
 DEFAULT_EPISODES = 200
 PERTURB_M = 1e-6  # m, the start shift of the sensitivity control (~16 float32 ulps at 0.5 m)
@@ -88,7 +89,7 @@ class HostState:
     e2: jnp.ndarray
     p_g: jnp.ndarray
     v_max: jnp.ndarray
-    full_obs: jnp.ndarray  # [P, E, 8]
+    full_obs: jnp.ndarray  # [P, E, observation.SIZE]
     done: jnp.ndarray
     acc: MetricAcc
 
@@ -109,7 +110,7 @@ def host_fns(env: BallBeamEnv, controller: Controller, settle_tol: float):
             params)
         tile = lambda x: jnp.broadcast_to(x, v_max.shape + x.shape)
         acc = jax.vmap(lambda ae, d: metric_update(metric_init(), 0, ae, d, settle_tol))(
-            jnp.abs(init.full_obs[:, 0]), init.done)
+            jnp.abs(init.full_obs[:, IDX.e]), init.done)
         return HostState(geo=jax.tree_util.tree_map(tile, init.geo), cstate=cstate,
                          v_cmd=tile(init.v_cmd), e1=tile(init.e1), e2=tile(init.e2),
                          p_g=tile(init.p_g), v_max=jnp.broadcast_to(v_max[:, None], v_max.shape + init.t.shape),
@@ -133,7 +134,9 @@ def host_fns(env: BallBeamEnv, controller: Controller, settle_tol: float):
     def observe(hs: HostState, k, a, v_cmd, cstate_new, geo_new, meas):
         p_b, v_b, theta, omega = meas
         e = p_b - hs.p_g
-        full = jnp.stack([e, e - hs.e1, e - 2.0 * hs.e1 + hs.e2, v_b, theta, omega, v_cmd, a], -1)
+        full = observation.vector(observation.Fields(
+            e=e, de=e - hs.e1, dde=e - 2.0 * hs.e1 + hs.e2, v_b=v_b, theta=theta, omega=omega,
+            v_rz=v_cmd, a_prev=a))
         done = (jnp.abs(theta) > task.theta_max) | (p_b < 0.0) | (p_b > L)
         new = hs.replace(geo=geo_new, cstate=cstate_new, v_cmd=v_cmd, e1=e, e2=hs.e1,
                          full_obs=full, done=done)
@@ -141,7 +144,7 @@ def host_fns(env: BallBeamEnv, controller: Controller, settle_tol: float):
             lambda old, nw: jnp.where(jnp.reshape(hs.done, hs.done.shape + (1,) * (nw.ndim - 2)),
                                       old, nw), hs, new)
         acc = _pe(lambda ac, ae, d: metric_update(ac, k, ae, d, settle_tol), 0, 0, 0)(
-            hs.acc, jnp.abs(new.full_obs[..., 0]), new.done)
+            hs.acc, jnp.abs(new.full_obs[..., IDX.e]), new.done)
         return new.replace(acc=acc)
 
     return jax.jit(start), jax.jit(decide), jax.jit(low), jax.jit(observe)
@@ -213,7 +216,7 @@ def c_rollout(group: Group, init: EnvState, n_steps: int, eval_cfg: EvalConfig):
     params, v_max = group.params, jnp.asarray(group.v_max, jnp.float32)
     hs = start(params, init, v_max)
     plant = Plant(env, init, v_max.shape[0])
-    e_trace = [np.asarray(hs.full_obs[..., 0])]
+    e_trace = [np.asarray(hs.full_obs[..., IDX.e])]
     for k in range(1, n_steps + 1):
         a, v_cmd, cstate_new = decide(params, hs, plant.measure()[1])
         active = ~np.asarray(hs.done).reshape(-1)
@@ -222,7 +225,7 @@ def c_rollout(group: Group, init: EnvState, n_steps: int, eval_cfg: EvalConfig):
             thrusts, geo = low(geo, *plant.drone(), v_cmd)
             plant.step(np.asarray(thrusts), active)
         hs = observe(hs, np.int32(k), a, v_cmd, cstate_new, geo, plant.measure()[0])
-        e_trace.append(np.asarray(hs.full_obs[..., 0]))
+        e_trace.append(np.asarray(hs.full_obs[..., IDX.e]))
     metrics = metric_finish(hs.acc, n_steps, env.cfg.task.dt, eval_cfg)
     return jax.tree_util.tree_map(np.asarray, metrics), np.stack(e_trace, axis=-1)
 
@@ -251,7 +254,7 @@ def rl_group(loaded: Committed, n_seeds: Optional[int] = None) -> Group:
     params = jax.tree_util.tree_map(lambda x: x[:len(seeds)], loaded.rl_params)
     task = loaded.rl_env.cfg.task
     cap = np.inf if task.v_max is None else task.v_max
-    row = Row(results.row_name("rl", task.v_max, task.obs_mode), "rl", task.obs_mode, task.v_max,
+    row = Row(results.row_name("rl", task.v_max, task.obs), "rl", task.obs, task.v_max,
               seeds, tuple(range(len(seeds))))
     return Group(loaded.rl_env, loaded.rl, params, np.full(len(seeds), cap, np.float32), (row,))
 
