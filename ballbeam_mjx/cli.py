@@ -21,8 +21,10 @@ from pathlib import Path
 from typing import Optional
 
 from . import observation, results
+from .cap import CapError, VelocityCap
 from .config import (REPO_ROOT, ConfigError, EnvConfig, EvalConfig, GeometricConfig,
-                     PhysicsConfig, RewardConfig, TaskConfig, apply_overrides, shown)
+                     PhysicsConfig, RewardConfig, TaskConfig, apply_overrides, parse_overrides,
+                     shown)
 from .constants import RL_V_MAX
 
 
@@ -42,7 +44,7 @@ class Settings:
                          reward=self.reward)
 
 
-_UNSET = object()  # --v-max / --stop-sr not given (None means "no cap" / "no stop")
+_UNSET = object()  # --stop-sr not given (None means "no stop")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,13 +52,11 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _v_max(text: str) -> Optional[float]:
-    if text.lower() in ("none", "null", "inf"):
-        return None
+def _v_max(text: str) -> VelocityCap:
     try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid cap {text!r}: a number in m/s or 'none'")
+        return VelocityCap.parse(text)
+    except CapError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _stop_sr(text: str) -> Optional[float]:
@@ -89,8 +89,9 @@ def _parse_train(sub) -> None:
     _common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto (gpu if one is present)")
     p.add_argument("--obs", choices=sorted(observation.SUBSETS), help="actor observation (default full)")
-    p.add_argument("--v-max", type=_v_max, default=_UNSET,
-                   help=f"velocity cap in m/s, or 'none' (default {RL_V_MAX})")
+    p.add_argument("--v-max", type=_v_max, default=None,
+                   help=f"velocity cap in m/s, or 'none' (default: --set task.v_max, else "
+                        f"the RL row's, {RL_V_MAX})")
     p.add_argument("--steps", type=int, help="env steps per seed")
     p.add_argument("--seeds", type=int, help="number of seeds (vmapped)")
     p.add_argument("--run-dir", help="checkpoints, TensorBoard events and (without "
@@ -242,13 +243,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _settings(args) -> Settings:
     s = Settings()
-    train_overrides = [o for o in args.overrides if o.startswith("train.")]
-    s = apply_overrides(s, [o for o in args.overrides if not o.startswith("train.")])
+    overrides = parse_overrides(args.overrides)
+    s = apply_overrides(s, [o for o in overrides if o.keys[0] != "train"])
+    # The cap the command line names, parsed (--v-max, else --set task.v_max); None: the
+    # command's default (an RL job's is the RL row's, the others' the task's).
+    args.cap = getattr(args, "v_max", None) or next(
+        (VelocityCap.parse(s.task.v_max) for o in overrides if o.keys == ("task", "v_max")), None)
     task = s.task
     if getattr(args, "obs", None):
         task = dataclasses.replace(task, obs=args.obs)
-    if getattr(args, "v_max", _UNSET) is not _UNSET:
-        task = dataclasses.replace(task, v_max=args.v_max)
+    if args.cap is not None:
+        task = dataclasses.replace(task, v_max=args.cap.value)
     if args.goal is not None:
         task = dataclasses.replace(task, p_g=args.goal)
     physics = s.physics
@@ -258,8 +263,13 @@ def _settings(args) -> Settings:
     s = dataclasses.replace(s, task=task, physics=physics, eval=ev)
     s.env.validate()
     s.eval.validate()
-    args.train_overrides = train_overrides
+    args.train_overrides = [o.within("train") for o in overrides if o.keys[0] == "train"]
     return s
+
+
+def _rl_cap(args) -> Optional[float]:
+    """An RL job's cap: the command line's (args.cap), else the RL row's."""
+    return RL_V_MAX if args.cap is None else args.cap.value
 
 
 def _train_cfg(args, preset: str, base: Optional[dict] = None):
@@ -271,7 +281,7 @@ def _train_cfg(args, preset: str, base: Optional[dict] = None):
         cfg = dataclasses.replace(cfg, total_env_steps=args.steps)
     if args.seeds is not None:
         cfg = dataclasses.replace(cfg, num_seeds=args.seeds)
-    return apply_overrides(cfg, [o[len("train."):] for o in args.train_overrides]).validate()
+    return apply_overrides(cfg, args.train_overrides).validate()
 
 
 def cmd_train(args, s: Settings) -> None:
@@ -280,10 +290,7 @@ def cmd_train(args, s: Settings) -> None:
     if args.resume and args.fresh:
         raise ConfigError("--resume and --fresh exclude each other: continue a run or start over")
     preset = presets.pick(args.preset, presets.TRAIN)
-    cap = args.v_max
-    if cap is _UNSET:  # --set task.v_max=... also sets the cap; else the RL row's
-        cap = s.task.v_max if any(o.startswith("task.v_max") for o in args.overrides) else RL_V_MAX
-    variant = training.Variant(obs=args.obs or s.task.obs, v_max=cap)
+    variant = training.Variant(obs=args.obs or s.task.obs, v_max=_rl_cap(args))
     training.env_config(s.env, [variant])  # a bad cap or observation fails here, at once
     name = f"rl_{variant.obs}"
     run_dir = Path(args.run_dir) if args.run_dir else results.RUNS_DIR / f"train_{preset}_{name}"
@@ -434,11 +441,9 @@ def cmd_brax_ppo(args, s: Settings) -> None:
     if args.preset not in presets.BRAX_PPO:
         raise ConfigError(f"unknown preset {args.preset!r}: choose one of {sorted(presets.BRAX_PPO)}")
     cfg = presets.BRAX_PPO[args.preset]
-    train_overrides = [o[len("train."):] for o in args.train_overrides]
-    cfg = apply_overrides(cfg, train_overrides).validate()
-    task = s.task
-    if not any(o.startswith("task.v_max") for o in args.overrides):
-        task = dataclasses.replace(task, v_max=RL_V_MAX)
+    train_overrides = [str(o) for o in args.train_overrides]
+    cfg = apply_overrides(cfg, args.train_overrides).validate()
+    task = dataclasses.replace(s.task, v_max=_rl_cap(args))
     env_cfg = dataclasses.replace(s.env, task=task).validate()
     out_dir = Path(args.out_dir) if args.out_dir else results.RUNS_DIR / f"brax_ppo_{args.preset}"
     budget = presets.BRAX_PPO_BUDGETS[args.preset] if not train_overrides else (

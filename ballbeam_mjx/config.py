@@ -11,9 +11,10 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, NamedTuple, Optional
 
 from . import observation
+from .cap import CapError, VelocityCap
 from .constants import EVAL_SEED, PID_CAPS
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -110,7 +111,10 @@ class TaskConfig:
     p_g: float = 0.5  # m, goal position on the beam
     high_level_hz: float = 60.0
     low_level_hz: float = 180.0
-    v_max: Optional[float] = PID_CAPS[0]  # m/s velocity cap; None = no cap
+    # m/s velocity cap, None = no cap (cap.VelocityCap: --set task.v_max=none, inf or 0.3);
+    # the task's default, PID's tightest cap (the RL row's: training.Variant)
+    v_max: Optional[float] = dataclasses.field(default=PID_CAPS[0],
+                                               metadata={"parse": lambda t: VelocityCap.parse(t).value})
     a_max: float = 0.05  # m/s per 60 Hz step: the bound on |a| for every controller
     velocity_mode: str = "integrated"  # "integrated" (v_k = v_{k-1} + a) or "measured"
     obs: str = "full"  # the actor's observation: a subset of observation.SUBSETS ("full", "pid", ...)
@@ -139,8 +143,10 @@ class TaskConfig:
         if self.velocity_mode not in ("integrated", "measured"):
             raise ConfigError(
                 f"task.velocity_mode must be 'integrated' or 'measured', got {self.velocity_mode!r}")
-        if self.v_max is not None and not (self.v_max > 0 and math.isfinite(self.v_max)):
-            raise ConfigError(f"task.v_max must be a positive number or none, got {self.v_max!r}")
+        try:
+            VelocityCap.parse(self.v_max)
+        except CapError as err:
+            raise ConfigError(f"task.v_max: {err}") from None
         if not self.a_max > 0:
             raise ConfigError(f"task.a_max must be positive, got {self.a_max!r}")
         if not (0.0 < self.p_g < physics.beam_length):
@@ -245,6 +251,18 @@ def shown(path: Any) -> str:
     return str(path)
 
 
+def _field_value(obj: Any, name: str, text: str, where: str) -> Any:
+    """``text`` as the value of ``obj``'s field ``name``: by the field's own parser where it
+    has one (its metadata's "parse": the velocity cap), else by the current value's type."""
+    parse = next(f for f in dataclasses.fields(obj) if f.name == name).metadata.get("parse")
+    if parse is None:
+        return _parse_value(text, getattr(obj, name), where)
+    try:
+        return parse(text)
+    except ValueError as err:
+        raise ConfigError(f"{where}: {err}") from None
+
+
 def _parse_value(text: str, current: Any, where: str) -> Any:
     if text.lower() in ("none", "null"):
         return None
@@ -286,16 +304,43 @@ def current_names(section: str, values: dict) -> dict:
     return out
 
 
-def apply_overrides(cfg: Any, overrides: list[str] | tuple[str, ...]) -> Any:
-    """Apply ``section.field=value`` strings to a nested frozen dataclass."""
-    for item in overrides:
+class Override(NamedTuple):
+    """One ``--set section.field=value``, parsed: the path of field names and the value's
+    text (converted by the field it lands on, :func:`apply_overrides`)."""
+
+    keys: tuple[str, ...]
+    text: str
+
+    def __str__(self) -> str:
+        return f"{'.'.join(self.keys)}={self.text}"
+
+    def within(self, section: str) -> Optional["Override"]:
+        """This override relative to ``section`` (its first key), or None outside it."""
+        return Override(self.keys[1:], self.text) if self.keys[0] == section else None
+
+
+def parse_overrides(items) -> tuple[Override, ...]:
+    """``section.field=value`` strings (or Overrides) as Overrides; a renamed field by its
+    old name (RENAMED) is the new field."""
+    out = []
+    for item in items:
+        if isinstance(item, Override):
+            out.append(item)
+            continue
         if "=" not in item:
             raise ConfigError(f"override {item!r} is not of the form section.field=value")
         path, text = item.split("=", 1)
         keys = path.strip().split(".")
-        if len(keys) == 2:  # a renamed field by its old name (RENAMED)
+        if len(keys) == 2:
             keys[1] = RENAMED.get(keys[0], {}).get(keys[1], keys[1])
-        cfg = _replace_path(cfg, keys, text.strip(), path)
+        out.append(Override(tuple(keys), text.strip()))
+    return tuple(out)
+
+
+def apply_overrides(cfg: Any, overrides) -> Any:
+    """Apply ``section.field=value`` strings (or parsed Overrides) to a nested frozen dataclass."""
+    for o in parse_overrides(overrides):
+        cfg = _replace_path(cfg, list(o.keys), o.text, ".".join(o.keys))
     return cfg
 
 
@@ -307,7 +352,7 @@ def _replace_path(obj: Any, keys: list[str], text: str, path: str) -> Any:
     if len(keys) == 1:
         if dataclasses.is_dataclass(current):
             raise ConfigError(f"option {path!r} names a section, not a field")
-        return dataclasses.replace(obj, **{keys[0]: _parse_value(text, current, path)})
+        return dataclasses.replace(obj, **{keys[0]: _field_value(obj, keys[0], text, path)})
     if not dataclasses.is_dataclass(current):
         raise ConfigError(f"unknown option {path!r}: {keys[0]!r} has no fields")
     return dataclasses.replace(obj, **{keys[0]: _replace_path(current, keys[1:], text, path)})

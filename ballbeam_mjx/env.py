@@ -19,6 +19,7 @@ import numpy as np
 from mujoco import mjx
 
 from . import observation
+from .cap import VelocityCap
 from .config import ConfigError, EnvConfig, RewardConfig
 from .control import geometric
 from .model import load_mjmodel, static_rope_tension
@@ -81,7 +82,7 @@ class BallBeamEnv:
             lambda x: jnp.asarray(np.asarray(x)) if isinstance(x, jax.Array) else x,
             mjx.put_data(self.mj_model, data)))
         self.tip_xy = jnp.asarray([cfg.physics.beam_length, 0.0], jnp.float32)
-        self.v_max = jnp.inf if task.v_max is None else float(task.v_max)
+        self.v_max = VelocityCap.parse(task.v_max).limit  # traced: inf is no cap
         # One trace of the step per env, reused by every program built on it (see
         # physics_step); the model is an argument, so a perturbed one needs no new trace.
         self._step = jax.jit(self._step_with)

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from .cap import VelocityCap
 from .config import ConfigError
 
 GL_HINT = "install libegl1 and libgl1-mesa-dri (EGL)"
@@ -277,7 +278,7 @@ class ControllerLoop:
         self.reset()
 
     def reset(self) -> None:
-        v_max = np.inf if self.pick.v_max is None else self.pick.v_max
+        v_max = VelocityCap.parse(self.pick.v_max).limit
         self.state = self.env.reset_to(self.p_b0).replace(v_max=jnp.float32(v_max))
         self.cstate = self.pick.controller.init(self.pick.params, self.state.full_obs)
         self.episodes = getattr(self, "episodes", -1) + 1

@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from . import faults, runlock
+from .cap import VelocityCap
 from .config import REPO_ROOT, ConfigError, EvalConfig, shown, to_dict
 
 RESULTS_DIR = REPO_ROOT / "experiments" / "results"  # the committed results
@@ -259,7 +260,7 @@ def row_name(controller: str, v_max: Optional[float], obs: Optional[str] = None,
     filtered, v_max 0.1', 'LQG (full obs), v_max 0.5', 'RL (pid obs, noise-trained,
     memory 4), v_max 0.5' (Table V: ``tag``). Tables, the report and the reuse check match
     rows by it."""
-    cap = "no cap" if v_max is None else f"v_max {v_max:g}"
+    cap = VelocityCap.parse(v_max).label
     label = {"pid": "PID", "lqr": "LQR", "pid_filtered": "PID filtered", "lqg": "LQG",
              "rl": {"mlp": "RL", "pid": "RL-PID"}.get(actor, f"RL {actor}")}[controller]
     if tag:

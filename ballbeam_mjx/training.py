@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import checkpoint, faults, observation, results, rpo, runlock
+from . import cap, checkpoint, faults, observation, results, rpo, runlock
 from .config import ConfigError, EnvConfig, EvalConfig, to_dict
 from .constants import RL_V_MAX
 from .env import BallBeamEnv
@@ -46,6 +46,12 @@ class Variant:
     def name(self) -> str:
         tags = [t for t in (self.tag, f"memory {self.history}" if self.history else "") if t]
         return results.row_name("rl", self.v_max, self.obs, self.actor, ", ".join(tags))
+
+
+def rl_env_config(env_cfg: EnvConfig) -> EnvConfig:
+    """The settings at the RL row's cap (Variant's default): the env the bench and the
+    profile time Table I's program in."""
+    return dataclasses.replace(env_cfg, task=dataclasses.replace(env_cfg.task, v_max=Variant().v_max))
 
 
 def groups(variants: Sequence[Variant]) -> list[tuple[Variant, ...]]:
@@ -94,7 +100,7 @@ class Runs(NamedTuple):
 
 def make_runs(env: BallBeamEnv, cfg: rpo.TrainConfig, variants: Sequence[Variant]) -> Runs:
     per_run = lambda f: [f(v) for v in variants for _ in cfg.seeds]
-    caps = per_run(lambda v: np.inf if v.v_max is None else v.v_max)
+    caps = cap.limits(per_run(lambda v: v.v_max))
     masks = per_run(lambda v: observation.subset(v.obs).mask())
     starts = per_run(lambda v: np.log(v.pid_start) if v.pid_start else np.zeros(3))
     return Runs(tuple(variants), cfg.seeds, jnp.concatenate([rpo.seed_keys(cfg)] * len(variants)),

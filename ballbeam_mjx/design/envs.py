@@ -8,8 +8,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Optional
 
+from ..cap import VelocityCap
 from ..config import EnvConfig
-from ..constants import RL_V_MAX
 from ..env import BallBeamEnv
 
 
@@ -19,8 +19,8 @@ def pid_env(env_cfg: EnvConfig) -> BallBeamEnv:
         env_cfg.task, obs="pid")))
 
 
-def full_env(env_cfg: EnvConfig, v_max: Optional[float] = RL_V_MAX) -> BallBeamEnv:
-    """The full-observation env with the default cap ``v_max`` (the RL row's unless given;
-    the evaluations set each run's cap, so it is only the env's default)."""
-    return BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
-        env_cfg.task, obs="full", v_max=v_max)))
+def full_env(env_cfg: EnvConfig, cap: Optional[VelocityCap] = None) -> BallBeamEnv:
+    """The full-observation env with the default cap ``cap`` (None: the settings' own).
+    Only the env's default: the evaluations set each run's cap."""
+    task = env_cfg.task if cap is None else dataclasses.replace(env_cfg.task, v_max=cap.value)
+    return BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(task, obs="full")))

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import results
+from ..cap import VelocityCap
 from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import LQR_ID_SEED, LQR_TUNE_SEED, PID_CAPS
 from ..control import lqr, pid
@@ -40,7 +41,7 @@ class LQRPreset:
 def identify(env_cfg: EnvConfig, pid_gains, preset: LQRPreset, id_cap: float = PID_CAPS[0]):
     """(LinearModel, info): PID (cap-0.1 gains) + dither from starts near the goal, under
     v_max id_cap; samples where the cap may have clipped the command are left out."""
-    env = full_env(env_cfg, id_cap)
+    env = full_env(env_cfg, VelocityCap(id_cap))
     ctrl = lqr.dithered(pid.make_controller(env.cfg.task.dt), preset.dither * env.cfg.task.a_max)
     p_g = env.cfg.task.p_g
     p_b0 = jax.random.uniform(jax.random.PRNGKey(LQR_ID_SEED), (preset.id_episodes,),

@@ -30,7 +30,7 @@ from typing import Optional
 
 from .. import observation, results, rpo, training
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
-from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, PID_CAPS, RL_V_MAX
+from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, PID_CAPS
 from ..design import pid_search
 from ..training import Variant
 from . import plots, report
@@ -66,7 +66,7 @@ def table2(gains: Optional[dict] = None) -> tuple[Variant, ...]:
 # Beyond the paper (docs/beyond.md, table3.json): which signal carries the advantage? PID's inputs,
 # then + v_rz, + theta and omega, + v_b, then the whole vector (adds a_prev), all at the Table I
 # row's cap and training (no curriculum), one vmapped program (subsets as masks).
-OBS_SUBSETS = tuple(Variant(o, RL_V_MAX, None) for o in observation.ABLATION_ORDER)
+OBS_SUBSETS = tuple(Variant(o) for o in observation.ABLATION_ORDER)  # the RL row's cap
 HYPOTHESES = ("H1", "H2", "H3")
 
 

@@ -21,7 +21,6 @@ import numpy as np
 
 from .. import results, rpo, training
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
-from ..constants import RL_V_MAX
 from ..control import pid
 from ..env import BallBeamEnv
 from ..evaluate import evaluate
@@ -140,7 +139,7 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
     loop = training.Loop(run_dir=Path("runs") / f"bench_solve_{cfg.num_seeds}",
                          stop_when_sr=stop_sr, overlap_compile=overlap_compile)
     clear_run(loop.run_dir)
-    out = train_and_evaluate(env_cfg, cfg, [training.Variant("full", RL_V_MAX)], eval_cfg,
+    out = train_and_evaluate(env_cfg, cfg, [training.Variant("full")], eval_cfg,
                              loop, log=log)
     wall_all, hist = time.time() - t0, out["history"]
     solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= stop_sr
@@ -198,8 +197,7 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
     if solve_only and eval_only:
         raise ConfigError("choose at most one of --solve-only and --eval-only")
     t_start = time.time()
-    rl_env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
-        env_cfg.task, v_max=RL_V_MAX)))
+    rl_env = BallBeamEnv(training.rl_env_config(env_cfg))
     m = dict(env_rows=[], train_rate=None, compile_s=None, eval_s=None, eval_first=None)
     if not (solve_only or eval_only):
         m["env_rows"], m["train_rate"], m["compile_s"] = _throughput(env_cfg, rl_env, sizes,

@@ -26,6 +26,7 @@ import numpy as np
 from brax.training.agents.ppo import train as ppo_train
 
 from .. import observation, results, rpo
+from ..cap import VelocityCap
 from ..brax_env import BraxBallBeam, BraxPPOConfig, ensure_device_put_replicated
 from ..config import ConfigError, EnvConfig, EvalConfig, shown, to_dict
 from ..control.base import Controller
@@ -115,7 +116,7 @@ def _export(path: Path, env_cfg: EnvConfig, cfg: BraxPPOConfig, stacked, prov: d
 
 
 def row_name(v_max: Optional[float]) -> str:
-    return f"Brax PPO (stock), {'no cap' if v_max is None else f'v_max {v_max:g}'}"
+    return f"Brax PPO (stock), {VelocityCap.parse(v_max).label}"
 
 
 def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: Path,

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import results
+from ..cap import VelocityCap
 from ..config import EnvConfig, EvalConfig, RewardConfig, shown
 from ..constants import PID_CAPS
 from ..control import pid
@@ -71,7 +72,7 @@ def returns(env_cfg: EnvConfig, policy_path: Path, fpid_gains: dict, episodes: i
                 (f"RL (pid obs, noise-trained), {len(seeds)} seeds", rl_ctrl, rl_params, True),
                 ("PID filtered", FILTERED_CONTROLLER(env.cfg.task.dt), fpid, False)):
             per_ep, tr = evaluate(env, ctrl, params, ev, keep_traces=True, batch_params=batch,
-                                  v_max=cap, disturbance=dist)
+                                  v_max=VelocityCap.parse(cap).limit, disturbance=dist)
             tr = jax.tree_util.tree_map(np.asarray, tr)
             row = {"controller": label, "noise": noise, "v_max": cap,
                    "FR": float(100 * np.mean(per_ep["FR"])),

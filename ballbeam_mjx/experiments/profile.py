@@ -40,7 +40,6 @@ import numpy as np
 
 from .. import observation, results, rpo, training
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
-from ..constants import RL_V_MAX
 from ..control import geometric
 from ..env import BallBeamEnv, physics_step
 from . import bench
@@ -167,8 +166,7 @@ def _component_programs(env: BallBeamEnv, cfg: rpo.TrainConfig) -> dict:
 def component_profile(env_cfg: EnvConfig, caps, n: int, cfg: rpo.TrainConfig, log) -> dict:
     """Per piece of the high-level step at ``n`` envs: wall and device-busy time per
     high-level step, kernels per step (:func:`_component_programs`)."""
-    env = BallBeamEnv(dataclasses.replace(with_caps(env_cfg, caps), task=dataclasses.replace(
-        env_cfg.task, v_max=RL_V_MAX)))
+    env = BallBeamEnv(training.rl_env_config(with_caps(env_cfg, caps)))
     state = bench.reset_batch(env, n)
     out = {}
     for name, fn in _component_programs(env, cfg).items():
@@ -193,9 +191,7 @@ def eval_profile(env_cfg: EnvConfig, caps, eval_cfg: EvalConfig, log) -> dict:
 def train_profile(env_cfg: EnvConfig, caps, cfg: rpo.TrainConfig, log) -> dict:
     """One training call (``iterations_per_call`` iterations) of Table I's program, and the
     same with one epoch of one minibatch: the difference is the SGD."""
-    env_cfg = with_caps(env_cfg, caps)
-    env = BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
-        env_cfg.task, v_max=RL_V_MAX)))
+    env = BallBeamEnv(training.rl_env_config(with_caps(env_cfg, caps)))
     out = {}
     for name, c in (("full", cfg), ("one_minibatch", dataclasses.replace(
             cfg, num_epochs=1, num_minibatches=1))):

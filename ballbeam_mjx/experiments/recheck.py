@@ -16,9 +16,9 @@ from typing import Optional, Sequence
 import dataclasses
 
 import jax.numpy as jnp
-import numpy as np
 
 from .. import results
+from ..cap import VelocityCap
 from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
 from ..control import lqr, pid
 from ..design.pid_search import CONTROLLER
@@ -84,7 +84,7 @@ def reevaluate(row: dict, eval_cfg: EvalConfig) -> dict:
         per_ep, _ = evaluate(env, ctrl, params, eval_cfg, batch_params=True)
         per_seed = [summarize({k: v[i] for k, v in per_ep.items()}) for i in range(len(seeds))]
         return {k: results.stat([s[k] for s in per_seed])["mean"] for k in results.METRIC_KEYS}
-    v_max = np.inf if row["v_max"] is None else row["v_max"]
+    v_max = VelocityCap.parse(row["v_max"]).limit
     if row["controller"] == "pid":
         env = _row_env(row, "pid")
         g = row["gains"]

@@ -16,6 +16,7 @@ from typing import Optional
 import numpy as np
 
 from .. import observation, results
+from ..cap import VelocityCap
 from ..constants import ABLATION_CAPS, PID_CAPS
 from . import plots
 
@@ -174,7 +175,7 @@ def _failed_note(rows) -> list[str]:
 
 
 def _cap(c) -> str:
-    return "no cap" if c is None else f"v_max {c:g}"
+    return VelocityCap.parse(c).label
 
 
 def _rl_rows(doc: Optional[dict], obs: str, v_max, actor: str) -> list[dict]:

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import randomize, results, sensing
+from ..cap import VelocityCap
 from ..config import ConfigError, EnvConfig, EvalConfig
 from ..env import BallBeamEnv
 from ..design.controllers import load, suite
@@ -63,7 +64,7 @@ MODEL_FIELDS = randomize.MODEL_FIELDS
 def _env(env_cfg: EnvConfig, cond: Condition) -> BallBeamEnv:
     ph = env_cfg.physics
     ph = dataclasses.replace(ph, **{f: getattr(ph, f) * s for f, s in cond.physics})
-    return full_env(dataclasses.replace(env_cfg, physics=ph), env_cfg.task.v_max)
+    return full_env(dataclasses.replace(env_cfg, physics=ph))
 
 
 def stack_conditions(env_cfg: EnvConfig, conds, eval_cfg: EvalConfig):
@@ -93,7 +94,7 @@ def evaluate_suite(env_cfg: EnvConfig, controller, params, v_max, eval_cfg: Eval
     env, fields, states, dists, keys = stack_conditions(env_cfg, conds, eval_cfg)
     axes = (EPISODES, along("state", "disturbance", "key", "model"))
     axes += (along("params"),) if batch_params else ()
-    v_max = jnp.float32(np.inf if v_max is None else v_max)
+    v_max = jnp.float32(VelocityCap.parse(v_max).limit)
     out = program(env, controller, eval_cfg, axes)(params, v_max, states, dists, keys, fields)[0]
     return jax.tree_util.tree_map(np.asarray, out)
 

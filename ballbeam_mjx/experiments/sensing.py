@@ -31,8 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import results, rpo, sensing
+from ..cap import limits
 from ..config import ConfigError, EnvConfig, EvalConfig, to_dict
-from ..constants import PID_SEARCH_SEEDS, RL_V_MAX
+from ..constants import PID_SEARCH_SEEDS
 from ..control import lqr
 from ..control.base import Controller
 from ..design import controllers as committed, lqr as lqr_design, pid_search
@@ -61,7 +62,7 @@ CONDITIONS = (NoiseCondition("noise x0", 0.0), NoiseCondition("noise x0.3", 0.3)
 # ---- RL trained for noise ---------------------------------------------------------------------
 NOISE_TAG = "noise-trained"
 MEMORY = 4  # observations the memory variants see (a learned filter's window)
-VARIANTS = tuple(Variant(obs, RL_V_MAX, tag=NOISE_TAG, history=h)
+VARIANTS = tuple(Variant(obs, tag=NOISE_TAG, history=h)  # at the RL row's cap
                  for h in (0, MEMORY) for obs in ("full", "pid"))
 
 
@@ -188,7 +189,7 @@ def evaluate_grid(env: BallBeamEnv, ctrl: Controller, params, caps, conds, eval_
     keys = sensing.noise_keys(eval_cfg.seed, eval_cfg.episodes)
     dists = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[
         Disturbance.make(noise_scale=c.noise, delay=c.delay) for c in conds])
-    caps = jnp.asarray([np.inf if c is None else c for c in caps], jnp.float32)
+    caps = jnp.asarray(limits(caps))
     run = program(env, ctrl, eval_cfg, (EPISODES, along("disturbance"), RUNS))
     out = run(params, caps, states, dists, keys, None)[0]
     return jax.tree_util.tree_map(np.asarray, out)

@@ -37,7 +37,8 @@ import mujoco
 import numpy as np
 
 from .. import observation, results
-from ..config import ConfigError, EnvConfig, EvalConfig
+from ..cap import VelocityCap, limits
+from ..config import ConfigError, EnvConfig, EvalConfig, parse_overrides
 from ..constants import PID_CAPS, SIM2SIM_CONT_TOL_S, SIM2SIM_SR_TOL_PTS
 from ..control import geometric, lqr
 from ..control.base import Controller
@@ -253,7 +254,7 @@ def rl_group(loaded: Committed, n_seeds: Optional[int] = None) -> Group:
     seeds = loaded.rl_seeds[:n_seeds]
     params = jax.tree_util.tree_map(lambda x: x[:len(seeds)], loaded.rl_params)
     task = loaded.rl_env.cfg.task
-    cap = np.inf if task.v_max is None else task.v_max
+    cap = VelocityCap.parse(task.v_max).limit
     row = Row(results.row_name("rl", task.v_max, task.obs), "rl", task.obs, task.v_max,
               seeds, tuple(range(len(seeds))))
     return Group(loaded.rl_env, loaded.rl, params, np.full(len(seeds), cap, np.float32), (row,))
@@ -268,7 +269,7 @@ def pid_group(env_cfg: EnvConfig, gains: dict, caps=PID_CAPS) -> Group:
     rows = tuple(Row(results.row_name("pid", c), "pid", "pid", c, [0], (i,))
                  for i, c in enumerate(caps))
     return Group(env, CONTROLLER(env.cfg.task.dt), _stack([gains[c] for c in caps]),
-                 np.asarray(caps, np.float32), rows)
+                 limits(caps), rows)
 
 
 def lqr_group(env_cfg: EnvConfig, gains: dict, cap: float) -> Group:
@@ -276,8 +277,8 @@ def lqr_group(env_cfg: EnvConfig, gains: dict, cap: float) -> Group:
     if cap not in gains:
         raise ConfigError(f"no LQR gains for the RL cap v_max {cap}: run `make lqr`")
     row = Row(results.row_name("lqr", cap, "full"), "lqr", "full", cap, [0], (0,))
-    return Group(full_env(env_cfg, cap), lqr.make_controller(),
-                 jnp.asarray(gains[cap])[None], np.asarray([cap], np.float32), (row,))
+    return Group(full_env(env_cfg, VelocityCap.parse(cap)), lqr.make_controller(),
+                 jnp.asarray(gains[cap])[None], limits([cap]), (row,))
 
 
 def build_groups(env_cfg: EnvConfig, policy_path: Path, pid_gains_path: Path,
@@ -479,7 +480,8 @@ def cmd_sim2sim(args, settings) -> None:
     if args.rl_seeds is not None and args.rl_seeds < 1:
         raise ConfigError(f"--rl-seeds must be >= 1, got {args.rl_seeds}")
     ev = settings.eval
-    if args.episodes is None and not any(o.startswith("eval.episodes") for o in args.overrides):
+    if args.episodes is None and not any(o.keys == ("eval", "episodes")
+                                         for o in parse_overrides(args.overrides)):
         ev = dataclasses.replace(ev, episodes=DEFAULT_EPISODES)
     print(f"sim2sim: {ev.episodes} episodes x {ev.duration_s:g} s (seed {ev.seed}) in MJX and "
           f"in MuJoCo's C engine")

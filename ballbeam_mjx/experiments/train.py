@@ -16,6 +16,7 @@ import jax
 import numpy as np
 
 from .. import checkpoint, faults, results, rpo, runlock, training
+from ..cap import VelocityCap
 from ..config import EnvConfig, EvalConfig, to_dict
 from ..constants import MONITOR_SEED
 from ..evaluate import evaluate, example_episode, summarize
@@ -171,7 +172,7 @@ def policy_file_name(table: str, v: training.Variant) -> str:
     """The policy file of a table's row, e.g. table2_linear_pid_vmax0.1.msgpack,
     table5_mlp_pid_vmax0.5_memory4.msgpack, table2_pid_pid_vmax0.3_from-the-searched-gains
     .msgpack (RL-PID rows differ by their start, named by the tag)."""
-    cap = "nocap" if v.v_max is None else f"vmax{v.v_max:g}"
+    cap = VelocityCap.parse(v.v_max).slug
     memory = f"_memory{v.history}" if v.history else ""
     start = "_" + re.sub(r"[^a-z0-9]+", "-", v.tag.lower()).strip("-") if v.pid_start else ""
     return f"{table}_{v.actor}_{v.obs.replace('+', '-')}_{cap}{memory}{start}.msgpack"

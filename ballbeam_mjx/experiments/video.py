@@ -16,6 +16,7 @@ import jax
 import mujoco
 import numpy as np
 
+from ..cap import VelocityCap
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..design import controllers
 from ..design.envs import full_env
@@ -45,12 +46,12 @@ def pick_controller(name: str, env_cfg: EnvConfig, policy_path: Path, pid_gains_
 def video_env(env_cfg: EnvConfig):
     """Every controller runs in the full-observation env (each selects what it reads), at
     the settings' own cap (each trajectory sets its controller's)."""
-    return full_env(env_cfg, env_cfg.task.v_max)
+    return full_env(env_cfg)
 
 
 def trajectory(env, pick: Pick, p_b0: float, seconds: float, eval_cfg: EvalConfig = EvalConfig()):
     """(metrics, traces) of one episode from p_b0, the qpos trace included (evaluate.rollouts)."""
-    v_max = np.inf if pick.v_max is None else pick.v_max
+    v_max = VelocityCap.parse(pick.v_max).limit
     m, tr = rollouts(env, pick.controller, pick.params, [p_b0], seconds, v_max=v_max,
                      eval_cfg=eval_cfg, keep_qpos=True)
     return ({k: float(v[0]) for k, v in m.items()},
