@@ -213,12 +213,12 @@ def _parse_report_bench(sub) -> None:
                    help="time to solve: compile the evaluator beside the first training call "
                         "(auto: on for an accelerator)")
     p.add_argument("--profile", action="store_true",
-                   help="only the per-solver-cap profile: kernels and device time per step, "
+                   help="only the per-solver-limit profile: kernels and device time per step, "
                         "evaluation, training with and without SGD (phase 'profile' unless --tag)")
-    p.add_argument("--caps", default="",
-                   help="--profile: the solver caps to compare, e.g. 4/4,1/1u (iterations/"
-                        "line search; a trailing u: the low-level loop unrolled; default: "
-                        "experiments/profile.py's CAPS)")
+    p.add_argument("--solver-limits", default="",
+                   help="--profile: the constraint solver's iteration limits to compare, e.g. "
+                        "4/4,1/1u (iterations/line search; a trailing u: the low-level loop "
+                        "unrolled; default: experiments/profile.py's SOLVER_LIMITS)")
     p.add_argument("--tag", default="", help="the phase's name in the device's bench file "
                                              "(default 'default')")
     p.set_defaults(func=cmd_bench)
@@ -480,7 +480,8 @@ def cmd_bench(args, s: Settings) -> None:
                        else "profile" if args.profile else "")
     if args.profile:
         profile.run_profile(train_cfg, s.eval, s.env, tag=tag,
-                            caps=profile.parse_caps(args.caps) if args.caps else None)
+                            limits=profile.parse_solver_limits(args.solver_limits)
+                            if args.solver_limits else None)
         return
     bench.run(presets.BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=tag,
               solve_only=args.solve_only, eval_only=args.eval_only,

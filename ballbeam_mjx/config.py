@@ -46,7 +46,7 @@ class PhysicsConfig:
     tau_down: float = 0.025  # s, rotor lag when spinning down
     gravity: float = 9.81  # m/s^2
     physics_dt: float = 1.0 / 180.0  # s, MuJoCo timestep (<= the low-level period)
-    # Constraint solver (Newton) caps. With one rope constraint Newton converges in a few
+    # Constraint solver (Newton) iteration limits. With one rope constraint Newton converges in a few
     # iterations: 4/4 gives the same trajectories as MuJoCo's defaults (100/50, still an
     # option: --set physics.solver_iterations=100 --set physics.ls_iterations=50) at about
     # twice the speed (tests/test_physics.py holds the equivalence; PERF.md the speed).

@@ -91,13 +91,13 @@ def test_one_bench_file_per_device_keeps_every_phase(tmp_path):
     assert whole["device"].startswith("cpu")
 
 
-def test_profile_caps_parse_and_reject_bad_input():
+def test_profile_solver_limits_parse_and_reject_bad_input():
     from ballbeam_mjx.config import ConfigError
     from ballbeam_mjx.experiments import profile
-    assert profile.parse_caps("4/4, 1/1u") == ((4, 4, False), (1, 1, True))
+    assert profile.parse_solver_limits("4/4, 1/1u") == ((4, 4, False), (1, 1, True))
     for bad in ("4", "4/x", "0/4", ""):
-        with pytest.raises(ConfigError, match="--caps"):
-            profile.parse_caps(bad)
+        with pytest.raises(ConfigError, match="--solver-limits"):
+            profile.parse_solver_limits(bad)
 
 
 def test_profile_counts_the_compiled_program_and_traces_it():
@@ -117,23 +117,24 @@ def test_profile_counts_the_compiled_program_and_traces_it():
     assert summary["wall_s"] > 0 and summary["kernels"] is None
 
 
-def test_profile_writes_after_every_cap(tmp_path, monkeypatch):
-    """A profile cut off after its first cap keeps that cap's row (complete: false)."""
+def test_profile_writes_after_every_solver_limit(tmp_path, monkeypatch):
+    """A profile cut off after its first solver limit keeps that row (complete: false)."""
     from ballbeam_mjx.experiments import profile
 
-    def rollout(env_cfg, caps, sizes, log):
-        if caps[0] == 1:
+    def rollout(env_cfg, limits, sizes, log):
+        if limits[0] == 1:
             raise KeyboardInterrupt  # a time limit, mid-profile
-        return {"caps": list(caps), "sizes": {}}
+        return {"solver_limits": list(limits), "sizes": {}}
     monkeypatch.setattr(profile, "rollout_profile", rollout)
     monkeypatch.setattr(profile, "eval_profile", lambda *a: {"eval_s": 1.0})
     monkeypatch.setattr(profile, "component_profile", lambda *a: {})
     monkeypatch.setattr(profile, "train_profile", lambda *a: {"full": {}})
     with pytest.raises(KeyboardInterrupt):
         profile.run_profile(presets.TRAIN["smoke"], out_dir=tmp_path,
-                            caps=((4, 4, False), (1, 1, False)), log=lambda *_: None)
+                            limits=((4, 4, False), (1, 1, False)), log=lambda *_: None)
     doc = json.loads(bench.bench_path(tmp_path).read_text())["phases"]["profile"]
-    assert doc["complete"] is False and [r["caps"] for r in doc["profile"]] == [[4, 4, False]]
+    assert doc["complete"] is False and [r["solver_limits"] for r in doc["profile"]] == [[4, 4, False]]
+    assert doc["provenance"]["config"]["solver_limits"] == [[4, 4, False], [1, 1, False]]
     assert doc["profile"][0]["training"] == {"full": {}} and "git_commit" in doc["provenance"]
 
 

@@ -1,10 +1,10 @@
-"""``make bench-gpu ARGS=--profile``: where a high-level step's time goes, per solver cap
+"""``make bench-gpu ARGS=--profile``: where a high-level step's time goes, per solver limit
 (:func:`run_profile`: a phase of the device's bench file, experiments/bench.py).
 
 Why: the evaluation is latency-bound (600 sequential high-level steps, each 3 SE(3)
 controller steps + 3 ``mjx.step``) and training throughput saturates at large batch, so
 the two questions are how many kernels one step launches (latency) and how long the device
-is busy per step (throughput). For each solver cap (iterations / line-search iterations)
+is busy per step (throughput). For each solver limit (iterations / line-search iterations)
 this measures, on the environment rollout that the bench's throughput rows time:
 
 - the compiled program's size: fusions, ``while`` loops, custom calls (library kernels);
@@ -44,14 +44,16 @@ from ..control import geometric
 from ..env import BallBeamEnv, physics_step
 from . import bench
 
-# (solver_iterations, ls_iterations, unrolled low-level loop: PhysicsConfig.unroll_substeps)
-CAPS = ((4, 4, False), (2, 2, False), (1, 1, False), (1, 1, True))
+# The constraint solver's iteration limits compared: (solver_iterations, ls_iterations,
+# unrolled low-level loop: PhysicsConfig.unroll_substeps). "Limits", never "caps": a cap
+# is the velocity cap (cap.py).
+SOLVER_LIMITS = ((4, 4, False), (2, 2, False), (1, 1, False), (1, 1, True))
 STEPS = 60  # high-level steps per traced rollout (1 s)
 COMPONENT_ENVS = 65536  # the batch the step is taken apart at: about where the card saturates
 
 
-def with_caps(env_cfg: EnvConfig, caps) -> EnvConfig:
-    it, ls, unroll = caps
+def with_solver_limits(env_cfg: EnvConfig, limits) -> EnvConfig:
+    it, ls, unroll = limits
     return dataclasses.replace(env_cfg, physics=dataclasses.replace(
         env_cfg.physics, solver_iterations=it, ls_iterations=ls, unroll_substeps=unroll))
 
@@ -95,10 +97,10 @@ def trace_summary(fn, args, top: int = 8) -> dict:
             "top": [{"name": n[:80], "count": c, "s": s} for n, (c, s) in ranked]}
 
 
-def rollout_profile(env_cfg: EnvConfig, caps, sizes, log) -> dict:
-    env = BallBeamEnv(with_caps(env_cfg, caps))
+def rollout_profile(env_cfg: EnvConfig, limits, sizes, log) -> dict:
+    env = BallBeamEnv(with_solver_limits(env_cfg, limits))
     run = bench.rollout_program(env, STEPS)
-    out = {"caps": list(caps), "sizes": {}}
+    out = {"solver_limits": list(limits), "sizes": {}}
     for n in sizes:
         state = bench.reset_batch(env, n)
         compiled = run.lower(state).compile()
@@ -112,7 +114,7 @@ def rollout_profile(env_cfg: EnvConfig, caps, sizes, log) -> dict:
                "busy_per_step_s": per_step.get("busy_s"),
                "busy_fraction": (tr["busy_s"] / tr["span_s"]) if tr.get("span_s") else None}
         out["sizes"][str(n)] = row
-        log(f"  caps {caps}, {n:>7} envs: {t / STEPS * 1e6:8.1f} us/step, "
+        log(f"  solver limits {limits}, {n:>7} envs: {t / STEPS * 1e6:8.1f} us/step, "
             f"{n * STEPS / t:>12,.0f} steps/s, kernels/step {row['kernels_per_step']}, "
             f"busy {row['busy_fraction']}")
     return out
@@ -163,10 +165,10 @@ def _component_programs(env: BallBeamEnv, cfg: rpo.TrainConfig) -> dict:
                                                 ("policy", policy), ("scan", loop))}
 
 
-def component_profile(env_cfg: EnvConfig, caps, n: int, cfg: rpo.TrainConfig, log) -> dict:
+def component_profile(env_cfg: EnvConfig, limits, n: int, cfg: rpo.TrainConfig, log) -> dict:
     """Per piece of the high-level step at ``n`` envs: wall and device-busy time per
     high-level step, kernels per step (:func:`_component_programs`)."""
-    env = BallBeamEnv(training.rl_env_config(with_caps(env_cfg, caps)))
+    env = BallBeamEnv(training.rl_env_config(with_solver_limits(env_cfg, limits)))
     state = bench.reset_batch(env, n)
     out = {}
     for name, fn in _component_programs(env, cfg).items():
@@ -178,20 +180,20 @@ def component_profile(env_cfg: EnvConfig, caps, n: int, cfg: rpo.TrainConfig, lo
                      "kernels_per_step": None if tr.get("kernels") is None else tr["kernels"] / STEPS,
                      "busy_per_step_s": None if tr.get("busy_s") is None else tr["busy_s"] / STEPS,
                      "top": tr.get("top")}
-        log(f"  caps {caps}, {n:>7} envs, {name:<10}: {t / STEPS * 1e6:8.1f} us/step, "
+        log(f"  solver limits {limits}, {n:>7} envs, {name:<10}: {t / STEPS * 1e6:8.1f} us/step, "
             f"kernels/step {out[name]['kernels_per_step']}")
     return out
 
 
-def eval_profile(env_cfg: EnvConfig, caps, eval_cfg: EvalConfig, log) -> dict:
-    t, first = bench.eval_time(with_caps(env_cfg, caps), eval_cfg, log)
+def eval_profile(env_cfg: EnvConfig, limits, eval_cfg: EvalConfig, log) -> dict:
+    t, first = bench.eval_time(with_solver_limits(env_cfg, limits), eval_cfg, log)
     return {"eval_s": t, "eval_first_call_s": first}
 
 
-def train_profile(env_cfg: EnvConfig, caps, cfg: rpo.TrainConfig, log) -> dict:
+def train_profile(env_cfg: EnvConfig, limits, cfg: rpo.TrainConfig, log) -> dict:
     """One training call (``iterations_per_call`` iterations) of Table I's program, and the
     same with one epoch of one minibatch: the difference is the SGD."""
-    env = BallBeamEnv(training.rl_env_config(with_caps(env_cfg, caps)))
+    env = BallBeamEnv(training.rl_env_config(with_solver_limits(env_cfg, limits)))
     out = {}
     for name, c in (("full", cfg), ("one_minibatch", dataclasses.replace(
             cfg, num_epochs=1, num_minibatches=1))):
@@ -209,36 +211,38 @@ def train_profile(env_cfg: EnvConfig, caps, cfg: rpo.TrainConfig, log) -> dict:
         steps = c.iterations_per_call * c.steps_per_iteration * c.num_seeds
         out[name] = {"call_s": t, "first_call_s": first, "env_steps_per_s": steps / t,
                      "bit_identical_repeat": same}
-        log(f"  caps {caps}, training {name}: {t:.3f} s per call, {steps / t:,.0f} env steps/s "
+        log(f"  solver limits {limits}, training {name}: {t:.3f} s per call, {steps / t:,.0f} env steps/s "
             f"(first call {first:.1f} s), repeat bit-identical {same}")
     return out
 
 
-def parse_caps(text: str) -> tuple:
+def parse_solver_limits(text: str) -> tuple:
     """``"4/4,1/1u"`` -> ((4, 4, False), (1, 1, True)); a trailing u: unrolled low level."""
     try:
-        caps = tuple(tuple(int(x) for x in part.strip().rstrip("u").split("/"))
-                     + (part.strip().endswith("u"),) for part in text.split(","))
+        limits = tuple(tuple(int(x) for x in part.strip().rstrip("u").split("/"))
+                       + (part.strip().endswith("u"),) for part in text.split(","))
     except ValueError:
-        caps = ()
-    if not caps or any(len(c) != 3 or min(c[:2]) < 1 for c in caps):
-        raise ConfigError(f"--caps: want iterations/line-search pairs like 4/4,1/1u, got {text!r}")
-    return caps
+        limits = ()
+    if not limits or any(len(c) != 3 or min(c[:2]) < 1 for c in limits):
+        raise ConfigError("--solver-limits: want iterations/line-search pairs like 4/4,1/1u, "
+                          f"got {text!r}")
+    return limits
 
 
 def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, train_cfg: rpo.TrainConfig,
-        sizes=(1000, 262144), caps_list=CAPS, log=print, on_row=None) -> dict:
-    """Every measurement for every cap, as one bench phase's document body; training
-    (two compiles of the largest program) for the first and the last cap only.
-    ``on_row(body)`` after each cap: a run cut off by a time limit keeps what it measured."""
+        sizes=(1000, 262144), limits_list=SOLVER_LIMITS, log=print, on_row=None) -> dict:
+    """Every measurement for every solver limit, as one bench phase's document body;
+    training (two compiles of the largest program) for the first and the last only.
+    ``on_row(body)`` after each: a run cut off by a time limit keeps what it measured.
+    (Phases written before the rename hold a row's limits under "caps".)"""
     rows = []
-    for i, caps in enumerate(caps_list):
-        log(f"== solver caps {caps}")
-        row = rollout_profile(env_cfg, caps, sizes, log)
-        row["components"] = component_profile(env_cfg, caps, COMPONENT_ENVS, train_cfg, log)
-        row.update(eval_profile(env_cfg, caps, eval_cfg, log))
-        if i in (0, len(caps_list) - 1):
-            row["training"] = train_profile(env_cfg, caps, train_cfg, log)
+    for i, limits in enumerate(limits_list):
+        log(f"== solver limits {limits}")
+        row = rollout_profile(env_cfg, limits, sizes, log)
+        row["components"] = component_profile(env_cfg, limits, COMPONENT_ENVS, train_cfg, log)
+        row.update(eval_profile(env_cfg, limits, eval_cfg, log))
+        if i in (0, len(limits_list) - 1):
+            row["training"] = train_profile(env_cfg, limits, train_cfg, log)
         rows.append(row)
         if on_row is not None:
             on_row({"profile": rows})
@@ -247,22 +251,22 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, train_cfg: rpo.TrainConfig,
 
 def run_profile(train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig = EvalConfig(),
                 env_cfg: EnvConfig = EnvConfig(), out_dir: Path = results.RESULTS_DIR,
-                tag: str = "profile", caps=None, log=print) -> dict:
+                tag: str = "profile", limits=None, log=print) -> dict:
     """This module's measurements (:func:`run`) as the bench phase ``tag`` of the device's
     bench file (bench.write_phase)."""
-    caps = caps or CAPS
+    limits = limits or SOLVER_LIMITS
     t0 = time.time()
 
     def write(body: dict, complete: bool) -> dict:
-        """After every cap (complete=False until the last), as the bench writes its phases."""
+        """After every limit (complete=False until the last), as the bench writes its phases."""
         prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg,
-                                   "caps": [list(c) for c in caps]}, time.time() - t0,
+                                   "solver_limits": [list(c) for c in limits]}, time.time() - t0,
                                   seeds=train_cfg.seeds)
         doc = dict(body, complete=complete, peak_memory_bytes=bench.peak_memory(), provenance=prov)
         bench.write_phase(bench.bench_path(out_dir), tag, doc)
         return doc
 
-    body = run(env_cfg, eval_cfg, train_cfg, caps_list=caps, log=log,
+    body = run(env_cfg, eval_cfg, train_cfg, limits_list=limits, log=log,
                on_row=lambda b: write(b, complete=False))
     doc = write(body, complete=True)
     log(f"wrote {shown(bench.bench_path(out_dir))} (phase {tag!r})")

@@ -1,4 +1,4 @@
-"""Solver caps 4/4 (the default) against MuJoCo's defaults 100/50: with one rope
+"""Solver iteration limits 4/4 (the default) against MuJoCo's defaults 100/50: with one rope
 constraint Newton converges in a few iterations, so 10 s rollouts of the PID and of the
 committed policy stay together and the metrics agree on a small evaluation set."""
 
@@ -24,14 +24,14 @@ MUJOCO_DEFAULTS = {"solver_iterations": 100, "ls_iterations": 50}
 TOL_E, TOL_THETA = 5e-4, 1e-3
 
 
-def _with_caps(env: BallBeamEnv, caps: dict) -> BallBeamEnv:
+def _with_limits(env: BallBeamEnv, limits: dict) -> BallBeamEnv:
     return BallBeamEnv(dataclasses.replace(
-        env.cfg, physics=dataclasses.replace(env.cfg.physics, **caps)))
+        env.cfg, physics=dataclasses.replace(env.cfg.physics, **limits)))
 
 
 def _compare(env: BallBeamEnv, ctrl, params, batch: bool):
-    env_fast = _with_caps(env, {"solver_iterations": 4, "ls_iterations": 4})
-    env_slow = _with_caps(env, MUJOCO_DEFAULTS)
+    env_fast = _with_limits(env, {"solver_iterations": 4, "ls_iterations": 4})
+    env_slow = _with_limits(env, MUJOCO_DEFAULTS)
     (m_fast, tr_fast), (m_slow, tr_slow) = (
         jax.device_get(evaluate(e, ctrl, params, EVAL, keep_traces=True, batch_params=batch))
         for e in (env_fast, env_slow))
@@ -43,17 +43,17 @@ def _compare(env: BallBeamEnv, ctrl, params, batch: bool):
         assert np.max(np.abs(m_fast[key] - m_slow[key])) <= 1.0 / 60 + 1e-6
 
 
-def test_default_caps_are_4_4():
+def test_default_solver_limits_are_4_4():
     assert (PhysicsConfig().solver_iterations, PhysicsConfig().ls_iterations) == (4, 4)
 
 
-def test_pid_rollouts_agree_under_both_caps():
+def test_pid_rollouts_agree_under_both_solver_limits():
     env = pid_env(EnvConfig())
     gains = pid_search.load_gains()[0.1]
     _compare(env, pid_search.CONTROLLER(env.cfg.task.dt), gains, batch=False)
 
 
-def test_policy_rollouts_agree_under_both_caps():
+def test_policy_rollouts_agree_under_both_solver_limits():
     env, ctrl, params, seeds, _ = load_policy(POLICY_DIR / "rl_full.msgpack")
     first = jax.tree_util.tree_map(lambda x: x[:1], params)
     _compare(env, ctrl, first, batch=True)
