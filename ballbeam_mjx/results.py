@@ -11,7 +11,7 @@ import re
 import subprocess
 import tempfile
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any, NamedTuple, Optional, Sequence
 
 import jax
 import mujoco
@@ -252,20 +252,105 @@ def stat(per_seed: Sequence[float], episode_ci: Optional[list] = None,
             "per_seed": values.tolist()}
 
 
-def row_name(controller: str, v_max: Optional[float], obs: Optional[str] = None,
-             actor: str = "mlp", tag: str = "") -> str:
-    """The table name of a row: 'PID, v_max 0.1', 'LQR (full obs), v_max 0.5',
-    'RL (pid obs), no cap', 'RL linear (pid obs), v_max 0.1' (the linear actor), 'RL-PID
-    (pid obs, from the searched gains), v_max 0.3' (the PID-law actor), 'PID
-    filtered, v_max 0.1', 'LQG (full obs), v_max 0.5', 'RL (pid obs, noise-trained,
-    memory 4), v_max 0.5' (Table V: ``tag``). Tables, the report and the reuse check match
-    rows by it."""
-    cap = VelocityCap.parse(v_max).label
-    label = {"pid": "PID", "lqr": "LQR", "pid_filtered": "PID filtered", "lqg": "LQG",
-             "rl": {"mlp": "RL", "pid": "RL-PID"}.get(actor, f"RL {actor}")}[controller]
-    if tag:
-        return f"{label} ({obs} obs, {tag}), {cap}" if obs else f"{label} ({tag}), {cap}"
-    return f"{label} ({obs} obs), {cap}" if obs else f"{label}, {cap}"
+# ---- what a row is: its key, and the label it is shown by ------------------------------------
+# How a row's controller is named in its label; "rl" by its actor (ACTOR_LABELS).
+CONTROLLER_LABELS = {"pid": "PID", "pid_filtered": "PID filtered", "lqr": "LQR", "lqg": "LQG",
+                     "brax_ppo": "Brax PPO"}
+ACTOR_LABELS = {"mlp": "RL", "pid": "RL-PID"}  # any other actor a: "RL a"
+# Controllers whose label leaves out the observation (PID reads its own inputs; the stock
+# Brax row was named by its trainer).
+OBS_NOT_SHOWN = {"pid", "pid_filtered", "brax_ppo"}
+# Rows trained by another trainer than RPO (their "trainer" field) are that controller.
+TRAINERS = {"brax ppo.train": "brax_ppo"}
+
+
+class RowKey(NamedTuple):
+    """What a result row is, and what tables, the report and the reuse checks join rows on
+    (:func:`row_key`): the controller, the observation it reads (observation.SUBSETS), the
+    velocity cap (cap.VelocityCap's value: m/s or None), the actor ("mlp", "linear", "pid"
+    for RL; "" otherwise) and a tag (how it was made: "noise-trained, memory 4",
+    "zero-initialised", "stock"; "" for none). Its :attr:`label` is for display only."""
+
+    controller: str
+    obs: Optional[str]
+    cap: Optional[float]
+    actor: str = ""
+    tag: str = ""
+
+    @classmethod
+    def of(cls, controller: str, obs: Optional[str], cap, actor: Optional[str] = None,
+           tag: str = "") -> "RowKey":
+        """A key with its fields in their one spelling: the cap's value, the actor "mlp"
+        for an RL row that names none ("" for the other controllers)."""
+        actor = actor or ("mlp" if controller == "rl" else "")
+        return cls(controller, obs, VelocityCap.parse(cap).value, actor, tag or "")
+
+    @property
+    def head(self) -> str:
+        """The label's controller part: 'PID', 'RL linear', 'RL-PID', 'Brax PPO'."""
+        if self.controller == "rl":
+            return ACTOR_LABELS.get(self.actor, f"RL {self.actor}")
+        return CONTROLLER_LABELS.get(self.controller, self.controller)
+
+    @property
+    def label(self) -> str:
+        """The row's name in tables: 'PID, v_max 0.1', 'LQR (full obs), v_max 0.5', 'RL (pid
+        obs), no cap', 'RL linear (pid obs, zero-initialised), v_max 0.1', 'RL (pid obs,
+        noise-trained, memory 4), v_max 0.5', 'Brax PPO (stock), v_max 0.5'."""
+        cap = VelocityCap.parse(self.cap).label
+        obs = None if self.controller in OBS_NOT_SHOWN else self.obs
+        inner = ", ".join(x for x in ((f"{obs} obs" if obs else ""), self.tag) if x)
+        return f"{self.head} ({inner}), {cap}" if inner else f"{self.head}, {cap}"
+
+
+def row_key(row: dict) -> RowKey:
+    """A row's key from the fields it carries. Rows written before the key was recorded
+    whole lack "tag" (and RL rows before the actor head, "actor": "mlp" then): the tag is
+    read back from the label the row was named by (its name before " | condition"), the
+    inverse of :attr:`RowKey.label`; a name of another form is the tag itself, so
+    rows stay apart."""
+    controller = TRAINERS.get(row.get("trainer"), row.get("controller") or "")
+    base = RowKey.of(controller, row.get("obs"), row.get("v_max"), row.get("actor"))
+    if "tag" in row:
+        return base._replace(tag=row["tag"])
+    shown = row.get("controller_label") or str(row.get("name", "")).split(" | ")[0]
+    return base._replace(tag=_tag_of(shown, base))
+
+
+def _tag_of(shown: str, base: RowKey) -> str:
+    """The tag in a label ``shown`` of the untagged key ``base`` (see :func:`row_key`)."""
+    if shown == base.label:
+        return ""
+    cap = VelocityCap.parse(base.cap).label
+    start, end = f"{base.head} (", f"), {cap}"
+    if not (shown.startswith(start) and shown.endswith(end)):
+        return shown
+    inner = shown[len(start):-len(end)]
+    if base.controller in OBS_NOT_SHOWN or not base.obs:
+        return inner
+    obs = f"{base.obs} obs, "
+    return inner[len(obs):] if inner.startswith(obs) else shown
+
+
+def label(row: dict) -> str:
+    """How a row is shown: its key's label (display only; joins use :func:`row_key`)."""
+    return row_key(row).label
+
+
+def join_key(row: dict) -> tuple:
+    """What one table holds once: a row's key, and its condition in a condition grid
+    (Tables IV, V)."""
+    return row_key(row), row.get("condition")
+
+
+def key_row(key: RowKey, seeds: Sequence[int], per_seed: Sequence[dict],
+            condition: Optional[str] = None, **kw) -> dict:
+    """:func:`make_row` of a key: named by its label (" | condition" in a condition grid,
+    with the label as ``controller_label``), its key's fields written whole."""
+    grid = {} if condition is None else {"condition": condition, "controller_label": key.label}
+    name = key.label if condition is None else f"{key.label} | {condition}"
+    return make_row(name, key.controller, key.obs, key.cap, seeds, per_seed,
+                    **dict(kw, actor=key.actor, tag=key.tag, **grid))
 
 
 def make_row(name: str, controller: str, obs: str, v_max: Optional[float], seeds: Sequence[int],
@@ -298,7 +383,8 @@ TABLE_LOCK_WAIT_S = 60.0  # a merge takes milliseconds: wait that long for anoth
 
 def write_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConfig, p_g: float,
                 prov: dict, replace_all: bool = False) -> dict:
-    """Merge rows into a table file by name (other rows kept, with their own provenance).
+    """Merge rows into a table file by key (:func:`join_key`; other rows kept, with their
+    own provenance).
     A row that has a provenance (copied from another table: ``source``; or trained by its
     own program) keeps it; the others get ``prov``. Under the folder's lock (runlock): two
     jobs merging one file at once would lose rows."""
@@ -316,9 +402,9 @@ def _merge_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalCon
             old_rows = json.loads(path.read_text()).get("rows", [])
         except (json.JSONDecodeError, AttributeError):
             old_rows = []
-    new_names = {r["name"] for r in rows}
+    new_keys = {join_key(r) for r in rows}
     stamped = [r if "source" in r or "provenance" in r else dict(r, provenance=prov) for r in rows]
-    merged = [r for r in old_rows if r.get("name") not in new_names] + stamped
+    merged = [r for r in old_rows if join_key(r) not in new_keys] + stamped
     doc = {"table": table,
            "eval": {"episodes": eval_cfg.episodes, "duration_s": eval_cfg.duration_s,
                     "seed": eval_cfg.seed, "p_g": p_g},
@@ -328,11 +414,12 @@ def _merge_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalCon
 
 
 def grid(rows: Sequence[dict]) -> tuple[list, list, dict]:
-    """A controller x condition table's (labels, conditions, row by (label, condition)),
-    each in first-seen order: Tables IV and V, their sentences and their figures."""
-    labels = list(dict.fromkeys(r["controller_label"] for r in rows))
+    """A controller x condition table's (row keys, conditions, row by (key, condition)),
+    each in first-seen order: Tables IV and V, their sentences and their figures (which
+    show a key by its label)."""
+    keys = list(dict.fromkeys(row_key(r) for r in rows))
     conds = list(dict.fromkeys(r["condition"] for r in rows))
-    return labels, conds, {(r["controller_label"], r["condition"]): r for r in rows}
+    return keys, conds, {(row_key(r), r["condition"]): r for r in rows}
 
 
 def format_table(rows: Sequence[dict]) -> str:

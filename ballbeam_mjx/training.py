@@ -43,9 +43,14 @@ class Variant:
     pid_start: Optional[tuple[float, float, float]] = None  # (Kp, Ti, Td) the "pid" actor starts at
 
     @property
-    def name(self) -> str:
+    def key(self) -> results.RowKey:
+        """The row this run makes (its tag: how it was trained, and its memory)."""
         tags = [t for t in (self.tag, f"memory {self.history}" if self.history else "") if t]
-        return results.row_name("rl", self.v_max, self.obs, self.actor, ", ".join(tags))
+        return results.RowKey.of("rl", self.obs, self.v_max, self.actor, ", ".join(tags))
+
+    @property
+    def name(self) -> str:
+        return self.key.label
 
 
 def rl_env_config(env_cfg: EnvConfig) -> EnvConfig:

@@ -49,7 +49,8 @@ def test_reference_row_only_for_an_identical_run(tmp_path, monkeypatch):
         env_cfg.task, v_max=0.5, obs="full", init_outside_goal=False))
     cfg = to_dict({"env": rl_env, "train": train_cfg, "eval": ev, "caps": [0.5]})
     stat = {"mean": 1.0, "per_seed": [1.0] * 5}
-    row = {"name": cond.name, "seeds": [0, 1, 2, 3, 4], **{k: stat for k in results.METRIC_KEYS},
+    row = {"name": cond.name, "controller": "rl", "obs": "full", "v_max": 0.5, "actor": "mlp",
+           "seeds": [0, 1, 2, 3, 4], **{k: stat for k in results.METRIC_KEYS},
            "provenance": {"config": cfg, "git_commit": "c0ffee"}}
     path = tmp_path / "table1.json"
     path.write_text(json.dumps({"rows": [row]}))
@@ -216,12 +217,17 @@ def test_table3_sentences_are_computed():
 
 
 def test_table4_sentences_are_computed():
+    """A grid's cells are joined by row key and shown by the key's label (the rows' own
+    labels here are other text: a renamed label changes nothing)."""
     rows = [_r("a", "rl", "full", 0.5, 100.0, 1.2, label="RL", cond="nominal"),
             _r("b", "pid", "pid", 0.1, 100.0, 2.3, n=1, label="PID", cond="nominal"),
             _r("c", "rl", "full", 0.5, 60.0, 5.0, label="RL", cond="rope +20%"),
             _r("d", "pid", "pid", 0.1, 62.0, 5.0, n=1, label="PID", cond="rope +20%")]
+    for r in rows:
+        r["tag"] = ""  # the key written whole, as new rows carry it
     s = report.table4_findings({"rows": rows})
     assert "mean SR 80.0%" in s[0] and "worst: rope +20% (60.0%)" in s[0]
-    assert "**RL vs PID**: better in 1, level in 1, worse in 0 of 2 conditions." == s[2]
+    assert ("**RL (full obs), v_max 0.5 vs PID, v_max 0.1**: better in 1, level in 1, worse in 0 "
+            "of 2 conditions.") == s[2]
     md = report.table4_md({"rows": rows})
     assert "| rope +20% | 60.0 / 5.00 | 62.0 / 5.00 |" in md

@@ -153,7 +153,8 @@ def test_phase_lists_parse_and_depend_backwards():
             parser.parse_args(list(p.argv[3:]))
             assert set(p.after) <= {q.name for q in phases[:i]} | {"*"}
             for o in p.outputs:
-                assert o.rows in (None, paper.ALL_ROWS) or all(isinstance(n, str) for n in o.rows())
+                assert o.rows in (None, paper.ALL_ROWS) or all(
+                    isinstance(n, (str, results.RowKey)) for n in o.rows())
 
 
 def _make_runs(target: str) -> tuple[str, list[str], str]:
@@ -196,8 +197,8 @@ def test_shared_table_rows_checked_per_row(tmp_path):
     table = dataclasses.replace(tune.outputs[1], path=tmp_path / "table1.json")
     rl = dataclasses.replace(train.outputs[0], path=tmp_path / "table1.json")
 
-    def write(names, command, commit=COMMIT):
-        rows = [results.make_row(n, "x", "x", None, [0], [metrics]) for n in names]
+    def write(keys, command, commit=COMMIT):
+        rows = [results.key_row(k, [0], [metrics]) for k in keys]
         results.write_table(table.path, "table1", rows, ev, 0.5,
                             {"git_commit": commit, "command": command})
 

@@ -122,6 +122,6 @@ def _cells(text: str, heading: str) -> dict[str, list[float]]:
 def test_task_md_quotes_the_paper_numbers_of_the_report():
     quoted = _cells((REPO_ROOT / "docs" / "task.md").read_text(), "## The paper's numbers")
     home = {**report.PAPER_T1, **report.PAPER_T2}
-    flat = {name: [float(x) for v in vals for x in (v if isinstance(v, tuple) else (v,))]
-            for name, vals in home.items()}
+    flat = {report.paper_name(key): [float(x) for v in vals for x in (v if isinstance(v, tuple) else (v,))]
+            for key, vals in home.items()}
     assert quoted == flat

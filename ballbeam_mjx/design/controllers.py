@@ -41,7 +41,7 @@ class Committed(NamedTuple):
 class Member(NamedTuple):
     """One controller as a table row runs it."""
 
-    label: str  # the row name
+    key: results.RowKey  # the row it makes (key.label: its name)
     controller: Controller
     params: Any
     v_max: Optional[float]
@@ -64,9 +64,10 @@ def suite(env_cfg: EnvConfig, c: Committed) -> list[Member]:
         raise ConfigError(f"the PID gains have no v_max {pid_cap:g}: run `make tune-pid`")
     lqr_cap = c.rl_cap if c.rl_cap in c.lqr_gains else max(c.lqr_gains)
     return [
-        Member(results.row_name("rl", c.rl_cap, "full"), c.rl, c.rl_params, c.rl_cap, c.rl_seeds),
-        Member(results.row_name("pid", pid_cap), pid_search.CONTROLLER(env_cfg.task.dt),
+        Member(results.RowKey.of("rl", c.rl_env.cfg.task.obs, c.rl_cap), c.rl, c.rl_params,
+               c.rl_cap, c.rl_seeds),
+        Member(results.RowKey.of("pid", "pid", pid_cap), pid_search.CONTROLLER(env_cfg.task.dt),
                c.pid_gains[pid_cap], pid_cap, None),
-        Member(results.row_name("lqr", lqr_cap, "full"), lqr.make_controller(),
+        Member(results.RowKey.of("lqr", "full", lqr_cap), lqr.make_controller(),
                jnp.asarray(c.lqr_gains[lqr_cap]), lqr_cap, None),
     ]

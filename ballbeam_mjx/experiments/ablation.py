@@ -116,7 +116,7 @@ def reference_row(cond: Variant, table_path: Path, env_cfg: EnvConfig,
     for row in rows:
         prov = row.get("provenance") or {}
         got = prov.get("config") or {}
-        if (row.get("name") == cond.name and row.get("seeds") == train_cfg.seeds
+        if (results.row_key(row) == cond.key and row.get("seeds") == train_cfg.seeds
                 and prov.get("git_commit") == commit and not commit.endswith("+dirty")
                 and commit != "unknown"
                 and _training_config({k: got.get(k) for k in want}) == want):
@@ -147,8 +147,8 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
     rows, panels, reused = [], [], []
     if reuse_from is not None:
         reused = _reused(conditions, reuse_from, env_cfg, train_cfg, eval_cfg, log)
-        names = {r["name"] for r in reused}
-        conditions = [c for c in conditions if c.name not in names]
+        keys = {results.row_key(r) for r in reused}
+        conditions = [c for c in conditions if c.key not in keys]
     for group in training.groups(conditions):
         log(f"== RL, {[(c.obs, c.v_max) for c in group]}, curriculum {group[0].curriculum}")
         sub = group[0].obs if len({c.obs for c in group}) == 1 else "subsets"

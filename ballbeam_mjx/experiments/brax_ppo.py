@@ -115,8 +115,12 @@ def _export(path: Path, env_cfg: EnvConfig, cfg: BraxPPOConfig, stacked, prov: d
     return to_dict(Path(path).resolve())
 
 
-def row_name(v_max: Optional[float]) -> str:
-    return f"Brax PPO (stock), {VelocityCap.parse(v_max).label}"
+TRAINER = "brax ppo.train"  # the row's "trainer": its key's controller is "brax_ppo" (results.TRAINERS)
+
+
+def row_key(v_max, obs: str = "full") -> results.RowKey:
+    """The stock trainer's row ('Brax PPO (stock), v_max 0.5')."""
+    return results.RowKey.of(results.TRAINERS[TRAINER], obs, v_max, "mlp", "stock")
 
 
 def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: Path,
@@ -146,8 +150,9 @@ def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: P
                 for i in range(cfg.num_seeds)]
     eval_wall = time.time() - t_eval
 
-    row = results.make_row(row_name(task.v_max), "rl", task.obs, task.v_max, cfg.seeds,
-                           per_seed, actor="mlp", trainer="brax ppo.train",
+    key = row_key(task.v_max, task.obs)  # an RL row (its "controller") of another trainer
+    row = results.make_row(key.label, "rl", key.obs, key.cap, cfg.seeds, per_seed,
+                           actor=key.actor, tag=key.tag, trainer=TRAINER,
                            env_steps_per_seed=cfg.env_steps, budget=budget)
     prov = results.provenance({"env": env_cfg, "train": cfg, "eval": eval_cfg},
                               time.time() - t_start, seeds=cfg.seeds)

@@ -35,10 +35,10 @@ def lqr_rows(env_cfg: EnvConfig, gains: dict[float, np.ndarray], eval_cfg: EvalC
     per_ep = jax.tree_util.tree_map(np.asarray, per_ep)
     others = on_other_sets(env, ctrl, Ks, eval_cfg, spread_seeds, True, v_max)
     one = lambda m, i: {k: v[i] for k, v in m.items()}
-    rows = [results.make_row(results.row_name("lqr", c, "full"), "lqr", "full", c, [0],
-                             [summarize(one(per_ep, i))], episodes=[one(per_ep, i)],
-                             spread={s: summarize(one(o, i)) for s, o in zip(spread_seeds, others)},
-                             K=[float(x) for x in gains[c]])
+    rows = [results.key_row(results.RowKey.of("lqr", "full", c), [0],
+                            [summarize(one(per_ep, i))], episodes=[one(per_ep, i)],
+                            spread={s: summarize(one(o, i)) for s, o in zip(spread_seeds, others)},
+                            K=[float(x) for x in gains[c]])
             for i, c in enumerate(caps)]
     return rows, jax.tree_util.tree_map(np.asarray, tr)
 

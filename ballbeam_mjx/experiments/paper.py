@@ -56,15 +56,15 @@ CONFIG_DIR = REPO_ROOT / "experiments" / "configs"
 # Tracked paths the phases write: their changes do not make the code's commit dirty.
 OUTPUT_PATHS = ("experiments/results", "experiments/configs", "experiments/logs", "README.md")
 ALL_ROWS = "all"
-RowSpec = Union[None, str, Callable[[], Sequence[str]]]
+RowSpec = Union[None, str, Callable[[], Sequence[Union[str, "results.RowKey"]]]]
 
 
 @dataclasses.dataclass(frozen=True)
 class Output:
     """A result file a phase writes. ``rows``: None, the file is the phase's alone (its
     provenance is checked); ALL_ROWS, a table the phase owns (the file's and every own
-    row's); a function giving the names of the phase's rows in a shared table (lazy:
-    the names come from modules that import JAX)."""
+    row's); a function giving the phase's rows in a shared table by key (results.RowKey,
+    matched by results.row_key; or by name) (lazy: they come from modules that import JAX)."""
 
     path: Path
     rows: RowSpec = None
@@ -90,27 +90,27 @@ def _table(name: str, rows: RowSpec) -> Output:
 
 
 def _pid_rows():
-    return [results.row_name("pid", c) for c in PID_CAPS]
+    return [results.RowKey.of("pid", "pid", c) for c in PID_CAPS]
 
 
 def _lqr_rows():
-    return [results.row_name("lqr", c, "full") for c in PID_CAPS]
+    return [results.RowKey.of("lqr", "full", c) for c in PID_CAPS]
 
 
 def _rl_row():
-    return [results.row_name("rl", RL_V_MAX, "full")]
+    return [results.RowKey.of("rl", "full", RL_V_MAX)]
 
 
 def _ablation_rows(hypothesis: str):
-    def names():
+    def keys():
         from . import ablation  # imports JAX: never at paper's start (its phases need the GPU)
-        return [v.name for v in ablation.conditions_for(hypothesis)]
-    return names
+        return [v.key for v in ablation.conditions_for(hypothesis)]
+    return keys
 
 
 def _brax_row():
     from . import brax_ppo  # imports JAX: never at paper's start (its phases need the GPU)
-    return [brax_ppo.row_name(RL_V_MAX)]
+    return [brax_ppo.row_key(RL_V_MAX)]
 
 
 PHASES: dict[str, tuple[Phase, ...]] = {
@@ -193,8 +193,11 @@ def carries(out: Output, phase: str, commit: str) -> bool:
     if out.rows == ALL_ROWS:
         return _written_by(doc, phase, commit) and all(
             _written_by(r, phase, commit) for r in rows if "source" not in r)
-    by_name = {r.get("name"): r for r in rows if isinstance(r, dict)}
-    return all(n in by_name and _row_ok(by_name[n], phase, commit) for n in out.rows())
+    rows = [r for r in rows if isinstance(r, dict)]
+    by_key = {results.row_key(r): r for r in rows}
+    by_name = {r.get("name"): r for r in rows}
+    found = lambda k: (by_key if isinstance(k, results.RowKey) else by_name).get(k)
+    return all(found(k) is not None and _row_ok(found(k), phase, commit) for k in out.rows())
 
 
 def _row_ok(row: dict, phase: str, commit: str) -> bool:

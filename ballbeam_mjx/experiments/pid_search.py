@@ -32,7 +32,7 @@ def pid_rows(env_cfg: EnvConfig, gains: dict[float, pid.PIDGains], eval_cfg: Eva
              spread_seeds=SPREAD_EVAL_SEEDS):
     """Every cap's gains on the evaluation set in one batched call: (rows, traces per cap).
     Each row carries its intervals over the episodes and its values on the further
-    evaluation sets of ``spread_seeds`` (results.make_row)."""
+    evaluation sets of ``spread_seeds`` (results.key_row)."""
     env = pid_env(env_cfg)
     caps = sorted(gains)
     ctrl, stacked = CONTROLLER(env.cfg.task.dt), _stack([gains[c] for c in caps])
@@ -44,8 +44,8 @@ def pid_rows(env_cfg: EnvConfig, gains: dict[float, pid.PIDGains], eval_cfg: Eva
     rows, traces = [], {}
     for i, cap in enumerate(caps):
         g, ep = gains[cap], {k: v[i] for k, v in per_ep.items()}
-        rows.append(results.make_row(
-            results.row_name("pid", cap), "pid", "pid", cap, [0], [summarize(ep)], episodes=[ep],
+        rows.append(results.key_row(
+            results.RowKey.of("pid", "pid", cap), [0], [summarize(ep)], episodes=[ep],
             spread={s: summarize({k: v[i] for k, v in o.items()}) for s, o in zip(spread_seeds, others)},
             gains={"kp": float(g.kp), "ti": float(g.ti), "td": float(g.td)}))
         traces[cap] = jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tr)

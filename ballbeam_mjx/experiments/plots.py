@@ -142,11 +142,11 @@ def noise_sr(controllers: Sequence[str], conditions: Sequence[tuple[str, float, 
 def noise_sr_of_table(doc: dict, path: Path) -> None:
     """Table V's figure from table5.json's rows (what ``make sensing`` and ``make report``
     draw): SR against the noise scale per controller."""
-    labels, names, cell = grid(doc["rows"])
+    keys, names, cell = grid(doc["rows"])
     first = {r["condition"]: r for r in reversed(doc["rows"])}  # the first row of each
     conds = [(c, first[c]["noise"], first[c]["delay"]) for c in names]
-    sr = [[cell[(l, c)]["SR"]["mean"] if (l, c) in cell else np.nan for c in names]
-          for l in labels]
+    sr = [[cell[(k, c)]["SR"]["mean"] if (k, c) in cell else np.nan for c in names]
+          for k in keys]
     ev = doc["eval"]
-    noise_sr(labels, conds, sr, path,
+    noise_sr([k.label for k in keys], conds, sr, path,
              f"SR under sensor noise: {ev['episodes']} episodes x {ev['duration_s']:g} s")

@@ -103,9 +103,10 @@ def stale_copy(row: dict, results_dir: Path) -> Optional[str]:
         rows = json.loads((Path(results_dir) / table).read_text())["rows"]
     except (OSError, ValueError, KeyError):
         return f"its source {table} is missing"
-    src = next((r for r in rows if r.get("name") == row["name"] and "source" not in r), None)
+    key = results.row_key(row)
+    src = next((r for r in rows if results.row_key(r) == key and "source" not in r), None)
     if src is None:
-        return f"{table} has no row {row['name']!r}"
+        return f"{table} has no row {key.label!r}"
     commit = lambda r: (r.get("provenance") or {}).get("git_commit")
     if commit(src) != commit(row):
         return f"made at {commit(row)}, {table}'s row at {commit(src)}"

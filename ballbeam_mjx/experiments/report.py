@@ -20,17 +20,19 @@ from ..cap import VelocityCap
 from ..constants import ABLATION_CAPS, PID_CAPS
 from . import plots
 
-PAPER_T1 = {  # controller -> (SR, SE mm, CONT s, CLIT s); RL rows as (mean, std)
-    "RL (full obs)": ((100, 0), (1.290, 0.535), (1.702, 0.117), (1.383, 0.027)),
-    "PID, v_max 0.1": (100, 1.919, 2.623, 2.622),
-    "PID, v_max 0.3": (61, 9.548, 3.508, 1.107),
-    "PID, v_max 0.5": (14, 30.275, 9.977, 0.952),
+_key = results.RowKey.of
+ANY_CAP = "any"  # a paper row of a cap the paper does not give: it matches our row at any cap
+PAPER_T1 = {  # row key -> (SR, SE mm, CONT s, CLIT s); RL rows as (mean, std)
+    _key("rl", "full", None)._replace(cap=ANY_CAP): ((100, 0), (1.290, 0.535), (1.702, 0.117), (1.383, 0.027)),
+    _key("pid", "pid", 0.1): (100, 1.919, 2.623, 2.622),
+    _key("pid", "pid", 0.3): (61, 9.548, 3.508, 1.107),
+    _key("pid", "pid", 0.5): (14, 30.275, 9.977, 0.952),
 }
 PAPER_T2 = {
-    "RL (pid obs), v_max 0.1": ((90.360, 17.960), (5.709, 1.566), (2.038, 0.342), (1.869, 0.084)),
-    "RL (pid obs), v_max 0.3": ((36.040, 14.702), (20.447, 11.361), (9.697, 0.321), (1.709, 0.060)),
-    "RL (pid obs), v_max 0.5": ((7.120, 2.881), (117.454, 41.578), (9.966, 0.035), (1.617, 0.097)),
-    "RL (pid obs), no cap": ((2.120, 0.801), (257.910, 33.050), (10.011, 0.004), (1.733, 0.192)),
+    _key("rl", "pid", 0.1): ((90.360, 17.960), (5.709, 1.566), (2.038, 0.342), (1.869, 0.084)),
+    _key("rl", "pid", 0.3): ((36.040, 14.702), (20.447, 11.361), (9.697, 0.321), (1.709, 0.060)),
+    _key("rl", "pid", 0.5): ((7.120, 2.881), (117.454, 41.578), (9.966, 0.035), (1.617, 0.097)),
+    _key("rl", "pid", None): ((2.120, 0.801), (257.910, 33.050), (10.011, 0.004), (1.733, 0.192)),
 }
 KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
 # A difference counts only if it exceeds this many SR points and the 95% intervals are apart.
@@ -60,13 +62,17 @@ def _paper(value, prec: int) -> str:
     return f"{value:.{prec}f}"
 
 
-def _paper_key(row: dict, paper: dict) -> Optional[str]:
-    if row["name"] in paper:
-        return row["name"]
-    for k in paper:
-        if row["name"].startswith(k):
-            return k
-    return None
+def paper_name(key: results.RowKey) -> str:
+    """How docs/task.md names a paper row: its label, without the cap where it has none."""
+    if key.cap != ANY_CAP:
+        return key.label
+    return key._replace(cap=None).label.rsplit(", ", 1)[0]
+
+
+def _paper_key(row: dict, paper: dict) -> Optional[results.RowKey]:
+    """The paper's row for ours: the same key, or the same at any cap (ANY_CAP)."""
+    key = results.row_key(row)
+    return next((k for k in (key, key._replace(cap=ANY_CAP)) if k in paper), None)
 
 
 def table_md(doc: dict, paper: dict) -> str:
@@ -77,7 +83,7 @@ def table_md(doc: dict, paper: dict) -> str:
         pk = _paper_key(r, paper)
         theirs = [_paper(v, p) for v, p in zip(paper[pk], (1, 3, 3, 3))] if pk else ["–"] * 4
         mark = " (training failed)" if training_failed(r) else ""
-        lines.append(f"| {r['name']}{mark} | " + " | ".join(ours + theirs) + " |")
+        lines.append(f"| {results.label(r)}{mark} | " + " | ".join(ours + theirs) + " |")
     return "\n".join(lines)
 
 
@@ -139,13 +145,13 @@ def compare(a: dict, b: dict) -> tuple[int, str]:
         why += f", CONT {ca:.2f}{ci(a, 'CONT_s', 2)} vs {cb:.2f}{ci(b, 'CONT_s', 2)} s"
         if abs(ca - cb) > CONT_MARGIN * max(ca, cb) and _apart(a, b, "CONT_s"):
             sign = 1 if ca < cb else -1
-    _SEEN.append((a["name"], b["name"], sign))
+    _SEEN.append((results.row_key(a), results.row_key(b), sign))
     return sign, why
 
 
 def verdicts_under(convention, build) -> dict:
-    """{(row a, row b): sign} of every comparison ``build()`` makes when the verdicts read
-    intervals by ``convention`` (interval or old_interval)."""
+    """{(key of row a, key of row b): sign} of every comparison ``build()`` makes when the
+    verdicts read intervals by ``convention`` (interval or old_interval)."""
     _INTERVAL[0], start = convention, len(_SEEN)
     try:
         build()
@@ -167,7 +173,7 @@ def training_failed(row: dict) -> bool:
 
 
 def _failed_note(rows) -> list[str]:
-    names = [r["name"] for r in rows if training_failed(r)]
+    names = [results.label(r) for r in rows if training_failed(r)]
     if not names:
         return []
     return [f"Training failed (FR >= {FAILED_FR:g}% in every seed, nominal condition; left out "
@@ -213,8 +219,8 @@ def per_cap_verdict(claim: str, label: str, pairs: dict, what: str,
     verdict = ("supported" if len(wins) == len(res) else "not supported" if not wins
                else "mixed (holds at " + ", ".join(_cap(c) for c in wins) + "; not at "
                + ", ".join(_cap(c) for c in res if c not in wins) + ")")
-    detail = "; ".join(f"{_cap(c)}: {_STEP[res[c][0]]} ({pairs[c][0]['name']} vs "
-                       f"{pairs[c][1]['name']}: {res[c][1]})" for c in res)
+    detail = "; ".join(f"{_cap(c)}: {_STEP[res[c][0]]} ({results.label(pairs[c][0])} vs "
+                       f"{results.label(pairs[c][1])}: {res[c][1]})" for c in res)
     none = "; ".join(f"{_cap(c)}: no verdict ({why})" for c, why in skipped.items())
     return (f"**{label}** ({claim}) is {verdict}. Per cap, {what}: {detail}"
             + (f"; {none}" if none else "") + ".")
@@ -245,7 +251,7 @@ def _reach(row: dict, searched: Optional[dict]) -> str:
     """Where an RL-PID row's optimiser went: its learned gains, and for a row that did not
     start at the searched gains whether it reached them (every gain within a factor of 2)."""
     g, start = _mean_gains(row), row.get("pid_start")
-    text = f"{row['name']}: learned {_gains_text(g)}"
+    text = f"{results.label(row)}: learned {_gains_text(g)}"
     if start:
         text += f" from {_gains_text(start)}"
     if searched and start and _log_gap(start, searched) > REACHED:
@@ -344,7 +350,7 @@ def _h3(t1, t2, t3) -> str:
         return ("**H3** cannot be judged yet: it needs Table III's `pid` and `full` observation "
                 "subsets (`make obs-ablation-gpu`).")
     full, part = subsets["full"], subsets["pid"]
-    failed = [r["name"] for r in (full, part) if training_failed(r)]
+    failed = [results.label(r) for r in (full, part) if training_failed(r)]
     if failed:
         return (f"**H3** has no verdict: the training of {', '.join(failed)} failed "
                 f"(FR >= {FAILED_FR:g}% in every seed).")
@@ -383,8 +389,8 @@ def table3_findings(t1: Optional[dict], t3: Optional[dict]) -> list[str]:
         sign, why = compare(lqr, rl_full)
         meaning = ("so the advantage is the information, not the nonlinearity of the policy"
                    if sign >= 0 else "so a nonlinear policy adds something beyond the information")
-        out.append(f"**Linear full-state control**: {lqr['name']} is {_LEVEL[sign]} "
-                   f"{rl_full['name']} ({why}), {meaning}.")
+        out.append(f"**Linear full-state control**: {results.label(lqr)} is {_LEVEL[sign]} "
+                   f"{results.label(rl_full)} ({why}), {meaning}.")
     else:
         out.append("**Linear full-state control** cannot be judged yet: the LQR row at the "
                    "full-obs RL cap or the full-obs RL row is missing.")
@@ -427,7 +433,7 @@ def table3_md(t3: dict) -> str:
         ours = [_fmt(r[k], p) for k, p in zip(KEYS, (1, 3, 3, 3, 1))]
         n = r.get("env_steps_per_seed")
         steps = "–" if not n else f"{n / 1e6:.1f}M" if n >= 1e5 else f"{int(n):,}"
-        lines.append(f"| {r['name']}{', from ' + r['source'] if r.get('source') else ''} | "
+        lines.append(f"| {results.label(r)}{', from ' + r['source'] if r.get('source') else ''} | "
                      f"{inputs} | {steps} | " + " | ".join(ours) + " |")
     return "\n".join(lines)
 
@@ -435,22 +441,26 @@ def table3_md(t3: dict) -> str:
 NOMINAL = ("nominal", "noise x0")  # the conditions of Tables IV and V a training is judged at
 
 
-def failed_labels(doc: dict) -> set:
-    """The controllers of a condition grid (Tables IV, V) whose training failed, judged at
-    the nominal condition (:func:`training_failed`): marked, and in no verdict."""
-    return {r["controller_label"] for r in doc.get("rows", [])
+def _by_label(key: results.RowKey) -> str:
+    return key.label
+
+
+def failed_keys(doc: dict) -> set:
+    """The controllers (row keys) of a condition grid (Tables IV, V) whose training failed,
+    judged at the nominal condition (:func:`training_failed`): marked, and in no verdict."""
+    return {results.row_key(r) for r in doc.get("rows", [])
             if r.get("condition") in NOMINAL and training_failed(r)}
 
 
 def table4_md(t4: dict) -> str:
-    labels, conds, cell = results.grid(t4["rows"])
-    failed = failed_labels(t4)
-    shown = lambda l: l + (" (training failed)" if l in failed else "")
-    lines = ["| condition | " + " | ".join(f"{shown(l)}: SR % / CONT s" for l in labels) + " |",
-             "|---|" + "---|" * len(labels)]
+    keys, conds, cell = results.grid(t4["rows"])
+    failed = failed_keys(t4)
+    shown = lambda k: k.label + (" (training failed)" if k in failed else "")
+    lines = ["| condition | " + " | ".join(f"{shown(k)}: SR % / CONT s" for k in keys) + " |",
+             "|---|" + "---|" * len(keys)]
     for c in conds:
-        vals = [(f"{cell[(l, c)]['SR']['mean']:.1f} / {cell[(l, c)]['CONT_s']['mean']:.2f}"
-                 if (l, c) in cell else "–") for l in labels]
+        vals = [(f"{cell[(k, c)]['SR']['mean']:.1f} / {cell[(k, c)]['CONT_s']['mean']:.2f}"
+                 if (k, c) in cell else "–") for k in keys]
         lines.append(f"| {c} | " + " | ".join(vals) + " |")
     return "\n".join(lines)
 
@@ -461,21 +471,21 @@ def table4_findings(t4: Optional[dict]) -> list[str]:
     :func:`compare` (SR first, then CONT, with the hypotheses' margins)."""
     if not t4 or not t4.get("rows"):
         return ["**Robustness** cannot be judged yet: table4.json is missing."]
-    labels, conds, cell = results.grid(t4["rows"])
-    failed = failed_labels(t4)
-    labels = [l for l in labels if l not in failed]
-    out = [f"**{l}**: training failed, no verdict." for l in failed]
-    for l in labels:
-        srs = {c: cell[(l, c)]["SR"]["mean"] for c in conds if (l, c) in cell}
+    keys, conds, cell = results.grid(t4["rows"])
+    failed = failed_keys(t4)
+    keys = [k for k in keys if k not in failed]
+    out = [f"**{k.label}**: training failed, no verdict." for k in sorted(failed, key=_by_label)]
+    for k in keys:
+        srs = {c: cell[(k, c)]["SR"]["mean"] for c in conds if (k, c) in cell}
         worst = min(srs, key=srs.get)
-        out.append(f"**{l}**: mean SR {sum(srs.values()) / len(srs):.1f}% over {len(srs)} "
+        out.append(f"**{k.label}**: mean SR {sum(srs.values()) / len(srs):.1f}% over {len(srs)} "
                    f"conditions; worst: {worst} ({srs[worst]:.1f}%).")
-    for i, la in enumerate(labels):
-        for lb in labels[i + 1:]:
-            both = [c for c in conds if (la, c) in cell and (lb, c) in cell]
-            signs = [compare(cell[(la, c)], cell[(lb, c)])[0] for c in both]
+    for i, ka in enumerate(keys):
+        for kb in keys[i + 1:]:
+            both = [c for c in conds if (ka, c) in cell and (kb, c) in cell]
+            signs = [compare(cell[(ka, c)], cell[(kb, c)])[0] for c in both]
             worse = [c for c, sg in zip(both, signs) if sg < 0]
-            out.append(f"**{la} vs {lb}**: better in {signs.count(1)}, level in "
+            out.append(f"**{ka.label} vs {kb.label}**: better in {signs.count(1)}, level in "
                        f"{signs.count(0)}, worse in {signs.count(-1)} of {len(both)} conditions"
                        + (f" (worse: {', '.join(worse)})" if worse else "") + ".")
     return out
@@ -487,23 +497,23 @@ GOAL_SR, GOAL_CONT = 95.0, 2.0  # Table V's goal: at noise x1, SR >= 95% with CO
 def table5_findings(t5: dict) -> list[str]:
     """Per condition the best controller (SR, then CONT), the noise-x1 goal, and the H3
     question under noise (full-observation RL vs RL on PID's inputs, both noise-trained)."""
-    labels, conds, cell = results.grid(t5["rows"])
-    failed = failed_labels(t5)
-    labels = [l for l in labels if l not in failed]
-    out = [f"**{l}**: its training failed (FR >= {FAILED_FR:g}% in every seed at noise x0): "
-           "marked, and left out of every finding below." for l in sorted(failed)]
+    keys, conds, cell = results.grid(t5["rows"])
+    failed = failed_keys(t5)
+    keys = [k for k in keys if k not in failed]
+    out = [f"**{k.label}**: its training failed (FR >= {FAILED_FR:g}% in every seed at noise x0): "
+           "marked, and left out of every finding below." for k in sorted(failed, key=_by_label)]
     for c in conds:
-        here = [cell[(l, c)] for l in labels if (l, c) in cell]
+        here = [cell[(k, c)] for k in keys if (k, c) in cell]
         best = max(here, key=lambda r: (r["SR"]["mean"], -r["CONT_s"]["mean"]))
-        out.append(f"**{c}**: best {best['controller_label']} (SR {best['SR']['mean']:.1f}%, "
+        out.append(f"**{c}**: best {results.label(best)} (SR {best['SR']['mean']:.1f}%, "
                    f"CONT {best['CONT_s']['mean']:.2f} s).")
-    x1 = [cell[(l, c)] for l in labels for c in conds if (l, c) in cell
-          and cell[(l, c)].get("noise") == 1.0 and not cell[(l, c)].get("delay")]
-    met = [r["controller_label"] for r in x1
+    x1 = [cell[(k, c)] for k in keys for c in conds if (k, c) in cell
+          and cell[(k, c)].get("noise") == 1.0 and not cell[(k, c)].get("delay")]
+    met = [results.label(r) for r in x1
            if r["SR"]["mean"] >= GOAL_SR and r["CONT_s"]["mean"] <= GOAL_CONT]
     out.append(f"**Goal at noise x1** (SR >= {GOAL_SR:g}% with CONT <= {GOAL_CONT:g} s): "
                + (f"met by {', '.join(met)}." if met else "met by none; closest: " + ", ".join(
-                   f"{r['controller_label']} (SR {r['SR']['mean']:.1f}%, CONT "
+                   f"{results.label(r)} (SR {r['SR']['mean']:.1f}%, CONT "
                    f"{r['CONT_s']['mean']:.2f} s)" for r in sorted(
                        x1, key=lambda r: -r["SR"]["mean"])[:3]) + "."))
     return out + noise_trained_findings(t5)
@@ -521,20 +531,20 @@ def _noise_rl(t5: dict, obs: str, memory: int, condition: str) -> Optional[dict]
 def noise_trained_findings(t5: dict) -> list[str]:
     """H3 under noise (full observation vs PID's inputs, both noise-trained, same program
     and seeds) and memory (the last frames vs the current observation), per condition. A
-    pair with a failed training (:func:`failed_labels`) has no verdict, and says so."""
+    pair with a failed training (:func:`failed_keys`) has no verdict, and says so."""
     rows = [r for r in t5["rows"] if r.get("controller") == "rl" and r.get("noise_trained")]
     if not rows:
         return ["**Rich observations under noise** (full-observation RL vs RL on PID's inputs, "
                 "both trained with noise) cannot be judged yet: the noise-trained RL rows are "
                 "not in table5.json."]
-    failed = failed_labels(t5)
+    failed = failed_keys(t5)
     memory = max(r.get("memory", 0) for r in rows)
     conds = list(dict.fromkeys(r["condition"] for r in rows))
 
     def judged(a, b) -> Optional[str]:
         if not (a and b):
             return None
-        dead = [r["controller_label"] for r in (a, b) if r["controller_label"] in failed]
+        dead = [results.label(r) for r in (a, b) if results.row_key(r) in failed]
         if dead:
             return f"no verdict ({' and '.join(dead)}: training failed)"
         v, why = compare(a, b)
@@ -604,7 +614,7 @@ def sim2sim_findings(doc: Optional[dict]) -> list[str]:
     for r in doc["rows"]:
         d = r["diff_c_minus_mjx"]
         dsr, dcont = (d[k]["mean"] if isinstance(d[k], dict) else d[k] for k in ("SR", "CONT_s"))
-        out.append(f"**{r['name']}**: C engine minus MJX, SR {dsr:+.1f} points, CONT "
+        out.append(f"**{results.label(r)}**: C engine minus MJX, SR {dsr:+.1f} points, CONT "
                    f"{dcont:+.3f} s ({'within' if r['met']['all'] else 'outside'} the targets "
                    f"{t['SR_points']:g} points / {t['CONT_s']:g} s).")
     return out
@@ -638,10 +648,11 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
     if t1:
         made = {}
         for r in t1["rows"]:
-            made.setdefault(_prov_line({"provenance": r.get("provenance", {})}), []).append(r["name"])
+            made.setdefault(_prov_line({"provenance": r.get("provenance", {})}), []).append(
+                results.label(r))
         parts += ["## Table I: RL (full observation) vs PID", "", table_md(t1, PAPER_T1), ""]
         parts += [f"{', '.join(names)}: {line}" for line, names in made.items()] + [""]
-        parts += [f"{r['name']}: {r['budget']} (stock Brax ppo.train does not run on the GPU's "
+        parts += [f"{results.label(r)}: {r['budget']} (stock Brax ppo.train does not run on the GPU's "
                   "jax; the error: docs/tools.md)." for r in t1["rows"] if r.get("budget")]
         parts += [""] if any(r.get("budget") for r in t1["rows"]) else []
     if t2:
@@ -699,7 +710,7 @@ def interval_changes(t1, t2, t3) -> list[str]:
     one-run rows as points used before (:func:`old_interval`)."""
     build = lambda: (hypotheses(t1, t2, t3), table3_findings(t1, t3))
     new, old = verdicts_under(interval, build), verdicts_under(old_interval, build)
-    changed = [f"{a} vs {b}: {_STEP[old[k]]} -> {_STEP[new[k]]}"
+    changed = [f"{a.label} vs {b.label}: {_STEP[old[k]]} -> {_STEP[new[k]]}"
                for k, (a, b) in ((k, k) for k in new) if k in old and old[k] != new[k]]
     if not changed:
         return []

@@ -105,21 +105,19 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, table_path: Path, fig_path: Op
     t0 = time.time()
     rows, sr = [], []
     members = suite(env_cfg, load(policy_path, pid_gains_path, lqr_gains_path))
-    for label, ctrl, params, cap, seeds in members:
+    for key, ctrl, params, cap, seeds in members:
         t1 = time.time()
         per_ep = evaluate_suite(env_cfg, ctrl, params, cap, eval_cfg, conds,
                                 batch_params=seeds is not None)
         if seeds is None:
             per_ep = {k: v[None] for k, v in per_ep.items()}
-        log(f"  {label}: {len(conds)} conditions x {eval_cfg.episodes} episodes"
+        log(f"  {key.label}: {len(conds)} conditions x {eval_cfg.episodes} episodes"
             f" x {per_ep['SR'].shape[0]} run(s) in {time.time() - t1:.1f} s")
         sr.append([])
         for j, c in enumerate(conds):
             per_seed = [summarize({k: v[s, j] for k, v in per_ep.items()})
                         for s in range(per_ep["SR"].shape[0])]
-            row = results.make_row(f"{label} | {c.name}", ctrl.name, "full" if ctrl.name != "pid" else "pid",
-                                   cap, seeds or [0], per_seed, condition=c.name,
-                                   controller_label=label)
+            row = results.key_row(key, seeds or [0], per_seed, condition=c.name)
             rows.append(row)
             sr[-1].append(row["SR"]["mean"])
     prov = results.provenance({"env": env_cfg, "eval": eval_cfg,

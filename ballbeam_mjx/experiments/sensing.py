@@ -93,10 +93,10 @@ def noise_rl_runs(policy_dir: Path, log=print) -> tuple[list["Run"], Optional[Co
             continue
         _, c, params, seeds, meta = load_policy(path)
         ctrl = ctrl or c
-        extra = (("actor", "mlp"), ("policy", to_dict(path.resolve())), ("noise_trained", True),
+        extra = (("policy", to_dict(path.resolve())), ("noise_trained", True),
                  ("memory", v.history), ("train_noise", meta["train"]["obs_noise"]),
                  ("randomize", meta["train"]["randomize"]))
-        runs += [Run(v.name, "rl_noise", v.obs, v.v_max, jax.tree_util.tree_map(lambda x: x[i], params),
+        runs += [Run(v.key, "rl_noise", jax.tree_util.tree_map(lambda x: x[i], params),
                      seed=s, extra=extra) for i, s in enumerate(seeds)]
     return runs, ctrl
 
@@ -124,18 +124,15 @@ def bank(members: Sequence[Controller]) -> Controller:
 
 @dataclasses.dataclass(frozen=True)
 class Run:
-    label: str  # the row name before " | condition"
-    kind: str  # a bank member: one of KINDS
-    obs: str
-    v_max: Optional[float]
+    key: results.RowKey  # the row it is one run of (its label: the name before " | condition")
+    kind: str  # a bank member: one of KINDS (the noise-trained policies are RL rows too)
     params: object
     seed: int = 0
     extra: tuple = ()  # (key, value) pairs for the row
 
     @property
-    def controller(self) -> str:
-        """The row's controller: the noise-trained policies are RL rows too."""
-        return "rl" if self.kind.startswith("rl") else self.kind
+    def v_max(self) -> Optional[float]:
+        return self.key.cap
 
 
 KINDS = ("pid", "pid_filtered", "lqr", "lqg", "rl", "rl_noise")
@@ -150,15 +147,15 @@ def controllers(env_cfg: EnvConfig, fpid: dict, policy_path: Path, pid_gains_pat
     loaded = committed.load(policy_path, pid_gains_path, lqr_gains_path)
     rl, pid_m, lqr_m = committed.suite(env_cfg, loaded)
     gains = lambda x: (("gains", {f.name: float(getattr(x, f.name)) for f in dataclasses.fields(x)}),)
-    out = [Run(pid_m.label, "pid", "pid", pid_m.v_max, pid_m.params, extra=gains(pid_m.params))]
-    out += [Run(results.row_name("pid_filtered", c), "pid_filtered", "pid", c, fpid[c],
+    out = [Run(pid_m.key, "pid", pid_m.params, extra=gains(pid_m.params))]
+    out += [Run(results.RowKey.of("pid_filtered", "pid", c), "pid_filtered", fpid[c],
                 extra=gains(fpid[c])) for c in sorted(fpid)]
-    out.append(Run(lqr_m.label, "lqr", "full", lqr_m.v_max, lqr_m.params))
+    out.append(Run(lqr_m.key, "lqr", lqr_m.params))
     lqg = lqg_params(lqr_design.load_model(lqr_gains_path), loaded.lqr_gains)
-    out += [Run(results.row_name("lqg", c, "full"), "lqg", "full", c, lqg[c],
+    out += [Run(results.RowKey.of("lqg", "full", c), "lqg", lqg[c],
                 extra=(("design_noise", DESIGN_NOISE),)) for c in sorted(lqg)]
-    rl_extra = (("actor", "mlp"), ("policy", to_dict(Path(policy_path).resolve())))  # Table I's MLP
-    out += [Run(rl.label, "rl", "full", rl.v_max, jax.tree_util.tree_map(lambda x: x[i], rl.params),
+    rl_extra = (("policy", to_dict(Path(policy_path).resolve())),)  # Table I's MLP
+    out += [Run(rl.key, "rl", jax.tree_util.tree_map(lambda x: x[i], rl.params),
                 seed=s, extra=rl_extra) for i, s in enumerate(rl.seeds)]
     members = {"pid": pid_m.controller, "pid_filtered": FILTERED_CONTROLLER(env_cfg.task.dt),
                "lqr": lqr_m.controller, "lqg": lqr.make_lqg_controller(), "rl": rl.controller}
@@ -196,17 +193,16 @@ def evaluate_grid(env: BallBeamEnv, ctrl: Controller, params, caps, conds, eval_
 
 
 def table_rows(runs: Sequence[Run], per_ep: dict, conds) -> list[dict]:
-    """One row per controller and condition; the RL seeds of a label make one row."""
+    """One row per controller and condition; the RL seeds of a row key make one row."""
     rows = []
-    for label in dict.fromkeys(r.label for r in runs):
-        idx = [i for i, r in enumerate(runs) if r.label == label]
+    for key in dict.fromkeys(r.key for r in runs):
+        idx = [i for i, r in enumerate(runs) if r.key == key]
         r0 = runs[idx[0]]
         for j, c in enumerate(conds):
             per_seed = [summarize({k: v[i, j] for k, v in per_ep.items()}) for i in idx]
-            rows.append(results.make_row(
-                f"{label} | {c.name}", r0.controller, r0.obs, r0.v_max, [runs[i].seed for i in idx],
-                per_seed, noise=c.noise, delay=c.delay, condition=c.name,
-                controller_label=label, **dict(r0.extra)))
+            rows.append(results.key_row(
+                key, [runs[i].seed for i in idx], per_seed, condition=c.name, noise=c.noise,
+                delay=c.delay, **dict(r0.extra)))
     return rows
 
 

@@ -255,7 +255,7 @@ def rl_group(loaded: Committed, n_seeds: Optional[int] = None) -> Group:
     params = jax.tree_util.tree_map(lambda x: x[:len(seeds)], loaded.rl_params)
     task = loaded.rl_env.cfg.task
     cap = VelocityCap.parse(task.v_max).limit
-    row = Row(results.row_name("rl", task.v_max, task.obs), "rl", task.obs, task.v_max,
+    row = Row(results.RowKey.of("rl", task.obs, task.v_max).label, "rl", task.obs, task.v_max,
               seeds, tuple(range(len(seeds))))
     return Group(loaded.rl_env, loaded.rl, params, np.full(len(seeds), cap, np.float32), (row,))
 
@@ -266,7 +266,7 @@ def pid_group(env_cfg: EnvConfig, gains: dict, caps=PID_CAPS) -> Group:
     if missing:
         raise ConfigError(f"no PID gains for v_max {missing}: run `make tune-pid`")
     env = pid_env(env_cfg)
-    rows = tuple(Row(results.row_name("pid", c), "pid", "pid", c, [0], (i,))
+    rows = tuple(Row(results.RowKey.of("pid", "pid", c).label, "pid", "pid", c, [0], (i,))
                  for i, c in enumerate(caps))
     return Group(env, CONTROLLER(env.cfg.task.dt), _stack([gains[c] for c in caps]),
                  limits(caps), rows)
@@ -276,7 +276,7 @@ def lqr_group(env_cfg: EnvConfig, gains: dict, cap: float) -> Group:
     """LQR's committed gain at the RL row's cap (Table III's row at that cap)."""
     if cap not in gains:
         raise ConfigError(f"no LQR gains for the RL cap v_max {cap}: run `make lqr`")
-    row = Row(results.row_name("lqr", cap, "full"), "lqr", "full", cap, [0], (0,))
+    row = Row(results.RowKey.of("lqr", "full", cap).label, "lqr", "full", cap, [0], (0,))
     return Group(full_env(env_cfg, VelocityCap.parse(cap)), lqr.make_controller(),
                  jnp.asarray(gains[cap])[None], limits([cap]), (row,))
 

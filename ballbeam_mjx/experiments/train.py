@@ -81,9 +81,9 @@ def evaluate_runs(res: training.TrainResult, eval_cfg: EvalConfig):
     episodes = [{k: np.asarray(v[s]) for k, v in per_ep.items()} for s in range(res.runs.n)]
     per_run = [summarize(ep) for ep in episodes]
     ns, steps = len(res.runs.seeds), res.history["env_steps"][-1] if res.history["env_steps"] else 0
-    rows = [results.make_row(v.name, "rl", v.obs, v.v_max, res.runs.seeds,
-                             per_run[i * ns:(i + 1) * ns], episodes=episodes[i * ns:(i + 1) * ns],
-                             env_steps_per_seed=steps, actor=v.actor, **_learned(res, i, ns))
+    rows = [results.key_row(v.key, res.runs.seeds, per_run[i * ns:(i + 1) * ns],
+                            episodes=episodes[i * ns:(i + 1) * ns], env_steps_per_seed=steps,
+                            **_learned(res, i, ns))
             for i, v in enumerate(res.runs.variants)]
     traces = jax.tree_util.tree_map(np.asarray, traces)
     k = example_episode(traces["e"][0])

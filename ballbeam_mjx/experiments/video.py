@@ -36,7 +36,8 @@ def pick_controller(name: str, env_cfg: EnvConfig, policy_path: Path, pid_gains_
     if name not in CONTROLLERS:
         raise ConfigError(f"unknown controller {name!r}: choose from {', '.join(CONTROLLERS)}")
     loaded = controllers.load(policy_path, pid_gains_path, lqr_gains_path)
-    label, ctrl, params, cap, seeds = controllers.suite(env_cfg, loaded)[CONTROLLERS.index(name)]
+    key, ctrl, params, cap, seeds = controllers.suite(env_cfg, loaded)[CONTROLLERS.index(name)]
+    label = key.label
     if seeds is not None:
         params = jax.tree_util.tree_map(lambda x: x[0], params)
         label = f"{label}, seed {seeds[0]}"
