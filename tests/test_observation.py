@@ -96,3 +96,20 @@ def test_layout_and_the_one_selection():
     stacked = observation.actor_input(frames, jnp.stack([pid.mask()] * 2), pid.indices)
     np.testing.assert_array_equal(stacked, jnp.concatenate([o[:3], 2 * o[:3]]))
     assert jax.jit(lambda x: observation.actor_input(x, pid.mask(), pid.indices))(o).shape == (3,)
+
+
+def test_stored_configs_read_the_old_field_name():
+    """Policy sidecars and checkpoints written before the spec hold task.obs_mode: read as
+    task.obs (config.RENAMED), written as task.obs."""
+    import json
+    from ballbeam_mjx import checkpoint, config, policy
+    from ballbeam_mjx.results import POLICY_DIR
+    side = json.loads((POLICY_DIR / "table2_mlp_pid_vmax0.1.json").read_text())
+    assert side["env"]["task"]["obs_mode"] == "pid"  # the committed file, as written then
+    cfg = policy.env_cfg_from_dict(side["env"])
+    assert cfg.task.obs == "pid" and "obs_mode" not in config.to_dict(cfg.task)
+    assert config.current_names("task", {"obs_mode": "pid", "obs": "full"}) == {"obs": "full"}
+    old = {"env": {"task": {"obs_mode": "pid", "v_max": 0.5}}, "train": {}}
+    assert checkpoint._current(old) == {"env": {"task": {"obs": "pid", "v_max": 0.5}}, "train": {}}
+    s = config.apply_overrides(config.EnvConfig(), ["task.obs_mode=pid"])
+    assert s.task.obs == "pid"
