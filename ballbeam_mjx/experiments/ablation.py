@@ -28,9 +28,9 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from .. import results, rpo, training
-from ..config import FULL_OBS_NAMES, OBS_MODES, ConfigError, EnvConfig, EvalConfig, shown
-from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, PID_CAPS, RL_V_MAX
+from .. import observation, results, rpo, training
+from ..config import ConfigError, EnvConfig, EvalConfig, shown
+from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, PID_CAPS
 from ..design import pid_search
 from ..training import Variant
 from . import plots, report
@@ -64,10 +64,9 @@ def table2(gains: Optional[dict] = None) -> tuple[Variant, ...]:
 
 
 # Beyond the paper (docs/beyond.md, table3.json): which signal carries the advantage? PID's inputs,
-# then + v_rz, + theta and omega, + v_b, then the full 8 (adds a_prev), all at the Table I
+# then + v_rz, + theta and omega, + v_b, then the whole vector (adds a_prev), all at the Table I
 # row's cap and training (no curriculum), one vmapped program (subsets as masks).
-OBS_SUBSETS = tuple(Variant(o, RL_V_MAX, None)
-                    for o in ("pid", "pid+vz", "pid+vz+beam", "pid+vz+beam+vb", "full"))
+OBS_SUBSETS = tuple(Variant(o) for o in observation.ABLATION_ORDER)  # the RL row's cap
 HYPOTHESES = ("H1", "H2", "H3")
 
 
@@ -96,6 +95,7 @@ def _conditions_for(h: Optional[str], gains: Optional[dict]) -> tuple[Variant, .
     raise ConfigError(f"unknown hypothesis {h!r}: choose H1, H2, H3, all or obs")
 
 
+CRITIC = f"privileged (full {observation.SIZE})"  # what the rows say the critic reads
 # Config entries that do not change what a run learns or how it is evaluated.
 _NOT_TRAINING = {"mjcf_path", "iterations_per_call", "eval_episodes", "checkpoint_every"}
 
@@ -124,7 +124,7 @@ def reference_row(cond: Variant, table_path: Path, env_cfg: EnvConfig,
     for row in rows:
         prov = row.get("provenance") or {}
         got = prov.get("config") or {}
-        if (row.get("name") == cond.name and row.get("seeds") == train_cfg.seeds
+        if (results.row_key(row) == cond.key and row.get("seeds") == train_cfg.seeds
                 and prov.get("git_commit") == commit and not commit.endswith("+dirty")
                 and commit != "unknown"
                 and _training_config({k: got.get(k) for k in want}) == want):
@@ -134,8 +134,8 @@ def reference_row(cond: Variant, table_path: Path, env_cfg: EnvConfig,
 
 def _annotate(row: dict, cond: Variant) -> dict:
     """What an ablation row says beyond the metrics: curriculum, critic, actor inputs."""
-    return dict(row, curriculum=cond.curriculum, critic="privileged (full 8)",
-                actor_inputs=[FULL_OBS_NAMES[i] for i in OBS_MODES[cond.obs]])
+    return dict(row, curriculum=cond.curriculum, critic=CRITIC,
+                actor_inputs=list(observation.subset(cond.obs).fields))
 
 
 def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
@@ -155,8 +155,8 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
     rows, panels, reused = [], [], []
     if reuse_from is not None:
         reused = _reused(conditions, reuse_from, env_cfg, train_cfg, eval_cfg, log)
-        names = {r["name"] for r in reused}
-        conditions = [c for c in conditions if c.name not in names]
+        keys = {results.row_key(r) for r in reused}
+        conditions = [c for c in conditions if c.key not in keys]
     for group in training.groups(conditions):
         log(f"== RL, {[(c.obs, c.v_max) for c in group]}, curriculum {group[0].curriculum}")
         sub = group[0].obs if len({c.obs for c in group}) == 1 else "subsets"

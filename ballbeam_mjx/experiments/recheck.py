@@ -16,9 +16,9 @@ from typing import Optional, Sequence
 import dataclasses
 
 import jax.numpy as jnp
-import numpy as np
 
 from .. import results
+from ..cap import VelocityCap
 from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
 from ..control import lqr, pid
 from ..design.pid_search import CONTROLLER
@@ -71,7 +71,7 @@ def _row_env(row: dict, obs: str) -> BallBeamEnv:
     env_cfg = (row.get("provenance") or {}).get("config", {}).get("env")
     env_cfg = env_cfg_from_dict(env_cfg) if env_cfg else EnvConfig()
     return BallBeamEnv(dataclasses.replace(env_cfg, task=dataclasses.replace(
-        env_cfg.task, obs_mode=obs)))
+        env_cfg.task, obs=obs)))
 
 
 def reevaluate(row: dict, eval_cfg: EvalConfig) -> dict:
@@ -84,7 +84,7 @@ def reevaluate(row: dict, eval_cfg: EvalConfig) -> dict:
         per_ep, _ = evaluate(env, ctrl, params, eval_cfg, batch_params=True)
         per_seed = [summarize({k: v[i] for k, v in per_ep.items()}) for i in range(len(seeds))]
         return {k: results.stat([s[k] for s in per_seed])["mean"] for k in results.METRIC_KEYS}
-    v_max = np.inf if row["v_max"] is None else row["v_max"]
+    v_max = VelocityCap.parse(row["v_max"]).limit
     if row["controller"] == "pid":
         env = _row_env(row, "pid")
         g = row["gains"]
@@ -103,9 +103,10 @@ def stale_copy(row: dict, results_dir: Path) -> Optional[str]:
         rows = json.loads((Path(results_dir) / table).read_text())["rows"]
     except (OSError, ValueError, KeyError):
         return f"its source {table} is missing"
-    src = next((r for r in rows if r.get("name") == row["name"] and "source" not in r), None)
+    key = results.row_key(row)
+    src = next((r for r in rows if results.row_key(r) == key and "source" not in r), None)
     if src is None:
-        return f"{table} has no row {row['name']!r}"
+        return f"{table} has no row {key.label!r}"
     commit = lambda r: (r.get("provenance") or {}).get("git_commit")
     if commit(src) != commit(row):
         return f"made at {commit(row)}, {table}'s row at {commit(src)}"

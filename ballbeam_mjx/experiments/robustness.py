@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import randomize, results, sensing
+from ..cap import VelocityCap
 from ..config import ConfigError, EnvConfig, EvalConfig
 from ..env import BallBeamEnv
 from ..design.controllers import load, suite
@@ -63,7 +64,7 @@ MODEL_FIELDS = randomize.MODEL_FIELDS
 def _env(env_cfg: EnvConfig, cond: Condition) -> BallBeamEnv:
     ph = env_cfg.physics
     ph = dataclasses.replace(ph, **{f: getattr(ph, f) * s for f, s in cond.physics})
-    return full_env(dataclasses.replace(env_cfg, physics=ph), env_cfg.task.v_max)
+    return full_env(dataclasses.replace(env_cfg, physics=ph))
 
 
 def stack_conditions(env_cfg: EnvConfig, conds, eval_cfg: EvalConfig):
@@ -93,7 +94,7 @@ def evaluate_suite(env_cfg: EnvConfig, controller, params, v_max, eval_cfg: Eval
     env, fields, states, dists, keys = stack_conditions(env_cfg, conds, eval_cfg)
     axes = (EPISODES, along("state", "disturbance", "key", "model"))
     axes += (along("params"),) if batch_params else ()
-    v_max = jnp.float32(np.inf if v_max is None else v_max)
+    v_max = jnp.float32(VelocityCap.parse(v_max).limit)
     out = program(env, controller, eval_cfg, axes)(params, v_max, states, dists, keys, fields)[0]
     return jax.tree_util.tree_map(np.asarray, out)
 
@@ -104,21 +105,19 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, table_path: Path, fig_path: Op
     t0 = time.time()
     rows, sr = [], []
     members = suite(env_cfg, load(policy_path, pid_gains_path, lqr_gains_path))
-    for label, ctrl, params, cap, seeds in members:
+    for key, ctrl, params, cap, seeds in members:
         t1 = time.time()
         per_ep = evaluate_suite(env_cfg, ctrl, params, cap, eval_cfg, conds,
                                 batch_params=seeds is not None)
         if seeds is None:
             per_ep = {k: v[None] for k, v in per_ep.items()}
-        log(f"  {label}: {len(conds)} conditions x {eval_cfg.episodes} episodes"
+        log(f"  {key.label}: {len(conds)} conditions x {eval_cfg.episodes} episodes"
             f" x {per_ep['SR'].shape[0]} run(s) in {time.time() - t1:.1f} s")
         sr.append([])
         for j, c in enumerate(conds):
             per_seed = [summarize({k: v[s, j] for k, v in per_ep.items()})
                         for s in range(per_ep["SR"].shape[0])]
-            row = results.make_row(f"{label} | {c.name}", ctrl.name, "full" if ctrl.name != "pid" else "pid",
-                                   cap, seeds or [0], per_seed, condition=c.name,
-                                   controller_label=label)
+            row = results.key_row(key, seeds or [0], per_seed, condition=c.name)
             rows.append(row)
             sr[-1].append(row["SR"]["mean"])
     prov = results.provenance({"env": env_cfg, "eval": eval_cfg,

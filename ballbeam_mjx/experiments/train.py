@@ -16,6 +16,7 @@ import jax
 import numpy as np
 
 from .. import checkpoint, faults, results, rpo, runlock, training
+from ..cap import VelocityCap
 from ..config import EnvConfig, EvalConfig, to_dict
 from ..constants import MONITOR_SEED
 from ..evaluate import evaluate, example_episode, summarize
@@ -80,9 +81,9 @@ def evaluate_runs(res: training.TrainResult, eval_cfg: EvalConfig):
     episodes = [{k: np.asarray(v[s]) for k, v in per_ep.items()} for s in range(res.runs.n)]
     per_run = [summarize(ep) for ep in episodes]
     ns, steps = len(res.runs.seeds), res.history["env_steps"][-1] if res.history["env_steps"] else 0
-    rows = [results.make_row(v.name, "rl", v.obs, v.v_max, res.runs.seeds,
-                             per_run[i * ns:(i + 1) * ns], episodes=episodes[i * ns:(i + 1) * ns],
-                             env_steps_per_seed=steps, actor=v.actor, **_learned(res, i, ns))
+    rows = [results.key_row(v.key, res.runs.seeds, per_run[i * ns:(i + 1) * ns],
+                            episodes=episodes[i * ns:(i + 1) * ns], env_steps_per_seed=steps,
+                            **_learned(res, i, ns))
             for i, v in enumerate(res.runs.variants)]
     traces = jax.tree_util.tree_map(np.asarray, traces)
     k = example_episode(traces["e"][0])
@@ -171,7 +172,7 @@ def policy_file_name(table: str, v: training.Variant) -> str:
     """The policy file of a table's row, e.g. table2_linear_pid_vmax0.1.msgpack,
     table5_mlp_pid_vmax0.5_memory4.msgpack, table2_pid_pid_vmax0.3_from-the-searched-gains
     .msgpack (RL-PID rows differ by their start, named by the tag)."""
-    cap = "nocap" if v.v_max is None else f"vmax{v.v_max:g}"
+    cap = VelocityCap.parse(v.v_max).slug
     memory = f"_memory{v.history}" if v.history else ""
     start = "_" + re.sub(r"[^a-z0-9]+", "-", v.tag.lower()).strip("-") if v.pid_start else ""
     return f"{table}_{v.actor}_{v.obs.replace('+', '-')}_{cap}{memory}{start}.msgpack"

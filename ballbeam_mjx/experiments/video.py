@@ -16,6 +16,7 @@ import jax
 import mujoco
 import numpy as np
 
+from ..cap import VelocityCap
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..design import controllers
 from ..design.envs import full_env
@@ -35,7 +36,8 @@ def pick_controller(name: str, env_cfg: EnvConfig, policy_path: Path, pid_gains_
     if name not in CONTROLLERS:
         raise ConfigError(f"unknown controller {name!r}: choose from {', '.join(CONTROLLERS)}")
     loaded = controllers.load(policy_path, pid_gains_path, lqr_gains_path)
-    label, ctrl, params, cap, seeds = controllers.suite(env_cfg, loaded)[CONTROLLERS.index(name)]
+    key, ctrl, params, cap, seeds = controllers.suite(env_cfg, loaded)[CONTROLLERS.index(name)]
+    label = key.label
     if seeds is not None:
         params = jax.tree_util.tree_map(lambda x: x[0], params)
         label = f"{label}, seed {seeds[0]}"
@@ -45,12 +47,12 @@ def pick_controller(name: str, env_cfg: EnvConfig, policy_path: Path, pid_gains_
 def video_env(env_cfg: EnvConfig):
     """Every controller runs in the full-observation env (each selects what it reads), at
     the settings' own cap (each trajectory sets its controller's)."""
-    return full_env(env_cfg, env_cfg.task.v_max)
+    return full_env(env_cfg)
 
 
 def trajectory(env, pick: Pick, p_b0: float, seconds: float, eval_cfg: EvalConfig = EvalConfig()):
     """(metrics, traces) of one episode from p_b0, the qpos trace included (evaluate.rollouts)."""
-    v_max = np.inf if pick.v_max is None else pick.v_max
+    v_max = VelocityCap.parse(pick.v_max).limit
     m, tr = rollouts(env, pick.controller, pick.params, [p_b0], seconds, v_max=v_max,
                      eval_cfg=eval_cfg, keep_qpos=True)
     return ({k: float(v[0]) for k, v in m.items()},
