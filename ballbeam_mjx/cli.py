@@ -377,7 +377,7 @@ def cmd_ablation(args, s: Settings) -> None:
                            results.RUNS_DIR / f"ablation_{preset}", policy_dir=out / "policies",
                            stop=stop)
     print("\n".join(ablation.verdict_lines(args.hypothesis, doc, cfg, preset, table,
-                                            names=[c.name for c in conditions])))
+                                            keys=[c.key for c in conditions])))
 
 
 def _conditions(text: Optional[str]):

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from ballbeam_mjx import training
+from ballbeam_mjx import results, training
 from ballbeam_mjx.design import pid_search
 from ballbeam_mjx.experiments import ablation, recheck, report
 from ballbeam_mjx.cli import main
@@ -231,7 +231,7 @@ def test_the_ablation_ends_with_this_runs_rows_only(tmp_path):
     doc = {"rows": [h1, mlp]}
     cfg = training.rpo.TrainConfig(num_seeds=1, total_env_steps=1_000_000)
     lines = ablation.verdict_lines("H2", doc, cfg, "cpu", tmp_path / "table2.json",
-                                   names=[mlp["name"]])
+                                   keys=[results.row_key(mlp)])
     text = "\n".join(lines)
     assert mlp["name"] in text and h1["name"] not in text
     assert "900,000 env steps per run" in text and "**H2**" in text

@@ -64,7 +64,6 @@ def test_successive_halving_keeps_the_best_of_each_rung(monkeypatch):
     """Rungs score the best of the rung before on more episodes; the last rung's episodes
     are stage 2's (the refinement's). With a score that is a known function of the gains,
     the survivors of every rung are that rung's best, and the pool is the last rung's."""
-    import numpy as np
     from ballbeam_mjx.design import pid_search as ps
     calls = []
 

@@ -206,16 +206,17 @@ ANSWERS = {"H1": (0,), "H2": (1,), "H3": (2,), "all": (0, 1), "obs": (2,)}  # re
 
 
 def verdict_lines(h: str, doc: dict, cfg: rpo.TrainConfig, preset: str, table_path: Path,
-                  committed: Path = results.RESULTS_DIR, names=None) -> list[str]:
+                  committed: Path = results.RESULTS_DIR, keys=None) -> list[str]:
     """The end of ``make ablation H=h``: this run's rows beside the committed rows they are
     judged against (Table I's searched PID), the hypothesis's verdict computed as the
     report computes it (report.hypotheses: this run's rows in place of the committed
-    table), its budget and seeds, and where the table went. ``names``: this run's
-    conditions (default every row of ``doc``); rows an earlier run merged into the same
-    file are neither shown nor judged."""
+    table), its budget and seeds, and where the table went. ``keys``: this run's
+    conditions' row keys (default every row of ``doc``); rows an earlier run merged into
+    the same file are neither shown nor judged."""
     h = "all" if h in (None, "") else h
-    if names is not None:
-        doc = dict(doc, rows=[r for r in doc["rows"] if r["name"] in set(names)])
+    if keys is not None:
+        keys = set(keys)
+        doc = dict(doc, rows=[r for r in doc["rows"] if results.row_key(r) in keys])
     load = lambda name: report._load(Path(committed) / name)
     t1 = load("table1.json")
     t2, t3 = (load("table2.json"), doc) if h in ("H3", "obs") else (doc, load("table3.json"))
