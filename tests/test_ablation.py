@@ -136,19 +136,6 @@ def _tables(rlpid_sr, mlp_sr, subsets_sr=(80.0, 100.0), cont=5.0, linear_sr=(50.
     return t1, t2, t3
 
 
-def test_recheck_tolerance_scales_with_a_large_se():
-    """A diverging row (SE hundreds of mm) may move by what a few episodes can move it;
-    a row near the goal keeps the absolute allowance, and SR's stays fixed."""
-    far = 300.0
-    inside = far * recheck.FLIP_SHARE * 0.9
-    assert recheck.within("SE_mm", far + inside, far)
-    assert not recheck.within("SE_mm", far + 2 * inside, far)
-    near = 1.0
-    assert recheck.within("SE_mm", near + 0.9 * recheck.TOLERANCE["SE_mm"], near)
-    assert not recheck.within("SE_mm", near + 2 * recheck.TOLERANCE["SE_mm"], near)
-    assert not recheck.within("SR", 2 * recheck.TOLERANCE["SR"], 0.0)
-
-
 def test_report_verdicts_paper_shape():
     """The paper's outcome: neither tuning nor the nonlinear map helps, information does.
     With no cap every controller fails: that cap carries no verdict."""
@@ -195,6 +182,14 @@ def test_failed_trainings_carry_no_verdict():
     not_all = dict(t2["rows"][0], FR={"mean": 60.0, "per_seed": [100.0, 100.0, 100.0, 0.0, 100.0]})
     assert not report.training_failed(not_all)  # one seed works: a finding, not a failure
     assert not report.training_failed(dict(t1["rows"][0], FR={"mean": 100.0, "per_seed": [100.0]}))
+    # Every MLP row failed: no cap is judged, so H2 has no verdict (not "supported").
+    for r in t2["rows"]:
+        if r["actor"] == "mlp":
+            r["FR"] = {"mean": 100.0, "per_seed": [100.0] * 5}
+    h2 = report.hypotheses(t1, t2, t3)[1]
+    assert h2.startswith("**H2** (a nonlinear map of the same inputs is the advantage) has no "
+                         "verdict. Per cap, the MLP vs the best linear controller on the same "
+                         "inputs: v_max 0.1: no verdict (the MLP's training failed);"), h2
 
 
 def test_verdicts_that_the_interval_change_moved_are_listed():

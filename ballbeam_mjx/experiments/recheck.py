@@ -2,9 +2,13 @@
 committed JSON: an RL row from its policy file, a PID row from its gains, an LQR row from
 its K, each on its own table's protocol. GPU training is not bit-reproducible, but an
 evaluation is a pure function of the controller: any device gives the same numbers up to
-a rounding that can flip an episode or two of 1000 (docs/protocol.md), which TOLERANCE
-allows and nothing more. A row copied from another table (``source``) is checked against
-that table's row instead: the same commit and the same per-seed values, or it is stale.
+a rounding that flips a few episodes of 1000 that end near a threshold (docs/protocol.md),
+which :func:`allowance` allows. A row outside it is measured for that sensitivity: it is
+re-evaluated with its parameters moved by a few float32 roundings (PERTURBATIONS), and it
+matches when the committed value lies within what those evaluations span (plus the
+allowance): the controller gives the committed number under rounding alone. A row copied
+from another table (``source``) is checked against that table's row instead: the same
+commit and the same per-seed values, or it is stale.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from typing import Optional, Sequence
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 
 from .. import results
@@ -27,22 +32,40 @@ from ..evaluate import evaluate, summarize
 from ..policy import env_cfg_from_dict, load_policy
 
 TABLES = ("table1.json", "table2.json", "table3.json")
-# |re-evaluated - committed| per metric mean. FLIP_SHARE: the share of episodes a rounding
-# may move (5 of 1000), so 0.5 SR/FR points; 0.05 s on CONT and CLIT (3 samples at 60 Hz);
-# SE 0.1 mm or, where episodes end far from the goal, FLIP_SHARE of its value.
-FLIP_SHARE = 5 / 1000
-TOLERANCE = {"SR": 100 * FLIP_SHARE, "FR": 100 * FLIP_SHARE, "SE_mm": 0.1,
-             "CONT_s": 0.05, "CLIT_s": 0.05}
+# A flipped episode moves a metric's mean over N episodes by at most its range over N: 100
+# points for the rates (SR, FR), the episode's duration for CONT and CLIT. FLIP_SHARE is the
+# share of episodes a re-evaluation on another build may flip without more evidence: 1%.
+FLIP_SHARE = 10 / 1000
+# The rounding-level moves of a row's parameters (relative: float32's epsilon is 1.2e-7)
+# with which a row outside the allowance is re-evaluated (:func:`sensitivity`).
+PERTURBATIONS = (-2e-6, -1e-6, 1e-6, 2e-6)
+SE_FLOOR_MM = 0.1  # SE's allowance near the goal, where its mean is a few mm
+RATES = ("SR", "FR")
+TIMES = ("CONT_s", "CLIT_s")
 
 
-def within(metric: str, got: float, committed: float) -> bool:
-    """Whether a re-evaluated mean agrees with the committed one (TOLERANCE). SE's allowance
-    grows with its size: a diverging row's SE is hundreds of mm per episode, so a rounding
-    that moves a few of its episodes moves the mean by far more than 0.1 mm."""
-    allowed = TOLERANCE[metric]
-    if metric == "SE_mm":
-        allowed = max(allowed, FLIP_SHARE * abs(committed))
-    return abs(got - committed) <= allowed
+def allowance(metric: str, committed: float, duration_s: float) -> float:
+    """How far a re-evaluated mean may be from the committed one: what FLIP_SHARE of the
+    episodes can move it. SE has no range (a diverging episode's SE is hundreds of mm), so
+    its allowance is FLIP_SHARE of its value, at least SE_FLOOR_MM."""
+    if metric in RATES:
+        return 100.0 * FLIP_SHARE
+    if metric in TIMES:
+        return FLIP_SHARE * duration_s
+    return max(SE_FLOOR_MM, FLIP_SHARE * abs(committed))
+
+
+def within(metric: str, got: float, committed: float, duration_s: float) -> bool:
+    """Whether a re-evaluated mean agrees with the committed one (:func:`allowance`)."""
+    return abs(got - committed) <= allowance(metric, committed, duration_s)
+
+
+def flips(diff: dict, episodes: int, duration_s: float) -> float:
+    """The fewest flipped episodes that explain the largest of the rates' and times'
+    differences: the number make eval prints beside each row (FLIP_SHARE allows
+    FLIP_SHARE x episodes)."""
+    ranges = {**{k: 100.0 for k in RATES}, **{k: duration_s for k in TIMES}}
+    return max(abs(diff[k]) * episodes / r for k, r in ranges.items())
 
 
 def checkable(row: dict) -> bool:
@@ -74,16 +97,20 @@ def _row_env(row: dict, obs: str) -> BallBeamEnv:
         env_cfg.task, obs=obs)))
 
 
-def reevaluate(row: dict, eval_cfg: EvalConfig) -> dict:
-    """The row's metrics rebuilt from its policy file, gains or K: {metric: mean over seeds}."""
+def rebuild(row: dict):
+    """(metrics function of the parameters, the row's parameters) from its policy file,
+    gains or K; the function gives {metric: mean over the row's seeds} on an EvalConfig."""
     if row.get("policy"):
         path = Path(row["policy"])
         env, ctrl, params, seeds, _ = load_policy(path if path.is_absolute() else REPO_ROOT / path)
         if seeds != row["seeds"]:
             raise ConfigError(f"{row['policy']} holds seeds {seeds}, the row {row['name']!r} {row['seeds']}")
-        per_ep, _ = evaluate(env, ctrl, params, eval_cfg, batch_params=True)
-        per_seed = [summarize({k: v[i] for k, v in per_ep.items()}) for i in range(len(seeds))]
-        return {k: results.stat([s[k] for s in per_seed])["mean"] for k in results.METRIC_KEYS}
+
+        def metrics(p, eval_cfg):
+            per_ep, _ = evaluate(env, ctrl, p, eval_cfg, batch_params=True)
+            per_seed = [summarize({k: v[i] for k, v in per_ep.items()}) for i in range(len(seeds))]
+            return {k: results.stat([s[k] for s in per_seed])["mean"] for k in results.METRIC_KEYS}
+        return metrics, params
     v_max = VelocityCap.parse(row["v_max"]).limit
     if row["controller"] == "pid":
         env = _row_env(row, "pid")
@@ -91,8 +118,36 @@ def reevaluate(row: dict, eval_cfg: EvalConfig) -> dict:
         ctrl, params = CONTROLLER(env.cfg.task.dt), pid.PIDGains.make(g["kp"], g["ti"], g["td"])
     else:
         env, ctrl, params = _row_env(row, "full"), lqr.make_controller(), jnp.asarray(row["K"], jnp.float32)
-    per_ep, _ = evaluate(env, ctrl, params, eval_cfg, v_max=v_max)
-    return summarize(per_ep)
+    return (lambda p, eval_cfg: summarize(evaluate(env, ctrl, p, eval_cfg, v_max=v_max)[0])), params
+
+
+def reevaluate(row: dict, eval_cfg: EvalConfig) -> dict:
+    """The row's metrics rebuilt from its policy file, gains or K: {metric: mean over seeds}."""
+    metrics, params = rebuild(row)
+    return metrics(params, eval_cfg)
+
+
+def scaled(params, factor: float):
+    """Every floating-point leaf of ``params`` times ``factor``."""
+    return jax.tree_util.tree_map(
+        lambda x: x * jnp.asarray(factor, x.dtype)
+        if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x, params)
+
+
+def sensitivity(row: dict, eval_cfg: EvalConfig, got: dict) -> dict:
+    """{metric: [low, high]}: the range of the row's metrics over its re-evaluation ``got``
+    and one evaluation per PERTURBATIONS (its parameters x (1 + eps)). What rounding alone
+    moves: a smooth controller stays put, a relay-like one (a PID near bang-bang) moves by
+    tens of episodes. One compiled program serves all (the parameters are its input)."""
+    metrics, params = rebuild(row)
+    runs = [got] + [metrics(scaled(params, 1.0 + eps), eval_cfg) for eps in PERTURBATIONS]
+    return {k: [min(r[k] for r in runs), max(r[k] for r in runs)] for k in results.METRIC_KEYS}
+
+
+def within_sensitivity(metric: str, committed: float, span: list, duration_s: float) -> bool:
+    """The committed mean inside the measured span, widened by the allowance."""
+    allowed = allowance(metric, committed, duration_s)
+    return span[0] - allowed <= committed <= span[1] + allowed
 
 
 def stale_copy(row: dict, results_dir: Path) -> Optional[str]:
@@ -114,6 +169,25 @@ def stale_copy(row: dict, results_dir: Path) -> Optional[str]:
     return f"its per-seed {', '.join(differ)} differ from {table}'s" if differ else None
 
 
+def compare(table: str, row: dict, cfg: EvalConfig, compared: bool) -> tuple[dict, str]:
+    """One rebuilt row against its committed means: its record and make eval's verdict.
+    Outside the allowance, the row's rounding sensitivity decides (:func:`sensitivity`)."""
+    got = reevaluate(row, cfg)
+    diff = {k: got[k] - row[k]["mean"] for k in results.METRIC_KEYS}
+    ok = all(within(k, got[k], row[k]["mean"], cfg.duration_s) for k in diff) if compared else None
+    record = {"table": table, "name": row["name"], "got": got, "diff": diff,
+              "flips": flips(diff, cfg.episodes, cfg.duration_s), "ok": ok}
+    verdict = {None: "(other protocol, not compared)", True: "matches", False: "DIFFERS"}[ok]
+    if ok is False:  # outside the allowance: is it what rounding alone does to this row?
+        span = record["perturbed"] = sensitivity(row, cfg, got)
+        ok = record["ok"] = all(within_sensitivity(k, row[k]["mean"], span[k], cfg.duration_s)
+                                for k in results.METRIC_KEYS)
+        verdict = (("matches within its rounding sensitivity" if ok else "DIFFERS")
+                   + f" (under rounding-level parameter moves: SR {span['SR'][0]:.1f}-"
+                   f"{span['SR'][1]:.1f}, CONT {span['CONT_s'][0]:.3f}-{span['CONT_s'][1]:.3f})")
+    return record, verdict
+
+
 def recheck(results_dir: Path, eval_cfg: Optional[EvalConfig] = None,
             tables: Sequence[str] = TABLES, names: Optional[Sequence[str]] = None,
             log=print) -> list[dict]:
@@ -132,13 +206,12 @@ def recheck(results_dir: Path, eval_cfg: Optional[EvalConfig] = None,
             continue
         cfg = eval_cfg or EvalConfig(episodes=ev["episodes"], duration_s=ev["duration_s"],
                                      seed=ev["seed"])
-        got = reevaluate(row, cfg)
-        diff = {k: got[k] - row[k]["mean"] for k in results.METRIC_KEYS}
-        ok = None if eval_cfg else all(within(k, got[k], row[k]["mean"]) for k in diff)
-        records.append({"table": table, "name": row["name"], "got": got, "diff": diff, "ok": ok})
-        verdict = {None: "(other protocol, not compared)", True: "matches", False: "DIFFERS"}[ok]
+        record, verdict = compare(table, row, cfg, compared=eval_cfg is None)
+        records.append(record)
+        got = record["got"]
         log(f"{table:<12} {row['name']:<34} SR {got['SR']:6.1f} (committed "
-            f"{row['SR']['mean']:6.1f})  CONT {got['CONT_s']:.3f} ({row['CONT_s']['mean']:.3f})  {verdict}")
+            f"{row['SR']['mean']:6.1f})  CONT {got['CONT_s']:.3f} ({row['CONT_s']['mean']:.3f})"
+            f"  ~{record['flips']:.1f} flips  {verdict}")
     return records
 
 

@@ -216,14 +216,15 @@ def per_cap_verdict(claim: str, label: str, pairs: dict, what: str,
     skipped = skipped or {}
     res = {c: compare(a, b) for c, (a, b) in pairs.items()}
     wins = [c for c in res if res[c][0] > 0]
-    verdict = ("supported" if len(wins) == len(res) else "not supported" if not wins
-               else "mixed (holds at " + ", ".join(_cap(c) for c in wins) + "; not at "
+    verdict = ("has no verdict" if not res  # every cap skipped: nothing was judged
+               else "is supported" if len(wins) == len(res)
+               else "is not supported" if not wins
+               else "is mixed (holds at " + ", ".join(_cap(c) for c in wins) + "; not at "
                + ", ".join(_cap(c) for c in res if c not in wins) + ")")
-    detail = "; ".join(f"{_cap(c)}: {_STEP[res[c][0]]} ({results.label(pairs[c][0])} vs "
-                       f"{results.label(pairs[c][1])}: {res[c][1]})" for c in res)
-    none = "; ".join(f"{_cap(c)}: no verdict ({why})" for c, why in skipped.items())
-    return (f"**{label}** ({claim}) is {verdict}. Per cap, {what}: {detail}"
-            + (f"; {none}" if none else "") + ".")
+    parts = [f"{_cap(c)}: {_STEP[res[c][0]]} ({results.label(pairs[c][0])} vs "
+             f"{results.label(pairs[c][1])}: {res[c][1]})" for c in res]
+    parts += [f"{_cap(c)}: no verdict ({why})" for c, why in skipped.items()]
+    return f"**{label}** ({claim}) {verdict}. Per cap, {what}: {'; '.join(parts)}."
 
 
 def _mean_gains(row: dict) -> dict:

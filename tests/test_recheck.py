@@ -1,0 +1,85 @@
+"""make eval's comparison: the allowance a rounding can use, and a row outside it measured
+for its rounding sensitivity (its parameters moved by a few float32 roundings)."""
+
+from __future__ import annotations
+
+import json
+
+import jax.numpy as jnp
+import pytest
+
+from ballbeam_mjx import results
+from ballbeam_mjx.experiments import recheck
+
+def test_recheck_allows_what_a_few_flipped_episodes_move():
+    """The allowance is what FLIP_SHARE of the episodes can move a mean: 1 SR point per 1%
+    of episodes, that share of the episode's duration on CONT; a diverging row (SE hundreds
+    of mm) moves by that share of its value, a row near the goal keeps the floor."""
+    dur, n = 10.0, 1000
+    share = recheck.FLIP_SHARE
+    assert recheck.within("SR", 75.0 - 0.9 * 100 * share, 75.0, dur)
+    assert not recheck.within("SR", 75.0 - 1.1 * 100 * share, 75.0, dur)
+    assert recheck.within("CONT_s", 5.0 + 0.9 * share * dur, 5.0, dur)
+    assert not recheck.within("CONT_s", 5.0 + 1.1 * share * dur, 5.0, dur)
+    assert recheck.within("CONT_s", 5.0 + 0.9 * share * 2 * dur, 5.0, 2 * dur)  # longer episodes
+    far = 300.0
+    assert recheck.within("SE_mm", far * (1 + 0.9 * share), far, dur)
+    assert not recheck.within("SE_mm", far * (1 + 1.1 * share), far, dur)
+    assert recheck.within("SE_mm", 1.0 + 0.9 * recheck.SE_FLOOR_MM, 1.0, dur)
+    assert not recheck.within("SE_mm", 1.0 + 1.1 * recheck.SE_FLOOR_MM, 1.0, dur)
+    # Six episodes of 1000 that end 10 s later or sooner: ~6 flips, within a 1% share.
+    diff = {"SR": -0.1, "FR": 0.0, "SE_mm": 0.3, "CONT_s": 6 * dur / n, "CLIT_s": 0.0}
+    assert recheck.flips(diff, n, dur) == pytest.approx(6.0)
+    assert recheck.flips(diff, n, dur) <= share * n
+
+
+def _stat(m):
+    return {"mean": m, "std": 0.0, "ci95": [m, m], "per_seed": [m]}
+
+
+def _fake_rebuild(slope_sr: float):
+    """A controller whose SR moves by ``slope_sr`` points per 1e-6 of relative parameter
+    move (a relay-like PID: rounding moves episodes) and whose other metrics stay."""
+    base = {"SR": 75.0, "FR": 0.0, "SE_mm": 6.5, "CONT_s": 5.0, "CLIT_s": 1.0}
+
+    def rebuild(row):
+        def metrics(p, eval_cfg):
+            move = (float(p) - 1.0) * 1e6
+            return dict(base, SR=base["SR"] + slope_sr * move)
+        return metrics, jnp.asarray(1.0, jnp.float32)
+    return rebuild
+
+
+@pytest.mark.parametrize("slope,committed_sr,ok", [
+    (0.0, 75.5, True),  # within the allowance: no perturbation needed
+    (0.0, 77.0, False),  # outside it, and rounding moves nothing: it differs
+    (3.0, 77.0, True),  # outside it, but rounding alone spans 69-81: it matches
+    (3.0, 90.0, False),  # outside even that span
+])
+def test_a_row_outside_the_allowance_is_measured_for_rounding(tmp_path, monkeypatch, slope,
+                                                               committed_sr, ok):
+    monkeypatch.setattr(recheck, "rebuild", _fake_rebuild(slope))
+    row = {"name": "PID, v_max 0.3", "controller": "pid", "obs": "pid", "v_max": 0.3,
+           "seeds": [0], "gains": {"kp": 590.0, "ti": 0.58, "td": 0.79},
+           "SR": _stat(committed_sr), "FR": _stat(0.0), "SE_mm": _stat(6.5),
+           "CONT_s": _stat(5.0), "CLIT_s": _stat(1.0)}
+    doc = {"eval": {"episodes": 1000, "duration_s": 10.0, "seed": 12345}, "rows": [row]}
+    (tmp_path / "table1.json").write_text(json.dumps(doc))
+    lines = []
+    [rec] = recheck.recheck(tmp_path, tables=("table1.json",), log=lines.append)
+    assert rec["ok"] is ok, lines
+    measured = abs(committed_sr - 75.0) > recheck.allowance("SR", committed_sr, 10.0)
+    assert ("perturbed" in rec) == measured  # only a row outside the allowance is measured
+    if measured:
+        moves = [1e6 * (float(jnp.float32(1.0 + e)) - 1.0) for e in recheck.PERTURBATIONS]
+        assert rec["perturbed"]["SR"] == pytest.approx(
+            [75.0 + slope * min(moves), 75.0 + slope * max(moves)], abs=1e-3)
+        assert "under rounding-level parameter moves" in lines[0]
+    assert set(rec["got"]) == set(results.METRIC_KEYS)
+
+
+def test_scaled_moves_every_float_leaf_and_nothing_else():
+    tree = {"w": jnp.ones(3, jnp.float32), "n": jnp.asarray(4, jnp.int32)}
+    out = recheck.scaled(tree, 1.0 + 1e-6)
+    assert out["n"] == 4 and out["w"].dtype == jnp.float32
+    assert float(out["w"][0]) != 1.0
