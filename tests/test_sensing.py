@@ -195,6 +195,7 @@ def test_sensing_command_smoke(tmp_path):
     variants in one program, a policy file each), a table with a noise field per row
     (every controller x every condition), the figure."""
     assert main(["sensing", "--preset", "smoke", "--reuse-gains", "--out-dir", str(tmp_path)]) == 2
+    assert not list(tmp_path.rglob("*.msgpack"))  # no gains file: refused before any training
     assert main(["sensing", "--preset", "smoke", "--out-dir", str(tmp_path)]) == 0
     gains = json.loads((tmp_path / "pid_filtered_gains.json").read_text())
     assert set(gains["gains"]) == {"0.1", "0.3", "0.5"}

@@ -240,7 +240,9 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_
         reuse_gains: bool = False, conds=CONDITIONS, log=print) -> dict:
     """Design (unless ``reuse_gains``: the gains file at out.gains), then Table V."""
     t0 = time.time()
-    if not reuse_gains:
+    if reuse_gains:  # a missing or corrupt gains file fails here, before any training
+        load_filtered_gains(out.gains)
+    else:
         design(env_cfg, dataclasses.replace(eval_cfg, duration_s=preset.duration_s), preset,
                preset_name, out.gains, pid_gains_path, log)
     trained = {}
