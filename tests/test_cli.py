@@ -8,13 +8,27 @@ import sys
 
 import pytest
 
+from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import REPO_ROOT
 
 
 def cli(*args):
+    """``python -m ballbeam_mjx ARGS`` as a real process: its exit status and streams."""
     env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
     return subprocess.run([sys.executable, "-m", "ballbeam_mjx", *args], cwd=REPO_ROOT,
                           capture_output=True, text=True, env=env, timeout=300)
+
+
+def in_process(capsys, *args) -> tuple[int, str]:
+    """``cli.main(ARGS)`` in this process: (exit status, stderr). What ``python -m
+    ballbeam_mjx`` does with it (``sys.exit(main())``) is held by the real-process tests
+    below; an exception main lets through fails the test here as a traceback would there,
+    at a fraction of a process start (about 4 s each)."""
+    try:
+        rc = main(list(args))
+    except SystemExit as exit_:  # argparse's usage errors
+        rc = exit_.code
+    return rc, capsys.readouterr().err
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -36,20 +50,26 @@ def cli(*args):
     (["bench", "--overlap-compile", "maybe"], "invalid choice"),
     (["frobnicate"], "invalid choice"),
 ])
-def test_bad_input_is_one_line_and_nonzero(args, needle):
-    r = cli(*args)
-    assert r.returncode != 0
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1, r.stderr
+def test_bad_input_is_one_line_and_nonzero(args, needle, capsys):
+    rc, err = in_process(capsys, *args)
+    assert rc != 0
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
     assert needle in lines[0], lines[0]
-    assert "Traceback" not in r.stderr
 
 
-def test_corrupt_pid_gains(tmp_path):
+def test_bad_input_from_a_real_process_is_one_line_and_exit_2():
+    r = cli("train", "--set", "physics.ball_mass=-1")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: physics.ball_mass must be a positive"), r.stderr
+
+
+def test_corrupt_pid_gains(tmp_path, capsys):
     bad = tmp_path / "gains.json"
     bad.write_text("{not json")
-    r = cli("eval", "--pid-gains", str(bad))
-    assert r.returncode == 2 and "corrupt PID gains file" in r.stderr
+    rc, err = in_process(capsys, "eval", "--pid-gains", str(bad))
+    assert rc == 2 and "corrupt PID gains file" in err
 
 
 def test_help_lists_commands():

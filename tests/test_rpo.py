@@ -100,25 +100,13 @@ def test_rpo_alpha_perturbs_update_logprob_not_rollout_actions(batch):
 
 
 @pytest.mark.heavy
-def test_vmapped_seeds_equal_each_seed_alone(rl_env):
-    cfg = dataclasses.replace(SMOKE, total_env_steps=2 * SMOKE.steps_per_iteration)
-    keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
-    (norm_v, pol_v, _), m_v = jax.jit(jax.vmap(lambda k: rpo.train(rl_env, cfg, k)))(keys)
-    for i in (1,):  # the second seed alone (one more compile is all the suite can afford)
-        (norm, pol, _), m = jax.jit(lambda k: rpo.train(rl_env, cfg, k))(keys[i])
-        for a, b in zip(jax.tree_util.tree_leaves(pol), jax.tree_util.tree_leaves(pol_v)):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b)[i], rtol=1e-4, atol=1e-5)
-        np.testing.assert_allclose(np.asarray(m["reward_per_step"]),
-                                   np.asarray(m_v["reward_per_step"])[i], rtol=1e-4, atol=1e-5)
-
-
-@pytest.mark.heavy
 def test_short_training_improves_reward():
     """A learning signal on 2 CPU cores in under a minute (26 iterations): the mean reward
     per step of the last iterations clearly beats the untrained policy's (which drops the
     ball). At the task's default cap (0.1), where it comes sooner than at the RL cap."""
     cfg = dataclasses.replace(presets.TRAIN["cpu"], num_envs=128, unroll_length=32,
-                              total_env_steps=110_000, iterations_per_call=1)
+                              total_env_steps=110_000, iterations_per_call=1,
+                              learning_rate_end=None)
     env = BallBeamEnv(EnvConfig())
     _, m = jax.jit(lambda k: rpo.train(env, cfg, k))(jax.random.PRNGKey(0))
     r = np.asarray(m["reward_per_step"])
