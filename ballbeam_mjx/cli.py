@@ -44,7 +44,6 @@ class Settings:
                          reward=self.reward)
 
 
-_UNSET = object()  # --stop-sr not given (None means "no stop")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -103,10 +102,9 @@ def _parse_train(sub) -> None:
     p.add_argument("--write-results", action="store_true",
                    help="write the RL row into experiments/results/table1.json, the policy "
                         "file and the figures (the committed results)")
-    p.add_argument("--stop-sr", type=_stop_sr, default=_UNSET,
-                   help="end training once every seed's monitoring SR (%%) reaches this, "
-                        "or 'none' (default: the preset's, presets.STOP_WHEN_SR: 100 on the "
-                        "cpu preset, none on gpu)")
+    p.add_argument("--stop-sr", type=_stop_sr, default=None,
+                   help="end training once every seed's monitoring SR (%%) reaches this "
+                        "(default 'none': the preset's whole budget)")
     p.add_argument("--stop-after-calls", type=int, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_train)
 
@@ -298,10 +296,9 @@ def cmd_train(args, s: Settings) -> None:
     where = train.Outputs(table=home / "table1.json",
                           policy=(results.POLICY_DIR if args.write_results else run_dir) / f"{name}.msgpack",
                           curve=home / f"{name}_learning_curve.png", timeseries=home / "rl_timeseries.png")
-    stop_sr = presets.STOP_WHEN_SR.get(preset) if args.stop_sr is _UNSET else args.stop_sr
     out = train.run(s.env, _train_cfg(args, preset), variant, s.eval, run_dir, where,
                     resume=args.resume, fresh=args.fresh, stop_after_calls=args.stop_after_calls,
-                    stop_when_sr=stop_sr,
+                    stop_when_sr=args.stop_sr,
                     logdir=Path(args.logdir) if args.logdir else None)
     if out["stopped"]:
         return
@@ -467,12 +464,13 @@ def cmd_bench(args, s: Settings) -> None:
     preset = presets.pick(args.preset, presets.BENCH_SIZES)
     train_cfg = presets.TRAIN[preset]
     solve, seeds = None, bench.SOLVE_SEEDS
+    stop_sr = bench.SOLVED_SR
     if preset == "gpu" and not args.no_solve:  # until SR 100% on the 1000 episodes
         solve = dataclasses.replace(train_cfg, eval_episodes=s.eval.episodes,
                                     iterations_per_call=5, total_env_steps=40_000_000,
                                     checkpoint_every=1000)
-    elif args.solve_only and not args.no_solve:  # make train's own job: preset, monitor, stop
-        solve, seeds = train_cfg, (1,)
+    elif args.solve_only and not args.no_solve:  # make train's own job: its whole budget
+        solve, seeds, stop_sr = train_cfg, (1,), None
     if args.tag and not args.tag.replace("_", "").replace("-", "").isalnum():
         raise ConfigError(f"--tag must be letters, digits, '-' or '_', got {args.tag!r}")
     if args.solve_only and solve is None:
@@ -487,7 +485,7 @@ def cmd_bench(args, s: Settings) -> None:
     bench.run(presets.BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=tag,
               solve_only=args.solve_only, eval_only=args.eval_only,
               overlap_compile={"auto": None, "on": True, "off": False}[args.overlap_compile],
-              solve_seeds=seeds, stop_sr=presets.STOP_WHEN_SR.get(preset, 100.0))
+              solve_seeds=seeds, stop_sr=stop_sr)
 
 
 DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"

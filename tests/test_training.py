@@ -68,30 +68,29 @@ def test_monitoring_uses_its_own_seed(monkeypatch):
 
 
 def test_training_stops_once_the_monitor_says_solved(tmp_path, monkeypatch):
-    """make train's stop (presets.STOP_WHEN_SR, the cpu preset's): training ends after the
-    first call whose monitoring SR reaches it, then the final evaluation runs and the row,
-    checkpoint and policy are written as for a full run. The GPU preset trains its budget."""
+    """The loop's stop (``--stop-sr``, the ablation's CPU plans, the GPU bench's time to
+    solve): training ends after the first call whose monitoring SR reaches it, then the
+    final evaluation runs and the row, checkpoint and policy are written as for a full run."""
     import dataclasses
     from ballbeam_mjx.experiments import train
 
-    seen = []
+    seen, STOP = [], 100.0
 
     def fake_monitor(env, controller, cfg, caps):
         def monitor(ts):  # unsolved at the first call, solved from the second on
             seen.append(float(np.asarray(ts.env_steps)[0]))
-            sr = presets.STOP_WHEN_SR["cpu"] if len(seen) >= 2 else 0.0
+            sr = STOP if len(seen) >= 2 else 0.0
             return {"SR": [sr] * caps.shape[0], "SE_mm": [1.0] * caps.shape[0],
                     "CONT_s": [1.0] * caps.shape[0]}
         return monitor
 
     monkeypatch.setattr(training, "_monitor", fake_monitor)
-    assert "gpu" not in presets.STOP_WHEN_SR
     cfg = dataclasses.replace(presets.TRAIN["smoke"], total_env_steps=768)  # 6 calls
     run_dir = tmp_path / "run"
     out = train.run(EnvConfig(), cfg, training.Variant(), EvalConfig(episodes=4, duration_s=0.5),
                     run_dir, train.Outputs(table=run_dir / "table1.json",
                                            policy=run_dir / "rl_full.msgpack"),
-                    stop_when_sr=presets.STOP_WHEN_SR["cpu"], log=lambda *a: None)
+                    stop_when_sr=STOP, log=lambda *a: None)
     per_call = cfg.iterations_per_call * cfg.steps_per_iteration
     assert cfg.num_calls == 6 and seen == [per_call, 2 * per_call]
     assert not out["stopped"] and max(checkpoint.steps(run_dir)) == 2
@@ -103,7 +102,7 @@ def test_training_stops_once_the_monitor_says_solved(tmp_path, monkeypatch):
     again = train.run(EnvConfig(), cfg, training.Variant(), EvalConfig(episodes=4, duration_s=0.5),
                       run_dir, train.Outputs(table=run_dir / "table1.json",
                                              policy=run_dir / "rl_full.msgpack"),
-                      resume=True, stop_when_sr=presets.STOP_WHEN_SR["cpu"], log=lambda *a: None)
+                      resume=True, stop_when_sr=STOP, log=lambda *a: None)
     assert seen == [per_call, 2 * per_call] and max(checkpoint.steps(run_dir)) == 2
     assert [{k: r[k] for k in ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")} for r in again["rows"]] \
         == [{k: r[k] for k in ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")} for r in out["rows"]]

@@ -28,6 +28,7 @@ from .train import clear_run, train_and_evaluate
 
 
 SOLVE_SEEDS = (1, 5)  # time to solve: one seed, then this many vmapped seeds
+SOLVED_SR = 100.0  # the monitoring SR (%) that counts as solved
 
 
 def median_time(fn, *args, repeats: int = 3) -> float:
@@ -129,12 +130,15 @@ def _load() -> Optional[float]:
 
 
 def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
-                  overlap_compile: Optional[bool], log, stop_sr: float = 100.0) -> dict:
+                  overlap_compile: Optional[bool], log,
+                  stop_sr: Optional[float] = SOLVED_SR) -> dict:
     """Train the Table I variant until every seed's monitoring SR (``cfg.eval_episodes``
-    episodes) reaches ``stop_sr``. The clock stops at the end of the solving call's
-    evaluation (the loop's wall_s, compile included); the final evaluation on ``eval_cfg``
-    after it is ``after_solve_s``, its SR ``final_sr`` (``make train``'s printed result),
-    and the whole job ``with_final_eval_s``."""
+    episodes) reaches ``stop_sr``, or (None: ``make train``'s job) its whole budget. The
+    clock stops at the end of the last training call's evaluation (the loop's wall_s,
+    compile included), where the monitor must say SOLVED_SR; the final evaluation on
+    ``eval_cfg`` after it is ``after_solve_s``, its row ``final_sr`` / ``final_se_mm`` /
+    ``final_cont_s`` (``make train``'s printed result), and the whole job
+    ``with_final_eval_s``."""
     t0, load_start = time.time(), _load()
     loop = training.Loop(run_dir=Path("runs") / f"bench_solve_{cfg.num_seeds}",
                          stop_when_sr=stop_sr, overlap_compile=overlap_compile)
@@ -142,9 +146,11 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
     out = train_and_evaluate(env_cfg, cfg, [training.Variant("full")], eval_cfg,
                              loop, log=log)
     wall_all, hist = time.time() - t0, out["history"]
-    solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= stop_sr
+    solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= (stop_sr or SOLVED_SR)
     wall = hist["wall_s"][-1] if solved else None
     tr_s, ev_s = hist["train_call_s"], hist["eval_call_s"]
+    row = out["rows"][0] if out.get("rows") else None
+    final = lambda k: row[k]["mean"] if row else None
     d = {"wall_s": wall, "solved": solved, "seeds": cfg.seeds, "compile_s": out["compile_s"],
          "wall_without_compile_s": (wall - out["compile_s"]) if solved else None,
          "calls": len(tr_s), "training_s": sum(tr_s[1:]), "evaluations_s": sum(ev_s),
@@ -156,14 +162,15 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
          "eval_sr_last": hist["eval_sr"][-1] if hist["eval_sr"] else None,
          "stop_sr": stop_sr, "monitor_episodes": cfg.eval_episodes,
          "best_eval_sr": max((min(sr) for sr in hist["eval_sr"]), default=None),
-         "final_sr": out["rows"][0]["SR"]["mean"] if out.get("rows") else None,
+         "final_sr": final("SR"), "final_se_mm": final("SE_mm"),
+         "final_cont_s": final("CONT_s"),
          "final_episodes": eval_cfg.episodes, "with_final_eval_s": wall_all,
          "load_avg_1min": [load_start, _load()]}  # at start and end: others share the CPU
     log(f"  solved={solved} in {wall if solved else wall_all:.1f} s (compile "
         f"{d['compile_s']:.1f} s, training {d['training_s']:.1f} s, {d['calls']} "
         f"evaluations {d['evaluations_s']:.1f} s; final evaluation and files after it "
-        f"{d['after_solve_s'] or 0.0:.1f} s; final SR {d['final_sr']}% on "
-        f"{eval_cfg.episodes} episodes)")
+        f"{d['after_solve_s'] or 0.0:.1f} s; final row on {eval_cfg.episodes} episodes: SR "
+        f"{d['final_sr']}%, SE {d['final_se_mm']} mm, CONT {d['final_cont_s']} s)")
     return d
 
 
@@ -188,12 +195,13 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         eval_cfg: EvalConfig = EvalConfig(), env_cfg: EnvConfig = EnvConfig(),
         out_dir: Path = results.RESULTS_DIR, tag: str = "", solve_only: bool = False,
         eval_only: bool = False, overlap_compile: Optional[bool] = None,
-        solve_seeds: tuple[int, ...] = SOLVE_SEEDS, stop_sr: float = 100.0, log=print) -> dict:
+        solve_seeds: tuple[int, ...] = SOLVE_SEEDS, stop_sr: Optional[float] = SOLVED_SR, log=print) -> dict:
     """All phases in order into ``phases[tag or "default"]`` of the device's bench file;
     ``solve_only`` runs just the time-to-solve phase (the other fields stay null), for a
     short GPU slot; ``eval_only`` just the evaluation timing (to compare XLA flags, say).
     ``overlap_compile`` goes to the training loop (None: on for an accelerator);
-    ``solve_seeds``: the seed counts of the time-to-solve runs, each stopping at ``stop_sr``."""
+    ``solve_seeds``: the seed counts of the time-to-solve runs, each stopping at ``stop_sr``
+    (None: each trains its whole budget)."""
     if solve_only and eval_only:
         raise ConfigError("choose at most one of --solve-only and --eval-only")
     t_start = time.time()

@@ -24,15 +24,17 @@ from ..rpo import TrainConfig
 from ..sensing import FILTER
 
 TRAIN = {
-    # 2 CPU cores, chosen for wall time to SR 100% (PERF.md, CPU section): 16 epochs on a
-    # 64 x 64 network (SGD on the GPU's 256 x 256 dominated the CPU's time; the smaller net
-    # takes 3x less time per call), stopped by STOP_WHEN_SR. Measured, seed 0: monitor SR
-    # 100% after 1.64M env steps, 1000-episode SR 100.0%, 200 s for the whole job at load
-    # average about 4 on 2 cores (seed 1: 0.98M steps, SR 100.0%, 262 s at load about 6).
-    # The budget is a cap: about 6-7 minutes under that load if it never solves.
+    # 2 CPU cores, sized for a policy of Table I's quality within 3 minutes of training
+    # (PERF.md, CPU section): 16 epochs on a 64 x 64 network (SGD on the GPU's 256 x 256
+    # dominated the CPU's time; the smaller net takes 3x less time per call), and the
+    # learning rate decaying 3e-4 -> 3e-5 over a fixed 3.6M env steps: high while it learns
+    # (the monitor says SR 100% from about 1.6M on), small at the end, where the
+    # steady-state error falls. It trains its whole budget: stopped the moment the monitor
+    # first says 100%, a policy sits at the edge of the success tolerance (SE 9 mm).
     "cpu": TrainConfig(num_envs=256, unroll_length=32, num_minibatches=4, num_epochs=16,
-                       hidden=(64, 64), total_env_steps=5_000_000, num_seeds=1,
-                       iterations_per_call=20, eval_episodes=64, checkpoint_every=2),
+                       hidden=(64, 64), total_env_steps=3_600_000, learning_rate_end=3e-5,
+                       num_seeds=1, iterations_per_call=20, eval_episodes=64,
+                       checkpoint_every=2),
     # One H100/H200: the paper's 5 seeds in one program. 20 iterations (2.6M env steps per
     # run) between monitoring evaluations, 8 over the budget: the evaluation is latency-bound
     # (at 10 iterations, 2.1 of the 4.1 s of each of Table I's calls 2-16 went to other
@@ -43,11 +45,6 @@ TRAIN = {
                          total_env_steps=256, num_seeds=1, iterations_per_call=1,
                          eval_episodes=4, checkpoint_every=1),
 }
-
-# `make train` ends once every run's monitoring SR (TrainConfig.eval_episodes episodes of
-# the protocol's length, after every call) reaches this, then evaluates on the 1000
-# episodes as always. A preset not named here trains its whole budget (the GPU's Table I row).
-STOP_WHEN_SR = {"cpu": 100.0}
 
 # `make ablation H=...`: what each preset trains, how long, and when it stops. On a GPU
 # every condition at the paper's budget (Table I's TrainConfig, the whole budget). The cpu
@@ -64,8 +61,9 @@ class AblationPlan:
     caps: Optional[tuple] = None  # the velocity caps it trains at (None: every cap)
 
 
-_ABLATION_CPU = AblationPlan(
-    dataclasses.replace(TRAIN["cpu"], total_env_steps=1_200_000, iterations_per_call=10),
+_ABLATION_CPU = AblationPlan(  # a constant learning rate: these runs stop when solved
+    dataclasses.replace(TRAIN["cpu"], total_env_steps=1_200_000, iterations_per_call=10,
+                        learning_rate_end=None),
     training.Loop(stop_when_sr=100.0, plateau_calls=2))
 ABLATION = {
     "cpu": _ABLATION_CPU,
@@ -161,8 +159,8 @@ BRAX_PPO = {
     # Table I's budget: 20M env steps per seed, 5 seeds (one H100/H200).
     "gpu": BraxPPOConfig(),
     # 2 CPU cores, 1 seed: the batch and the env steps of the RL row's first CPU run (256
-    # envs, 1.64M env steps; TRAIN["cpu"] now stops once solved, after 1-2M), so the two
-    # trainers compare at about the same budget.
+    # envs, 1.64M env steps, where its monitor first said SR 100%), so the two trainers
+    # compare at about the same budget.
     "cpu": BraxPPOConfig(num_timesteps=1_638_400, num_envs=256, batch_size=64,
                          num_minibatches=4, num_seeds=1),
     # Tests and a check that the command runs end to end.
