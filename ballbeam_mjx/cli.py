@@ -44,8 +44,6 @@ class Settings:
                          reward=self.reward)
 
 
-
-
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2
         self.exit(2, f"{self.prog}: error: {message}\n")

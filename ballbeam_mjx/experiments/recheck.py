@@ -121,12 +121,6 @@ def rebuild(row: dict):
     return (lambda p, eval_cfg: summarize(evaluate(env, ctrl, p, eval_cfg, v_max=v_max)[0])), params
 
 
-def reevaluate(row: dict, eval_cfg: EvalConfig) -> dict:
-    """The row's metrics rebuilt from its policy file, gains or K: {metric: mean over seeds}."""
-    metrics, params = rebuild(row)
-    return metrics(params, eval_cfg)
-
-
 def scaled(params, factor: float):
     """Every floating-point leaf of ``params`` times ``factor``."""
     return jax.tree_util.tree_map(
@@ -134,12 +128,11 @@ def scaled(params, factor: float):
         if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x, params)
 
 
-def sensitivity(row: dict, eval_cfg: EvalConfig, got: dict) -> dict:
-    """{metric: [low, high]}: the range of the row's metrics over its re-evaluation ``got``
-    and one evaluation per PERTURBATIONS (its parameters x (1 + eps)). What rounding alone
-    moves: a smooth controller stays put, a relay-like one (a PID near bang-bang) moves by
-    tens of episodes. One compiled program serves all (the parameters are its input)."""
-    metrics, params = rebuild(row)
+def sensitivity(metrics, params, eval_cfg: EvalConfig, got: dict) -> dict:
+    """{metric: [low, high]}: the range of a rebuilt row's metrics (:func:`rebuild`) over
+    its re-evaluation ``got`` and one evaluation per PERTURBATIONS (its parameters x
+    (1 + eps)). What rounding alone moves: a smooth controller stays put, a relay-like one
+    (a PID near bang-bang) moves by tens of episodes."""
     runs = [got] + [metrics(scaled(params, 1.0 + eps), eval_cfg) for eps in PERTURBATIONS]
     return {k: [min(r[k] for r in runs), max(r[k] for r in runs)] for k in results.METRIC_KEYS}
 
@@ -172,14 +165,15 @@ def stale_copy(row: dict, results_dir: Path) -> Optional[str]:
 def compare(table: str, row: dict, cfg: EvalConfig, compared: bool) -> tuple[dict, str]:
     """One rebuilt row against its committed means: its record and make eval's verdict.
     Outside the allowance, the row's rounding sensitivity decides (:func:`sensitivity`)."""
-    got = reevaluate(row, cfg)
+    metrics, params = rebuild(row)  # built once: the perturbed evaluations reuse it
+    got = metrics(params, cfg)
     diff = {k: got[k] - row[k]["mean"] for k in results.METRIC_KEYS}
     ok = all(within(k, got[k], row[k]["mean"], cfg.duration_s) for k in diff) if compared else None
     record = {"table": table, "name": row["name"], "got": got, "diff": diff,
               "flips": flips(diff, cfg.episodes, cfg.duration_s), "ok": ok}
     verdict = {None: "(other protocol, not compared)", True: "matches", False: "DIFFERS"}[ok]
     if ok is False:  # outside the allowance: is it what rounding alone does to this row?
-        span = record["perturbed"] = sensitivity(row, cfg, got)
+        span = record["perturbed"] = sensitivity(metrics, params, cfg, got)
         ok = record["ok"] = all(within_sensitivity(k, row[k]["mean"], span[k], cfg.duration_s)
                                 for k in results.METRIC_KEYS)
         verdict = (("matches within its rounding sensitivity" if ok else "DIFFERS")
