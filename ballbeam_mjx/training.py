@@ -132,15 +132,19 @@ def actors(variants: Sequence[Variant]) -> tuple[str, ...]:
 
 def shard_runs(tree, n_runs: int):
     """Spread the independent runs (the leading axis of every leaf) over all local devices
-    with a 1-D mesh; jit then partitions the vmapped program with no communication. One
-    device, or a run count the devices do not divide: left as is."""
+    with a 1-D mesh; jit then partitions the vmapped program with no communication. Every
+    other array is replicated on the mesh. Applied to every call's output too: jit may
+    place a leaf differently from its input (a run-axis leaf replicated), and a call whose
+    inputs are placed differently compiles again. One device, or a run count the devices
+    do not divide: left as is."""
     devices = jax.local_devices()
     if len(devices) < 2 or n_runs % len(devices):
         return tree
-    sharding = NamedSharding(Mesh(np.asarray(devices), ("runs",)), PartitionSpec("runs"))
+    mesh = Mesh(np.asarray(devices), ("runs",))
+    split, same = NamedSharding(mesh, PartitionSpec("runs")), NamedSharding(mesh, PartitionSpec())
     return jax.tree_util.tree_map(
-        lambda x: jax.device_put(x, sharding)
-        if isinstance(x, jax.Array) and x.ndim and x.shape[0] == n_runs else x, tree)
+        lambda x: jax.device_put(x, split if x.ndim and x.shape[0] == n_runs else same)
+        if isinstance(x, jax.Array) else x, tree)
 
 
 HISTORY_KEYS = ("env_steps", "reward_per_step", "episode_return", "eval_sr", "eval_se_mm",
@@ -298,6 +302,7 @@ def _train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant]
     for call in range(start, cfg.num_calls):
         t0 = time.time()
         ts, metrics = jax.block_until_ready(chunk(ts))
+        ts = shard_runs(ts, runs.n)  # back to the placements the call was compiled for
         faults.point("train_call")
         dt_call, t1 = time.time() - t0, time.time()
         compile_s = dt_call if compile_s is None else compile_s

@@ -1,8 +1,9 @@
 """Runs (caps) sharded over 2 forced host devices, one run per device (the code path a
 multi-GPU machine takes), give what each run gives trained alone on one device: the
-sharded, vmapped program keeps its runs independent. One process of 2 devices; a run of
-one is left where jit puts it (``training.shard_runs``), and the two runs alone share
-one compiled program (the cap is data)."""
+sharded, vmapped program keeps its runs independent, and compiles once for all its
+calls. One process of 2 devices; a run of one is left where jit puts it
+(``training.shard_runs``), and the two runs alone share one compiled program (the cap is
+data)."""
 
 from __future__ import annotations
 
@@ -27,12 +28,15 @@ SCRIPT = textwrap.dedent("""
     cfg = dataclasses.replace(smoke, num_seeds=1, eval_episodes=4,
                               total_env_steps=2 * smoke.steps_per_iteration)
     variants = [training.Variant("pid", 0.1), training.Variant("pid", 0.5)]
+    programs, chunk_program = [], training.chunk_program  # each run's training program
+    training.chunk_program = lambda *a: programs.append(chunk_program(*a)) or programs[-1]
 
     def run(name, variants):
         out = train.train_and_evaluate(EnvConfig(), cfg, variants, EvalConfig(episodes=4, duration_s=0.5),
                                        training.Loop(run_dir=sys.argv[1] + name), log=lambda *a: None)
         sharding = jax.tree_util.tree_leaves(out["result"].ts.params)[0].sharding
-        return {"n_shards": len(sharding.device_set),
+        return {"n_shards": len(sharding.device_set), "calls": cfg.num_calls,
+                "compiles": programs[-1]._cache_size(),
                 "rows": [[r["SE_mm"]["per_seed"], r["CLIT_s"]["per_seed"]] for r in out["rows"]],
                 "reward": out["history"]["reward_per_step"]}
 
@@ -58,6 +62,9 @@ def test_sharded_runs_match_each_run_alone(tmp_path):
     assert out["devices"] == DEVICES
     assert sharded["n_shards"] == DEVICES  # 2 caps x 1 seed, one run per device
     assert all(a["n_shards"] == 1 for a in alone)
+    # Every call after the first reuses its executable: the sharded state keeps its
+    # placements from call to call (training.shard_runs).
+    assert sharded["calls"] >= 2 and sharded["compiles"] == 1
     # Up to float rounding (a batch of 1 vectorises differently from a batch of 2).
     for (se_s, cl_s), one in zip(sharded["rows"], alone):
         (se_a, cl_a), = one["rows"]
