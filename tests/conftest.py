@@ -29,8 +29,8 @@ import tempfile
 # The suite's time is XLA compiles on 2 cores (about half of its CPU time), and the tests
 # check behaviour, not speed: LLVM's backend optimisation off cuts a compile by about a
 # fifth; XLA:CPU's older elemental emitters instead of its fusion emitters, in one codegen
-# thread, by about two fifths more (docs/PERF.md, the suite). Set before JAX starts, and
-# inherited by the subprocesses the CLI tests start.
+# thread, by about two fifths more (experiments/results/PERF.md, the suite). Set before
+# JAX starts, and inherited by the subprocesses the CLI tests start.
 SUITE_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false",
                    "--xla_cpu_parallel_codegen_split_count=1")
 _flags = os.environ.get("XLA_FLAGS", "")
