@@ -271,3 +271,54 @@ def run_profile(train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig = EvalConfig(),
     doc = write(body, complete=True)
     log(f"wrote {shown(bench.bench_path(out_dir))} (phase {tag!r})")
     return doc
+
+
+def _limits_name(limits) -> str:
+    it, ls, unrolled = limits
+    return f"{it}/{ls}" + (" unrolled" if unrolled else "")
+
+
+def profile_rows(bench_doc: dict) -> list[dict]:
+    """Every profiled solver-limit setting of a bench file, from every phase that holds a
+    ``profile`` (phases written by separate calls, e.g. ``profile`` and ``profile-1x1``),
+    each with the phase it came from."""
+    out = []
+    for tag, phase in sorted(bench_doc.get("phases", {}).items()):
+        for row in phase.get("profile") or []:
+            limits = row.get("solver_limits") or row.get("caps")  # "caps": before the rename
+            out.append(dict(row, solver_limits=limits, phase=tag,
+                            commit=str(phase.get("provenance", {}).get("git_commit", "?"))[:7]))
+    return out
+
+
+def table_md(bench_doc: dict) -> str:
+    """The profile of a bench file as PERF.md's table: per solver-limit setting the smallest
+    and largest batch (us per high-level step, env steps/s, kernels per step, the device's
+    busy share), the step's pieces at the component batch, the evaluation and the training
+    call with and without its SGD (the update's share is the difference over the whole)."""
+    head = ("| solver limits (phase, commit) | small batch: us/step, kernels/step, busy | "
+            "large batch: env steps/s | physics / controller / policy us/step (envs) | "
+            "eval 1000 x 10 s | training env steps/s (one minibatch); update share |")
+    lines = [head, "|---|---|---|---|---|---|"]
+    for row in profile_rows(bench_doc):
+        sizes = sorted(row["sizes"].values(), key=lambda s: s["num_envs"])
+        small, large = sizes[0], sizes[-1]
+        comp = row.get("components") or {}
+        pieces = " / ".join(f"{comp[k]['step_s'] * 1e6:,.0f}" if k in comp else "–"
+                            for k in ("physics", "controller", "policy"))
+        tr = row.get("training") or {}
+        if "full" in tr and "one_minibatch" in tr:
+            full, one = tr["full"], tr["one_minibatch"]
+            share = 1.0 - one["call_s"] / full["call_s"]
+            train = (f"{full['env_steps_per_s'] / 1e6:.2f}M ({one['env_steps_per_s'] / 1e6:.2f}M);"
+                     f" {100 * share:.0f}%")
+        else:
+            train = "–"
+        busy = small.get("busy_fraction")
+        lines.append(
+            f"| {_limits_name(row['solver_limits'])} ({row['phase']}, {row['commit']}) | "
+            f"{small['step_s'] * 1e6:,.0f} us at {small['num_envs']:,}, "
+            f"{small['kernels_per_step']:.0f}, {'–' if busy is None else f'{busy:.2f}'} | "
+            f"{large['steps_per_s'] / 1e6:.2f}M at {large['num_envs']:,} | {pieces} "
+            f"({COMPONENT_ENVS:,}) | {row['eval_s']:.2f} s | {train} |")
+    return "\n".join(lines)
