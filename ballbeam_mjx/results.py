@@ -216,8 +216,8 @@ def episode_interval(key: str, values) -> list[float]:
 
 def percentile_bootstrap(values: Sequence[float], resamples: int = 10_000) -> list[float]:
     """The percentile bootstrap of the mean over seeds: the interval the tables used before
-    the t-interval, kept only to list the verdicts that changed with it (the report) and
-    for the coverage comparison in the tests."""
+    the t-interval, kept for the coverage comparison in the tests (it covers too little at
+    5 seeds, which is why the verdicts read :func:`interval`)."""
     x = np.asarray(values, np.float64)
     if len(x) < 2:
         return [float(x.mean())] * 2
@@ -250,6 +250,85 @@ def stat(per_seed: Sequence[float], episode_ci: Optional[list] = None,
                 "per_seed": values.tolist()}
     return {"mean": mean, "std": float(values.std(ddof=1)), "ci95": seed_interval(key, values),
             "per_seed": values.tolist()}
+
+
+# ---- comparing two rows: the one rule every verdict and finding reads ----------------------
+# A difference counts only if it exceeds this many SR points and the 95% intervals are apart;
+SR_MARGIN = 5.0
+CONT_MARGIN = 0.10  # and CONT (when SR ties) by this fraction of the larger mean
+FAILED_FR = 50.0  # a trained row fails when FR >= this in every seed at the nominal condition
+
+
+def interval(row: dict, key: str) -> tuple[float, float]:
+    """The 95% interval a verdict reads for a row's metric, recomputed from what the row
+    holds so that every table reads with one convention whatever wrote it: over training
+    seeds the Student-t interval of the mean (:func:`seed_interval`); a one-run row (PID,
+    LQR) its interval over the evaluation episodes (Wilson's for SR) widened to the values it
+    took on further evaluation sets (``eval_seed_spread``), or its point if it holds
+    neither."""
+    st = row[key]
+    if len(st["per_seed"]) > 1:
+        return tuple(seed_interval(key, st["per_seed"]))
+    lo, hi = st.get("ci95") or [st["mean"]] * 2
+    spread = st.get("eval_seed_spread") or []
+    return min([lo] + spread), max([hi] + spread)
+
+
+class Comparison(NamedTuple):
+    """Row a against row b: ``sign`` +1 (a better), -1 (b better) or 0 (level); the metric
+    that decided (``"SR"``, ``"CONT_s"``, or ``""`` when level); the means and intervals
+    read; ``why``, the numbers as a sentence shows them."""
+    a: "RowKey"
+    b: "RowKey"
+    sign: int
+    decided_by: str
+    means: dict  # metric -> (mean of a, mean of b)
+    intervals: dict  # metric -> (interval of a, interval of b)
+    why: str
+
+
+def _ci_text(lo: float, hi: float, prec: int) -> str:
+    return "" if lo == hi else f" [{lo:.{prec}f}, {hi:.{prec}f}]"
+
+
+def compare(a: dict, b: dict) -> Comparison:
+    """SR decides if the means differ by more than SR_MARGIN points and the 95% intervals
+    (:func:`interval`) do not overlap; otherwise CONT does, if it differs by more than
+    CONT_MARGIN of the larger mean and the intervals do not overlap; else level."""
+    means, intervals = {}, {}
+    for k in ("SR", "CONT_s"):
+        means[k] = tuple(float(np.mean(r[k]["per_seed"])) for r in (a, b))
+        intervals[k] = (interval(a, k), interval(b, k))
+    apart = lambda k: intervals[k][0][1] < intervals[k][1][0] or intervals[k][1][1] < intervals[k][0][0]
+    (sa, sb), ((la, ha), (lb, hb)) = means["SR"], intervals["SR"]
+    why = f"SR {sa:.1f}{_ci_text(la, ha, 1)} vs {sb:.1f}{_ci_text(lb, hb, 1)}%"
+    if abs(sa - sb) > SR_MARGIN and apart("SR"):
+        return Comparison(row_key(a), row_key(b), 1 if sa > sb else -1, "SR", means, intervals, why)
+    (ca, cb), ((la, ha), (lb, hb)) = means["CONT_s"], intervals["CONT_s"]
+    why += f", CONT {ca:.2f}{_ci_text(la, ha, 2)} vs {cb:.2f}{_ci_text(lb, hb, 2)} s"
+    if abs(ca - cb) > CONT_MARGIN * max(ca, cb) and apart("CONT_s"):
+        return Comparison(row_key(a), row_key(b), 1 if ca < cb else -1, "CONT_s", means,
+                          intervals, why)
+    return Comparison(row_key(a), row_key(b), 0, "", means, intervals, why)
+
+
+def training_failed(row: dict) -> bool:
+    """A trained (RL) row whose every seed ends early in at least FAILED_FR% of the
+    nominal episodes: a training that failed (e.g. learned to drop the ball), not a
+    controller to judge. It is marked in the tables and carries no verdict."""
+    fr = row.get("FR", {}).get("per_seed") or []
+    return row.get("controller") == "rl" and bool(fr) and min(fr) >= FAILED_FR
+
+
+def best(rows) -> Optional[dict]:
+    """The best row whose training did not fail: the one the most others are worse than
+    (:func:`compare`), ties by SR, then by CONT."""
+    live = [r for r in rows if r and not training_failed(r)]
+    if not live:
+        return None
+    score = lambda r: (sum(compare(r, o).sign for o in live if o is not r),
+                       r["SR"]["mean"], -r["CONT_s"]["mean"])
+    return max(live, key=score)
 
 
 # ---- what a row is: its key, and the label it is shown by ------------------------------------

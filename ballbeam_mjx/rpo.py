@@ -3,7 +3,8 @@
 Brax's networks (``ppo.networks``), PPO loss and GAE (``ppo.losses``), observation
 normalisation (``acme.running_statistics``) and gradient step (``training.gradients``)
 are used as they are. The loop is ours because (a) ``brax...ppo.train.train`` calls
-``jax.device_put_replicated``, gone in jax >= 0.10, (b) the paper's setting needs fresh
+``jax.device_put_replicated``, gone in jax >= 0.10 (it runs there only through the
+replacement brax_env installs), (b) the paper's setting needs fresh
 random resets (Brax's AutoResetWrapper replays each env's first state) and a curriculum
 of e_goal by training progress, and (c) the whole training is one pure function of a key
 that ``jax.vmap`` runs over seeds: five seeds train in one program.

@@ -9,7 +9,7 @@ import pytest
 
 from ballbeam_mjx import results, training
 from ballbeam_mjx.design import pid_search
-from ballbeam_mjx.experiments import ablation, recheck, report
+from ballbeam_mjx.experiments import ablation, hypotheses, recheck, report
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import ConfigError
 
@@ -94,9 +94,10 @@ def _row(name, controller, obs, v_max, sr, se=5.0, cont=5.0, spread=0.0, actor="
     n = 5 if controller == "rl" else 1
     stat = lambda m: {"mean": m, "per_seed": [m + spread * (i - 2) for i in range(n)]
                       if n > 1 else [m]}
-    return {"name": name, "controller": controller, "obs": obs, "v_max": v_max, "SR": stat(sr),
-            "SE_mm": stat(se), "CONT_s": stat(cont), "CLIT_s": stat(1.0), "FR": stat(fr),
-            "actor": actor, **extra}
+    row = {"name": name, "controller": controller, "obs": obs, "v_max": v_max, "SR": stat(sr),
+           "SE_mm": stat(se), "CONT_s": stat(cont), "CLIT_s": stat(1.0), "FR": stat(fr),
+           "tag": "", **extra}
+    return dict(row, actor=actor) if controller == "rl" else row
 
 
 CAPS = (0.1, 0.3, 0.5, None)
@@ -139,7 +140,7 @@ def _tables(rlpid_sr, mlp_sr, subsets_sr=(80.0, 100.0), cont=5.0, linear_sr=(50.
 def test_report_verdicts_paper_shape():
     """The paper's outcome: neither tuning nor the nonlinear map helps, information does.
     With no cap every controller fails: that cap carries no verdict."""
-    s = report.hypotheses(*_tables(rlpid_sr=(100.0, 60.0, 15.0, 2.0),
+    s = hypotheses.sentences(*_tables(rlpid_sr=(100.0, 60.0, 15.0, 2.0),
                                    mlp_sr=(100.0, 60.0, 15.0, 2.0)))
     assert "is not supported" in s[0] and "is not supported" in s[1] and "is supported" in s[2]
     assert "no cap: no verdict (every controller fails" in s[1]
@@ -148,7 +149,7 @@ def test_report_verdicts_paper_shape():
     assert "from two starts, the PID search box's geometric centre and the searched gains" in s[0]
     assert "so it did not reach them" in s[0] and "so it reached them" not in s[0]
     assert "zero-initialised linear actor" in s[0]
-    reached = report.hypotheses(*_tables(rlpid_sr=(100.0, 60.0, 15.0, 2.0),
+    reached = hypotheses.sentences(*_tables(rlpid_sr=(100.0, 60.0, 15.0, 2.0),
                                          mlp_sr=(100.0, 60.0, 15.0, 2.0), reached=True))[0]
     assert "so it reached them" in reached and "so it did not reach them" not in reached
 
@@ -156,7 +157,7 @@ def test_report_verdicts_paper_shape():
 def test_report_verdicts_opposite_shape():
     """Tuning helps at every cap, the MLP beats every linear controller but at v_max 0.1,
     information not."""
-    s = report.hypotheses(*_tables(rlpid_sr=(100.0, 90.0, 60.0, 20.0),
+    s = hypotheses.sentences(*_tables(rlpid_sr=(100.0, 90.0, 60.0, 20.0),
                                    mlp_sr=(100.0, 100.0, 95.0, 90.0), subsets_sr=(100.0, 100.0),
                                    cont=1.0))
     assert "**H1** (" in s[0] and ") is supported" in s[0]
@@ -173,44 +174,35 @@ def test_failed_trainings_carry_no_verdict():
             r["FR"] = {"mean": 100.0, "per_seed": [100.0] * 5}
         if r["v_max"] == 0.3 and r["actor"] == "pid":
             r["FR"] = {"mean": 90.0, "per_seed": [60.0, 100.0, 95.0, 100.0, 95.0]}
-    assert report.training_failed(next(r for r in t2["rows"] if r["v_max"] is None))
-    s = report.hypotheses(t1, t2, t3)
+    assert results.training_failed(next(r for r in t2["rows"] if r["v_max"] is None))
+    s = hypotheses.sentences(t1, t2, t3)
     assert "no cap: no verdict (the MLP's training failed)" in s[1]
     assert "v_max 0.3: no verdict (every RL-PID row's training failed)" in s[0]
     t3["rows"][0]["FR"] = {"mean": 100.0, "per_seed": [100.0] * 5}
-    assert "has no verdict: the training of RL (pid obs), v_max 0.5 failed" in report.hypotheses(t1, t2, t3)[2]
+    assert "has no verdict: the training of RL (pid obs), v_max 0.5 failed" in hypotheses.sentences(t1, t2, t3)[2]
     not_all = dict(t2["rows"][0], FR={"mean": 60.0, "per_seed": [100.0, 100.0, 100.0, 0.0, 100.0]})
-    assert not report.training_failed(not_all)  # one seed works: a finding, not a failure
-    assert not report.training_failed(dict(t1["rows"][0], FR={"mean": 100.0, "per_seed": [100.0]}))
+    assert not results.training_failed(not_all)  # one seed works: a finding, not a failure
+    assert not results.training_failed(dict(t1["rows"][0], FR={"mean": 100.0, "per_seed": [100.0]}))
     # Every MLP row failed: no cap is judged, so H2 has no verdict (not "supported").
     for r in t2["rows"]:
         if r["actor"] == "mlp":
             r["FR"] = {"mean": 100.0, "per_seed": [100.0] * 5}
-    h2 = report.hypotheses(t1, t2, t3)[1]
+    h2 = hypotheses.sentences(t1, t2, t3)[1]
     assert h2.startswith("**H2** (a nonlinear map of the same inputs is the advantage) has no "
                          "verdict. Per cap, the MLP vs the best linear controller on the same "
                          "inputs: v_max 0.1: no verdict (the MLP's training failed);"), h2
 
 
-def test_verdicts_that_the_interval_change_moved_are_listed():
-    """Seeds spread so that the percentile bootstrap's narrower interval calls a gain that
-    the t-interval does not: the report names that comparison."""
-    t1, t2, t3 = _tables(rlpid_sr=(100.0, 60.0, 15.0, 2.0), mlp_sr=(100.0, 60.0, 15.0, 2.0))
-    t3["rows"][0] = _row("RL (pid obs), v_max 0.5", "rl", "pid", 0.5, 94.5, cont=1.5, spread=3.0)
-    lines = report.interval_changes(t1, t2, t3)
-    assert lines and "RL (full obs), v_max 0.5 vs RL (pid obs), v_max 0.5: better -> level" in lines[0]
-    assert report.interval_changes(*_tables(rlpid_sr=(100.0, 60.0, 15.0, 2.0),
-                                            mlp_sr=(100.0, 60.0, 15.0, 2.0))) == []
 def test_overlapping_intervals_are_level():
     """A big mean difference whose seed intervals overlap is no verdict either way."""
     wide = _row("RL (pid obs), v_max 0.3", "rl", "pid", 0.3, 75.0, spread=20.0)
     narrow = _row("RL linear (pid obs), v_max 0.3", "rl", "pid", 0.3, 60.0, actor="linear")
-    assert report.compare(wide, narrow)[0] == 0
-    assert report.compare(dict(wide, SR=narrow["SR"] | {"per_seed": [75.0] * 5}), narrow)[0] == 1
+    assert results.compare(wide, narrow).sign == 0
+    assert results.compare(dict(wide, SR=narrow["SR"] | {"per_seed": [75.0] * 5}), narrow).sign == 1
 
 
 def test_report_without_tables_says_so():
-    s = report.hypotheses(None, None, None)
+    s = hypotheses.sentences(None, None, None)
     assert all("cannot be judged yet" in x for x in s)
 
 

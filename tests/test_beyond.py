@@ -14,7 +14,7 @@ import pytest
 from mujoco import mjx
 
 from ballbeam_mjx import observation, training
-from ballbeam_mjx.experiments import ablation, presets, report, robustness
+from ballbeam_mjx.experiments import ablation, findings, presets, report, robustness
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import EnvConfig, EvalConfig, to_dict
 from ballbeam_mjx.control import lqr, pid
@@ -195,7 +195,7 @@ def _t3(lqr_sr, lqr_cont):
 
 
 def test_table3_sentences_are_computed():
-    s = report.table3_findings(None, _t3(100.0, 1.55))
+    s = findings.table3(None, _t3(100.0, 1.55))
     assert "level with" in s[0] and "information, not the nonlinearity" in s[0]
     assert "is `pid+vz+beam`" in s[1] and "clear gain(s): `pid+vz` -> `pid+vz+beam`." in s[1]
     assert "itself" not in s[1]
@@ -209,12 +209,12 @@ def test_table3_sentences_are_computed():
             sr = 83.0 if r["obs"] == "pid" else 100.0
             r["SR"] = {"mean": sr, "std": 0.0, "per_seed": [sr] * n}
             r["CONT_s"] = {"mean": cont[r["obs"]], "std": 0.0, "per_seed": [cont[r["obs"]]] * n}
-    s = report.table3_findings(None, t3)
+    s = findings.table3(None, t3)
     assert "is `pid+vz+beam`" in s[1] and "clear gain(s): `pid` -> `pid+vz`;" in s[1]
     assert "`pid+vz` -> `pid+vz+beam` is itself level" in s[1]
-    s = report.table3_findings(None, _t3(50.0, 6.0))
+    s = findings.table3(None, _t3(50.0, 6.0))
     assert "worse than" in s[0] and "nonlinear policy adds" in s[0]
-    assert all("cannot be judged" in x for x in report.table3_findings(None, None))
+    assert all("cannot be judged" in x for x in findings.table3(None, None))
 
 
 def test_table4_sentences_are_computed():
@@ -226,7 +226,7 @@ def test_table4_sentences_are_computed():
             _r("d", "pid", "pid", 0.1, 62.0, 5.0, n=1, label="PID", cond="rope +20%")]
     for r in rows:
         r["tag"] = ""  # the key written whole, as new rows carry it
-    s = report.table4_findings({"rows": rows})
+    s = findings.table4({"rows": rows})
     assert "mean SR 80.0%" in s[0] and "worst: rope +20% (60.0%)" in s[0]
     assert ("**RL (full obs), v_max 0.5 vs PID, v_max 0.1**: better in 1, level in 1, worse in 0 "
             "of 2 conditions.") == s[2]

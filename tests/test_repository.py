@@ -1,7 +1,7 @@
 """The repository stands on its own: no tracked text file points outside it (the task's
 shared folder, a folder of the machine it was built on, a temporary folder) or cites the
 task description or the tracker by number instead of saying where the reason is
-(docs/task.md). docs/task.md quotes the paper's numbers as report.py holds them, and
+(docs/task.md). docs/task.md quotes the paper's numbers as published.py holds them, and
 README's layout names every module.
 
 The patterns are assembled at run time, so this file does not match them itself."""
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from ballbeam_mjx.config import REPO_ROOT
-from ballbeam_mjx.experiments import report
+from ballbeam_mjx.experiments import published, report
 
 BINARY = {".png", ".gif", ".mp4", ".msgpack", ".npz", ".onnx", ".jpg", ".jpeg", ".tar", ".whl"}
 
@@ -121,7 +121,7 @@ def _cells(text: str, heading: str) -> dict[str, list[float]]:
 
 def test_task_md_quotes_the_paper_numbers_of_the_report():
     quoted = _cells((REPO_ROOT / "docs" / "task.md").read_text(), "## The paper's numbers")
-    home = {**report.PAPER_T1, **report.PAPER_T2}
-    flat = {report.paper_name(key): [float(x) for v in vals for x in (v if isinstance(v, tuple) else (v,))]
+    home = {**published.PAPER_T1, **published.PAPER_T2}
+    flat = {published.paper_name(key): [float(x) for v in vals for x in (v if isinstance(v, tuple) else (v,))]
             for key, vals in home.items()}
     assert quoted == flat

@@ -33,7 +33,7 @@ from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, PID_CAPS
 from ..design import pid_search
 from ..training import Variant
-from . import plots, report
+from . import hypotheses, plots, report
 from .train import clear_run, export_policies, policy_file_name, train_and_evaluate
 
 # Table II: the paper's MLP actor on PID's inputs, and beside it (same program, same
@@ -202,14 +202,14 @@ def _figures(rows, panels, env_cfg, fig_path, bar_path) -> None:
 
 
 # ---- what `make ablation H=...` ends with --------------------------------------------------
-ANSWERS = {"H1": (0,), "H2": (1,), "H3": (2,), "all": (0, 1), "obs": (2,)}  # report.hypotheses' items
+ANSWERS = {"H1": ("H1",), "H2": ("H2",), "H3": ("H3",), "all": ("H1", "H2"), "obs": ("H3",)}
 
 
 def verdict_lines(h: str, doc: dict, cfg: rpo.TrainConfig, preset: str, table_path: Path,
                   committed: Path = results.RESULTS_DIR, keys=None) -> list[str]:
     """The end of ``make ablation H=h``: this run's rows beside the committed rows they are
     judged against (Table I's searched PID), the hypothesis's verdict computed as the
-    report computes it (report.hypotheses: this run's rows in place of the committed
+    report computes it (hypotheses.judge: this run's rows in place of the committed
     table), its budget and seeds, and where the table went. ``keys``: this run's
     conditions' row keys (default every row of ``doc``); rows an earlier run merged into
     the same file are neither shown nor judged."""
@@ -217,7 +217,7 @@ def verdict_lines(h: str, doc: dict, cfg: rpo.TrainConfig, preset: str, table_pa
     if keys is not None:
         keys = set(keys)
         doc = dict(doc, rows=[r for r in doc["rows"] if results.row_key(r) in keys])
-    load = lambda name: report._load(Path(committed) / name)
+    load = lambda name: report.load(Path(committed) / name)
     t1 = load("table1.json")
     t2, t3 = (load("table2.json"), doc) if h in ("H3", "obs") else (doc, load("table3.json"))
     trained = [r for r in doc["rows"] if "source" not in r]
@@ -230,5 +230,6 @@ def verdict_lines(h: str, doc: dict, cfg: rpo.TrainConfig, preset: str, table_pa
         budget += " - indicative only: the paper's budget is 20M env steps x 5 seeds (gpu preset)"
     lines = [f"== {h}: this run's rows" + (", then Table I's searched PID (committed)" if against else ""),
              results.format_table(trained + against), ""]
-    lines += [report.hypotheses(t1, t2, t3)[i] for i in ANSWERS[h]]
+    verdicts = hypotheses.judge(t1, t2, t3)
+    lines += [verdicts[name].sentence for name in ANSWERS[h]]
     return lines + ["", f"Budget: {budget}.", f"Wrote {shown(table_path)} (policies beside it)."]

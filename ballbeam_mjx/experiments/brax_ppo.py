@@ -9,8 +9,9 @@ What stock PPO does its own way: no RPO perturbation, Brax's AutoResetWrapper re
 env's first initial state (num_envs fixed starts instead of fresh draws), and its
 TrainingState is pmapped, so seeds run one after another instead of vmapped together.
 
-If ``ppo.train`` fails (``jax.device_put_replicated`` is gone in jax >= 0.10: docs/task.md),
-the command stops with a ConfigError naming the error, so the failure can be reported.
+``jax.device_put_replicated``, which brax 0.14.2 calls, is gone in jax >= 0.10: the
+replacement of brax_env.ensure_device_put_replicated stands in for it there (docs/tools.md).
+If ``ppo.train`` fails all the same, the command stops with a ConfigError naming the error.
 """
 
 from __future__ import annotations
