@@ -128,6 +128,10 @@ $(eval $(call cpu,robustness-full,robustness --preset full))
 # in MuJoCo's C engine (mj_step, hierarchy on the host) beside MJX -> sim2sim.json (CPU).
 $(eval $(call cpu,sim2sim,sim2sim))
 
+# Which solver limits keep the physics (experiments/fidelity.py): Table I's rows re-evaluated
+# and sim2sim at 1/1 unrolled, 1/1 and 4/4 -> solver_fidelity.json, the fastest that holds.
+$(eval $(call twin,solver-fidelity,solver-fidelity,solver-fidelity))
+
 # Table V (docs/beyond.md, realistic sensing; CPU part): the filtered PID searched under noise x1 and LQG designed,
 # then PID, filtered PID, LQR, LQG and the committed RL policy at noise x0/x0.3/x1/x3 and
 # x1 + latency. CPU: 50 episodes into runs/sensing_cpu; sensing-full: the protocol

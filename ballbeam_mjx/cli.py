@@ -222,7 +222,8 @@ def _parse_report_bench(sub) -> None:
 
 # Commands defined beside what they run: each module has add_parser(sub, common).
 PLUGINS: tuple[str, ...] = (".export", ".experiments.video", ".experiments.sim2sim",
-                            ".experiments.noise_diagnosis", ".experiments.paper")
+                            ".experiments.fidelity", ".experiments.noise_diagnosis",
+                            ".experiments.paper")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -170,6 +170,12 @@ def test_lqr_and_robustness_cli_smoke(tmp_path):
     labels = {r["controller_label"] for r in t4["rows"]}
     assert len(labels) == 3 and len(t4["rows"]) == 9
     assert {r["condition"] for r in t4["rows"]} == set(conds.split(","))
+    # Every row carries its interval over the episodes: a one-run row's ci95 is not its point.
+    for r in t4["rows"]:
+        assert len(r["SR"]["per_seed_ci95"]) == len(r["seeds"])
+        if len(r["seeds"]) == 1:
+            assert r["SR"]["ci95"] == r["SR"]["per_seed_ci95"][0]
+            assert r["SR"]["ci95"][0] < r["SR"]["ci95"][1]  # Wilson's at 4 episodes is wide
     assert (rob / "robustness_sr.png").stat().st_size > 5_000
     for key in ("command", "git_commit", "device", "jax", "mujoco", "wall_s", "config"):
         assert key in t4["provenance"]

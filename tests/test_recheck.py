@@ -53,9 +53,10 @@ def _fake_rebuild(slope_sr: float):
 @pytest.mark.parametrize("slope,committed_sr,ok", [
     (0.0, 75.5, True),  # within the allowance: no perturbation needed
     (0.0, 77.0, False),  # outside it, and rounding moves nothing: it differs
-    (3.0, 77.0, True),  # outside it, but rounding alone spans 69-81: it matches
-    (3.0, 90.0, False),  # outside even that span
-])
+    (0.5, 76.8, True),  # outside it, but rounding alone spans 74-76 (20 flips): it matches
+    (0.5, 90.0, False),  # outside even that span
+    (3.0, 77.0, False),  # rounding alone spans 69-81 (120 flips, over MAX_SPAN_SHARE's 30):
+])                       # a chaotic row vouches for nothing
 def test_a_row_outside_the_allowance_is_measured_for_rounding(tmp_path, monkeypatch, slope,
                                                                committed_sr, ok):
     monkeypatch.setattr(recheck, "rebuild", _fake_rebuild(slope))

@@ -224,6 +224,9 @@ def test_sensing_command_smoke(tmp_path):
     assert all(r["actor"] == "mlp" and r["policy"].endswith("rl_full.msgpack")
                for r in rl if not r.get("noise_trained"))
     assert all("gains" in r for r in rows if r["controller"].startswith("pid"))
+    # Every row carries its interval over the episodes (a one-run row's ci95: not its point).
+    assert all(len(r["SR"]["per_seed_ci95"]) == len(r["seeds"]) for r in rows)
+    assert all(r["SR"]["ci95"][0] < r["SR"]["ci95"][1] for r in rows if len(r["seeds"]) == 1)
     assert (tmp_path / "noise_sr.png").stat().st_size > 5_000
     for key in ("command", "git_commit", "device", "wall_s", "config"):
         assert key in t5["provenance"]

@@ -39,6 +39,10 @@ FLIP_SHARE = 10 / 1000
 # The rounding-level moves of a row's parameters (relative: float32's epsilon is 1.2e-7)
 # with which a row outside the allowance is re-evaluated (:func:`sensitivity`).
 PERTURBATIONS = (-2e-6, -1e-6, 1e-6, 2e-6)
+# The most a row's rounding sensitivity may span (as flipped episodes, :func:`span_flips`)
+# and still vouch for a committed value: 3% of the episodes. A row that rounding alone moves
+# further is chaotic at this protocol: any nearby number would "match", so it does not.
+MAX_SPAN_SHARE = 30 / 1000
 SE_FLOOR_MM = 0.1  # SE's allowance near the goal, where its mean is a few mm
 RATES = ("SR", "FR")
 TIMES = ("CONT_s", "CLIT_s")
@@ -97,12 +101,17 @@ def _row_env(row: dict, obs: str) -> BallBeamEnv:
         env_cfg.task, obs=obs)))
 
 
-def rebuild(row: dict):
+def rebuild(row: dict, physics_edit=None):
     """(metrics function of the parameters, the row's parameters) from its policy file,
-    gains or K; the function gives {metric: mean over the row's seeds} on an EvalConfig."""
+    gains or K; the function gives {metric: mean over the row's seeds} on an EvalConfig.
+    ``physics_edit``: PhysicsConfig -> PhysicsConfig applied to the row's env (the
+    solver-limit comparison, experiments/fidelity.py)."""
+    edit = (lambda env: env.with_config(physics=physics_edit(env.cfg.physics))) \
+        if physics_edit else (lambda env: env)
     if row.get("policy"):
         path = Path(row["policy"])
         env, ctrl, params, seeds, _ = load_policy(path if path.is_absolute() else REPO_ROOT / path)
+        env = edit(env)
         if seeds != row["seeds"]:
             raise ConfigError(f"{row['policy']} holds seeds {seeds}, the row {row['name']!r} {row['seeds']}")
 
@@ -113,11 +122,11 @@ def rebuild(row: dict):
         return metrics, params
     v_max = VelocityCap.parse(row["v_max"]).limit
     if row["controller"] == "pid":
-        env = _row_env(row, "pid")
+        env = edit(_row_env(row, "pid"))
         g = row["gains"]
         ctrl, params = CONTROLLER(env.cfg.task.dt), pid.PIDGains.make(g["kp"], g["ti"], g["td"])
     else:
-        env, ctrl, params = _row_env(row, "full"), lqr.make_controller(), jnp.asarray(row["K"], jnp.float32)
+        env, ctrl, params = edit(_row_env(row, "full")), lqr.make_controller(), jnp.asarray(row["K"], jnp.float32)
     return (lambda p, eval_cfg: summarize(evaluate(env, ctrl, p, eval_cfg, v_max=v_max)[0])), params
 
 
@@ -141,6 +150,21 @@ def within_sensitivity(metric: str, committed: float, span: list, duration_s: fl
     """The committed mean inside the measured span, widened by the allowance."""
     allowed = allowance(metric, committed, duration_s)
     return span[0] - allowed <= committed <= span[1] + allowed
+
+
+def span_flips(span: dict, episodes: int, duration_s: float) -> float:
+    """How many flipped episodes the widest of the rates' and times' sensitivity spans is
+    worth: what :data:`MAX_SPAN_SHARE` bounds."""
+    return flips({k: hi - lo for k, (lo, hi) in span.items()}, episodes, duration_s)
+
+
+def vouches(row: dict, span: dict, episodes: int, duration_s: float) -> bool:
+    """The rounding sensitivity accounts for the committed value: every committed mean within
+    its span (plus the allowance), and the span itself no wider than MAX_SPAN_SHARE of the
+    episodes (a wider one would vouch for nearly any value)."""
+    return (span_flips(span, episodes, duration_s) <= MAX_SPAN_SHARE * episodes
+            and all(within_sensitivity(k, row[k]["mean"], span[k], duration_s)
+                    for k in results.METRIC_KEYS))
 
 
 def stale_copy(row: dict, results_dir: Path) -> Optional[str]:
@@ -174,11 +198,13 @@ def compare(table: str, row: dict, cfg: EvalConfig, compared: bool) -> tuple[dic
     verdict = {None: "(other protocol, not compared)", True: "matches", False: "DIFFERS"}[ok]
     if ok is False:  # outside the allowance: is it what rounding alone does to this row?
         span = record["perturbed"] = sensitivity(metrics, params, cfg, got)
-        ok = record["ok"] = all(within_sensitivity(k, row[k]["mean"], span[k], cfg.duration_s)
-                                for k in results.METRIC_KEYS)
+        record["span_flips"] = span_flips(span, cfg.episodes, cfg.duration_s)
+        ok = record["ok"] = vouches(row, span, cfg.episodes, cfg.duration_s)
         verdict = (("matches within its rounding sensitivity" if ok else "DIFFERS")
                    + f" (under rounding-level parameter moves: SR {span['SR'][0]:.1f}-"
-                   f"{span['SR'][1]:.1f}, CONT {span['CONT_s'][0]:.3f}-{span['CONT_s'][1]:.3f})")
+                   f"{span['SR'][1]:.1f}, CONT {span['CONT_s'][0]:.3f}-{span['CONT_s'][1]:.3f}, "
+                   f"~{record['span_flips']:.1f} flips wide of at most "
+                   f"{MAX_SPAN_SHARE * cfg.episodes:.0f})")
     return record, verdict
 
 

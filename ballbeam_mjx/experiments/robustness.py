@@ -115,9 +115,10 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, table_path: Path, fig_path: Op
             f" x {per_ep['SR'].shape[0]} run(s) in {time.time() - t1:.1f} s")
         sr.append([])
         for j, c in enumerate(conds):
-            per_seed = [summarize({k: v[s, j] for k, v in per_ep.items()})
-                        for s in range(per_ep["SR"].shape[0])]
-            row = results.key_row(key, seeds or [0], per_seed, condition=c.name)
+            episodes = [{k: v[s, j] for k, v in per_ep.items()} for s in range(per_ep["SR"].shape[0])]
+            per_seed = [summarize(ep) for ep in episodes]
+            # episodes: every row carries its interval over the episodes (a one-run row's ci95)
+            row = results.key_row(key, seeds or [0], per_seed, condition=c.name, episodes=episodes)
             rows.append(row)
             sr[-1].append(row["SR"]["mean"])
     prov = results.provenance({"env": env_cfg, "eval": eval_cfg,

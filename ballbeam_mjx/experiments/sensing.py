@@ -199,10 +199,12 @@ def table_rows(runs: Sequence[Run], per_ep: dict, conds) -> list[dict]:
         idx = [i for i, r in enumerate(runs) if r.key == key]
         r0 = runs[idx[0]]
         for j, c in enumerate(conds):
-            per_seed = [summarize({k: v[i, j] for k, v in per_ep.items()}) for i in idx]
+            episodes = [{k: v[i, j] for k, v in per_ep.items()} for i in idx]
+            # episodes: every row carries its interval over the episodes (a one-run row's ci95)
             rows.append(results.key_row(
-                key, [runs[i].seed for i in idx], per_seed, condition=c.name, noise=c.noise,
-                delay=c.delay, **dict(r0.extra)))
+                key, [runs[i].seed for i in idx], [summarize(ep) for ep in episodes],
+                condition=c.name, episodes=episodes, noise=c.noise, delay=c.delay,
+                **dict(r0.extra)))
     return rows
 
 

@@ -282,9 +282,14 @@ def lqr_group(env_cfg: EnvConfig, gains: dict, cap: float) -> Group:
 
 
 def build_groups(env_cfg: EnvConfig, policy_path: Path, pid_gains_path: Path,
-                 lqr_gains_path: Path, rl_seeds: Optional[int] = None) -> list[Group]:
-    """RL, PID at every cap of PID_CAPS, LQR at the RL row's cap: Tables I and III's rows."""
+                 lqr_gains_path: Path, rl_seeds: Optional[int] = None,
+                 same_physics: bool = False) -> list[Group]:
+    """RL, PID at every cap of PID_CAPS, LQR at the RL row's cap: Tables I and III's rows.
+    The RL group runs in its policy's env; ``same_physics``: with env_cfg's physics instead
+    (the solver-limit comparison, experiments/fidelity.py, edits every group's physics)."""
     loaded = load(policy_path, pid_gains_path, lqr_gains_path)
+    if same_physics:
+        loaded = loaded._replace(rl_env=loaded.rl_env.with_config(physics=env_cfg.physics))
     rl = rl_group(loaded, rl_seeds)
     return [rl, pid_group(env_cfg, loaded.pid_gains),
             lqr_group(env_cfg, loaded.lqr_gains, rl.rows[0].v_max)]
@@ -409,10 +414,11 @@ def format_table(rows: list[dict]) -> str:
 # ---- the command ----------------------------------------------------------------------------
 def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, out_path: Path, policy_path: Path,
         pid_gains_path: Path, lqr_gains_path: Path, rl_seeds: Optional[int] = None,
-        log=print) -> dict:
+        log=print, same_physics: bool = False) -> dict:
     """Both engines on every group's episodes, the comparison, sim2sim.json."""
     t0 = time.time()
-    groups = build_groups(env_cfg, policy_path, pid_gains_path, lqr_gains_path, rl_seeds)
+    groups = build_groups(env_cfg, policy_path, pid_gains_path, lqr_gains_path, rl_seeds,
+                          same_physics)
     rows, timing = [], {}
     for g in groups:
         hz = g.env.cfg.task.high_level_hz

@@ -1,0 +1,138 @@
+"""``make solver-fidelity``: which constraint-solver limits keep the physics, before speed.
+
+The profile (bench --profile) shows solver limits 1/1, and 1/1 with the low-level loop
+unrolled, stepping about twice as fast as today's 4/4. Speed counts only if the physics
+stays what the tables measured. Per setting this job measures both sides of that:
+
+- **the committed controllers**: every Table I row that make eval can rebuild (the searched
+  PID per cap, RPO's policy over its seeds, the stock Brax PPO row) re-evaluated on Table
+  I's protocol with the setting, each metric's mean against the committed row's 95%
+  interval (results.interval: over seeds, or over episodes widened to further evaluation
+  sets for a one-run row), with make eval's allowance for rounding-level flips;
+- **the engines**: sim2sim's rows (MJX with the setting against MuJoCo's C engine, every
+  group's physics edited) within sim2sim's targets.
+
+The chosen setting is the fastest (in SETTINGS' order, fastest first) that keeps every row
+of both; the document says which and why. -> solver_fidelity.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Optional
+
+from .. import results
+from ..config import ConfigError, EnvConfig, EvalConfig, shown
+from . import recheck, sim2sim
+
+SETTINGS = ((1, 1, True), (1, 1, False), (4, 4, False))  # fastest first (PERF.md's profile)
+CHECKED = ("SR", "CONT_s", "SE_mm")
+
+
+def name(limits) -> str:
+    it, ls, unrolled = limits
+    return f"{it}/{ls}" + ("u" if unrolled else "")
+
+
+def physics_edit(limits):
+    """PhysicsConfig -> the same with these solver limits (and unroll)."""
+    it, ls, unrolled = limits
+    return lambda physics: dataclasses.replace(physics, solver_iterations=it, ls_iterations=ls,
+                                               unroll_substeps=unrolled)
+
+
+def row_check(row: dict, got: dict, duration_s: float) -> dict:
+    """A re-evaluated row against its committed interval per metric (make eval's rounding
+    allowance added on both sides: a flip of 1% of the episodes is not a physics change)."""
+    out = {}
+    for k in CHECKED:
+        lo, hi = results.interval(row, k)
+        slack = recheck.allowance(k, row[k]["mean"], duration_s)
+        out[k] = {"got": got[k], "committed": row[k]["mean"], "interval": [lo, hi],
+                  "within": lo - slack <= got[k] <= hi + slack}
+    return out
+
+
+def controllers(table: dict, limits, log) -> list[dict]:
+    """Every rebuildable row of a table re-evaluated with the setting (its own protocol)."""
+    ev = table["eval"]
+    cfg = EvalConfig(episodes=ev["episodes"], duration_s=ev["duration_s"], seed=ev["seed"])
+    out = []
+    for row in table["rows"]:
+        if not recheck.checkable(row) or "source" in row:
+            continue
+        metrics, params = recheck.rebuild(row, physics_edit(limits))
+        check = row_check(row, metrics(params, cfg), cfg.duration_s)
+        out.append({"name": results.label(row), "metrics": check,
+                    "within": all(c["within"] for c in check.values())})
+        log(f"  {name(limits):>5}  {out[-1]['name']:<34} SR {check['SR']['got']:6.1f} "
+            f"(committed {check['SR']['committed']:.1f}, interval {check['SR']['interval'][0]:.1f}-"
+            f"{check['SR']['interval'][1]:.1f})  CONT {check['CONT_s']['got']:.3f} "
+            f"({check['CONT_s']['committed']:.3f})  {'ok' if out[-1]['within'] else 'OUTSIDE'}")
+    return out
+
+
+def engines(env_cfg: EnvConfig, eval_cfg: EvalConfig, limits, out_dir: Path, log) -> dict:
+    """sim2sim's comparison with every group's physics at the setting."""
+    env_cfg = dataclasses.replace(env_cfg, physics=physics_edit(limits)(env_cfg.physics))
+    doc = sim2sim.run(env_cfg, eval_cfg, Path(out_dir) / f"sim2sim_{name(limits).replace('/', 'x')}.json",
+                      sim2sim.POLICY_PATH, sim2sim.PID_GAINS_PATH, sim2sim.LQR_GAINS_PATH,
+                      log=log, same_physics=True)
+    return {"all_met": doc["all_met"],
+            "rows": [{"name": r["name"], "met": r["met"]["all"],
+                      "diff_c_minus_mjx": r["diff_c_minus_mjx"]} for r in doc["rows"]]}
+
+
+def choose(per_setting: dict) -> Optional[str]:
+    """The fastest setting whose every controller row and engine row holds."""
+    for key, s in per_setting.items():
+        if all(r["within"] for r in s["controllers"]) and s["engines"]["all_met"]:
+            return key
+    return None
+
+
+def run(env_cfg: EnvConfig, sim_eval: EvalConfig, out_dir: Path, settings=SETTINGS,
+        results_dir: Path = results.RESULTS_DIR, log=print) -> dict:
+    t0 = time.time()
+    table1 = json.loads((Path(results_dir) / "table1.json").read_text())
+    per = {}
+    for limits in settings:
+        log(f"== solver limits {name(limits)}")
+        per[name(limits)] = {"controllers": controllers(table1, limits, log),
+                             "engines": engines(env_cfg, sim_eval, limits, out_dir, log)}
+    chosen = choose(per)
+    doc = {"table": "solver_fidelity", "settings": per, "chosen": chosen,
+           "order": "fastest first, as measured by bench --profile (PERF.md)",
+           "provenance": results.provenance({"env": env_cfg, "sim2sim_eval": sim_eval,
+                                             "settings": [list(s) for s in settings]},
+                                            time.time() - t0)}
+    path = Path(out_dir) / "solver_fidelity.json"
+    results.atomic_write_json(path, doc)
+    log(f"chosen: {chosen or 'none of them'} (the fastest setting that keeps every Table I row "
+        f"within its interval and every sim2sim row within its targets); wrote {shown(path)}")
+    return doc
+
+
+def add_parser(sub, common) -> None:
+    p = sub.add_parser("solver-fidelity", help="Table I's rows and sim2sim at each solver-limit "
+                                               "setting -> solver_fidelity.json")
+    common(p)
+    p.add_argument("--out-dir", default=str(results.RESULTS_DIR),
+                   help="where solver_fidelity.json and the sim2sim files go")
+    p.add_argument("--solver-limits", default=",".join(name(s) for s in SETTINGS),
+                   help="settings to compare, fastest first (default %(default)s)")
+    p.set_defaults(func=cmd_fidelity)
+
+
+def cmd_fidelity(args, settings) -> None:
+    from .profile import parse_solver_limits  # lazy: the profiler's module loads jax.profiler
+    limits = parse_solver_limits(args.solver_limits)
+    ev = settings.eval
+    if args.episodes is None:
+        ev = dataclasses.replace(ev, episodes=sim2sim.DEFAULT_EPISODES)
+    if not (Path(results.RESULTS_DIR) / "table1.json").is_file():
+        raise ConfigError("no experiments/results/table1.json: run make paper-gpu first")
+    run(settings.env, ev, Path(args.out_dir), limits)

@@ -1,0 +1,48 @@
+"""The solver-limit comparison: a row is within its committed interval (with make eval's
+rounding allowance) or not, and the fastest setting that keeps every row is chosen."""
+
+from __future__ import annotations
+
+from ballbeam_mjx import results
+from ballbeam_mjx.cli import main
+from ballbeam_mjx.config import PhysicsConfig
+from ballbeam_mjx.experiments import fidelity
+
+
+def _row(sr, cont, se=2.0, seeds=1):
+    st = lambda m: results.stat([m] * seeds, episode_ci=[m - 1.0, m + 1.0] if seeds == 1 else None)
+    return {"controller": "pid", "obs": "pid", "v_max": 0.3, "SR": st(sr), "CONT_s": st(cont),
+            "SE_mm": st(se)}
+
+
+def test_row_check_reads_the_committed_interval_and_the_allowance():
+    row = _row(75.0, 5.0)
+    assert all(c["within"] for c in fidelity.row_check(row, {"SR": 75.9, "CONT_s": 5.5, "SE_mm": 2.0}, 10.0).values())
+    # SR 77.5: outside [74, 76] plus the 1-point allowance.
+    assert not fidelity.row_check(row, {"SR": 77.5, "CONT_s": 5.0, "SE_mm": 2.0}, 10.0)["SR"]["within"]
+    assert not fidelity.row_check(row, {"SR": 75.0, "CONT_s": 6.2, "SE_mm": 2.0}, 10.0)["CONT_s"]["within"]
+
+
+def test_the_fastest_setting_that_keeps_every_row_is_chosen():
+    ok, bad = {"within": True}, {"within": False}
+    per = {"1/1u": {"controllers": [ok, bad], "engines": {"all_met": True}},
+           "1/1": {"controllers": [ok, ok], "engines": {"all_met": False}},
+           "4/4": {"controllers": [ok, ok], "engines": {"all_met": True}}}
+    assert fidelity.choose(per) == "4/4"
+    per["1/1"]["engines"]["all_met"] = True
+    assert fidelity.choose(per) == "1/1"
+    per["4/4"]["controllers"] = [bad]
+    per["1/1"]["controllers"] = [bad]
+    assert fidelity.choose(per) is None
+
+
+def test_physics_edit_sets_the_limits_and_the_unroll():
+    p = fidelity.physics_edit((1, 1, True))(PhysicsConfig())
+    assert (p.solver_iterations, p.ls_iterations, p.unroll_substeps) == (1, 1, True)
+    assert fidelity.name((1, 1, True)) == "1/1u" and fidelity.name((4, 4, False)) == "4/4"
+
+
+def test_bad_solver_limits_are_one_line_and_exit_2(capsys):
+    assert main(["solver-fidelity", "--solver-limits", "1/x"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--solver-limits" in err[0]
