@@ -6,7 +6,7 @@ from __future__ import annotations
 from ballbeam_mjx import results
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import PhysicsConfig
-from ballbeam_mjx.experiments import fidelity
+from ballbeam_mjx.experiments import fidelity, sim2sim
 
 
 def _row(sr, cont, se=2.0, seeds=1):
@@ -23,17 +23,33 @@ def test_row_check_reads_the_committed_interval_and_the_allowance():
     assert not fidelity.row_check(row, {"SR": 75.0, "CONT_s": 6.2, "SE_mm": 2.0}, 10.0)["CONT_s"]["within"]
 
 
-def test_the_fastest_setting_that_keeps_every_row_is_chosen():
+def test_the_fastest_setting_that_keeps_every_row_is_chosen(tmp_path):
     ok, bad = {"within": True}, {"within": False}
-    per = {"1/1u": {"controllers": [ok, bad], "engines": {"all_met": True}},
-           "1/1": {"controllers": [ok, ok], "engines": {"all_met": False}},
-           "4/4": {"controllers": [ok, ok], "engines": {"all_met": True}}}
+    per = {"4/4": {"controllers": [ok, ok], "engines": {"all_hold": True}},
+           "1/1u": {"controllers": [ok, bad], "engines": {"all_hold": True}},
+           "1/1": {"controllers": [ok, ok], "engines": {"all_hold": False}}}
     assert fidelity.choose(per) == "4/4"
-    per["1/1"]["engines"]["all_met"] = True
-    assert fidelity.choose(per) == "1/1"
+    per["1/1"]["engines"]["all_hold"] = True
+    assert fidelity.choose(per) == "1/1"  # faster than 4/4, whatever the dict's order
     per["4/4"]["controllers"] = [bad]
     per["1/1"]["controllers"] = [bad]
     assert fidelity.choose(per) is None
+    # Settings measured by separate calls merge into one file, each choice over all of them.
+    path = tmp_path / "solver_fidelity.json"
+    fidelity.write_setting(path, "4/4", {"controllers": [ok], "engines": {"all_hold": True}})
+    doc = fidelity.write_setting(path, "1/1u", {"controllers": [bad], "engines": {"all_hold": True}})
+    assert doc["measured"] == ["1/1u", "4/4"] and doc["chosen"] == "4/4"
+    doc = fidelity.write_setting(path, "1/1u", {"controllers": [ok], "engines": {"all_hold": True}})
+    assert doc["chosen"] == "1/1u"
+
+
+def test_an_engine_miss_counts_only_as_far_as_the_c_engine_moves_itself():
+    row = {"episode_changes": {"SR_changed": 38},
+           "c_sensitivity": {"episode_changes": {"SR_changed": 20}}}
+    assert sim2sim.explained(row)
+    row["c_sensitivity"]["episode_changes"]["SR_changed"] = 18
+    assert not sim2sim.explained(row)
+    assert not sim2sim.explained({"episode_changes": {"SR_changed": 5}})  # not measured
 
 
 def test_physics_edit_sets_the_limits_and_the_unroll():

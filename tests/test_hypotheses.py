@@ -144,3 +144,17 @@ def test_the_filter_finding_concludes_only_what_the_numbers_carry():
         if r["filter"] and r["noise"] == 0.0:
             r["SR"] = 98.0  # the filter costs 2 points: within the margin, no conclusion
     assert "costs the PID" not in findings.filter_cost(doc)[0]
+
+
+def test_rpo_vs_stock_brax_ppo_is_judged_by_key_and_names_both_budgets():
+    t1 = _t1()
+    for r in t1["rows"]:
+        r["env_steps_per_seed"] = 20_971_520
+    stock = next(r for r in t1["rows"] if r.get("trainer"))
+    stock.update(SR=stat([100.0] * 5), CONT_s=stat([2.1] * 5), seeds=[0, 1, 2, 3, 4])
+    next(r for r in t1["rows"] if r["controller"] == "rl" and not r.get("trainer"))["seeds"] = [0, 1, 2, 3, 4]
+    [text] = findings.trainers(t1)
+    assert text.startswith("**RPO vs stock Brax PPO**: RL (full obs), v_max 0.5 is better than Brax PPO (stock)")
+    assert text.count("21.0M env steps x 5 seed(s)") == 2
+    stock["FR"] = stat([100.0] * 5)  # a failed training: no sentence
+    assert findings.trainers(t1) == []

@@ -10,10 +10,14 @@ stays what the tables measured. Per setting this job measures both sides of that
   interval (results.interval: over seeds, or over episodes widened to further evaluation
   sets for a one-run row), with make eval's allowance for rounding-level flips;
 - **the engines**: sim2sim's rows (MJX with the setting against MuJoCo's C engine, every
-  group's physics edited) within sim2sim's targets.
+  group's physics edited) within sim2sim's targets, or missing them only as far as the C
+  engine moves itself from starts shifted by 1 um (sim2sim.explained: the closed loop's
+  sensitivity to rounding, as the PID at v_max 0.3 does at every setting).
 
 The chosen setting is the fastest (in SETTINGS' order, fastest first) that keeps every row
-of both; the document says which and why. -> solver_fidelity.json.
+of both; the document says which and why. -> solver_fidelity.json, written after every
+setting and merged by setting (each with its own provenance), so a call cut off by a time
+limit keeps the settings it finished and a later call adds the rest.
 """
 
 from __future__ import annotations
@@ -81,38 +85,57 @@ def engines(env_cfg: EnvConfig, eval_cfg: EvalConfig, limits, out_dir: Path, log
     doc = sim2sim.run(env_cfg, eval_cfg, Path(out_dir) / f"sim2sim_{name(limits).replace('/', 'x')}.json",
                       sim2sim.POLICY_PATH, sim2sim.PID_GAINS_PATH, sim2sim.LQR_GAINS_PATH,
                       log=log, same_physics=True)
-    return {"all_met": doc["all_met"],
-            "rows": [{"name": r["name"], "met": r["met"]["all"],
-                      "diff_c_minus_mjx": r["diff_c_minus_mjx"]} for r in doc["rows"]]}
+    rows = [{"name": r["name"], "met": r["met"]["all"], "explained": sim2sim.explained(r),
+             "diff_c_minus_mjx": r["diff_c_minus_mjx"]} for r in doc["rows"]]
+    return {"all_met": doc["all_met"], "all_hold": all(r["met"] or r["explained"] for r in rows),
+            "rows": rows}
+
+
+def holds(setting: dict) -> bool:
+    """Every controller row within its interval, every engine row met or explained."""
+    return all(r["within"] for r in setting["controllers"]) and setting["engines"]["all_hold"]
 
 
 def choose(per_setting: dict) -> Optional[str]:
-    """The fastest setting whose every controller row and engine row holds."""
-    for key, s in per_setting.items():
-        if all(r["within"] for r in s["controllers"]) and s["engines"]["all_met"]:
-            return key
-    return None
+    """The fastest measured setting (SETTINGS' order) that holds."""
+    order = [name(s) for s in SETTINGS]
+    ranked = sorted(per_setting, key=lambda k: order.index(k) if k in order else len(order))
+    return next((k for k in ranked if holds(per_setting[k])), None)
+
+
+def write_setting(path: Path, key: str, body: dict) -> dict:
+    """Merge one setting's measurements into solver_fidelity.json and choose again."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        doc = {}
+    per = dict(doc.get("settings", {}), **{key: body})
+    doc = {"table": "solver_fidelity", "settings": per, "chosen": choose(per),
+           "measured": sorted(per, key=lambda k: [name(s) for s in SETTINGS].index(k)
+                              if k in [name(s) for s in SETTINGS] else 99),
+           "order": "fastest first, as measured by bench --profile (PERF.md)"}
+    results.atomic_write_json(path, doc)
+    return doc
 
 
 def run(env_cfg: EnvConfig, sim_eval: EvalConfig, out_dir: Path, settings=SETTINGS,
         results_dir: Path = results.RESULTS_DIR, log=print) -> dict:
-    t0 = time.time()
     table1 = json.loads((Path(results_dir) / "table1.json").read_text())
-    per = {}
-    for limits in settings:
-        log(f"== solver limits {name(limits)}")
-        per[name(limits)] = {"controllers": controllers(table1, limits, log),
-                             "engines": engines(env_cfg, sim_eval, limits, out_dir, log)}
-    chosen = choose(per)
-    doc = {"table": "solver_fidelity", "settings": per, "chosen": chosen,
-           "order": "fastest first, as measured by bench --profile (PERF.md)",
-           "provenance": results.provenance({"env": env_cfg, "sim2sim_eval": sim_eval,
-                                             "settings": [list(s) for s in settings]},
-                                            time.time() - t0)}
     path = Path(out_dir) / "solver_fidelity.json"
-    results.atomic_write_json(path, doc)
-    log(f"chosen: {chosen or 'none of them'} (the fastest setting that keeps every Table I row "
-        f"within its interval and every sim2sim row within its targets); wrote {shown(path)}")
+    doc = {}
+    for limits in settings:
+        t0 = time.time()
+        log(f"== solver limits {name(limits)}")
+        body = {"controllers": controllers(table1, limits, log),
+                "engines": engines(env_cfg, sim_eval, limits, out_dir, log)}
+        body["holds"] = holds(body)
+        body["provenance"] = results.provenance(
+            {"env": env_cfg, "sim2sim_eval": sim_eval, "solver_limits": list(limits)},
+            time.time() - t0)
+        doc = write_setting(path, name(limits), body)
+    log(f"chosen: {doc.get('chosen') or 'none of them'} (the fastest measured setting that keeps "
+        "every Table I row within its interval and every sim2sim row within its targets or "
+        f"its own rounding sensitivity; measured: {', '.join(doc.get('measured', []))}); wrote {shown(path)}")
     return doc
 
 

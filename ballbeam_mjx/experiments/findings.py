@@ -27,6 +27,22 @@ def _by_label(key: results.RowKey) -> str:
     return key.label
 
 
+# ---- Table I ---------------------------------------------------------------------------------
+def trainers(t1: Optional[dict]) -> list[str]:
+    """RPO against stock Brax PPO on the full observation: same networks (one factory),
+    evaluation and cap; the sentence names the budgets, which the rows record."""
+    rpo = row_of(t1, "rl", "full", 0.5, "mlp")
+    stock = next((r for r in (t1 or {}).get("rows", []) if results.row_key(r).controller == "brax_ppo"), None)
+    if not (rpo and stock) or any(results.training_failed(r) for r in (rpo, stock)):
+        return []
+    cmp = results.compare(rpo, stock)
+    steps = lambda r: f"{(r.get('env_steps_per_seed') or 0) / 1e6:.1f}M env steps x {len(r['seeds'])} seed(s)"
+    return [f"**RPO vs stock Brax PPO**: {cmp.a.label} is {LEVEL[cmp.sign]} {cmp.b.label} "
+            f"({cmp.why}). Compared: the same actor and critic networks (rpo.network_factory), "
+            f"evaluation and cap; RPO {steps(rpo)} with its perturbation, fresh random resets "
+            f"and monitoring, stock `ppo.train` {steps(stock)} with Brax's defaults."]
+
+
 # ---- Table III -------------------------------------------------------------------------------
 def _rl_full(t1: Optional[dict], subsets: dict) -> Optional[dict]:
     """The full-observation RL row LQR is judged against: Table I's (key rl/full/cap/mlp,

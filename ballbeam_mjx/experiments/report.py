@@ -129,6 +129,8 @@ def _paper_part(t1, t2, t3) -> list[str]:
         parts += provenance_lines(t1) + [""]
         budgets = [f"{results.label(r)}: {r['budget']}." for r in t1["rows"] if r.get("budget")]
         parts += budgets + ([""] if budgets else [])
+        trainers = findings.trainers(t1)
+        parts += _bullets(trainers) if trainers else []
     if t2:
         parts += ["## Table II: RL with PID-equivalent actor inputs (privileged critic, curriculum)",
                   "", table_md(t2, PAPER_T2), ""] + provenance_lines(t2) + [""]

@@ -352,6 +352,15 @@ def sensitivity(row: Row, c: dict, c_shift: dict) -> dict:
             "episode_changes": _episode_changes(c, c_shift, row)}
 
 
+def explained(r: dict) -> bool:
+    """A row that misses the target, whose changed SR outcomes the C engine reproduces by
+    itself (at least half of them) from starts moved by PERTURB_M: the closed loop's
+    sensitivity to rounding, not a difference between the engines."""
+    s = r.get("c_sensitivity")
+    return s is not None and (s["episode_changes"]["SR_changed"]
+                              >= 0.5 * r["episode_changes"]["SR_changed"])
+
+
 def _row_note(r: dict) -> str:
     """One failing row, in measured numbers: the engines' metrics, the outcome changes,
     the drift of the traces, and the C engine against itself from shifted starts."""
@@ -367,7 +376,7 @@ def _row_note(r: dict) -> str:
     if s is None:
         return text
     sc, sd = s["episode_changes"], s["diff_shifted_minus_c"]
-    same = sc["SR_changed"] >= 0.5 * ch["SR_changed"]
+    same = explained(r)
     return text + (
         f" Moving every start by {s['shift_m'] * 1e6:g} um in the C engine alone changes "
         f"{sc['SR_changed']} SR outcomes (SR {sd['SR']:+.1f} points, CONT {sd['CONT_s']:+.3f} s): "
