@@ -20,7 +20,7 @@ export PYTHONUNBUFFERED := 1
 # The command a result file records: the target and its options.
 RECORD = $@$(if $(ARGS), ARGS='$(ARGS)')
 
-.PHONY: install lock gl test ablation-smoke notebook video export help clean
+.PHONY: install lock gl test ablation-smoke notebook video export web web-test chromium help clean
 
 install: $(VENV)/.installed
 
@@ -186,6 +186,28 @@ video: install
 # The committed policy as ONNX and .npz (numpy reference inference), checked against JAX.
 export: install
 	$(PY) -m ballbeam_mjx export $(ARGS)
+
+# The page in MuJoCo WebAssembly (docs/web.md): web/gen/ from the committed policy and gains,
+# npm packages from web/package-lock.json. web serves it (PORT, default 8000); web-test adds
+# the C-engine references and Debian's Chromium, replays the JS port on the recorded states
+# and runs the page headless against them (screenshot: web/gen/web.png).
+PORT ?= 8000
+CHROMIUM ?= /usr/bin/chromium
+web/node_modules/.package-lock.json: web/package-lock.json
+	cd web && npm ci --no-audit --no-fund --loglevel=error
+web: install web/node_modules/.package-lock.json
+	$(PY) -m ballbeam_mjx web-export --no-reference
+	node web/serve.mjs $(PORT)
+web-test: install web/node_modules/.package-lock.json chromium
+	$(PY) -m ballbeam_mjx web-export
+	node web/test/port.mjs web/gen/controllers.json web/gen/reference.json
+	CHROMIUM=$(CHROMIUM) node web/test/browser.mjs --screenshot web/gen/web.png
+chromium:
+	@test -x $(CHROMIUM) || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null || \
+	  { echo "no Chromium at $(CHROMIUM): as root, apt-get install chromium" >&2; exit 1; }; \
+	  echo "installing Debian's chromium"; (apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+	  apt-get install -y -qq chromium) >.apt-chromium.log 2>&1 || { cat .apt-chromium.log; exit 1; }; \
+	  rm -f .apt-chromium.log; }
 
 clean:
 	rm -rf runs .cache

@@ -221,7 +221,7 @@ def _parse_report_bench(sub) -> None:
 
 
 # Commands defined beside what they run: each module has add_parser(sub, common).
-PLUGINS: tuple[str, ...] = (".export", ".web_export", ".experiments.video", ".experiments.sim2sim",
+PLUGINS: tuple[str, ...] = (".export", ".experiments.web", ".experiments.video", ".experiments.sim2sim",
                             ".experiments.noise_diagnosis", ".experiments.paper")
 
 

@@ -1,6 +1,6 @@
 // The hierarchy around the physics, ported from the library's JAX code (no DOM, no MuJoCo:
 // node imports it too). Every number comes from web/gen/controllers.json, which
-// ballbeam_mjx/web_export.py writes from the library; tests/test_web.py holds each function
+// ballbeam_mjx/experiments/web.py writes from the library; tests/test_web.py holds each function
 // here to its JAX original on states recorded from a C-engine rollout (1e-5).
 //
 //   geoControl  control/geometric.py control      (the 180 Hz SE(3) controller)

@@ -1,6 +1,6 @@
-// The port held to the JAX hierarchy: every call recorded by ballbeam_mjx/web_export.py
+// The port held to the JAX hierarchy: every call recorded by ballbeam_mjx/experiments/web.py
 // (reference.json, a C-engine rollout per controller) replayed through web/control.js.
-// Prints {controller: {function: max |JS - JAX|}} as JSON; tests/test_web.py asserts on it.
+// Prints {controller: {function: max |JS - JAX|}} as JSON and fails above TOL.
 // Usage: node web/test/port.mjs web/gen/controllers.json web/gen/reference.json
 import fs from "node:fs";
 import { checkConfig, decide, geoControl, makeController, observe } from "../control.js";
@@ -9,6 +9,7 @@ const [cfg, ref] = process.argv.slice(2, 4).map((f) => JSON.parse(fs.readFileSyn
 checkConfig(cfg);
 // The difference relative to the JAX value where it exceeds 1 (rotor speeds are ~1e3 rad/s,
 // float32 in JAX), absolute below.
+const TOL = 1e-5;
 const maxDiff = (a, b) => a.reduce((m, x, i) =>
   Math.max(m, Math.abs(x - b[i]) / Math.max(1, Math.abs(b[i]))), 0);
 const rows = (r) => [r.slice(0, 3), r.slice(3, 6), r.slice(6, 9)];
@@ -41,3 +42,9 @@ function replay(name, run) {
 const out = {};
 for (const [name, run] of Object.entries(ref.runs)) out[name] = replay(name, run);
 console.log(JSON.stringify(out));
+const worst = Math.max(...Object.values(out).flatMap((d) => [d.init, d.decide, d.low, d.observe]));
+if (!(worst <= TOL)) {
+  console.error(`port: web/control.js differs from the JAX hierarchy by ${worst} > ${TOL}`);
+  process.exit(1);
+}
+console.log(`port: web/control.js matches the JAX hierarchy on every recorded call (max ${worst.toExponential(1)} <= ${TOL})`);

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import time
 from pathlib import Path
 
@@ -32,18 +33,17 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from . import results
-from .cap import VelocityCap
-from .config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, shown
-from .constants import PID_CAPS, RL_V_MAX
-from .design.controllers import POLICY_PATH, load
-from .design.envs import pid_env
-from .design.pid_search import CONTROLLER, GAINS_PATH as PID_GAINS_PATH
-from .design.lqr import GAINS_PATH as LQR_GAINS_PATH
-from .env import BallBeamEnv
-from .experiments import sim2sim
-from .export import policy_arrays
-from .observation import IDX, NAMES
+from .. import results
+from ..cap import VelocityCap
+from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, shown
+from ..constants import PID_CAPS, RL_V_MAX
+from ..design.controllers import POLICY_PATH, load
+from ..design.pid_search import GAINS_PATH as PID_GAINS_PATH
+from ..design.lqr import GAINS_PATH as LQR_GAINS_PATH
+from ..env import BallBeamEnv
+from . import sim2sim
+from ..export import policy_arrays
+from ..observation import IDX, NAMES
 
 GEN_DIR = REPO_ROOT / "web" / "gen"
 START_P_B = 0.2  # m: the browser test's fixed start (ball at rest, level beam, hover)
@@ -124,7 +124,18 @@ def controllers(ev: EvalConfig = EvalConfig(), policy_path: Path = POLICY_PATH,
                    "policy": {k: v for k, v in arrays.items() if v is not None}},
             "pid": {"caps": {str(cap): _tolist(c.pid_gains[cap]) for cap in PID_CAPS
                              if cap in c.pid_gains}, "default_cap": PID_WEB_CAP},
-            "start": {"p_b": START_P_B}}
+            "start": {"p_b": START_P_B}, "table1": table1_rows()}
+
+
+def table1_rows(path: Path = results.RESULTS_DIR / "table1.json") -> list:
+    """Table I's PID rows and its RL row (means), for the page to show beside what it runs."""
+    if not path.is_file():
+        raise ConfigError(f"no {shown(path)}: run `make tune-pid` and `make train`")
+    names = {results.RowKey.of("pid", "pid", c).label for c in PID_CAPS}
+    names.add(results.RowKey.of("rl", "full", RL_V_MAX).label)
+    return [{"name": r["name"], "controller": r["controller"], "v_max": r["v_max"],
+             **{k: r[k]["mean"] for k in results.METRIC_KEYS}}
+            for r in json.loads(path.read_text())["rows"] if r["name"] in names]
 
 
 # ---- the C-engine references and the recorded states ---------------------------------------
@@ -215,7 +226,9 @@ def write_all(out_dir: Path = GEN_DIR, with_reference: bool = True) -> list[Path
     paths = []
     try:
         for name, doc in docs.items():
-            results.atomic_write_json(Path(out_dir) / name, doc)
+            # compact: the page fetches these (docs/web.md has their sizes)
+            body = json.dumps(doc, separators=(",", ":"))
+            results.atomic_write_bytes(Path(out_dir) / name, (body + "\n").encode())
             paths.append(Path(out_dir) / name)
     except OSError as err:
         raise ConfigError(f"cannot write into --out-dir {out_dir}: {err.strerror or err}") from err

@@ -1,0 +1,79 @@
+// The page in a real browser (make web-test): headless Chromium loads it from the static
+// server, runs 10 s of each controller from the fixed start of reference.json, and the final
+// ball error must equal the C-engine rollout's (ballbeam_mjx/experiments/web.py) within
+// final_e_tol_m. Writes web/gen/web_test.json (errors, sizes and load times of what the page
+// fetched) and, with --screenshot PATH, the page after the RL run.
+// Usage: node web/test/browser.mjs [--screenshot docs/web.png]
+import fs from "node:fs";
+import os from "node:os";
+import path from "node:path";
+import { fileURLToPath } from "node:url";
+import { chromium } from "playwright-core";
+import { serve } from "../serve.mjs";
+
+const WEB = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "..");
+const CHROMIUM = process.env.CHROMIUM || "/usr/bin/chromium";
+const FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+               "--disable-background-networking", "--disable-component-update", "--disable-sync"];
+const args = process.argv.slice(2);
+const shot = args.includes("--screenshot") ? args[args.indexOf("--screenshot") + 1] : null;
+
+function fail(msg) {
+  console.error(`web-test: ${msg}`);
+  process.exit(1);
+}
+
+async function runOne(page, base, name, ref) {
+  const t0 = Date.now();
+  await page.goto(`${base}/web/?test=${name}&cap=${ref.runs[name].v_max}&p_b=${ref.start_p_b}`);
+  await page.waitForFunction(() => window.webTest !== undefined, null, { timeout: 120000 });
+  const out = await page.evaluate(() => window.webTest);
+  if (out.error) fail(`the page failed (${name}): ${out.error}`);
+  const want = ref.runs[name];
+  const traceDiff = out.e.reduce((m, e, i) => Math.max(m, Math.abs(e - want.e[i])), 0);
+  return { controller: name, v_max: out.v_max, final_e_browser_m: out.final_e,
+           final_e_c_engine_m: want.final_e, abs_diff_m: Math.abs(out.final_e - want.final_e),
+           max_trace_diff_m: traceDiff, terminated: out.done, c_terminated: want.terminated,
+           success: out.verdict.success, sim_10s_ms: out.sim_ms, load_ms: out.load_ms,
+           wall_ms: Date.now() - t0, resources: out.resources };
+}
+
+const ref = JSON.parse(fs.readFileSync(path.join(WEB, "gen", "reference.json"), "utf8"));
+if (!fs.existsSync(CHROMIUM)) fail(`no Chromium at ${CHROMIUM} (make web-test installs Debian's)`);
+const server = await serve(0);
+const base = `http://127.0.0.1:${server.address().port}`;
+const profile = fs.mkdtempSync(path.join(os.tmpdir(), "ballbeam-chromium-"));
+const context = await chromium.launchPersistentContext(profile, {
+  executablePath: CHROMIUM, args: FLAGS, viewport: { width: 1160, height: 660 },
+}).catch((e) => fail(e.message));
+const version = context.browser()?.version() ?? "chromium";
+const runs = [];
+try {
+  const page = await context.newPage();
+  page.on("pageerror", (e) => console.error(`page error: ${e.message}`));
+  for (const name of ["pid", "rl"]) runs.push(await runOne(page, base, name, ref));
+  if (shot) await page.screenshot({ path: shot });
+} finally {
+  await context.close();
+  server.close();
+  fs.rmSync(profile, { recursive: true, force: true });
+}
+
+const tol = ref.final_e_tol_m;
+const sizes = {};
+for (const r of runs[runs.length - 1].resources) sizes[r.name] = { bytes: r.bytes, ms: r.ms };
+const report = { tol_m: tol, start_p_b: ref.start_p_b, duration_s: ref.duration_s,
+                 chromium: version, node: process.version, c_engine: ref.engine,
+                 runs: runs.map(({ resources, ...r }) => r), fetched: sizes,
+                 created: new Date().toISOString(), command: "make web-test" };
+fs.writeFileSync(path.join(WEB, "gen", "web_test.json"), JSON.stringify(report, null, 2) + "\n");
+for (const r of report.runs) {
+  console.log(`${r.controller} v_max ${r.v_max}: final e ${(r.final_e_browser_m * 1e3).toFixed(3)} mm ` +
+              `in the browser, ${(r.final_e_c_engine_m * 1e3).toFixed(3)} mm in the C engine ` +
+              `(|diff| ${(r.abs_diff_m * 1e3).toFixed(4)} mm, trace ${(r.max_trace_diff_m * 1e3).toFixed(4)} mm; ` +
+              `tol ${tol * 1e3} mm); 10 s simulated in ${r.sim_10s_ms.toFixed(0)} ms`);
+}
+for (const [name, s] of Object.entries(sizes)) console.log(`  fetched ${name}: ${s.bytes} bytes in ${s.ms.toFixed(0)} ms`);
+const bad = report.runs.filter((r) => !(r.abs_diff_m <= tol) || r.terminated !== r.c_terminated);
+if (bad.length) fail(`the browser differs from the C engine: ${bad.map((r) => r.controller).join(", ")}`);
+console.log("web-test: passed");
