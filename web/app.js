@@ -1,6 +1,7 @@
 // The page: MuJoCo WebAssembly, the hierarchy of sim.js, a three.js view, the controls and
 // the e(t) plot. ?test=rl|pid[&cap=0.5]&p_b=0.2 runs one 10 s episode as fast as it can and
-// leaves the outcome in window.webTest (web/test/browser.mjs reads it).
+// leaves the outcome in window.webTest (web/test/browser.mjs reads it); &push_at=T&push=DV
+// pushes the ball by DV m/s at T s.
 import loadMujoco from "@mujoco/mujoco";
 import * as THREE from "three";
 import { Episode, loadTask } from "./sim.js";
@@ -71,20 +72,23 @@ function alongBeam(view, ev, data, beamBody) {
 
 function wire(app) {
   const { ep, cfg, view } = app, L = cfg.task.beam_length;
+  app.goal = cfg.task.p_g;
   const reset = () => {
     const c = choice();
-    ep.reset(cfg.start.p_b, cfg.task.p_g, c.name, c.cap);
+    ep.reset(cfg.start.p_b, app.goal, c.name, c.cap);  // the goal stays where it was put
     app.trace = [[0, ep.e]];
     app.atEnd = null;
     showTable(cfg, c);
   };
   $("controller").onchange = reset;
   $("reset").onclick = reset;
-  $("pushl").onclick = () => ep.push(-PUSH_M_S);
-  $("pushr").onclick = () => ep.push(PUSH_M_S);
+  app.pushed = 0;  // the sum of every push, m/s
+  const push = (dv) => { ep.push(dv); app.pushed += dv; };
+  $("pushl").onclick = () => push(-PUSH_M_S);
+  $("pushr").onclick = () => push(PUSH_M_S);
   addEventListener("keydown", (e) => {
-    if (e.key === "ArrowLeft") ep.push(-PUSH_M_S);
-    if (e.key === "ArrowRight") ep.push(PUSH_M_S);
+    if (e.key === "ArrowLeft") push(-PUSH_M_S);
+    if (e.key === "ArrowRight") push(PUSH_M_S);
     if (e.key === "r") reset();
   });
   const canvas = view.renderer.domElement;
@@ -99,9 +103,10 @@ function wire(app) {
     if (s === null) return;
     if (drag) {  // a flick: the drag's speed along the beam, within +-1 m/s
       const dt = Math.max(0.05, (performance.now() - drag.t) / 1000);
-      ep.push(Math.max(-1, Math.min(1, (s - drag.s) / dt)));
+      push(Math.max(-1, Math.min(1, (s - drag.s) / dt)));
     } else {
-      ep.setGoal(Math.min(0.95 * L, Math.max(0.05 * L, s)));
+      app.goal = Math.min(0.95 * L, Math.max(0.05 * L, s));
+      ep.setGoal(app.goal);
     }
     drag = null;
   };
@@ -134,7 +139,9 @@ function runTest(app, name, loaded) {
   ep.reset(Math.fround(Number(query.get("p_b") ?? cfg.start.p_b)), cfg.task.p_g, name, cap);
   const n = Math.round(cfg.task.duration_s * cfg.task.high_level_hz), t0 = performance.now();
   app.trace = [[0, ep.e]];
+  const pushAt = query.has("push_at") ? Math.round(Number(query.get("push_at")) * cfg.task.high_level_hz) : -1;
   for (let k = 0; k < n; k++) {
+    if (k === pushAt) ep.push(Number(query.get("push")));
     ep.step();
     app.trace.push([ep.t, ep.e]);
   }
@@ -167,6 +174,7 @@ async function main() {
   if (query.has("test")) return runTest(app, query.get("test"), loaded);
   wire(app);
   loop(app);
+  window.ballbeam = app;  // for the console, and the browser test's interaction check
 }
 
 main().catch((err) => {

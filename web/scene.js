@@ -45,8 +45,8 @@ export function makeScene(canvas, model) {
   scene.background = new THREE.Color(0.86, 0.9, 0.97);
   const camera = new THREE.PerspectiveCamera(40, canvas.width / canvas.height, 0.05, 20);
   camera.up.set(0, 0, 1);
-  camera.position.set(0.5, -2.0, 1.55);
-  camera.lookAt(0.5, 0, 1.15);
+  camera.position.set(0.5, -1.6, 1.38);
+  camera.lookAt(0.5, 0, 1.2);
   scene.add(new THREE.HemisphereLight(0xffffff, 0x667788, 1.6));
   const sun = new THREE.DirectionalLight(0xffffff, 1.6);
   sun.position.set(0.5, -1, 3);
@@ -58,8 +58,9 @@ export function makeScene(canvas, model) {
   addMeshes(scene, model.nsite, model.site_type, model.site_size, rotorRgba, meshes, "site");
   const rope = new THREE.Line(new THREE.BufferGeometry(), new THREE.LineBasicMaterial({ color: 0x111111 }));
   scene.add(rope);
-  const goal = new THREE.Mesh(new THREE.CylinderGeometry(0.012, 0.012, 0.002, 24).rotateX(Math.PI / 2),
-                              new THREE.MeshBasicMaterial({ color: 0x10a040 }));
+  // a green pin standing on the beam at the goal
+  const pin = new THREE.CylinderGeometry(0.005, 0.005, 0.07, 16).rotateX(Math.PI / 2).translate(0, 0, 0.035);
+  const goal = new THREE.Mesh(pin, new THREE.MeshBasicMaterial({ color: 0x10a040 }));
   goal.matrixAutoUpdate = false;
   scene.add(goal);
   return { renderer, scene, camera, meshes, rope, goal };
