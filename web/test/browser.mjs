@@ -35,7 +35,7 @@ async function runOne(page, base, name, ref) {
   return { controller: name, v_max: out.v_max, final_e_browser_m: out.final_e,
            final_e_c_engine_m: want.final_e, abs_diff_m: Math.abs(out.final_e - want.final_e),
            max_trace_diff_m: traceDiff, terminated: out.done, c_terminated: want.terminated,
-           success: out.verdict.success, sim_10s_ms: out.sim_ms, load_ms: out.load_ms,
+           success: out.verdict.success, settled_since_s: out.verdict.settledSince, sim_10s_ms: out.sim_ms, load_ms: out.load_ms,
            wall_ms: Date.now() - t0, resources: out.resources };
 }
 
