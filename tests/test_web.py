@@ -68,7 +68,10 @@ def test_make_web_test_matches_the_c_engine():
     for r in runs.values():
         assert abs(r["final_e_browser_m"] - r["final_e_c_engine_m"]) <= web.FINAL_E_TOL_M
         assert r["terminated"] == r["c_terminated"]
-    # The RL policy balances the ball from the fixed start: SR's criterion in the browser.
+    # The RL policy balances the ball from the fixed start, and again after a push: SR's
+    # criterion in the browser; the page's controls move the goal, push, switch.
     assert runs["rl"]["success"] and abs(runs["rl"]["final_e_browser_m"]) < 0.01
+    assert report["rl_after_push"]["success"]
+    assert report["interaction"]["ok"] and report["interaction"]["pushed"] > 0
     fetched = report["fetched"]
     assert any(name.endswith("mujoco.wasm") and s["bytes"] > 0 for name, s in fetched.items())

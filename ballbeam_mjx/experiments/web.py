@@ -208,13 +208,15 @@ def reference(env_cfg: EnvConfig = EnvConfig(), ev: EvalConfig = EvalConfig(),
               policy_path: Path = POLICY_PATH, pid_gains_path: Path = PID_GAINS_PATH) -> dict:
     """reference.json: RL and PID from START_P_B in the C engine, with recorded states."""
     t0 = time.time()
+    gs = groups(env_cfg, policy_path, pid_gains_path)
     runs = {name: recorded_rollout(name, g, START_P_B, DURATION_S, ev.settle_tol)
-            for name, g in groups(env_cfg, policy_path, pid_gains_path).items()}
+            for name, g in gs.items()}
     return {"start_p_b": START_P_B, "duration_s": DURATION_S, "final_e_tol_m": FINAL_E_TOL_M,
             "engine": f"mujoco.mj_step {mujoco.__version__} (C, float64)", "runs": runs,
             "provenance": results.provenance(
                 {"policy": str(policy_path), "pid_gains": str(pid_gains_path),
-                 "start_p_b": START_P_B, "duration_s": DURATION_S}, time.time() - t0)}
+                 "start_p_b": START_P_B, "duration_s": DURATION_S}, time.time() - t0,
+                seeds=gs["rl"].rows[0].seeds)}
 
 
 def write_all(out_dir: Path = GEN_DIR, with_reference: bool = True) -> list[Path]:

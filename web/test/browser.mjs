@@ -35,7 +35,8 @@ async function runOne(page, base, name, ref) {
   return { controller: name, v_max: out.v_max, final_e_browser_m: out.final_e,
            final_e_c_engine_m: want.final_e, abs_diff_m: Math.abs(out.final_e - want.final_e),
            max_trace_diff_m: traceDiff, terminated: out.done, c_terminated: want.terminated,
-           success: out.verdict.success, settled_since_s: out.verdict.settledSince, sim_10s_ms: out.sim_ms, load_ms: out.load_ms,
+           success: out.verdict.success, settled_since_s: out.verdict.settledSince,
+           sim_10s_ms: out.sim_ms, load_ms: out.load_ms,
            wall_ms: Date.now() - t0, resources: out.resources };
 }
 
@@ -76,6 +77,7 @@ async function afterPush(page, base, ref) {
 
 const ref = JSON.parse(fs.readFileSync(path.join(WEB, "gen", "reference.json"), "utf8"));
 if (!fs.existsSync(CHROMIUM)) fail(`no Chromium at ${CHROMIUM} (make web-test installs Debian's)`);
+const started = Date.now();
 const server = await serve(0);
 const base = `http://127.0.0.1:${server.address().port}`;
 const profile = fs.mkdtempSync(path.join(os.tmpdir(), "ballbeam-chromium-"));
@@ -106,22 +108,28 @@ const report = { tol_m: tol, start_p_b: ref.start_p_b, duration_s: ref.duration_
                  runs: runs.map(({ resources, ...r }) => r), interaction, rl_after_push: pushed,
                  fetched: sizes,
                  created: new Date().toISOString(), command: "make web-test",
-                 git_commit: execFileSync("git", ["rev-parse", "HEAD"], { cwd: WEB }).toString().trim(),
+                 wall_s: (Date.now() - started) / 1000,
+                 git_commit: execFileSync("git", ["rev-parse", "HEAD"], { cwd: WEB }).toString()
+                   .trim(),
                  reference_provenance: ref.provenance };
 fs.writeFileSync(path.join(WEB, "gen", "web_test.json"), JSON.stringify(report, null, 2) + "\n");
+const mm = (m, digits = 3) => `${(m * 1e3).toFixed(digits)} mm`;
 for (const r of report.runs) {
-  console.log(`${r.controller} v_max ${r.v_max}: final e ${(r.final_e_browser_m * 1e3).toFixed(3)} mm ` +
-              `in the browser, ${(r.final_e_c_engine_m * 1e3).toFixed(3)} mm in the C engine ` +
-              `(|diff| ${(r.abs_diff_m * 1e3).toFixed(4)} mm, trace ${(r.max_trace_diff_m * 1e3).toFixed(4)} mm; ` +
-              `tol ${tol * 1e3} mm); 10 s simulated in ${r.sim_10s_ms.toFixed(0)} ms`);
+  console.log(`${r.controller} v_max ${r.v_max}: final e ${mm(r.final_e_browser_m)} in the ` +
+              `browser, ${mm(r.final_e_c_engine_m)} in the C engine (|diff| ${mm(r.abs_diff_m, 4)}, ` +
+              `trace ${mm(r.max_trace_diff_m, 4)}; tol ${mm(tol, 0)}); 10 s simulated in ` +
+              `${r.sim_10s_ms.toFixed(0)} ms`);
 }
-for (const [name, s] of Object.entries(sizes)) console.log(`  fetched ${name}: ${s.bytes} bytes in ${s.ms.toFixed(0)} ms`);
-console.log(`interaction: goal click -> p_g ${interaction.p_g.toFixed(3)} m, pushed ${interaction.pushed} m/s, ` +
-            `menu -> ${interaction.controller} v_max ${interaction.v_max}: ${interaction.ok ? "ok" : "FAILED"}`);
-console.log(`RL pushed by ${pushed.push_m_s} m/s at ${pushed.at_s} s: final e ${(pushed.final_e_m * 1e3).toFixed(3)} mm, ` +
-            `${pushed.success ? "success" : "no success"}`);
+for (const [name, s] of Object.entries(sizes)) {
+  console.log(`  fetched ${name}: ${s.bytes} bytes in ${s.ms.toFixed(0)} ms`);
+}
+const i = interaction;
+console.log(`interaction: goal click -> p_g ${i.p_g.toFixed(3)} m, pushed ${i.pushed} m/s, menu -> ` +
+            `${i.controller} v_max ${i.v_max}: ${i.ok ? "ok" : "FAILED"}`);
+console.log(`RL pushed by ${pushed.push_m_s} m/s at ${pushed.at_s} s: final e ` +
+            `${mm(pushed.final_e_m)}, ${pushed.success ? "success" : "no success"}`);
 if (!interaction.ok) fail("the page's controls do not work");
 if (!pushed.success) fail("the RL policy does not balance the ball after a push");
 const bad = report.runs.filter((r) => !(r.abs_diff_m <= tol) || r.terminated !== r.c_terminated);
-if (bad.length) fail(`the browser differs from the C engine: ${bad.map((r) => r.controller).join(", ")}`);
+if (bad.length) fail(`the browser differs from the C engine: ${bad.map((r) => r.controller)}`);
 console.log("web-test: passed");

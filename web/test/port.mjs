@@ -47,4 +47,5 @@ if (!(worst <= TOL)) {
   console.error(`port: web/control.js differs from the JAX hierarchy by ${worst} > ${TOL}`);
   process.exit(1);
 }
-console.log(`port: web/control.js matches the JAX hierarchy on every recorded call (max ${worst.toExponential(1)} <= ${TOL})`);
+console.log("port: web/control.js matches the JAX hierarchy on every recorded call " +
+            `(max ${worst.toExponential(1)} <= ${TOL})`);
