@@ -87,14 +87,19 @@ export function pidAct(g, dt, state, fullObs, idxE) {
   return { a, state: [e, e1] };
 }
 
+/** A float32 array of controllers.json ({shape, float32_base64}) as a Float64Array. */
+function unpack(x) {
+  const bytes = Uint8Array.from(atob(x.float32_base64), (c) => c.charCodeAt(0));
+  return Float64Array.from(new Float32Array(bytes.buffer));
+}
+
 /** The policy's layers as flat row-major Float64Arrays (kernel [in, out]): a plain loop over
  * them is what keeps one decision well under the 16 ms of a 60 Hz step in the browser. */
 export function flatPolicy(p) {
   const layers = [];
   for (let l = 0; l < p.num_layers; l++) {
     const W = p[`kernel_${l}`];
-    layers.push({ n: W.length, m: W[0].length, W: Float64Array.from(W.flat()),
-                  b: Float64Array.from(p[`bias_${l}`]) });
+    layers.push({ n: W.shape[0], m: W.shape[1], W: unpack(W), b: unpack(p[`bias_${l}`]) });
   }
   return { ...p, layers };
 }

@@ -23,6 +23,7 @@ Files written into ``web/gen/`` (not committed; ``make web`` writes them):
 from __future__ import annotations
 
 import argparse
+import base64
 import dataclasses
 import json
 import time
@@ -107,6 +108,13 @@ def _task(env: BallBeamEnv, ev: EvalConfig) -> dict:
             "indices": dataclasses.asdict(env.idx)}
 
 
+def _packed(a) -> dict:
+    """A float32 array as base64 of its little-endian bytes: exact, and a quarter of the
+    size of its values as JSON text (the policy's kernels are most of what the page loads)."""
+    a = np.ascontiguousarray(a, "<f4")
+    return {"shape": list(a.shape), "float32_base64": base64.b64encode(a.tobytes()).decode()}
+
+
 def controllers(ev: EvalConfig = EvalConfig(), policy_path: Path = POLICY_PATH,
                 pid_gains_path: Path = PID_GAINS_PATH) -> dict:
     """controllers.json: everything web/control.js reads."""
@@ -116,7 +124,9 @@ def controllers(ev: EvalConfig = EvalConfig(), policy_path: Path = POLICY_PATH,
         raise ConfigError(f"the web page runs a memoryless full-observation policy, not "
                           f"{policy_path.name}")
     one = jax.tree_util.tree_map(lambda x: x[0], c.rl_params)
-    arrays = {k: (np.asarray(v).tolist() if np.asarray(v).dtype.kind in "fiu" else None)
+    layers = ("kernel_", "bias_")
+    arrays = {k: (_packed(v) if k.startswith(layers) else
+                  np.asarray(v).tolist() if np.asarray(v).dtype.kind in "fiu" else None)
               for k, v in policy_arrays(env, one).items()}
     return {"task": _task(env, ev), "geo": _tolist(env.geo),
             "rl": {"v_max": VelocityCap.parse(env.cfg.task.v_max).limit, "seed": c.rl_seeds[0],
