@@ -32,3 +32,12 @@ def test_profile_table_reads_every_phase_and_the_update_share():
     lines = profile.table_md(doc).splitlines()[2:]
     assert [ln.split(" (")[0] for ln in lines] == ["| 4/4", "| 1/1 unrolled"]
     assert all(ln.endswith("| 1.00M (4.00M); 75% |") for ln in lines)
+
+
+def test_perf_fidelity_table_is_the_result_files():
+    from ballbeam_mjx.experiments import fidelity
+    doc = json.loads((results.RESULTS_DIR / "solver_fidelity.json").read_text())
+    block = re.search(r"<!-- fidelity:start -->\n(.*?)\n<!-- fidelity:end -->",
+                      PERF.read_text(), re.S)
+    assert block, "PERF.md has no fidelity block"
+    assert block.group(1) == fidelity.table_md(doc)

@@ -159,3 +159,32 @@ def cmd_fidelity(args, settings) -> None:
     if not (Path(results.RESULTS_DIR) / "table1.json").is_file():
         raise ConfigError("no experiments/results/table1.json: run make paper-gpu first")
     run(settings.env, ev, Path(args.out_dir), limits)
+
+
+def _dsr(engine_row: dict) -> float:
+    d = engine_row["diff_c_minus_mjx"]["SR"]
+    return d["mean"] if isinstance(d, dict) else d
+
+
+def table_md(doc: dict) -> str:
+    """solver_fidelity.json as PERF.md's table: per setting, each Table I row's SR and CONT
+    re-evaluated (committed in brackets where they differ) and each sim2sim row's C-minus-MJX
+    SR difference, '*' marking an engine miss the C engine's own sensitivity explains."""
+    settings = [doc["settings"][k] for k in doc["measured"]]
+    names = [r["name"] for r in settings[0]["controllers"]]
+    engine_names = [r["name"] for r in settings[0]["engines"]["rows"]]
+    lines = ["| solver limits | " + " | ".join(f"{n}: SR / CONT" for n in names)
+             + " | sim2sim dSR (C - MJX) per row | holds |",
+             "|---|" + "---|" * (len(names) + 2)]
+    for key, s in zip(doc["measured"], settings):
+        cells = []
+        for r in s["controllers"]:
+            sr, cont = r["metrics"]["SR"], r["metrics"]["CONT_s"]
+            cells.append(f"{sr['got']:.1f} / {cont['got']:.3f}"
+                         + ("" if r["within"] else " (outside)"))
+        eng = ", ".join(f"{_dsr(e):+.1f}" + ("" if e["met"] else "*" if e["explained"] else " (miss)")
+                        for e in s["engines"]["rows"])
+        lines.append(f"| {key} | " + " | ".join(cells) + f" | {eng} | {'yes' if s['holds'] else 'no'} |")
+    lines.append("")
+    lines.append("sim2sim rows, in order: " + ", ".join(engine_names) + f". Chosen: {doc['chosen']}.")
+    return "\n".join(lines)
