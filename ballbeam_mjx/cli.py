@@ -323,6 +323,12 @@ def cmd_eval(args, s: Settings) -> None:
         return
     found = recheck.recheck(Path(args.results_dir) if args.results_dir else results.RESULTS_DIR,
                             recheck.protocol_of(s.eval))
+    from .experiments import drift  # lazy: loads only when this command runs
+    old = drift.stale(Path(args.results_dir) if args.results_dir else results.RESULTS_DIR)
+    print(f"{len(old)} committed row(s) made with a config today's presets no longer give"
+          + (" (regenerate them: make paper-gpu):" if old else "."))
+    for s in old:
+        print(f"  STALE {drift.describe(s)}")
     if not found:
         print("no committed row to re-evaluate yet: run `make paper-gpu` (or `make train`)")
     if any(r["ok"] is False for r in found):

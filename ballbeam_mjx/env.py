@@ -156,12 +156,10 @@ class BallBeamEnv:
         return (data, geo_state, v_cmd), None
 
     def command(self, state: EnvState, a) -> jnp.ndarray:
-        """v_rz,k = clip(v_rz,k-1 + a_k, +-v_max), or from the measured velocity (option)."""
-        if self.cfg.task.velocity_mode == "measured":
-            base = state.data.qvel[self.idx.drone_dof + 2]
-        else:
-            base = state.v_cmd
-        return jnp.clip(base + a, -state.v_max, state.v_max)
+        """v_rz,k from the increment (:func:`command_law`), the drone's measured vertical
+        velocity read from the MJX state."""
+        return command_law(self.cfg.task, state.v_cmd, state.data.qvel[self.idx.drone_dof + 2],
+                           a, state.v_max)
 
     def step(self, state: EnvState, action, model=None) -> EnvState:
         """One 60 Hz step. ``model`` replaces the MJX model (robustness: perturbed masses
@@ -170,7 +168,7 @@ class BallBeamEnv:
 
     def _step_with(self, state: EnvState, action, model) -> EnvState:
         task, rw = self.cfg.task, self.cfg.reward
-        a = jnp.clip(jnp.reshape(jnp.asarray(action, jnp.float32), ()), -task.a_max, task.a_max)
+        a = increment(task, action)
         v_cmd = self.command(state, a)
         (data, geo_state, _), _ = jax.lax.scan(
             functools.partial(self._low_level, model), (state.data, state.geo, v_cmd), None,
@@ -181,14 +179,8 @@ class BallBeamEnv:
         v_b = data.qvel[i.ball_dof]
         theta = data.qpos[i.beam_qpos]
         omega = data.qvel[i.beam_dof]
-        e = p_b - state.p_g
-        de = e - state.e1
-        dde = e - 2.0 * state.e1 + state.e2
-        full = observation.vector(observation.Fields(
-            e=e, de=de, dde=dde, v_b=v_b, theta=theta, omega=omega, v_rz=v_cmd, a_prev=a))
-
-        L = self.cfg.physics.beam_length
-        done = (jnp.abs(theta) > task.theta_max) | (p_b < 0.0) | (p_b > L)
+        e, full = observe(p_b, v_b, theta, omega, state.p_g, state.e1, state.e2, v_cmd, a)
+        done = terminated(task, self.cfg.physics.beam_length, p_b, theta)
         r = reward_terms(rw, e, v_b, v_cmd, a, done, state.e_goal)
         reward = reward_sum(rw, r)
         return state.replace(
@@ -200,6 +192,34 @@ class BallBeamEnv:
     def with_config(self, **sections) -> "BallBeamEnv":
         """A new env with some config sections replaced (e.g. task=...)."""
         return BallBeamEnv(dataclasses.replace(self.cfg, **sections))
+
+
+# ---- the laws around the physics: one function each, called by env.step and by the C-engine
+# rollout (experiments/sim2sim.py), so that changing one changes both ------------------------
+def increment(task, action) -> jnp.ndarray:
+    """The applied increment a_k: the controller's action clipped to +-a_max (float32 scalar)."""
+    return jnp.clip(jnp.reshape(jnp.asarray(action, jnp.float32), ()), -task.a_max, task.a_max)
+
+
+def command_law(task, v_cmd, v_meas, a, v_max) -> jnp.ndarray:
+    """v_rz,k = clip(v_rz,k-1 + a_k, +-v_max); with ``velocity_mode="measured"`` the base is
+    the drone's measured vertical velocity instead of the last command."""
+    base = v_meas if task.velocity_mode == "measured" else v_cmd
+    return jnp.clip(base + a, -v_max, v_max)
+
+
+def observe(p_b, v_b, theta, omega, p_g, e1, e2, v_cmd, a):
+    """(e, the observation vector): e = p_b - p_g and its backward differences from the last
+    two errors, the measured ball and beam state, the command and the applied increment."""
+    e = p_b - p_g
+    return e, observation.vector(observation.Fields(
+        e=e, de=e - e1, dde=e - 2.0 * e1 + e2, v_b=v_b, theta=theta, omega=omega, v_rz=v_cmd,
+        a_prev=a))
+
+
+def terminated(task, beam_length: float, p_b, theta) -> jnp.ndarray:
+    """The beam past theta_max or the ball off either end of the beam."""
+    return (jnp.abs(theta) > task.theta_max) | (p_b < 0.0) | (p_b > beam_length)
 
 
 def reward_sum(rw: RewardConfig, r: dict):

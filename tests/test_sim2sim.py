@@ -135,3 +135,17 @@ def test_a_missed_target_is_explained_by_the_measurements():
     r["c_sensitivity"] = sim2sim.sensitivity(row, c, c)  # shifted C == C: nothing explained
     note = sim2sim.explain([r])
     assert "engines themselves differ" in note and row.name in note
+
+
+def test_one_termination_law_serves_both_engines(both, monkeypatch):
+    """env.terminated is the one termination test: replaced by one that ends every episode
+    at once, both the MJX rollout and the C-engine rollout end every episode (with the real
+    law the same prototype PID ends none of them: the fixture)."""
+    from ballbeam_mjx import env as envlib
+    assert not both[0]["FR"][:len(PID_CAPS)].any() and not both[2]["FR"][:len(PID_CAPS)].any()
+    monkeypatch.setattr(envlib, "terminated", lambda task, length, p_b, theta: p_b == p_b)
+    g = sim2sim.pid_group(EnvConfig(), {0.1: PROTOTYPE}, (0.1,))  # a fresh env: fresh traces
+    ev = EvalConfig(episodes=2, duration_s=0.2)
+    c, _ = sim2sim.c_rollout(g, initial_states(g.env, ev.seed, ev.episodes), 12, ev)
+    m, _ = sim2sim.mjx_rollout(g, ev)
+    assert c["FR"].all() and m["FR"].all()

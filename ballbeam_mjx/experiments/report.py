@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Optional
 
 from .. import results
-from . import findings, hypotheses, plots
+from . import drift, findings, hypotheses, plots
 from .hypotheses import FULL
 from .published import PAPER_T1, PAPER_T2, paper_key
 
@@ -167,7 +167,18 @@ def build(results_dir: Path = results.RESULTS_DIR) -> str:
         parts += [f"### Engine cross-check: MJX vs MuJoCo's C engine ({s2s['eval']['episodes']} "
                   "evaluation episodes each)", ""]
         parts += _bullets(findings.sim2sim(s2s)) + [_prov_line(s2s), ""]
-    return "\n".join(parts)
+    return "\n".join(parts + _drift_part(results_dir))
+
+
+def _drift_part(results_dir: Path) -> list[str]:
+    """The committed rows whose recorded config today's presets no longer give (drift.py)."""
+    old = drift.stale(results_dir)
+    if not old:
+        return []
+    return ["### Rows made with a config today's presets no longer give", "",
+            "Each row's recorded config against its make target's preset today (`make eval` "
+            "prints the same list; the rows stand as made until regenerated):", ""] + _bullets(
+        drift.describe(s) for s in old)
 
 
 def _table5_part(results_dir: Path) -> list[str]:

@@ -10,7 +10,9 @@ loop. Everything else is the library's own JAX code, jitted and vmapped over the
 and called once per period: the 180 Hz SE(3) controller (control/geometric.control), the
 60 Hz high-level controller, the command law clip(v + clip(a, +-a_max), +-v_max), the
 observation [e, e', e'', v_b, theta, omega, v_rz, a_prev], termination and the metric
-accumulator (evaluate.metric_*). This copies env.step and evaluate.rollout step for step:
+accumulator (evaluate.metric_*); the increment, the command law, the observation and the
+termination test are env.py's own functions (env.increment, command_law, observe,
+terminated), so the two paths cannot drift apart. It follows env.step and evaluate.rollout step for step:
 n_low low-level periods per decision, n_sub physics steps per period with ctrl = the
 thrusts, and each episode's state frozen from its termination on. Measurements go into the
 JAX code as float32, as MJX's would; only the physics differs.
@@ -46,6 +48,7 @@ from ..design.controllers import POLICY_PATH, Committed, load
 from ..design.envs import full_env, pid_env
 from ..design.lqr import GAINS_PATH as LQR_GAINS_PATH
 from ..design.pid_search import CONTROLLER, GAINS_PATH as PID_GAINS_PATH
+from .. import env as envlib
 from ..env import BallBeamEnv, EnvState
 from ..evaluate import (MetricAcc, evaluate, initial_states, metric_finish, metric_init,
                         metric_update, summarize)
@@ -120,9 +123,8 @@ def host_fns(env: BallBeamEnv, controller: Controller, settle_tol: float):
 
     def decide_one(params, cstate, full_obs, v_cmd, v_meas, v_max):
         action, cstate_new = controller.act(params, cstate, full_obs)
-        a = jnp.clip(jnp.reshape(jnp.asarray(action, jnp.float32), ()), -task.a_max, task.a_max)
-        base = v_meas if task.velocity_mode == "measured" else v_cmd
-        return a, jnp.clip(base + a, -v_max, v_max), cstate_new
+        a = envlib.increment(task, action)
+        return a, envlib.command_law(task, v_cmd, v_meas, a, v_max), cstate_new
 
     def decide(params, hs: HostState, v_meas):
         return _pe(decide_one, None, 0, 0, 0, 0, 0)(params, hs.cstate, hs.full_obs, hs.v_cmd,
@@ -134,11 +136,8 @@ def host_fns(env: BallBeamEnv, controller: Controller, settle_tol: float):
 
     def observe(hs: HostState, k, a, v_cmd, cstate_new, geo_new, meas):
         p_b, v_b, theta, omega = meas
-        e = p_b - hs.p_g
-        full = observation.vector(observation.Fields(
-            e=e, de=e - hs.e1, dde=e - 2.0 * hs.e1 + hs.e2, v_b=v_b, theta=theta, omega=omega,
-            v_rz=v_cmd, a_prev=a))
-        done = (jnp.abs(theta) > task.theta_max) | (p_b < 0.0) | (p_b > L)
+        e, full = envlib.observe(p_b, v_b, theta, omega, hs.p_g, hs.e1, hs.e2, v_cmd, a)
+        done = envlib.terminated(task, L, p_b, theta)
         new = hs.replace(geo=geo_new, cstate=cstate_new, v_cmd=v_cmd, e1=e, e2=hs.e1,
                          full_obs=full, done=done)
         new = jax.tree_util.tree_map(

@@ -1,0 +1,53 @@
+"""The drift check: a committed row's recorded config against its make target's preset today."""
+
+from __future__ import annotations
+
+import json
+
+from ballbeam_mjx.config import to_dict
+from ballbeam_mjx.experiments import drift, presets
+
+
+def _rl(train, actor="mlp", command="make paper-gpu (phase train)", **extra):
+    return {"controller": "rl", "obs": "full", "v_max": 0.5, "actor": actor, "tag": "",
+            "provenance": {"command": command, "config": {"train": train}}, **extra}
+
+
+def test_a_row_made_with_todays_preset_is_current_and_a_changed_field_is_named():
+    today = to_dict(presets.TRAIN["gpu"])
+    assert drift.table_rows("table1", {"rows": [_rl(today)]}) == []
+    old = dict(today, iterations_per_call=today["iterations_per_call"] + 1, total_env_steps=5)
+    [s] = drift.table_rows("table1", {"rows": [_rl(old)]})
+    assert set(s.fields) == {"iterations_per_call", "total_env_steps"}
+    assert s.fields["total_env_steps"] == (5, today["total_env_steps"]) and s.preset == "gpu"
+    # A variant's own fields (curriculum, history, actors) are not a drift ...
+    assert drift.table_rows("table1", {"rows": [_rl(dict(today, curriculum=[[0, 0.3]], history=4))]}) == []
+    # ... but a row whose actor its program did not record is.
+    [s] = drift.table_rows("table2", {"rows": [_rl(dict(to_dict(presets.ablation_plan("gpu", "all").train),
+                                                        actors=["mlp"]), actor="linear",
+                                                   command="make ablation-gpu H=all")]})
+    assert list(s.fields) == ["actors"]
+
+
+def test_the_preset_is_read_from_the_command():
+    assert drift.preset_of("make tune-pid ARGS='--preset gpu-grid'") == "gpu-grid"
+    assert drift.preset_of("make paper-gpu (phase train)") == "gpu"
+    assert drift.preset_of("make train") == "cpu"
+    assert drift.hypothesis_of("make ablation-gpu H=H1") == "H1"
+
+
+def test_a_preset_name_that_now_means_another_search_is_stale():
+    grid = to_dict(presets.PID_SEARCH["gpu-grid"])
+    s = drift.search_config("pid_gains.json", "the searched gains", grid, "gpu")
+    assert "rungs" in s.fields
+    assert drift.search_config("pid_gains.json", "the searched gains", grid, "gpu-grid") is None
+
+
+def test_noise_trained_rows_are_held_to_the_sensing_preset():
+    train = to_dict(presets.SENSING["gpu"].train)
+    row = _rl(dict(train, obs_filter=None), noise_trained=True, command="make sensing-gpu")
+    [s] = drift.table_rows("table5", {"rows": [row]})
+    assert list(s.fields) == ["obs_filter"]
+    # The committed policy evaluated in Table V is Table I's training, not the sensing one's.
+    assert drift.table_rows("table5", {"rows": [_rl(to_dict(presets.TRAIN["gpu"]),
+                                                    command="make sensing-gpu")]}) == []
