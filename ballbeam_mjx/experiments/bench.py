@@ -85,23 +85,57 @@ def peak_memory() -> Optional[int]:
         return None
 
 
-def _throughput(env_cfg: EnvConfig, rl_env: BallBeamEnv, sizes, train_cfg: rpo.TrainConfig, log):
-    """(env rows, training env steps/s, training compile s)."""
-    log("environment throughput")
-    env_rows = env_throughput(BallBeamEnv(env_cfg), sizes, log=log)
-    log("training throughput")
-    tr = rpo.make_trainer(rl_env, train_cfg)
+VECTOR_UNITS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512_bf16",
+                "amx_tile")
+
+
+def machine() -> dict:
+    """The CPU a bench file was measured on: its model and the vector units its flags name
+    (Linux /proc/cpuinfo; empty elsewhere), so two machines' files can be compared."""
+    info = {"cpu_model": None, "vector_units": [], "cpu_count": os.cpu_count()}
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return info
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "model name" and info["cpu_model"] is None:
+            info["cpu_model"] = value.strip()
+        if key.strip() == "flags":
+            flags = set(value.split())
+            info["vector_units"] = [u for u in VECTOR_UNITS if u in flags]
+            break
+    return info
+
+
+def _call_time(rl_env: BallBeamEnv, cfg: rpo.TrainConfig) -> tuple[float, float]:
+    """(median s per training call, first call s) of ``cfg``'s training program."""
+    tr = rpo.make_trainer(rl_env, cfg)
     ts = jax.jit(tr.init)(jax.random.PRNGKey(0))
     chunk = jax.jit(lambda s: jax.lax.scan(lambda c, _: tr.iterate(c), s, None,
-                                           length=train_cfg.iterations_per_call)[0])
+                                           length=cfg.iterations_per_call)[0])
     t0 = time.perf_counter()
     ts = jax.block_until_ready(chunk(ts))
     first = time.perf_counter() - t0
-    t_call = median_time(chunk, ts, repeats=2)
+    return median_time(chunk, ts, repeats=2), first
+
+
+def _throughput(env_cfg: EnvConfig, rl_env: BallBeamEnv, sizes, train_cfg: rpo.TrainConfig, log):
+    """(env rows, training env steps/s, training compile s, the call's shares): the shares
+    from the same call with one epoch of one minibatch (its SGD cut to one gradient step):
+    ``update`` = 1 - that call's time / the full call's, ``rollout`` the rest (an upper
+    bound: it keeps one gradient step)."""
+    log("environment throughput")
+    env_rows = env_throughput(BallBeamEnv(env_cfg), sizes, log=log)
+    log("training throughput")
+    t_call, first = _call_time(rl_env, train_cfg)
     rate = train_cfg.iterations_per_call * train_cfg.steps_per_iteration / t_call
+    t_one, _ = _call_time(rl_env, dataclasses.replace(train_cfg, num_epochs=1, num_minibatches=1))
+    shares = {"call_s": t_call, "one_minibatch_call_s": t_one,
+              "rollout": min(1.0, t_one / t_call), "update": max(0.0, 1.0 - t_one / t_call)}
     log(f"  {rate:,.0f} env steps/s while training ({train_cfg.num_envs} envs); "
-        f"compile {first - t_call:.1f} s")
-    return env_rows, rate, first - t_call
+        f"compile {first - t_call:.1f} s; update {100 * shares['update']:.0f}% of a call")
+    return env_rows, rate, first - t_call, shares
 
 
 def eval_time(env_cfg: EnvConfig, eval_cfg: EvalConfig, log):
@@ -206,10 +240,11 @@ def run(sizes, train_cfg: rpo.TrainConfig, solve_cfg: Optional[rpo.TrainConfig],
         raise ConfigError("choose at most one of --solve-only and --eval-only")
     t_start = time.time()
     rl_env = BallBeamEnv(training.rl_env_config(env_cfg))
-    m = dict(env_rows=[], train_rate=None, compile_s=None, eval_s=None, eval_first=None)
+    m = dict(env_rows=[], train_rate=None, compile_s=None, eval_s=None, eval_first=None,
+             shares=None)
     if not (solve_only or eval_only):
-        m["env_rows"], m["train_rate"], m["compile_s"] = _throughput(env_cfg, rl_env, sizes,
-                                                                     train_cfg, log)
+        m["env_rows"], m["train_rate"], m["compile_s"], m["shares"] = _throughput(
+            env_cfg, rl_env, sizes, train_cfg, log)
     if not solve_only:
         m["eval_s"], m["eval_first"] = eval_time(env_cfg, eval_cfg, log)
     solve_cfg = None if eval_only else solve_cfg
@@ -250,6 +285,7 @@ def _document(m: dict, solve: dict, train_cfg: rpo.TrainConfig, complete: bool, 
         "env_rows": m["env_rows"],
         "train_env_steps_per_s": m["train_rate"],
         "train_num_envs": train_cfg.num_envs,
+        "train_call_shares": m.get("shares"),
         "compile_s": m["compile_s"],
         "time_to_solve_s": solve.get(1, {}).get("wall_s"),
         "time_to_solve_5_seeds_s": solve.get(5, {}).get("wall_s"),
@@ -257,6 +293,7 @@ def _document(m: dict, solve: dict, train_cfg: rpo.TrainConfig, complete: bool, 
         "eval_s": m["eval_s"],
         "eval_first_call_s": m["eval_first"],
         "peak_memory_bytes": peak_memory(),
+        "machine": machine(),
         "provenance": prov,
     }
 
