@@ -386,18 +386,20 @@ def test_unwritable_output_fails_before_training(tmp_path, monkeypatch, capsys):
     assert (run_dir / "table1.json").read_text() == '{"rows": []}'  # not cleared
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only folder")
-def test_read_only_run_dir_fails_before_training(tmp_path, monkeypatch, capsys):
-    run_dir = tmp_path / "run"
-    run_dir.mkdir()
+@pytest.mark.parametrize("where", ["below a file", "in /proc"])
+def test_unwritable_run_dir_fails_before_training(where, tmp_path, monkeypatch, capsys):
+    """Folders not even root can make (CI runs as root, who writes into a read-only one):
+    a regular file where the run directory's parent should be, or a folder in /proc."""
+    if where == "below a file":
+        (tmp_path / "run").write_text("a file, not a folder")
+        run_dir = tmp_path / "run" / "sub"
+    else:
+        run_dir = Path("/proc") / f"ballbeam-run-{os.getpid()}"
     monkeypatch.setattr(training, "train", _no_training)
-    run_dir.chmod(0o500)
-    try:
-        assert cli.main([*ARGS, "--run-dir", str(run_dir / "sub")]) == 2
-    finally:
-        run_dir.chmod(0o700)
+    assert cli.main([*ARGS, "--run-dir", str(run_dir)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "cannot write" in err, err
+    assert err.count("\n") == 1 and err.startswith(f"error: cannot write {run_dir}"), err
+    assert not run_dir.exists()
 
 
 def test_tensorboard_files_are_whole_or_an_error(tmp_path):
