@@ -1,13 +1,12 @@
 """The pinned package sets agree with pyproject.toml's ranges: requirements.lock (the CPU's
-set) with the dependencies, requirements-gpu.lock (the GPU machine's, once a GPU run has
-written it) with the dependencies it holds and the gpu extra."""
+set) with the dependencies, requirements-gpu.lock (the GPU machine's, tracked: written there by
+experiments/device/setup.sh) with the dependencies it holds and the gpu extra."""
 
 from __future__ import annotations
 
 import re
 import tomllib
 
-import pytest
 from packaging.requirements import Requirement
 
 from ballbeam_mjx.config import REPO_ROOT
@@ -45,8 +44,7 @@ def test_the_cpu_lock_pins_every_dependency_within_its_range():
 
 def test_the_gpu_lock_is_within_the_ranges_and_the_gpu_extra():
     path = REPO_ROOT / "requirements-gpu.lock"
-    if not path.is_file():
-        pytest.skip("no requirements-gpu.lock yet: a GPU run through experiments/device/run.sh writes it")
+    assert path.is_file(), "requirements-gpu.lock is tracked: a GPU run's setup.sh writes it"
     pins = _pins(path)
     assert _check(pins, _requirements(), every=False) == []
     assert _check(pins, _requirements("gpu"), every=True) == []
