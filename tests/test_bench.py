@@ -57,11 +57,14 @@ def test_bench_eval_only_times_just_the_evaluation(tmp_path):
 def test_time_to_solve_stops_at_the_solving_evaluation(tmp_path, monkeypatch):
     """The clock stops when the solving call's evaluation ends (the trainer's wall_s), not
     after the final evaluation and files that follow; the per-call split is recorded."""
+    solving_wall = {}  # seeds: the wall time the trainer reported at the solving call
+
     def fake_run(env_cfg, cfg, variants, eval_cfg, loop, log=print):
         t0 = time.time()
         time.sleep(0.05)
         n = cfg.num_seeds
-        hist = {"wall_s": [0.02, time.time() - t0], "train_call_s": [0.01, 0.004],
+        solving_wall[str(n)] = time.time() - t0
+        hist = {"wall_s": [0.02, solving_wall[str(n)]], "train_call_s": [0.01, 0.004],
                 "eval_call_s": [0.003, 0.002], "env_steps": [10.0, 20.0],
                 "eval_sr": [[50.0] * n, [100.0] * n]}
         time.sleep(0.2)  # the final evaluation, checkpoint and plots
@@ -74,7 +77,7 @@ def test_time_to_solve_stops_at_the_solving_evaluation(tmp_path, monkeypatch):
     saved = json.loads((tmp_path / "bench_cpu.json").read_text())["phases"]["f"]
     for n in ("1", "5"):
         d = saved["time_to_solve_detail"][n]
-        assert d["solved"] and 0.05 <= d["wall_s"] < 0.2, d
+        assert d["solved"] and d["wall_s"] == solving_wall[n], (d, solving_wall)
         assert d["after_solve_s"] >= 0.2 and d["calls"] == 2
         assert abs(d["training_s"] - 0.004) < 1e-9 and abs(d["evaluations_s"] - 0.005) < 1e-9
         assert abs(d["other_s"] - (d["wall_s"] - 0.014 - 0.005)) < 1e-9

@@ -4,7 +4,6 @@ reward, and no recompilation of the jitted step."""
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import jax
 import jax.numpy as jnp
@@ -30,23 +29,24 @@ def _run(step, state, actions):
 
 # ---- jit: no recompilation ---------------------------------------------------------------
 
-def test_jitted_step_compiles_once(env, step):
-    state = env.reset_to(0.4)
-    state = step(state, 0.0)  # first call: compiles unless an earlier test did
-    jax.block_until_ready(state)
-    n_cached = step.jitted._cache_size()
-    times = []
+def test_jitted_step_compiles_once(env):
+    """A jit of its own (the shared ``step`` fixture's count depends on which tests ran
+    before it on this worker): resets, step outputs and new actions all hit one executable."""
+    jitted = jax.jit(env.step)
+
+    def step(state, a):  # the action a strong float32, as in conftest's JitStep
+        return jitted(state, jnp.asarray(a, jnp.float32))
+
+    assert jitted._cache_size() == 0
+    state = step(env.reset_to(0.4), 0.0)
+    assert jitted._cache_size() == 1
     for a in (0.01, -0.02):
-        t0 = time.perf_counter()
         state = step(state, a)
-        jax.block_until_ready(state)
-        times.append(time.perf_counter() - t0)
     # a fresh reset (uncommitted arrays) and a step output hit the same executable
     state = step(env.reset_to(0.6), 0.0)
     state = step(env.reset(jax.random.PRNGKey(3)), 0.0)
     jax.block_until_ready(state)
-    assert step.jitted._cache_size() == n_cached == 1
-    assert max(times) < 1.0, f"2nd/3rd call took {times} s: recompiled?"
+    assert jitted._cache_size() == 1
 
 
 # ---- reset -----------------------------------------------------------------------------

@@ -217,7 +217,8 @@ from ballbeam_mjx.config import ConfigError
 from ballbeam_mjx.experiments import paper
 tmp = Path(sys.argv[1])
 quick = paper.Phase("quick", (sys.executable, "-c", "pass"))
-slow = paper.Phase("slow", (sys.executable, "-c", "import time; time.sleep(60)"))
+slow = paper.Phase("slow", (sys.executable, "-c", "import sys, time; open(sys.argv[1], 'w').close(); "
+                                                 "time.sleep(60)", str(tmp / "slow.started")))
 try:
     paper.run((quick, slow), "c" * 40, "cpu:test", tmp / "paper_test.json", "make paper")
 except ConfigError as err:
@@ -235,11 +236,12 @@ def test_cut_off_call_keeps_its_record(tmp_path):
     import time
     proc = subprocess.Popen([sys.executable, "-c", CUT_OFF, str(tmp_path)], cwd=paper.REPO_ROOT,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
-    record = tmp_path / "paper_test.json"
+    record, started = tmp_path / "paper_test.json", tmp_path / "slow.started"
     deadline = time.time() + 60
-    while not (record.exists() and '"quick"' in record.read_text()) and time.time() < deadline:
-        time.sleep(0.1)
-    time.sleep(0.5)  # the slow phase has started
+    while not started.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)  # polls for the slow phase's own marker: it has started
+    assert started.exists() and proc.poll() is None, "the slow phase never started"
+    assert '"quick"' in record.read_text()  # the finished phase is on record before the cut
     os.killpg(proc.pid, signal.SIGTERM)
     err = proc.communicate(timeout=60)[1].strip().splitlines()
     assert proc.returncode == 2
