@@ -10,7 +10,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.training.agents.ppo import losses as ppo_losses
 
 from ballbeam_mjx import rpo
 from ballbeam_mjx.experiments import presets
@@ -62,41 +61,123 @@ def batch(rl_env):
     return t, ts, data
 
 
-def test_rpo_alpha_zero_is_exactly_brax_ppo(batch):
-    t, ts, data = batch
-    cfg = dataclasses.replace(SMOKE, rpo_alpha=0.0)
-    key = jax.random.PRNGKey(3)
-    ours, m_ours = rpo.rpo_loss(ts.params, ts.normalizer, data, key, t.nets, cfg)
-    ppo, m_ppo = ppo_losses.compute_ppo_loss(
-        ts.params, ts.normalizer, data, key, t.nets, entropy_cost=cfg.entropy_cost,
-        discounting=cfg.discounting, reward_scaling=cfg.reward_scaling,
-        gae_lambda=cfg.gae_lambda, clipping_epsilon=cfg.clipping_epsilon,
-        normalize_advantage=True, vf_coefficient=cfg.vf_coefficient)
-    assert float(ours) == float(ppo)
-    for k in ("policy_loss", "v_loss", "entropy_loss"):
-        assert float(m_ours[k]) == float(m_ppo[k])
+def _softplus(x):
+    return np.logaddexp(0.0, x)
 
 
-def test_rpo_alpha_perturbs_update_logprob_not_rollout_actions(batch):
+def _hand_log_prob(logits, raw, cfg):
+    """Tanh-normal log-density of the pre-tanh action, in float64 numpy: std softplus(raw
+    std) + 0.001 times var_scale = init_noise_std / ln 2 (rpo.make_factory's distribution)."""
+    loc, s = np.split(np.asarray(logits, np.float64), 2, axis=-1)
+    scale = (_softplus(s) + 0.001) * (cfg.init_noise_std / np.log(2.0))
+    x = np.asarray(raw, np.float64)
+    normal = -0.5 * ((x - loc) / scale) ** 2 - np.log(scale) - 0.5 * np.log(2 * np.pi)
+    tanh_jacobian = 2.0 * (np.log(2.0) - x - _softplus(-2.0 * x))
+    return (normal - tanh_jacobian).sum(-1)
+
+
+def _hand_ppo(logits, values, bootstrap, data, cfg):
+    """PPO's clipped surrogate and value loss, from the policy's logits and the critic's
+    values ([envs, T]), written out from the PPO paper and GAE (float64 numpy, not Brax)."""
+    f = lambda x: np.asarray(x, np.float64)  # noqa: E731
+    r = f(data.reward) * cfg.reward_scaling
+    trunc = f(data.extras["state_extras"]["truncation"])
+    term, live = (1 - f(data.discount)) * (1 - trunc), 1 - trunc
+    v, g, lam = f(values), cfg.discounting, cfg.gae_lambda
+    v_next = np.concatenate([v[:, 1:], f(bootstrap)[:, None]], axis=1)
+    delta = (r + g * (1 - term) * v_next - v) * live
+    acc, vs_minus_v = np.zeros(v.shape[0]), np.zeros_like(v)
+    for t in reversed(range(v.shape[1])):
+        acc = delta[:, t] + g * (1 - term[:, t]) * live[:, t] * lam * acc
+        vs_minus_v[:, t] = acc
+    vs = vs_minus_v + v
+    vs_next = np.concatenate([vs[:, 1:], f(bootstrap)[:, None]], axis=1)
+    adv = (r + g * (1 - term) * vs_next - v) * live
+    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    raw = data.extras["policy_extras"]["raw_action"]
+    rho = np.exp(_hand_log_prob(logits, raw, cfg) - f(data.extras["policy_extras"]["log_prob"]))
+    eps = cfg.clipping_epsilon
+    policy_loss = -np.mean(np.minimum(rho * adv, np.clip(rho, 1 - eps, 1 + eps) * adv))
+    return policy_loss, 0.5 * cfg.vf_coefficient * np.mean((vs - v) ** 2)
+
+
+def _off_policy(data, key):
+    """The batch with its behaviour log-probs moved by up to +-0.6, so that the ratios
+    spread past PPO's clip range on both sides (on-policy they are all 1)."""
+    pe = data.extras["policy_extras"]
+    shift = jax.random.uniform(key, pe["log_prob"].shape, minval=-0.6, maxval=0.6)
+    extras = {**data.extras, "policy_extras": {**pe, "log_prob": pe["log_prob"] + shift}}
+    return data._replace(extras=extras)
+
+
+def _critic(t, ts, data):
+    value = lambda o: t.nets.value_network.apply(ts.normalizer, ts.params.value, o)  # noqa: E731
+    return value(data.observation), value(jax.tree_util.tree_map(lambda x: x[:, -1],
+                                                                  data.next_observation))
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.5])
+def test_rpo_loss_is_the_hand_written_ppo_loss_on_its_perturbed_policy(batch, alpha,
+                                                                         monkeypatch):
+    """At alpha 0 on the plain policy's logits (exactly Brax's PPO); at alpha > 0 on the
+    logits of the network rpo_loss perturbed with the config's alpha (whose perturbation
+    the next test checks). The ratios are spread past the clip range."""
     t, ts, data = batch
-    key = jax.random.PRNGKey(4)
-    obs = jax.tree_util.tree_map(lambda x: x[:, 0], data.observation)
-    raw = data.extras["policy_extras"]["raw_action"][:, 0]
-    dist = t.nets.parametric_action_distribution
-    plain = dist.log_prob(t.nets.policy_network.apply(ts.normalizer, ts.params.policy, obs), raw)
-    pert_net = rpo.rpo_network(t.nets, 0.5, key)
-    pert = dist.log_prob(pert_net.policy_network.apply(ts.normalizer, ts.params.policy, obs), raw)
-    assert float(jnp.max(jnp.abs(pert - plain))) > 1e-3  # the update's log-prob moves
-    zero = rpo.rpo_network(t.nets, 0.0, key)
-    np.testing.assert_array_equal(
-        zero.policy_network.apply(ts.normalizer, ts.params.policy, obs),
-        t.nets.policy_network.apply(ts.normalizer, ts.params.policy, obs))
-    # The rollout policy is the trainer's unperturbed network: alpha changes nothing there.
-    t_big = rpo.make_trainer(BallBeamEnv(EnvConfig(task=TaskConfig(v_max=0.5))),
-                             dataclasses.replace(SMOKE, rpo_alpha=2.0))
-    a1 = t.nets.policy_network.apply(ts.normalizer, ts.params.policy, obs)
-    a2 = t_big.nets.policy_network.apply(ts.normalizer, ts.params.policy, obs)
-    np.testing.assert_array_equal(a1, a2)
+    cfg = dataclasses.replace(SMOKE, rpo_alpha=alpha)
+    data = _off_policy(data, jax.random.PRNGKey(5))
+    used, make = [], rpo.rpo_network
+    monkeypatch.setattr(rpo, "rpo_network", lambda n, a, k: used.append((a, make(n, a, k)))
+                        or used[-1][1])
+    loss, m = rpo.rpo_loss(ts.params, ts.normalizer, data, jax.random.PRNGKey(3), t.nets, cfg)
+    assert [a for a, _ in used] == [alpha]
+    nets = t.nets if alpha == 0 else used[0][1]
+    time_major = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data.observation)
+    logits = jnp.swapaxes(nets.policy_network.apply(ts.normalizer, ts.params.policy,
+                                                    time_major), 0, 1)  # as the loss draws z
+    policy_loss, v_loss = _hand_ppo(logits, *_critic(t, ts, data), data, cfg)
+    rho = np.exp(_hand_log_prob(logits, data.extras["policy_extras"]["raw_action"], cfg)
+                 - np.asarray(data.extras["policy_extras"]["log_prob"]))
+    eps = cfg.clipping_epsilon
+    assert (rho < 1 - eps).any() and (rho > 1 + eps).any()  # both sides of the clip
+    assert float(m["policy_loss"]) == pytest.approx(policy_loss, rel=1e-4, abs=1e-6)
+    assert float(m["v_loss"]) == pytest.approx(v_loss, rel=1e-4)
+    assert float(loss) == pytest.approx(float(m["policy_loss"] + m["v_loss"] + m["entropy_loss"]),
+                                        rel=1e-6)
+
+
+def test_the_hand_log_prob_is_the_rollouts(batch):
+    """The tests' tanh-normal density is the one the rollout recorded (so the hand PPO
+    loss above reads the same distribution the trainer samples)."""
+    t, ts, data = batch
+    logits = t.nets.policy_network.apply(ts.normalizer, ts.params.policy, data.observation)
+    np.testing.assert_allclose(
+        _hand_log_prob(logits, data.extras["policy_extras"]["raw_action"], SMOKE),
+        np.asarray(data.extras["policy_extras"]["log_prob"]), rtol=1e-3, atol=3e-3)  # float32
+
+
+def test_rpo_perturbation_is_uniform_over_plus_minus_alpha(batch):
+    """z = perturbed mean - mean: zero at alpha 0 for any key; at alpha > 0 within
+    [-alpha, alpha], reaching both ends, one draw per row, and uniform (Kolmogorov-Smirnov
+    on 4096 rows); the std half of the logits untouched; another key, other draws."""
+    from scipy import stats
+    t, ts, data = batch
+    rows = jax.tree_util.tree_map(lambda x: jnp.tile(x.reshape(-1, x.shape[-1]), (32, 1)),
+                                  data.observation)
+    apply = lambda nets: nets.policy_network.apply(ts.normalizer, ts.params.policy, rows)  # noqa: E731
+    plain = np.asarray(apply(t.nets))
+    for k in range(3):
+        np.testing.assert_array_equal(apply(rpo.rpo_network(t.nets, 0.0, jax.random.PRNGKey(k))),
+                                      plain)
+    alpha = 0.5
+    pert = np.asarray(apply(rpo.rpo_network(t.nets, alpha, jax.random.PRNGKey(4))))
+    np.testing.assert_array_equal(pert[:, 1], plain[:, 1])
+    z = (pert[:, 0].astype(np.float64) - plain[:, 0])
+    assert z.shape == (4096,) and np.abs(z).max() <= alpha + 1e-5
+    assert z.min() < -0.99 * alpha and z.max() > 0.99 * alpha
+    assert stats.kstest(z, stats.uniform(-alpha, 2 * alpha).cdf).pvalue > 1e-3
+    assert abs(z.mean()) < 4 * alpha / np.sqrt(3 * len(z))
+    other = np.asarray(apply(rpo.rpo_network(t.nets, alpha, jax.random.PRNGKey(5))))
+    assert not np.allclose(other[:, 0], pert[:, 0])
 
 
 @pytest.mark.heavy
