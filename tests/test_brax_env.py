@@ -118,6 +118,57 @@ def _without_device_put_replicated(monkeypatch):
     monkeypatch.setattr(jax, "__getattr__", gone)
 
 
+def _numpy_action(params, state, a_max):
+    """The deterministic action written out in numpy from ppo.train's (normalizer, policy,
+    value): the actor's input normalised by its running mean and std, Brax's MLP (swish
+    between Dense layers), a_max * tanh of the mean (the first half of its output)."""
+    norm, policy = params[0], params[1]["params"]
+    x = (np.asarray(state, np.float64) - np.asarray(norm.mean["state"])) / np.asarray(
+        norm.std["state"])
+    layers = sorted(policy, key=lambda name: int(name.split("_")[1]))
+    for i, name in enumerate(layers):
+        x = x @ np.asarray(policy[name]["kernel"]) + np.asarray(policy[name]["bias"])
+        if i < len(layers) - 1:
+            x = x / (1.0 + np.exp(-x))  # swish
+    return a_max * np.tanh(x[..., 0])
+
+
+def _assert_controller_is_the_actor(benv, make_policy, params):
+    """policy_controller on the full observation acts as the numpy actor on what the env
+    showed the actor in training (obs["state"]), within |a| <= a_max."""
+    ctrl = brax_ppo.policy_controller(benv, make_policy)
+    a_max, actions = benv.env.cfg.task.a_max, []
+    for key in range(3):
+        obs = benv.reset(jax.random.PRNGKey(key)).obs
+        full = obs["privileged_state"]
+        a, _ = ctrl.act(params, ctrl.init(params, full), full)
+        np.testing.assert_allclose(float(a), _numpy_action(params, obs["state"], a_max),
+                                   rtol=1e-5, atol=1e-7)
+        assert abs(float(a)) <= a_max
+        actions.append(float(a))
+    return ctrl, actions
+
+
+def test_policy_controller_is_the_numpy_actor(benv):
+    """On untrained networks with made-up running statistics (no training needed): the
+    controller's action is the actor written out in numpy, not the inference function it
+    calls, so a wrong input, field order or scale fails."""
+    from brax.training.acme import running_statistics, specs
+    from brax.training.agents.ppo import networks as ppo_networks
+    from ballbeam_mjx import rpo
+    cfg = dataclasses.replace(presets.BRAX_PPO["smoke"], hidden=(16, 8))
+    nets = rpo.make_networks(benv.env, brax_ppo.rpo_config(cfg))
+    spec = {k: specs.Array(shape, jnp.dtype("float32")) for k, shape in benv.observation_size.items()}
+    obs = {k: 0.3 * jax.random.normal(jax.random.PRNGKey(i), (64,) + shape) + 0.1 * i
+           for i, (k, shape) in enumerate(benv.observation_size.items())}
+    norm = running_statistics.update(running_statistics.init_state(spec), obs)
+    # a large first-layer scale, so that tanh's saturation and the sign of the mean show
+    policy = jax.tree_util.tree_map(lambda x: 4.0 * x, nets.policy_network.init(jax.random.PRNGKey(1)))
+    params = (norm, policy, nets.value_network.init(jax.random.PRNGKey(2)))
+    _, actions = _assert_controller_is_the_actor(benv, ppo_networks.make_inference_fn(nets), params)
+    assert max(abs(a) for a in actions) > 0.05 * benv.env.cfg.task.a_max  # not all ~0
+
+
 @pytest.mark.heavy
 def test_stock_ppo_train_runs_on_the_adapter(benv, tmp_path, monkeypatch):
     """A few iterations of unchanged ppo.train (Brax's wrappers, pmap, its logger) with the
@@ -144,15 +195,7 @@ def test_stock_ppo_train_runs_on_the_adapter(benv, tmp_path, monkeypatch):
     assert last["episode/length"] == cfg.episode_length
 
     # The trained policy as a Controller: a_max * tanh(mean) of the actor on the full 8.
-    ctrl = brax_ppo.policy_controller(benv, make_policy)
-    a_max = np.float32(benv.env.cfg.task.a_max)
-    for key in range(3):
-        full = benv.reset(jax.random.PRNGKey(key)).obs["privileged_state"]
-        a, _ = ctrl.act(params, ctrl.init(params, full), full)
-        want, _ = make_policy(params, deterministic=True)(
-            {"state": full, "privileged_state": full}, jax.random.PRNGKey(0))
-        np.testing.assert_allclose(a, a_max * want[0], rtol=1e-6)
-        assert abs(float(a)) <= a_max
+    ctrl, _ = _assert_controller_is_the_actor(benv, make_policy, params)
 
     # Saved as a project policy file, it loads as RPO's policies do and acts the same.
     from ballbeam_mjx.policy import load_policy
