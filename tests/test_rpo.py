@@ -180,6 +180,22 @@ def test_rpo_perturbation_is_uniform_over_plus_minus_alpha(batch):
     assert not np.allclose(other[:, 0], pert[:, 0])
 
 
+def test_the_critic_reads_the_privileged_vector_the_actor_its_own(batch):
+    """The asymmetric actor-critic: the value network's output moves with the privileged
+    vector and not with the actor's input; the policy's the other way round."""
+    t, ts, data = batch
+    obs = jax.tree_util.tree_map(lambda x: x[:, 0], data.observation)
+    other = jax.tree_util.tree_map(lambda x: x[::-1] + 0.5, obs)  # other envs' vectors, moved
+    value = lambda o: np.asarray(t.nets.value_network.apply(ts.normalizer, ts.params.value, o))  # noqa: E731
+    policy = lambda o: np.asarray(t.nets.policy_network.apply(ts.normalizer, ts.params.policy, o))  # noqa: E731
+    actor_moved = {**obs, "state": other["state"]}
+    critic_moved = {**obs, "privileged_state": other["privileged_state"]}
+    np.testing.assert_array_equal(value(actor_moved), value(obs))
+    assert np.abs(value(critic_moved) - value(obs)).max() > 1e-4
+    np.testing.assert_array_equal(policy(critic_moved), policy(obs))
+    assert np.abs(policy(actor_moved) - policy(obs)).max() > 1e-4
+
+
 @pytest.mark.heavy
 def test_short_training_improves_reward():
     """A learning signal on 2 CPU cores in under a minute (26 iterations): the mean reward
