@@ -1,11 +1,13 @@
 """Kills at any moment: a fault campaign on the smoke preset.
 
-Real process kills (SIGKILL, through the test-only hook ballbeam_mjx/faults.py) at points
-drawn from a fixed seed: during a training call, while its TensorBoard events or its
-checkpoint are written, during the final evaluation, while the policy, the table and the
-figures are written. One training takes them in turn, each followed by ``--resume`` (the
+Real process kills (SIGKILL, through the test-only hook ballbeam_mjx/faults.py), one at
+every kind of point (KINDS): after a training call, while its TensorBoard events are
+written, inside its checkpoint save, during the final evaluation, while an output (the
+policy, the table, a figure) is written; random (a fixed seed) only within a kind: which
+call, which output. One training takes them in turn, each followed by ``--resume`` (the
 next kill hits that resumed process), with one simulated full disk among them; ``make
-report`` is killed while writing. After every kill every file under the run directory
+report`` is killed at each of its outputs in turn (REPORT.md, the noise figure). The
+points hit are printed. After every kill every file under the run directory
 reads back (JSON, msgpack, PNG, TensorBoard events, every checkpoint) and the file being
 written keeps its old bytes; the run that ends is bitwise the uninterrupted run: table
 row, policy file, history, events, figures. A second process on a held run directory is
@@ -36,8 +38,8 @@ from ballbeam_mjx.config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
 from ballbeam_mjx.experiments import presets
 from ballbeam_mjx.tensorboard import TensorBoard, read_scalars
 
-SEED = 39  # the campaign's draw of kill points (printed with them)
-KILLS_IN_TRAINING = 3  # kills in one training, each followed by --resume
+SEED = 39  # the campaign's draw of kill points within each kind (printed with them)
+KINDS = ("train_call", "tensorboard", "checkpoint_save", "final_eval", "output")
 STEPS = 768  # 6 jitted calls of one iteration each, a checkpoint after each
 # Every evaluation 4 episodes x 0.5 s.
 ARGS = ["train", "--preset", "smoke", "--steps", str(STEPS), "--episodes", "4",
@@ -151,12 +153,10 @@ def timeline(calls: int, outputs: int) -> tuple[list, list]:
 
 
 def draw(rng: random.Random, calls: int, outputs: int) -> list[tuple]:
-    """KILLS_IN_TRAINING points in run order: one during the training, one after it, the
-    rest anywhere else."""
+    """One point of each of KINDS, random only within its kind (the call; which output),
+    in run order: each is reached again by the --resume after the kill before it."""
     during, after = timeline(calls, outputs)
-    chosen = [rng.choice(during), rng.choice(after)]
-    rest = [e for e in during + after if e not in chosen]
-    return sorted(chosen + rng.sample(rest, KILLS_IN_TRAINING - 2))
+    return sorted(rng.choice([e for e in during + after if e[2] == kind]) for kind in KINDS)
 
 
 def fault_spec(event: tuple, resumed_at: int, calls: int) -> str:
@@ -235,6 +235,12 @@ def _kill(cut: Path, event: tuple, resumed_at: int, calls: int, capsys) -> int:
         proc = _train(cut, "--resume", fault=spec)
     writing = _killed(proc, spec)
     call, _, what = event
+    print(f"fault campaign: hit {what} {event} ({spec}" + (f", {writing.relative_to(cut)})"
+                                                           if writing else ")"))
+    if what == "tensorboard":  # the write the hook counted is the events file, ...
+        assert writing.parent == cut / "tensorboard", writing
+    if what == "output":  # ... or a result file of the run directory
+        assert writing.parent == cut and ".tfevents." not in writing.name, writing
     newest = max(checkpoint.steps(cut))
     assert newest == (calls if what in ("final_eval", "output") else call - 1), (event, newest)
     if what == "checkpoint_save":  # killed inside the save: its temporary folder is left
@@ -247,6 +253,7 @@ def _kill(cut: Path, event: tuple, resumed_at: int, calls: int, capsys) -> int:
 
 
 @pytest.mark.heavy
+@pytest.mark.timeout(1200)  # 8 training processes: the suite's longest test (docs/testing.md)
 def test_fault_campaign_resumes_bitwise_and_leaves_no_damaged_file(tmp_path, capsys):
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     calls = dataclasses.replace(presets.TRAIN["smoke"], total_env_steps=STEPS).num_calls
@@ -256,16 +263,17 @@ def test_fault_campaign_resumes_bitwise_and_leaves_no_damaged_file(tmp_path, cap
 
     rng = random.Random(SEED)
     events = draw(rng, calls, len(outputs))
-    full_disk_after = rng.randint(1, KILLS_IN_TRAINING)  # kills, then a full disk
+    full_disk_after = rng.randint(1, len(events))  # kills, then a full disk
     print(f"fault campaign: seed {SEED}; kill points (call, order, what) {events}; a full "
           f"disk after kill {full_disk_after}")
-    kills, bad, resumed_at = 0, [], 0
+    hit, bad, resumed_at = [], [], 0
     for i, event in enumerate(events):
         if i == full_disk_after:
             _full_disk(cut)
         resumed_at = _kill(cut, event, resumed_at, calls, capsys)
-        kills += 1
+        hit.append(event[2])
         bad += damaged(cut)
+    assert sorted(hit) == sorted(KINDS), hit  # every kind of point, once
     if full_disk_after == len(events):
         _full_disk(cut)
     # Without --resume the checkpoints are never overwritten silently (refused at once).
@@ -278,7 +286,8 @@ def test_fault_campaign_resumes_bitwise_and_leaves_no_damaged_file(tmp_path, cap
 
     bad += damaged(cut)
     assert _temps(cut) == [], _temps(cut)  # the resumes removed what the kills left
-    print(f"fault campaign: {kills} kills and 1 full disk, each followed by --resume; the "
+    print(f"fault campaign: {len(hit)} kills ({', '.join(hit)}) and 1 full disk, each "
+          f"followed by --resume; the "
           f"resumed run bitwise equal: 1/1; files left damaged: {len(bad)}")
     assert bad == []
 
@@ -302,7 +311,10 @@ def test_fault_campaign_resumes_bitwise_and_leaves_no_damaged_file(tmp_path, cap
 
 # ---- make report ----------------------------------------------------------------------------
 
-def test_report_killed_while_writing_keeps_the_old_file(tmp_path):
+def test_report_killed_at_each_output_keeps_the_old_file(tmp_path):
+    """``make report`` killed at its 1st, 2nd, ... write until a run has no write left to
+    kill it at (that run completes): so at every output it writes, REPORT.md and the noise
+    figure among them, each keeping its old bytes."""
     from ballbeam_mjx.experiments import report
     out = tmp_path / "results"
     out.mkdir()
@@ -310,13 +322,20 @@ def test_report_killed_while_writing_keeps_the_old_file(tmp_path):
               results.RESULTS_DIR / "noise_sr.png"]:
         shutil.copy(f, out / f.name)
     (out / "REPORT.md").write_text("the old report\n")
-    spec = f"write:{random.Random(SEED).randint(1, 2)}"  # REPORT.md, then noise_sr.png
-    print(f"make report: seed {SEED}, kill at {spec}")
-    before = _snapshot(out)
-    writing = _killed(_run("report", "--results-dir", str(out), fault=spec), spec)
-    assert (out / writing.name).read_bytes() == before[writing.name]
-    assert damaged(out) == []
-    _ok(_run("report", "--results-dir", str(out)))
+    hit = []
+    while True:
+        spec = f"write:{len(hit) + 1}"
+        before = _snapshot(out)
+        proc = _run("report", "--results-dir", str(out), fault=spec)
+        if proc.returncode == 0 and "fault: " not in proc.stderr:
+            break  # no write #n: every output has been hit
+        writing = _killed(proc, spec)
+        print(f"make report: hit {spec} ({writing.name})")
+        assert (out / writing.name).read_bytes() == before[writing.name]
+        assert damaged(out) == []
+        hit.append(writing.name)
+        assert len(hit) < 20, hit
+    assert {"REPORT.md", "noise_sr.png"} <= set(hit) and len(set(hit)) == len(hit), hit
     assert (out / "REPORT.md").read_text() == report.build(out)
     assert damaged(out) == [] and _temps(out) == []
 
