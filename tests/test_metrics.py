@@ -75,6 +75,16 @@ def test_success_threshold_is_strict_and_settle_zone_inclusive():
     assert out["SR"] == 1.0
 
 
+def test_at_the_thresholds_exactly():
+    """|e_T| equal to the success tolerance is not a success (strict); |e| equal to the
+    settle tolerance is inside the zone (inclusive). The values the float32 rollout holds."""
+    cfg = EvalConfig()
+    at_success = metrics([0.05] * 5 + [cfg.success_tol] * 6)
+    check(at_success, SR=0.0, SE_mm=1000 * cfg.success_tol, CONT_s=0.5, CLIT_s=0.5, FR=0.0)
+    at_zone = metrics([0.05] * 5 + [cfg.settle_tol] * 6)
+    check(at_zone, SR=0.0, SE_mm=1000 * cfg.settle_tol, CONT_s=0.5, CLIT_s=0.5, FR=0.0)
+
+
 def test_early_termination_frozen_like_rollout():
     """The ball leaves the beam at k=4; the rollout freezes the state from then on."""
     abs_e = [0.3, 0.35, 0.4, 0.45, 0.52] + [0.52] * 6
