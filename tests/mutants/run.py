@@ -17,6 +17,7 @@ a mutation leaves unchanged compiles once.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import subprocess
@@ -146,13 +147,52 @@ def main(argv=None) -> int:
         for m in chosen:
             rows.append(_run_one(m, tree, env))
             print(f"{rows[-1]['outcome']:>8}  {m.name}  ({rows[-1].get('wall_s', 0)} s)", flush=True)
-    caught = sum(r["outcome"] == "caught" for r in rows)
-    print(f"caught {caught}/{len(rows)}")
+    table = _merge(args.out, rows)
+    caught = sum(r["outcome"] == "caught" for r in table)
+    print(f"this run: caught {sum(r['outcome'] == 'caught' for r in rows)}/{len(rows)}; "
+          f"the table: caught {caught}/{len(table)}")
     results.atomic_write_json(args.out, {
-        "caught": caught, "total": len(rows), "mutations": rows,
+        "caught": caught, "total": len(table), "mutations": table,
         "provenance": results.provenance({"only": args.only, "mutations": [m._asdict() for m in chosen]},
                                          time.time() - t0)})
-    return 0 if caught == len(rows) else 1
+    if args.out == OUT:
+        _write_docs(table)
+    return 0 if all(r["outcome"] == "caught" for r in rows) else 1
+
+
+def _merge(path: Path, rows: list) -> list:
+    """The table in ``path`` with this run's rows in place of theirs (by name, in
+    MUTATIONS' order; a row of a mutation no longer listed is dropped). Each row keeps the
+    commit its run was at."""
+    commit = results.git_commit()
+    for r in rows:
+        r["git_commit"] = commit
+    old = {}
+    if path.is_file():
+        doc = json.loads(path.read_text())
+        old = {r["name"]: {"git_commit": doc["provenance"]["git_commit"], **r}
+               for r in doc["mutations"]}
+    new = {r["name"]: r for r in rows}
+    return [new.get(m.name) or old[m.name] for m in MUTATIONS if m.name in new or m.name in old]
+
+
+def _write_docs(table: list) -> None:
+    """docs/testing.md's block between its mutation markers: the list and the share caught."""
+    doc = REPO_ROOT / "docs" / "testing.md"
+    start, end = "<!-- mutation:start -->", "<!-- mutation:end -->"
+    text = doc.read_text()
+    lines = [start, f"From `{OUT.relative_to(REPO_ROOT)}` (`python tests/mutants/run.py`): "
+             f"**caught {sum(r['outcome'] == 'caught' for r in table)}/{len(table)}**.", "",
+             "| mutation | file: old -> new | tests | outcome | commit |", "|---|---|---|---|---|"]
+    listed = {m.name: m for m in MUTATIONS}
+    for r in table:
+        m, tests = listed[r["name"]], ", ".join(f"`{t}`" for t in r["tests"])
+        change = " -> ".join("`" + " ".join(x.split()).replace("|", "\\|") + "`"
+                             for x in (m.old, m.new))  # a table cell: | escaped
+        lines.append(f"| {r['name']} | `{r['file']}`: {change} | {tests} | {r['outcome']} | "
+                     f"{r['git_commit'][:7]} |")
+    block = "\n".join(lines + [end])
+    results.atomic_write_bytes(doc, (text.split(start)[0] + block + text.split(end)[1]).encode())
 
 
 if __name__ == "__main__":
