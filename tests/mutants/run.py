@@ -1,7 +1,8 @@
 """The suite's power, measured: small mutations of the code, each caught by the tests named
 for it? (docs/testing.md; not part of the suite: it runs for minutes.)
 
-Each mutation is (name, file, exact old text, new text, test node ids). One at a time, on a
+Each mutation is (name, file, exact old text, new text, test node ids). First every listed
+test runs on the unmutated copy (the baseline: it must pass). Then one at a time, on a
 copy of the working tree's tracked files in a temporary folder, it replaces the old text
 (which must occur exactly once), runs only its tests there (pytest -x, one process), and
 puts the file back. Caught: pytest reports failing tests (exit 1). Survived: they pass
@@ -129,6 +130,17 @@ def _run_one(m: Mutation, tree: Path, env: dict) -> dict:
             "pytest_exit": proc.returncode, "failed": tail, "wall_s": round(time.time() - t0, 1)}
 
 
+def _baseline(chosen: list, tree: Path, env: dict) -> dict:
+    """Every listed test on the unmutated copy: they must pass there, or a "caught" would
+    only say the copy breaks them."""
+    tests = list(dict.fromkeys(t for m in chosen for t in m.tests))
+    t0 = time.time()
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests],
+                          cwd=tree, env=env, capture_output=True, text=True)
+    return {"pytest_exit": proc.returncode, "tests": tests, "wall_s": round(time.time() - t0, 1),
+            "summary": (proc.stdout.strip().splitlines() or [""])[-1]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--only", default="", help="comma-separated mutation names")
@@ -144,6 +156,11 @@ def main(argv=None) -> int:
         _copy_tree(tree)
         env = dict(os.environ, PYTHONPATH=str(tree),
                    JAX_COMPILATION_CACHE_DIR=str(cache))
+        base = _baseline(chosen, tree, env)
+        print(f"baseline (no mutation): {base['summary']}", flush=True)
+        if base["pytest_exit"] != 0:
+            print("error: the listed tests fail without a mutation", file=sys.stderr)
+            return 2
         for m in chosen:
             rows.append(_run_one(m, tree, env))
             print(f"{rows[-1]['outcome']:>8}  {m.name}  ({rows[-1].get('wall_s', 0)} s)", flush=True)
@@ -152,7 +169,7 @@ def main(argv=None) -> int:
     print(f"this run: caught {sum(r['outcome'] == 'caught' for r in rows)}/{len(rows)}; "
           f"the table: caught {caught}/{len(table)}")
     results.atomic_write_json(args.out, {
-        "caught": caught, "total": len(table), "mutations": table,
+        "caught": caught, "total": len(table), "mutations": table, "baseline": base,
         "provenance": results.provenance({"only": args.only, "mutations": [m._asdict() for m in chosen]},
                                          time.time() - t0)})
     if args.out == OUT:
