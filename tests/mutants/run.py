@@ -171,7 +171,8 @@ def main(argv=None) -> int:
     results.atomic_write_json(args.out, {
         "caught": caught, "total": len(table), "mutations": table, "baseline": base,
         "provenance": results.provenance({"only": args.only, "mutations": [m._asdict() for m in chosen]},
-                                         time.time() - t0)})
+                                         time.time() - t0, command=" ".join(
+                                             ["python tests/mutants/run.py", *sys.argv[1:]]))})
     if args.out == OUT:
         _write_docs(table)
     return 0 if all(r["outcome"] == "caught" for r in rows) else 1
