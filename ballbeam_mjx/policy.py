@@ -55,12 +55,14 @@ def env_cfg_from_dict(d: dict) -> EnvConfig:
 
 
 def _params_template(env: BallBeamEnv, train_cfg: rpo.TrainConfig, n_seeds: int):
-    # The smallest trainer of the same networks (no plant bank: the policy does not hold it).
+    """The networks and the structure of the stacked params (shapes only: jax.eval_shape
+    traces the smallest trainer's start without running it, so loading a file costs no
+    environment resets; the msgpack supplies every value)."""
     t = rpo.make_trainer(env, dataclasses.replace(train_cfg, num_envs=train_cfg.num_minibatches,
                                                   randomize=()))
-    template = jax.vmap(lambda k: rpo.policy_params(t.init(k)))(
-        jax.random.split(jax.random.PRNGKey(0), n_seeds))
-    return t.nets, jax.device_get(template)
+    template = jax.eval_shape(jax.vmap(lambda k: rpo.policy_params(t.init(k))),
+                              jax.random.split(jax.random.PRNGKey(0), n_seeds))
+    return t.nets, template
 
 
 def _tuples(v):
