@@ -110,3 +110,88 @@ def test_bad_input_is_one_line(tmp_path):
         export.export(export.default_policy_path(), 99, tmp_path)
     assert "--seed-index" in str(err.value) and "\n" not in str(err.value)
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+# ---- every kind of committed policy (issue 50, point 1) ------------------------------------
+# One file of each kind under experiments/results/policies/, with the head its flag picks.
+KINDS = {
+    "rl_full": "mlp",                          # Table I, full observation
+    "table1_brax_ppo_full": "mlp",             # stock Brax PPO
+    "table2_mlp_pid_vmax0.3": "mlp",           # Table II: a file with actor heads, MLP flag
+    "table2_linear_pid_vmax0.3": "linear",     # Table II: the linear head
+    "table3_mlp_pid-vz_vmax0.5": "mlp",        # Table III: an observation subset (a mask)
+    "table5_mlp_full_vmax0.5": "mlp",          # Table V: noise-trained, randomised plants
+    "table5_mlp_pid_vmax0.5_memory4": "mlp",   # Table V: memory (a 4-frame stack)
+}
+
+
+def _compare(p, onnx_bytes, ctrl, params, obs):
+    """max |action - JAX action| of the .npz (numpy) and the ONNX graph (ONNX Runtime)."""
+    ref = np.asarray(export.jax_policy(ctrl, params)(obs))
+    got_np = export.numpy_policy(p, obs)[:, 0]
+    got_onnx = export.onnx_policy(onnx_bytes)(obs)[:, 0]
+    return ref, np.abs(got_np - ref).max(), np.abs(got_onnx - ref).max()
+
+
+@pytest.mark.parametrize("name", sorted(KINDS))
+def test_every_kind_of_committed_policy_exports(name, tmp_path, capsys):
+    """Through the command (cli.main): exit 0, and both files give the JAX policy's actions
+    at 1e-6 on observations the test draws itself (not the command's own check)."""
+    from ballbeam_mjx.cli import main
+    path = export.results.POLICY_DIR / f"{name}.msgpack"
+    assert main(["export", "--policy", str(path), "--out-dir", str(tmp_path)]) == 0
+    assert f"{KINDS[name]} actor" in capsys.readouterr().out
+    (npz,), (onnx_path,) = tmp_path.glob("*.npz"), tmp_path.glob("*.onnx")
+    assert npz.name == f"{name}_seed0.npz"  # the cap's dot kept in the name
+    p = dict(np.load(npz, allow_pickle=False))
+    assert str(p["head"]) == KINDS[name]
+    env, ctrl, params, _, _ = load_policy(path)
+    one = jax.tree_util.tree_map(lambda x: x[0], params)
+    obs = export.check_observations(p, 300, seed=11)
+    ref, d_np, d_onnx = _compare(p, onnx_path.read_bytes(), ctrl, one, obs)
+    assert np.std(ref) > 0.05 * env.cfg.task.a_max  # actions that vary: a real comparison
+    assert d_np <= TOL and d_onnx <= TOL, (d_np, d_onnx)
+
+
+def test_the_rl_pid_head_exports_its_law():
+    """No committed file holds an RL-PID run yet: one is built here on a Table II file's env
+    and normaliser (the pid flag on, gains 8, 1 s, 0.5 s). Its export is the PID law of those
+    gains over a_max through tanh (rpo.with_actor_heads), as JAX's."""
+    from ballbeam_mjx import rpo
+    env, _, stacked, _, meta = load_policy(export.results.POLICY_DIR / "table2_linear_pid_vmax0.3.msgpack")
+    normalizer, _, mask = jax.tree_util.tree_map(lambda x: x[0], stacked)
+    cfg = rpo.TrainConfig(actors=("mlp", "linear", "pid"), hidden=(8,))
+    nets = rpo.make_networks(env, cfg)
+    pol = nets.policy_network.init(jax.random.PRNGKey(3))
+    gains = jnp.asarray([8.0, 1.0, 0.5])
+    pol = dict(pol, use_pid=jnp.float32(1.0),
+               pid=dict(pol["pid"], log_gains=jnp.log(gains) / rpo.PID_LOG_SCALE))
+    params = (normalizer, pol, mask)
+    p = export.policy_arrays(env, params)
+    dt, a_max = env.cfg.task.dt, env.cfg.task.a_max
+    assert str(p["head"]) == "pid"
+    np.testing.assert_allclose(p["kernel_0"][:3, 0] * a_max, [8.0 * dt, 8.0, 8.0 * 0.5 / dt], rtol=1e-5)
+    obs = export.check_observations(p, 300, seed=5)
+    ctrl = rpo.make_policy_controller(env, nets)
+    ref, d_np, d_onnx = _compare(p, export.onnx_model(p).SerializeToString(), ctrl, params, obs)
+    assert np.std(ref) > 0.05 * a_max
+    assert d_np <= TOL and d_onnx <= TOL, (d_np, d_onnx)
+
+
+def test_a_filtered_policy_is_refused_in_one_line(tmp_path, capsys):
+    """A policy trained through the PID filter (train.obs_filter) keeps a filter state the
+    stateless files cannot: the command refuses it, one line, exit 2, nothing written."""
+    import json
+    import shutil
+    from ballbeam_mjx.cli import main
+    src = export.default_policy_path()
+    dst = tmp_path / "filtered.msgpack"
+    shutil.copy(src, dst)
+    meta = json.loads(src.with_suffix(".json").read_text())
+    meta["train"]["obs_filter"] = [0.01, 0.02]
+    dst.with_suffix(".json").write_text(json.dumps(meta))
+    out = tmp_path / "out"
+    assert main(["export", "--policy", str(dst), "--out-dir", str(out)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "PID filter" in lines[0], lines
+    assert not out.exists()
