@@ -147,7 +147,7 @@ class TrainConfig:
 
 
 ACTORS = ("mlp", "linear", "pid")
-LINEAR_EDGE = 1.0 - 1e-4  # the clipped heads' edge, inside tanh's range (see with_actor_heads)
+LINEAR_EDGE = 1.0 - 1e-4  # the linear head's clip, inside tanh's range (see with_actor_heads)
 # The RL-PID head stores its log gains divided by this. Adam moves a parameter by about the
 # learning rate per step, so at Table II's 10,240 steps of 3e-4 a log gain can move by up
 # to about 30 instead of 3: every gain of the PID search's box (its widest log range is
@@ -213,6 +213,13 @@ def pid_increment(gains, x, dt: float):
     return kp * de + kp * dt / ti * e + kp * td / dt * dde
 
 
+def pid_mean(u):
+    """The RL-PID head's Gaussian mean for its law's output ``u`` (over a_max): ``u`` in
+    pre-tanh units, unclipped, so the distribution's tanh saturates it smoothly and the
+    gains keep a gradient, and the action its exploration, where the law saturates."""
+    return u
+
+
 def with_actor_heads(mlp: brax_networks.FeedForwardNetwork, actors: tuple[str, ...],
                      obs_size: int, dt: float, a_max: float):
     """The MLP policy plus the heads of ``actors`` beside it, each with a flag (0/1, never
@@ -220,11 +227,15 @@ def with_actor_heads(mlp: brax_networks.FeedForwardNetwork, actors: tuple[str, .
     vmapped program. The unused heads get zero gradients and do not move.
 
     "linear": u = w . x_hat + b on the normalised actor inputs x_hat (affine in the raw
-    inputs, since the normaliser is); "pid": u = the incremental PID law on the raw
-    [e, e', e''] with gains exp(PID_LOG_SCALE * params) over a_max. Either head's Gaussian
-    mean is atanh(clip(u, +-LINEAR_EDGE)): after the tanh of the shared tanh-normal
-    distribution its deterministic action is a_max clip(u, +-1), the incremental PID's law
-    and saturation. Its exploration scale is one learned number, as the MLP's starts.
+    inputs, since the normaliser is); its Gaussian mean is atanh(clip(u, +-LINEAR_EDGE)), so
+    after the tanh of the shared tanh-normal distribution its deterministic action is
+    a_max clip(u, +-1). "pid": u = the incremental PID law on the raw [e, e', e''] with
+    gains exp(PID_LOG_SCALE * params) over a_max, and the mean is u itself in pre-tanh units
+    (:func:`pid_mean`): the deterministic action is a_max tanh(u), the PID law with the
+    distribution's tanh as its saturation. A clip there would pass no gradient to the gains
+    wherever the law saturates (the searched PID does in most steps at caps 0.3 and 0.5) and
+    would put the mean near atanh(LINEAR_EDGE) = 4.95, where a std of 0.3 explores nothing.
+    Each head's exploration scale is one learned number, as the MLP's starts.
     The flags are ``use_linear`` and ``use_pid`` (the keys policy files have held since
     the linear head)."""
 
@@ -257,7 +268,8 @@ def with_actor_heads(mlp: brax_networks.FeedForwardNetwork, actors: tuple[str, .
             head = params["pid"]
             u = pid_increment(pid_gains(head["log_gains"]), obs["state"], dt)[..., None] / a_max
             flag = jax.lax.stop_gradient(params["use_pid"])
-            out = flag * clipped(u, head["scale"]) + (1.0 - flag) * out
+            logits = jnp.concatenate([pid_mean(u), jnp.broadcast_to(head["scale"], u.shape)], -1)
+            out = flag * logits + (1.0 - flag) * out
         return out
 
     return brax_networks.FeedForwardNetwork(init=init, apply=apply)

@@ -175,10 +175,11 @@ def test_linear_actor_is_the_clipped_incremental_pid():
     assert abs(learned["bias"]) < 1e-9  # the bias that makes the head the PID law exactly
 
 
-def test_pid_actor_starts_at_its_gains_and_is_the_clipped_incremental_pid():
+def test_pid_actor_starts_at_its_gains_and_is_the_tanh_saturated_incremental_pid():
     """RL-PID: the trainer's init puts the start gains into the head (and the flag on for
-    it alone); its deterministic action is the PID law clipped at a_max, on the raw
-    inputs, and its gains are what learned_gains reads back."""
+    it alone); its deterministic action is the PID law saturated by the distribution's
+    tanh, a_max tanh(u / a_max) (rpo.pid_mean), on the raw inputs, and its gains are what
+    learned_gains reads back."""
     from ballbeam_mjx.control import pid
     env = BallBeamEnv(EnvConfig(task=TaskConfig(obs="pid")))
     cfg = dataclasses.replace(SMOKE, actors=("mlp", "linear", "pid"))
@@ -203,27 +204,36 @@ def test_pid_actor_starts_at_its_gains_and_is_the_clipped_incremental_pid():
             full = jnp.asarray([e, e - e1, e - 2 * e1 + e2, 0, 0, 0, 0, 0], jnp.float32)
             a, _ = ctrl.act(one, ctrl.init(one, full), full)
             want, _ = pid.increment(g, e, pid.PIDHistory(e1=e1, e2=e2), env.cfg.task.dt)
-            want = np.clip(float(want), -env.cfg.task.a_max, env.cfg.task.a_max)
-            assert abs(float(a) - want) <= 1e-4 * env.cfg.task.a_max + 1e-5 * abs(want), (scale, a, want)
+            want = env.cfg.task.a_max * np.tanh(float(want) / env.cfg.task.a_max)
+            assert abs(float(a) - want) <= 1e-5 * env.cfg.task.a_max, (scale, a, want)
 
 
 @pytest.mark.heavy
-def test_linear_and_mlp_runs_share_a_program_and_keep_their_heads(rl_env):
+def test_mlp_linear_and_pid_runs_share_a_program_and_keep_their_heads(rl_env):
+    """Three runs of one program, flags mlp, linear, pid: one iteration of training moves
+    each run's own head only, and the pid run's log gains (from the searched gains of cap
+    0.3, where that PID saturates in most steps) by more than rounding."""
     env = BallBeamEnv(EnvConfig(task=TaskConfig(obs="pid")))
-    cfg = dataclasses.replace(SMOKE, actors=("mlp", "linear"))
+    cfg = dataclasses.replace(SMOKE, actors=("mlp", "linear", "pid"))
     t = rpo.make_trainer(env, cfg)
-    keys = jnp.stack([jax.random.PRNGKey(0)] * 2)
-    ts0 = jax.jit(jax.vmap(t.init))(keys, jnp.full(2, 0.1), jnp.ones((2, 8)), jnp.asarray([0, 1]))
+    keys = jnp.stack([jax.random.PRNGKey(0)] * 3)
+    starts = jnp.log(jnp.asarray([[590.0, 0.58, 0.79]] * 3, jnp.float32))
+    ts0 = jax.jit(jax.vmap(t.init))(keys, jnp.full(3, 0.3), jnp.ones((3, 8)),
+                                    jnp.asarray([0, 1, 2]), None, starts)
     ts1, _ = jax.jit(jax.vmap(t.iterate))(ts0)
     # No weak-typed leaf: a checkpoint restores strong types, and a resumed run would
     # otherwise compile the training program again.
     assert not any(jax.typeof(x).weak_type for x in jax.tree_util.tree_leaves(ts0))
     p0, p1 = ts0.params.policy, ts1.params.policy
-    np.testing.assert_array_equal(p1["use_linear"], [0.0, 1.0])  # never trained
+    np.testing.assert_array_equal(p1["use_linear"], [0.0, 1.0, 0.0])  # never trained
+    np.testing.assert_array_equal(p1["use_pid"], [0.0, 0.0, 1.0])
     same = lambda a, b, i: all(np.array_equal(np.asarray(x)[i], np.asarray(y)[i]) for x, y in
                                zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
-    assert same(p0["linear"], p1["linear"], 0) and not same(p0["linear"], p1["linear"], 1)
-    assert same(p0["mlp"], p1["mlp"], 1) and not same(p0["mlp"], p1["mlp"], 0)
+    for i, head in enumerate(("mlp", "linear", "pid")):
+        for j, other in enumerate(("mlp", "linear", "pid")):
+            assert same(p0[other], p1[other], i) == (i != j), (head, other)
+    moved = np.abs(np.asarray(p1["pid"]["log_gains"][2] - p0["pid"]["log_gains"][2]))
+    assert moved.max() > 1e-5, moved  # Adam's first steps: about the learning rate each
 
 
 def test_learning_rate_decays_linearly_to_its_end():

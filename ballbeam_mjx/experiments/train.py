@@ -56,18 +56,35 @@ def _fan_out(*fns) -> Callable:
     return lambda *args: [f(*args) for f in fns]
 
 
-def _learned(res: training.TrainResult, variant: int, ns: int) -> dict:
-    """A linear or PID actor's learned incremental-PID gains per seed (rpo.learned_gains),
-    and a PID actor's start."""
+SATURATED = 0.9999  # |a| >= this x a_max: a saturated step (the share the rows record)
+# The law an RL-PID row is evaluated by: its policy's deterministic action (rpo.pid_mean).
+PID_LAW = "a = a_max tanh(u), u = (Kp e' + Kp dt/Ti e + Kp Td/dt e'') / a_max"
+
+
+def saturated_share(a, a_max: float) -> np.ndarray:
+    """Per run, the share of evaluation steps whose increment has |a| >= SATURATED a_max:
+    ``a`` [runs, episodes, T+1] (evaluate's trace, its step 0 the start's zero). A step
+    after an episode's early end holds 0 and counts as unsaturated."""
+    a = np.abs(np.asarray(a)[..., 1:])
+    return np.mean(a >= SATURATED * a_max, axis=(-2, -1))
+
+
+def _learned(res: training.TrainResult, variant: int, ns: int, sat: np.ndarray) -> dict:
+    """A linear or PID actor's learned incremental-PID gains per seed (rpo.learned_gains,
+    the end of its training), its share of saturated steps per seed in the evaluation, and
+    a PID actor's start and law."""
     v = res.runs.variants[variant]
     if v.actor not in ("linear", "pid"):
         return {}
     task = res.env.cfg.task
     per_seed = [rpo.learned_gains(jax.tree_util.tree_map(lambda x: x[variant * ns + s], res.params),
                                   v.actor, task.dt, task.a_max) for s in range(ns)]
-    out = {"learned_pid": {k: [g[k] for g in per_seed] for k in per_seed[0]}}
+    out = {"learned_pid": {k: [g[k] for g in per_seed] for k in per_seed[0]},
+           "saturated_share": [float(x) for x in sat[variant * ns:(variant + 1) * ns]]}
     if v.pid_start:
         out["pid_start"] = dict(zip(("kp", "ti", "td"), v.pid_start))
+    if v.actor == "pid":
+        out["pid_law"] = PID_LAW
     return out
 
 
@@ -81,11 +98,12 @@ def evaluate_runs(res: training.TrainResult, eval_cfg: EvalConfig):
     episodes = [{k: np.asarray(v[s]) for k, v in per_ep.items()} for s in range(res.runs.n)]
     per_run = [summarize(ep) for ep in episodes]
     ns, steps = len(res.runs.seeds), res.history["env_steps"][-1] if res.history["env_steps"] else 0
+    traces = jax.tree_util.tree_map(np.asarray, traces)
+    sat = saturated_share(traces["a"], res.env.cfg.task.a_max)
     rows = [results.key_row(v.key, res.runs.seeds, per_run[i * ns:(i + 1) * ns],
                             episodes=episodes[i * ns:(i + 1) * ns], env_steps_per_seed=steps,
-                            **_learned(res, i, ns))
+                            **_learned(res, i, ns, sat))
             for i, v in enumerate(res.runs.variants)]
-    traces = jax.tree_util.tree_map(np.asarray, traces)
     k = example_episode(traces["e"][0])
     examples = [jax.tree_util.tree_map(lambda x: x[i * ns, k], traces)
                 for i in range(len(res.runs.variants))]
