@@ -121,7 +121,9 @@ def _parse_eval(sub) -> None:
 def _parse_design(sub) -> None:
     p = sub.add_parser("tune-pid", help="search PID gains per velocity cap, write gains, Table I PID rows, figure")
     _common(p)
-    p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
+    p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto; hand: the 27-point "
+                   "hand-tuning grid, its winners to experiments/configs/pid_hand_gains.json "
+                   "(RL-PID's hand-tuned start), its rows under runs/pid_hand")
     p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
     p.set_defaults(func=cmd_tune)
     p = sub.add_parser("lqr", help="identify a linear model, design LQR per cap, write table3.json rows")
@@ -339,6 +341,11 @@ def cmd_tune(args, s: Settings) -> None:
     preset = presets.pick(args.preset, presets.PID_SEARCH)
     kw = _out_paths(args, {"gains_path": "pid_gains.json", "table_path": "table1.json",
                            "fig_path": "pid_timeseries.png"})
+    if preset == "hand" and not args.out_dir:  # RL-PID's hand-tuned start, not Table I's rows
+        from .design.pid_search import HAND_GAINS_PATH
+        kw = {"gains_path": HAND_GAINS_PATH,
+              "table_path": results.RUNS_DIR / "pid_hand" / "table1.json",
+              "fig_path": results.RUNS_DIR / "pid_hand" / "pid_timeseries.png"}
     pid_search.run(presets.PID_SEARCH[preset], preset, s.env, s.eval, **kw)
 
 

@@ -40,6 +40,18 @@ from ..env import BallBeamEnv
 from ..evaluate import Disturbance, evaluate, summarize
 
 GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "pid_gains.json"
+# The hand-tuned gains (RL-PID's start beside the searched ones: the paper's H1 is RL's
+# optimisation against manual tuning): the winners of the coarse grid a person tuning by
+# hand would try, 3 values of each gain a factor 4 apart around the prototype's best point
+# (docs/task.md, PID), scored as the search scores (presets.PID_SEARCH["hand"]).
+HAND_GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "pid_hand_gains.json"
+HAND_GRID = {"kp": (2.0, 8.0, 32.0), "ti": (0.25, 1.0, 4.0), "td": (0.25, 1.0, 4.0)}  # s for Ti, Td
+
+
+def hand_grid() -> tuple:
+    """The 27 points of HAND_GRID (box order: Kp, Ti, Td)."""
+    return tuple((kp, ti, td) for kp in HAND_GRID["kp"] for ti in HAND_GRID["ti"]
+                 for td in HAND_GRID["td"])
 
 
 @dataclasses.dataclass(frozen=True)

@@ -7,10 +7,14 @@ each velocity cap, and compare with PID (Table I) and with the full-observation 
 
 Which conditions test which hypothesis (``make ablation H=...``):
   H1  RL-PID: an actor that IS the incremental PID law, its three gains log parameters,
-      trained by RPO at PID's caps (0.1, 0.3, 0.5) from two starts: the PID search box's
-      geometric centre (a neutral start) and the searched gains themselves. If RL tuned
-      better than the search, it would beat the searched PID at the same cap; from the
-      searched gains it can only improve on them or fall back (the decisive test).
+      trained by RPO at PID's caps (0.1, 0.3, 0.5) from three starts: the PID search box's
+      geometric centre (a neutral start), the hand-tuned gains (the winners of the coarse
+      grid a person would try, pid_search.HAND_GRID: the paper's RL against manual tuning)
+      and the searched gains. If RL tuned better than the search, it would beat the searched
+      PID at the same cap. Its law saturates through tanh, not a clip (rpo.pid_mean: the
+      gains keep a gradient where the PID saturates), so at a start it is the searched law
+      up to that softer knee; each row records its start, end gains, law and share of
+      saturated steps.
   H2  the MLP on PID's inputs at every cap including none vs the best linear controller
       found by any method there (the searched PID, the RL-PID rows, the zero-initialised
       linear actor clip(w . [e, e', e''] + b) trained in the same program): if the
@@ -38,10 +42,12 @@ from .train import clear_run, export_policies, policy_file_name, train_and_evalu
 
 # Table II: the paper's MLP actor on PID's inputs, and beside it (same program, same
 # training) the linear actor clip(w . [e, e', e''] + b) from zero weights, and RL-PID (the
-# PID law, log gains) from the search box's centre and, at PID's caps, from the searched gains.
+# PID law, log gains) from the search box's centre and, at PID's caps, from the hand-tuned
+# and the searched gains.
 LINEAR_TAG = "zero-initialised"
 CENTRE_TAG = "from the box centre"
 SEARCHED_TAG = "from the searched gains"
+HAND_TAG = "from the hand-tuned gains"
 TABLE2_MLP = tuple(Variant("pid", cap, PAPER_CURRICULUM) for cap in ABLATION_CAPS)
 TABLE2_LINEAR = tuple(Variant("pid", cap, PAPER_CURRICULUM, "linear", tag=LINEAR_TAG)
                       for cap in ABLATION_CAPS)
@@ -49,18 +55,31 @@ TABLE2_CENTRE = tuple(Variant("pid", cap, PAPER_CURRICULUM, "pid", tag=CENTRE_TA
                               pid_start=pid_search.box_centre()) for cap in ABLATION_CAPS)
 
 
-def from_searched(gains: Optional[dict] = None) -> tuple[Variant, ...]:
-    """RL-PID started at the searched gains of each of PID's caps (``gains``: {cap: PIDGains},
-    default the committed experiments/configs/pid_gains.json)."""
-    gains = pid_search.load_gains() if gains is None else gains
-    return tuple(Variant("pid", cap, PAPER_CURRICULUM, "pid", tag=SEARCHED_TAG,
+def _started_at(gains: dict, tag: str) -> tuple[Variant, ...]:
+    return tuple(Variant("pid", cap, PAPER_CURRICULUM, "pid", tag=tag,
                          pid_start=tuple(float(getattr(gains[cap], k)) for k in ("kp", "ti", "td")))
                  for cap in PID_CAPS if cap in gains)
 
 
-def table2(gains: Optional[dict] = None) -> tuple[Variant, ...]:
+def from_searched(gains: Optional[dict] = None) -> tuple[Variant, ...]:
+    """RL-PID started at the searched gains of each of PID's caps (``gains``: {cap: PIDGains},
+    default the committed experiments/configs/pid_gains.json)."""
+    return _started_at(pid_search.load_gains() if gains is None else gains, SEARCHED_TAG)
+
+
+def from_hand(gains: Optional[dict] = None) -> tuple[Variant, ...]:
+    """RL-PID started at the hand-tuned gains of each of PID's caps (``gains``, default the
+    committed experiments/configs/pid_hand_gains.json, ``make tune-pid ARGS='--preset
+    hand'``; none while that file is absent)."""
+    if gains is None and not pid_search.HAND_GAINS_PATH.is_file():
+        return ()
+    gains = pid_search.load_gains(pid_search.HAND_GAINS_PATH) if gains is None else gains
+    return _started_at(gains, HAND_TAG)
+
+
+def table2(gains: Optional[dict] = None, hand: Optional[dict] = None) -> tuple[Variant, ...]:
     """Every Table II condition (one program: one curriculum)."""
-    return TABLE2_MLP + TABLE2_LINEAR + TABLE2_CENTRE + from_searched(gains)
+    return TABLE2_MLP + TABLE2_LINEAR + TABLE2_CENTRE + from_hand(hand) + from_searched(gains)
 
 
 # Beyond the paper (docs/beyond.md, table3.json): which signal carries the advantage? PID's inputs,
@@ -72,7 +91,7 @@ HYPOTHESES = ("H1", "H2", "H3")
 
 def conditions_for(h: Optional[str], gains: Optional[dict] = None,
                    caps: Optional[tuple] = None) -> tuple[Variant, ...]:
-    """The conditions ``make ablation H=h`` trains: H1 RL-PID from both starts at PID's
+    """The conditions ``make ablation H=h`` trains: H1 RL-PID from its starts at PID's
     caps (Table II's no-cap RL-PID row comes with all); H2 the MLP and the
     zero-initialised linear actor at every cap; H3 Table III's `pid` and `full` subsets;
     all (Table II) or obs (Table III's subsets). ``caps``: only the conditions at these
@@ -87,7 +106,8 @@ def _conditions_for(h: Optional[str], gains: Optional[dict]) -> tuple[Variant, .
     if h == "obs":
         return OBS_SUBSETS
     if h == "H1":
-        return tuple(v for v in TABLE2_CENTRE if v.v_max in PID_CAPS) + from_searched(gains)
+        return (tuple(v for v in TABLE2_CENTRE if v.v_max in PID_CAPS) + from_hand()
+                + from_searched(gains))
     if h == "H2":
         return TABLE2_MLP + TABLE2_LINEAR
     if h == "H3":

@@ -70,7 +70,8 @@ def run(cfg: SearchConfig, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig
         "box": final.box, "bound_margin": BOUND_MARGIN, "convergence": curves,
         "rungs": stage_plan(cfg), "episodes_per_cap": episodes_per_cap(cfg),
         "preset": preset, "provenance": prov})
-    plots.convergence(curves, Path(gains_path).with_name("pid_search_convergence.png"),
+    curve = Path(gains_path).stem.replace("gains", "search_convergence")  # pid_hand_gains: its own
+    plots.convergence(curves, Path(gains_path).with_name(f"{curve}.png"),
                       f"PID search ({preset} preset): best objective vs candidates evaluated")
     rows, traces = pid_rows(env_cfg, load_gains(gains_path), eval_cfg)
     prov = results.provenance({"search": cfg, "env": env_cfg, "eval": eval_cfg},

@@ -17,7 +17,7 @@ from .. import training
 from ..brax_env import BraxPPOConfig
 from ..config import ConfigError
 from ..design.lqr import LQRPreset
-from ..design.pid_search import SearchConfig
+from ..design.pid_search import SearchConfig, hand_grid
 from ..design.sensor_noise import FilteredSearchConfig, SensingPreset
 from ..randomize import DEFAULT_RANGES
 from ..rpo import TrainConfig
@@ -67,9 +67,10 @@ _ABLATION_CPU = AblationPlan(  # a constant learning rate: these runs stop when 
     training.Loop(stop_when_sr=100.0, plateau_calls=2))
 ABLATION = {
     "cpu": _ABLATION_CPU,
-    # H1's and H2's programs hold 6 and 8 runs at the 4 caps, too many for 10 minutes: at
-    # 0.1 and 0.5 (the caps where PID does best and worst of those it is judged at; with no
-    # cap every controller fails, so no verdict is drawn there) they hold 4.
+    # H1's and H2's programs hold 9 runs (with the hand-tuned start) at PID's 3 caps and 8
+    # at the 4, too many for 10 minutes: at 0.1 and 0.5 (the caps where PID does best and
+    # worst of those it is judged at; with no cap every controller fails, so no verdict is
+    # drawn there) they hold 6 and 4.
     ("cpu", "H1"): dataclasses.replace(_ABLATION_CPU, caps=(0.1, 0.5)),
     ("cpu", "H2"): dataclasses.replace(_ABLATION_CPU, caps=(0.1, 0.5)),
     # H3's 2 runs: the full observation's budget on this preset (make train solves after
@@ -104,6 +105,11 @@ PID_SEARCH = {
                         refine_rounds=1, refine_candidates=8, chunk=48),
     "smoke": SearchConfig(candidates=4, episodes_stage1=2, finalists=2, episodes_stage2=2,
                           refine_rounds=1, refine_candidates=2, chunk=4),
+    # Hand tuning: the 27 points of the coarse grid (pid_search.HAND_GRID) and nothing drawn,
+    # one rung on 1000 training episodes per cap, no refinement, no widening.
+    "hand": SearchConfig(candidates=len(hand_grid()), include=hand_grid(), finalists=len(hand_grid()),
+                         episodes_stage2=1000, rungs=((len(hand_grid()), 1000),),
+                         refine_rounds=0, max_widen=0, chunk=3 * len(hand_grid())),
 }
 
 LQR = {"gpu": LQRPreset(id_episodes=2048, tune_episodes=1000),
