@@ -184,3 +184,34 @@ def test_rotor_allocation_matches_the_mujoco_actuators(env):
         q = d.qfrc_actuator[i.drone_dof:i.drone_dof + 6]  # world force, body torque
         np.testing.assert_allclose(q[:2], 0.0, atol=1e-9)
         np.testing.assert_allclose([q[2], q[3], q[4], q[5]], A @ f, rtol=1e-9, atol=1e-12)
+
+
+# ---- closed loop recovery from x/y and yaw offsets (issue 50, point 9) --------------------
+
+def _yaw(q) -> float:
+    w, x, y, z = (float(v) for v in q)
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+@pytest.mark.parametrize("dx,dy,psi", [(0.04, -0.03, 0.0), (0.0, 0.0, 0.3)])
+def test_closed_loop_recovers_from_xy_and_yaw_offsets(env, step, set_qpos, dx, dy, psi):
+    """The drone started off the beam tip (x, y) or yawed, with v_cmd 0, in the env (rope,
+    beam and ball attached): within 2 s the x/y error is under a fifth of the offset and the
+    yaw under a fifth of its start, and the episode goes on (no termination)."""
+    i = env.idx
+    state = env.reset_to(0.5)
+    q0 = i.drone_qpos
+    state = set_qpos(state, q0, state.data.qpos[q0] + dx)
+    state = set_qpos(state, q0 + 1, state.data.qpos[q0 + 1] + dy)
+    state = set_qpos(state, slice(q0 + 3, q0 + 7),
+                     jnp.asarray([np.cos(psi / 2), 0.0, 0.0, np.sin(psi / 2)], jnp.float32))
+    tip = np.asarray(env.tip_xy)
+    err = lambda s: float(np.linalg.norm(np.asarray(s.data.qpos[q0:q0 + 2]) - tip))
+    err0, worst = err(state), 0.0
+    for _ in range(int(round(2.0 / env.cfg.task.dt))):
+        state = step(state, 0.0)
+        worst = max(worst, err(state))
+    assert not bool(state.done)
+    assert err(state) <= 0.2 * max(err0, 0.01) + 2e-3, (err0, err(state))
+    assert worst <= max(err0, 0.01) + 0.02, worst  # no excursion on the way back
+    assert abs(_yaw(state.data.qpos[q0 + 3:q0 + 7])) <= 0.2 * abs(psi) + 0.01
