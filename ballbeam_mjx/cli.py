@@ -458,7 +458,10 @@ def cmd_brax_ppo(args, s: Settings) -> None:
 def cmd_report(args, s: Settings) -> None:
     from .experiments import report  # lazy: loads only when this command runs
     if args.results_dir:
-        path = report.write(Path(args.results_dir))
+        folder = Path(args.results_dir)
+        if not folder.is_dir() or not any(folder.glob("table*.json")):
+            raise ConfigError(f"--results-dir {shown(folder)} holds no result table (table*.json)")
+        path = report.write(folder)
     else:  # the committed results also refresh the README's tables
         path = report.write(results.RESULTS_DIR, readme=REPO_ROOT / "README.md")
     print(path.read_text())
