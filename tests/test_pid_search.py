@@ -95,3 +95,72 @@ def test_the_gpu_search_costs_a_quarter_of_the_grid():
     assert episodes_per_cap(halving) <= 0.25 * episodes_per_cap(grid)
     assert (halving.candidates, halving.kp_range, halving.ti_range, halving.td_range) == (
         grid.candidates, grid.kp_range, grid.ti_range, grid.td_range)  # the same box and draws
+
+
+def _fake_search_once(boxes, wants):
+    """search_once's stand-in: the winner is ``wants`` clipped into the box it is given."""
+    def once(env, cfg, eval_cfg, caps, log):
+        boxes.append(cfg.box)
+        g = {k: float(np.clip(wants[k], *cfg.box[k])) for k in cfg.box}
+        g["train_score"] = 1.0
+        return {"0.1": dict(g, bound_distance=pid_search.bound_distance(g, cfg))}, {}
+    return once
+
+
+def test_a_winner_at_a_lower_bound_widens_the_box_down(monkeypatch):
+    """Td wants 1 ms (below the box's 5 ms): the lower Td bound falls by WIDEN a round
+    until the winner is inside; the other bounds stay."""
+    boxes = []
+    monkeypatch.setattr(pid_search, "search_once",
+                        _fake_search_once(boxes, {"kp": 10.0, "ti": 1.0, "td": 0.001}))
+    cfg = pid_search.SearchConfig()
+    _, _, final = pid_search.search(None, cfg, None, (0.1,), log=lambda *a: None)
+    lows = [b["td"][0] for b in boxes]
+    assert lows == pytest.approx([0.005, 0.005 / pid_search.WIDEN, 0.005 / pid_search.WIDEN ** 2])
+    assert final.td_range == (pytest.approx(lows[-1]), cfg.td_range[1])
+    assert final.kp_range == cfg.kp_range and final.ti_range == cfg.ti_range
+
+
+def test_fixed_lower_bounds_never_widen(monkeypatch):
+    """A gain in ``fixed_lower`` (its lower bound means "off"): a winner at it is kept there,
+    one search, the box unchanged; its upper bound still widens."""
+    boxes = []
+    monkeypatch.setattr(pid_search, "search_once",
+                        _fake_search_once(boxes, {"kp": 10.0, "ti": 1.0, "td": 0.001}))
+    cfg = pid_search.SearchConfig(fixed_lower=("td",))
+    found, _, final = pid_search.search(None, cfg, None, (0.1,), log=lambda *a: None)
+    assert len(boxes) == 1 and final.box == cfg.box
+    assert found["0.1"]["td"] == cfg.td_range[0]
+    boxes.clear()
+    monkeypatch.setattr(pid_search, "search_once",
+                        _fake_search_once(boxes, {"kp": 10.0, "ti": 1.0, "td": 10.0}))
+    _, _, final = pid_search.search(None, cfg, None, (0.1,), log=lambda *a: None)
+    assert len(boxes) == 2 and final.td_range == (cfg.td_range[0], cfg.td_range[1] * pid_search.WIDEN)
+
+
+def test_max_widen_running_out_keeps_the_last_box(monkeypatch):
+    """Kp wants more than any box allowed: after max_widen widenings the search stops and
+    returns its last winner, still at the bound (its bound_distance says so)."""
+    boxes = []
+    monkeypatch.setattr(pid_search, "search_once",
+                        _fake_search_once(boxes, {"kp": 1e9, "ti": 1.0, "td": 0.1}))
+    cfg = pid_search.SearchConfig(max_widen=2)
+    found, _, final = pid_search.search(None, cfg, None, (0.1,), log=lambda *a: None)
+    assert [b["kp"][1] for b in boxes] == [1024.0, 4096.0, 16384.0]
+    assert final.kp_range == (cfg.kp_range[0], 16384.0)
+    assert found["0.1"]["kp"] == 16384.0 and found["0.1"]["bound_distance"]["kp"][1] == pytest.approx(0.0)
+    boxes.clear()
+    pid_search.search(None, pid_search.SearchConfig(max_widen=0), None, (0.1,), log=lambda *a: None)
+    assert len(boxes) == 1  # 0: never widened
+
+
+def test_the_hand_preset_scores_exactly_the_27_point_grid():
+    """RL-PID's hand-tuned start: the 'hand' preset's candidates are the grid's 27 points
+    (Kp x Ti x Td, 3 values each, the prototype's best 8, 1 s, 1 s among them), one rung, no
+    refinement, no widening."""
+    cfg = PID_SEARCH["hand"]
+    g = pid_search.candidates(cfg)
+    got = sorted(zip(*(np.asarray(getattr(g, k)).tolist() for k in ("kp", "ti", "td"))))
+    assert got == sorted(pid_search.hand_grid()) and len(set(got)) == 27
+    assert (8.0, 1.0, 1.0) in got
+    assert pid_search.stage_plan(cfg) == ((27, 1000),) and cfg.refine_rounds == 0 and cfg.max_widen == 0
