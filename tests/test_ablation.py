@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from ballbeam_mjx import results, training
 from ballbeam_mjx.design import pid_search
-from ballbeam_mjx.experiments import ablation, recheck, report
+from ballbeam_mjx.experiments import ablation, recheck, report, train
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import ConfigError
 
@@ -44,6 +45,15 @@ def test_ablation_smoke_pipeline(tmp_path):
     for r in doc["rows"]:
         if r["actor"] == "pid" and r["name"].find(ablation.SEARCHED_TAG) >= 0:
             assert r["pid_start"]["kp"] == pytest.approx(float(searched[r["v_max"]].kp))
+    # Every linear and RL-PID row records its share of saturated evaluation steps; every
+    # RL-PID row its law, its start and its end gains, which the training moved.
+    for r in doc["rows"]:
+        if r["actor"] in ("linear", "pid"):
+            assert len(r["saturated_share"]) == 1 and 0.0 <= r["saturated_share"][0] <= 1.0
+        if r["actor"] == "pid":
+            assert r["pid_law"] == train.PID_LAW
+            moved = [abs(np.log(r["learned_pid"][k][0] / r["pid_start"][k])) for k in ("kp", "ti", "td")]
+            assert max(moved) > 1e-6, (r["name"], moved)
     for r in doc["rows"]:
         for k in ("SR", "CONT_s"):
             assert len(r[k]["ci95"]) == 2
@@ -52,6 +62,29 @@ def test_ablation_smoke_pipeline(tmp_path):
     assert [c["name"] for c in checked] == names and all(c["ok"] for c in checked), checked
     text = report.build(out)
     assert "Table II" in text and "**H1**" in text
+
+
+def test_saturated_share_counts_steps_at_the_limit():
+    """|a| >= 0.9999 a_max counts, either sign; the trace's step 0 (the start's zero) does
+    not; per run over its episodes and steps."""
+    a_max = 0.05
+    a = np.zeros((2, 1, 5))
+    a[0, 0, 1:] = [a_max, -0.99995 * a_max, 0.999 * a_max, 0.0]
+    a[1, 0, :] = [a_max, 0.0, 0.0, 0.0, -a_max]
+    np.testing.assert_allclose(train.saturated_share(a, a_max), [0.5, 0.25])
+
+
+def test_rl_pid_starts_from_hand_tuned_gains_beside_the_searched():
+    """Given hand-tuned gains per cap (the 'hand' preset's winners), Table II holds an RL-PID
+    run from them at each of PID's caps, tagged apart from the searched start."""
+    from ballbeam_mjx.control import pid
+    hand = {cap: pid.PIDGains.make(8.0, 1.0, 1.0) for cap in (0.1, 0.3, 0.5)}
+    conds = ablation.table2(hand=hand)
+    from_hand = [c for c in conds if c.tag == ablation.HAND_TAG]
+    assert [c.v_max for c in from_hand] == [0.1, 0.3, 0.5]
+    assert all(c.actor == "pid" and c.pid_start == pytest.approx((8.0, 1.0, 1.0)) for c in from_hand)
+    assert len({c.name for c in conds}) == len(conds)  # one row key each
+    assert ablation.from_hand({}) == ()
 
 
 def test_hypothesis_subsets():
