@@ -18,7 +18,8 @@ theta, omega, v_rz, a_prev; the .npz holds the names) so a deployment feeds the 
 whatever subset the policy was trained on; the mask and indices inside do the selection.
 A policy with memory (a [K, SIZE] mask, TrainConfig.history) takes the last K such vectors
 [N, K, SIZE], newest first, every frame the first observation at an episode's start
-(sensing.push and initial_frames): the deployment keeps the stack, the files stay stateless.
+(sensing.push and initial_frames): the deployment keeps the stack, the files stay stateless
+(a stack whose mask shows one frame exports as a one-observation policy: _one_frame).
 A policy that reads its inputs through the PID filter (TrainConfig.obs_filter) carries a
 filter state the files do not hold: its export is refused with one line.
 
@@ -134,21 +135,37 @@ def policy_arrays(env, params) -> dict:
     for i, (kernel, bias) in enumerate(layers):
         out[f"kernel_{i}"] = np.asarray(kernel, np.float32)
         out[f"bias_{i}"] = np.asarray(bias, np.float32)
-    return out
+    return _one_frame(out)
+
+
+def _one_frame(p: dict) -> dict:
+    """A frame-stack policy whose mask shows only the newest frame (trained beside runs
+    with memory, TrainConfig.history) as a one-observation policy: the hidden frames read 0,
+    so their normalised inputs are constants, folded into the first layer's bias. The files
+    then take [N, SIZE], as every memoryless policy's."""
+    mask = p["obs_mask"]
+    if mask.ndim == 1 or mask[1:].any():
+        return p
+    n = len(p["obs_indices"])
+    hidden = (0.0 - p["obs_mean"][n:]) / p["obs_std"][n:]
+    kernel = p["kernel_0"]
+    return dict(p, obs_mask=mask[0], obs_mean=p["obs_mean"][:n], obs_std=p["obs_std"][:n],
+                kernel_0=kernel[:n], bias_0=(p["bias_0"] + hidden @ kernel[n:]).astype(np.float32))
 
 
 def jax_policy(controller, params):
-    """The policy as the evaluation runs it: jitted, vmapped over [N, SIZE] -> [N] (with
-    memory over stacks [N, K, SIZE]: the controller's frames set so that its own push of
-    the newest frame makes the stack)."""
-    if params[2].ndim == 1:
-        return jax.jit(jax.vmap(lambda o: controller.act(params, controller.init(params, o), o)[0]))
+    """The policy as the evaluation runs it: jitted, vmapped over [N, SIZE] -> [N] (an
+    episode's first step: a frame stack holds that observation in every frame), or over
+    stacks [N, K, SIZE] for a policy with memory (the controller's frames set so that its
+    own push of the newest frame makes the stack)."""
+    first = jax.jit(jax.vmap(lambda o: controller.act(params, controller.init(params, o), o)[0]))
 
     def act(stack):
         filt = controller.init(params, stack[0])[0]
         before = jnp.concatenate([stack[1:], stack[-1:]])  # push(before, stack[0]) == stack
         return controller.act(params, (filt, before), stack[0])[0]
-    return jax.jit(jax.vmap(act))
+    stacked = jax.jit(jax.vmap(act))
+    return lambda obs: (stacked if np.ndim(obs) == 3 else first)(obs)
 
 
 # ---- ONNX ---------------------------------------------------------------------------------

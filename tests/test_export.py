@@ -145,6 +145,7 @@ def test_every_kind_of_committed_policy_exports(name, tmp_path, capsys):
     assert npz.name == f"{name}_seed0.npz"  # the cap's dot kept in the name
     p = dict(np.load(npz, allow_pickle=False))
     assert str(p["head"]) == KINDS[name]
+    assert p["obs_mask"].ndim == (2 if "memory" in name else 1)  # a one-frame stack: one observation
     env, ctrl, params, _, _ = load_policy(path)
     one = jax.tree_util.tree_map(lambda x: x[0], params)
     obs = export.check_observations(p, 300, seed=11)
