@@ -3,7 +3,8 @@ multi-GPU machine takes), give what each run gives trained alone on one device: 
 sharded, vmapped program keeps its runs independent, and compiles once for all its
 calls. One process of 2 devices; a run of one is left where jit puts it
 (``training.shard_runs``), and the two runs alone share one compiled program (the cap is
-data)."""
+data). The same process resumes a sharded run, and places run counts the devices do not
+divide."""
 
 from __future__ import annotations
 
@@ -31,9 +32,12 @@ SCRIPT = textwrap.dedent("""
     programs, chunk_program = [], training.chunk_program  # each run's training program
     training.chunk_program = lambda *a: programs.append(chunk_program(*a)) or programs[-1]
 
-    def run(name, variants):
+    def run(name, variants, **loop):
         out = train.train_and_evaluate(EnvConfig(), cfg, variants, EvalConfig(episodes=4, duration_s=0.5),
-                                       training.Loop(run_dir=sys.argv[1] + name), log=lambda *a: None)
+                                       training.Loop(run_dir=sys.argv[1] + name, **loop),
+                                       log=lambda *a: None)
+        if out["stopped"]:
+            return None
         sharding = jax.tree_util.tree_leaves(out["result"].ts.params)[0].sharding
         return {"n_shards": len(sharding.device_set), "calls": cfg.num_calls,
                 "compiles": programs[-1]._cache_size(),
@@ -42,7 +46,14 @@ SCRIPT = textwrap.dedent("""
 
     sharded = run("sharded", variants)
     alone = [run(f"alone{i}", [v]) for i, v in enumerate(variants)]
-    print(json.dumps({"devices": jax.device_count(), "sharded": sharded, "alone": alone}))
+    assert run("cut", variants, stop_after_calls=1) is None  # interrupted after call 1 of 2
+    resumed = run("cut", variants, resume=True)
+    # A run count the devices do not divide (the runs alone: 1; here 3) is left unsharded.
+    tree = lambda n: {"runs": jax.numpy.zeros((n, 4)), "shared": jax.numpy.zeros(())}
+    placed = lambda n: [len(x.sharding.device_set) for x in
+                        jax.tree_util.tree_leaves(training.shard_runs(tree(n), n))]
+    print(json.dumps({"devices": jax.device_count(), "sharded": sharded, "alone": alone,
+                      "resumed": resumed, "placed": {n: placed(n) for n in (1, 2, 3, 4)}}))
 """)
 
 
@@ -56,7 +67,7 @@ def _run(tmp_path) -> dict:
 
 
 @pytest.mark.heavy
-def test_sharded_runs_match_each_run_alone(tmp_path):
+def test_sharded_runs_match_each_run_alone_and_resume(tmp_path):
     out = _run(tmp_path)
     sharded, alone = out["sharded"], out["alone"]
     assert out["devices"] == DEVICES
@@ -73,3 +84,12 @@ def test_sharded_runs_match_each_run_alone(tmp_path):
     for run, one in enumerate(alone):
         for s, a in zip(sharded["reward"], one["reward"]):
             assert abs(s[run] - a[0]) <= 1e-4 * max(1.0, abs(a[0]))
+
+    # A sharded run interrupted after its first call and resumed from its checkpoint ends
+    # bitwise as the uninterrupted sharded run, still sharded and on one compiled program.
+    resumed = out["resumed"]
+    assert resumed["n_shards"] == DEVICES and resumed["compiles"] == 1
+    assert resumed["rows"] == sharded["rows"] and resumed["reward"] == sharded["reward"]
+    # Run counts the 2 devices do not divide (1, as the runs alone above trained, and 3)
+    # stay on one device; even counts are split, the shared leaves replicated on both.
+    assert out["placed"] == {"1": [1, 1], "2": [2, 2], "3": [1, 1], "4": [2, 2]}
