@@ -10,7 +10,8 @@ import pytest
 
 from ballbeam_mjx import results, training
 from ballbeam_mjx.design import pid_search
-from ballbeam_mjx.experiments import ablation, recheck, report, train
+from ballbeam_mjx.experiments import ablation, recheck, report
+from ballbeam_mjx.experiments import train as train_job
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import ConfigError
 
@@ -51,7 +52,7 @@ def test_ablation_smoke_pipeline(tmp_path):
         if r["actor"] in ("linear", "pid"):
             assert len(r["saturated_share"]) == 1 and 0.0 <= r["saturated_share"][0] <= 1.0
         if r["actor"] == "pid":
-            assert r["pid_law"] == train.PID_LAW
+            assert r["pid_law"] == train_job.PID_LAW
             moved = [abs(np.log(r["learned_pid"][k][0] / r["pid_start"][k])) for k in ("kp", "ti", "td")]
             assert max(moved) > 1e-6, (r["name"], moved)
     for r in doc["rows"]:
@@ -71,7 +72,7 @@ def test_saturated_share_counts_steps_at_the_limit():
     a = np.zeros((2, 1, 5))
     a[0, 0, 1:] = [a_max, -0.99995 * a_max, 0.999 * a_max, 0.0]
     a[1, 0, :] = [a_max, 0.0, 0.0, 0.0, -a_max]
-    np.testing.assert_allclose(train.saturated_share(a, a_max), [0.5, 0.25])
+    np.testing.assert_allclose(train_job.saturated_share(a, a_max), [0.5, 0.25])
 
 
 def test_rl_pid_starts_from_hand_tuned_gains_beside_the_searched():
