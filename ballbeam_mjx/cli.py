@@ -342,7 +342,7 @@ def cmd_tune(args, s: Settings) -> None:
     kw = _out_paths(args, {"gains_path": "pid_gains.json", "table_path": "table1.json",
                            "fig_path": "pid_timeseries.png"})
     if preset == "hand" and not args.out_dir:  # RL-PID's hand-tuned start, not Table I's rows
-        from .design.pid_search import HAND_GAINS_PATH
+        from .design.pid_search import HAND_GAINS_PATH  # lazy: as the command's other imports
         kw = {"gains_path": HAND_GAINS_PATH,
               "table_path": results.RUNS_DIR / "pid_hand" / "table1.json",
               "fig_path": results.RUNS_DIR / "pid_hand" / "pid_timeseries.png"}

@@ -1,4 +1,4 @@
-"""Bad input on the commands of issue 50, point 9 (tune-pid, lqr, ablation, brax-ppo, report,
+"""Bad input on the commands run less often (tune-pid, lqr, ablation, brax-ppo, report,
 sim2sim, noise-diagnosis): one line on stderr and exit status 2, through cli.main in this
 process, before any search or training starts (each case returns within seconds)."""
 

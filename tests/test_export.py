@@ -112,7 +112,7 @@ def test_bad_input_is_one_line(tmp_path):
     assert not list(tmp_path.iterdir())  # nothing written
 
 
-# ---- every kind of committed policy (issue 50, point 1) ------------------------------------
+# ---- every kind of committed policy ---------------------------------------------------------
 # One file of each kind under experiments/results/policies/, with the head its flag picks.
 KINDS = {
     "rl_full": "mlp",                          # Table I, full observation

@@ -186,7 +186,7 @@ def test_rotor_allocation_matches_the_mujoco_actuators(env):
         np.testing.assert_allclose([q[2], q[3], q[4], q[5]], A @ f, rtol=1e-9, atol=1e-12)
 
 
-# ---- closed loop recovery from x/y and yaw offsets (issue 50, point 9) --------------------
+# ---- closed loop recovery from x/y and yaw offsets ------------------------------------------
 
 def _yaw(q) -> float:
     w, x, y, z = (float(v) for v in q)

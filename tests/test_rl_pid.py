@@ -1,4 +1,4 @@
-"""The RL-PID head can move its gains where its law saturates (issue 47, point 3): the PPO
+"""The RL-PID head can move its gains where its law saturates: the PPO
 loss on a batch the searched PID saturates in has a gradient with respect to the log gains,
 which the old head (its mean atanh(clip(u)), the clip passing no gradient) did not."""
 

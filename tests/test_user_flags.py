@@ -1,4 +1,4 @@
-"""Bitwise resume under the flags users run (issue 50, point 4).
+"""Bitwise resume under the flags users run.
 
 tests/conftest.py sets XLA's optimisation level 0 and the older CPU emitters for the whole
 suite and every subprocess (SUITE_XLA_FLAGS), but ``make train`` runs with XLA's defaults,
