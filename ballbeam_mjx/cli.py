@@ -215,6 +215,9 @@ def _parse_report_bench(sub) -> None:
                    help="--profile: the constraint solver's iteration limits to compare, e.g. "
                         "4/4,1/1u (iterations/line search; a trailing u: the low-level loop "
                         "unrolled; default: experiments/profile.py's SOLVER_LIMITS)")
+    p.add_argument("--gym", action="store_true",
+                   help="only the Gymnasium vector env's throughput at N = 1, 64, 1024 beside "
+                        "the JAX env's (phase 'gym' unless --tag)")
     p.add_argument("--tag", default="", help="the phase's name in the device's bench file "
                                              "(default 'default')")
     p.set_defaults(func=cmd_bench)
@@ -475,6 +478,9 @@ def cmd_bench(args, s: Settings) -> None:
         raise ConfigError("--solve-only and --no-solve exclude each other")
     tag = args.tag or ("solve" if args.solve_only else "eval" if args.eval_only
                        else "profile" if args.profile else "")
+    if args.gym:
+        bench.run_gym(s.env, tag=args.tag or "gym")
+        return
     if args.profile:
         profile.run_profile(train_cfg, s.eval, s.env, tag=tag,
                             limits=profile.parse_solver_limits(args.solver_limits)

@@ -9,7 +9,7 @@ import pytest
 
 from ballbeam_mjx import rpo
 from ballbeam_mjx.experiments import bench, presets
-from ballbeam_mjx.config import EvalConfig
+from ballbeam_mjx.config import EnvConfig, EvalConfig
 
 
 @pytest.mark.heavy
@@ -27,6 +27,19 @@ def test_bench_writes_complete_json(tmp_path):
     for key in ("command", "git_commit", "device", "wall_s"):
         assert key in saved["provenance"], key
     assert saved["provenance"]["seeds"] == [0]
+
+
+def test_gym_phase_puts_the_adapter_beside_the_jax_env(tmp_path):
+    """``bench --gym``: the vector env's rate and the JAX step's at the same N, in their
+    own phase (N = 2 and the default settings: test_gym_env.py's compiled programs)."""
+    bench.run_gym(EnvConfig(), sizes=(2,), out_dir=tmp_path, steps=3, scan=False,
+                  log=lambda *_: None)
+    saved = json.loads((tmp_path / "bench_cpu.json").read_text())["phases"]["gym"]
+    (row,) = saved["gym_rows"]
+    assert saved["complete"] and row["num_envs"] == 2
+    assert row["gym_steps_per_s"] > 0 and row["jax_step_steps_per_s"] > 0
+    assert row["overhead"] == pytest.approx(row["jax_step_steps_per_s"] / row["gym_steps_per_s"])
+    assert saved["provenance"]["config"]["sizes"] == [2]
 
 
 def test_bench_solve_only_skips_the_throughput_phases(tmp_path):

@@ -77,6 +77,69 @@ def env_throughput(env: BallBeamEnv, sizes, steps: int = 60, log=print) -> list[
     return rows
 
 
+GYM_SIZES = (1, 64, 1024)  # the Gymnasium vector env's batch sizes (docs/gymnasium.md)
+
+
+def gym_throughput(env_cfg: EnvConfig, sizes=GYM_SIZES, steps: int = 60, scan: bool = True,
+                   log=print) -> list[dict]:
+    """The Gymnasium vector env's env steps/s (one ``step`` call per step, zero actions,
+    its outputs copied to numpy as a trainer gets them) beside the JAX env's at the same
+    N: ``jax_step_steps_per_s`` the jitted vmapped ``env.step`` called once per step (the
+    same dispatch, nothing copied to the host) and, with ``scan``, ``jax_scan_steps_per_s``
+    the bench's own program (``steps`` steps in one call, env_throughput). ``overhead``:
+    the JAX step's rate over the adapter's."""
+    from .. import gym_env  # lazy: gymnasium only for this phase
+    s = gym_env.settings(env_config=env_cfg)
+    env = gym_env.core(s).env
+    v_step = jax.jit(jax.vmap(env.step))
+    rows = []
+    for n in sizes:
+        venv = gym_env.BallBeamVectorEnv(num_envs=n, env_config=env_cfg)
+        venv.reset(seed=0)
+        zeros = np.zeros((n, 1), np.float32)
+        venv.step(zeros)  # compile
+
+        def gym_steps():
+            for _ in range(steps):
+                obs = venv.step(zeros)[0]
+            return obs
+        t_gym = median_time(gym_steps)
+        state = reset_batch(env, n)
+        a = jnp.zeros((n,), jnp.float32)
+        state = jax.block_until_ready(v_step(state, a))
+
+        def jax_steps(st):
+            for _ in range(steps):
+                st = v_step(st, a)
+            return st
+        row = {"num_envs": n, "gym_steps_per_s": n * steps / t_gym,
+               "jax_step_steps_per_s": n * steps / median_time(jax_steps, state)}
+        if scan:
+            row["jax_scan_steps_per_s"] = env_throughput(env, [n], steps, log=lambda *_: None)[0]["steps_per_s"]
+        row["overhead"] = row["jax_step_steps_per_s"] / row["gym_steps_per_s"]
+        rows.append(row)
+        log(f"  gym batch {n:>6}: {row['gym_steps_per_s']:>10,.0f} env steps/s; JAX step "
+            f"{row['jax_step_steps_per_s']:>10,.0f}/s (x{row['overhead']:.2f})"
+            + (f", JAX scan {row['jax_scan_steps_per_s']:>10,.0f}/s" if scan else ""))
+    return rows
+
+
+def run_gym(env_cfg: EnvConfig = EnvConfig(), sizes=GYM_SIZES, out_dir: Path = results.RESULTS_DIR,
+            tag: str = "gym", steps: int = 60, scan: bool = True, log=print) -> dict:
+    """The Gymnasium adapter's phase alone (``bench --gym``): ``gym_rows`` into
+    ``phases[tag]`` of the device's bench file."""
+    t0 = time.time()
+    log("Gymnasium vector env throughput (beside the JAX env's)")
+    rows = gym_throughput(env_cfg, sizes, steps, scan, log)
+    config = {"env": env_cfg, "sizes": list(sizes), "steps": steps, "scan": scan}
+    doc = {"complete": True, "gym_rows": rows,
+           "provenance": results.provenance(config, time.time() - t0, seeds=[0])}
+    path = bench_path(out_dir)
+    write_phase(path, tag, doc)
+    log(f"wrote {shown(path)} (phase {tag!r})")
+    return doc
+
+
 def peak_memory() -> Optional[int]:
     try:
         stats = jax.devices()[0].memory_stats()
