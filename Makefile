@@ -177,6 +177,19 @@ $(VENV)/.notebook: $(VENV)/.installed $(NB_LOCK)
 notebook: $(VENV)/.notebook
 	$(VENV)/bin/jupyter lab experiments/notebooks/explore_rollouts.ipynb
 
+# The Gymnasium example (docs/gymnasium.md): Stable-Baselines3's PPO (torch, CPU) on
+# gymnasium.make_vec("BallBeam-v0"), then our evaluation protocol on the torch policy ->
+# experiments/results/gym_sb3_ppo.json. torch and SB3: requirements-torch.lock (the [torch]
+# extra), --no-deps on top of requirements.lock. ARGS="--env-steps N" sets the budget.
+.PHONY: gym-example
+TORCH_LOCK := requirements-torch.lock
+$(VENV)/.torch: $(VENV)/.installed $(TORCH_LOCK)
+	$(PY) -m pip install -q --no-deps -r $(TORCH_LOCK)
+	touch $@
+
+gym-example: $(VENV)/.torch
+	BALLBEAM_COMMAND="make $(RECORD)" $(PY) examples/sb3_ppo.py $(ARGS)
+
 # RL (committed policy) and PID (v_max 0.1) from the same start, side by side, e(t) under
 # the frames: experiments/results/rl_vs_pid.mp4 and .gif (a few minutes on 2 CPU cores).
 video: install
