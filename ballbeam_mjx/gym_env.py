@@ -238,8 +238,9 @@ def programs(s: GymSettings, num_envs: int):
 
 
 def seed_keys(seeds: Sequence[int]) -> jnp.ndarray:
-    """PRNGKey(seed) for each seed, [N, 2]."""
-    return jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
+    """PRNGKey(seed) for each seed in [0, 2**32), [N, 2], in one call (N = 1024 seeds one
+    by one take a second)."""
+    return jax.vmap(jax.random.PRNGKey)(jnp.asarray(np.asarray(seeds, np.uint32)))
 
 
 def _seeds(seed, num_envs: int) -> Optional[list[int]]:
