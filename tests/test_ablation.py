@@ -142,8 +142,9 @@ CENTRE = {"kp": 22.6, "ti": 3.16, "td": 0.141}
 
 
 def _pid_row(name, cap, sr, cont, start, learned):
-    """An RL-PID row: learned gains per seed (the same each), its start."""
-    return _row(name, "rl", "pid", cap, sr, cont=cont, actor="pid", pid_start=start,
+    """An RL-PID row: learned gains per seed (the same each), its start (its tag from its name)."""
+    tag = name.split("obs, ", 1)[1].split(")", 1)[0]
+    return _row(name, "rl", "pid", cap, sr, cont=cont, actor="pid", pid_start=start, tag=tag,
                 learned_pid={k: [v] * 5 for k, v in learned.items()})
 
 
@@ -180,7 +181,7 @@ def test_report_verdicts_paper_shape():
     assert "no cap: no verdict (every controller fails" in s[1]
     # H1 names what was compared, from which start, and whether the optimiser reached the
     # searched gains (here it stayed at the centre: the log gap stays as it was).
-    assert "from two starts, the PID search box's geometric centre and the searched gains" in s[0]
+    assert "from 2 start(s) (from the box centre; from the searched gains)" in s[0]
     assert "so it did not reach them" in s[0] and "so it reached them" not in s[0]
     assert "zero-initialised linear actor" in s[0]
     reached = hypotheses.sentences(*_tables(rlpid_sr=(100.0, 60.0, 15.0, 2.0),

@@ -158,3 +158,20 @@ def test_rpo_vs_stock_brax_ppo_is_judged_by_key_and_names_both_budgets():
     assert text.count("21.0M env steps x 5 seed(s)") == 2
     stock["FR"] = stat([100.0] * 5)  # a failed training: no sentence
     assert findings.trainers(t1) == []
+
+
+def test_an_rl_pid_row_from_other_than_todays_searched_gains_is_left_out_of_h1():
+    t1 = _t1()
+    t2 = _t2(rlpid_sr=(100.0, 90.0, 60.0))
+    for r in t2["rows"]:
+        if r["actor"] == "pid":
+            r["pid_start"] = {"kp": 10.0, "ti": 1.0, "td": 0.5}  # Table I's gains: current
+            r["saturated_share"] = [0.25] * 5
+    v = hypotheses.h1(t1, t2)
+    assert v.outcome == SUPPORTED and "Left out" not in v.sentence
+    assert "Share of evaluation steps at |a| >= 0.9999 a_max:" in v.sentence and "25%" in v.sentence
+    t2["rows"][-1]["pid_start"] = {"kp": 590.0, "ti": 0.58, "td": 0.79}  # searched since
+    v = hypotheses.h1(t1, t2)
+    assert "Left out, a start that is not Table I's current gains" in v.sentence
+    assert [c for c, _ in v.compared] == [0.1, 0.3]
+    assert dict(v.skipped) == {0.5: "no RL-PID row"}

@@ -32,6 +32,10 @@ FULL = f"full {observation.SIZE}"  # how the sentences name the whole observatio
 LEVEL = {1: "better than", 0: "level with", -1: "worse than"}
 STEP = {1: "better", 0: "level", -1: "worse"}
 REACHED = float(np.log(2.0))  # within a factor of 2 of every searched gain: reached
+# RL-PID's starts (Table II's tags; ablation.py's variants carry them). A row "from the
+# searched gains" must have started at Table I's current gains, or it tested other gains.
+SEARCHED_START = "from the searched gains"
+START_RTOL = 1e-5  # float32 round trips of a gain through the policy file
 
 
 class Verdict(NamedTuple):
@@ -139,11 +143,43 @@ def reach(row: dict, searched: Optional[dict]) -> str:
     return text
 
 
+def stale_start(row: dict, pid_row: Optional[dict]) -> Optional[str]:
+    """Why an RL-PID row "from the searched gains" did not start at Table I's current gains
+    (the gains were searched again since), or None."""
+    start, gains = row.get("pid_start"), (pid_row or {}).get("gains")
+    if results.row_key(row).tag != SEARCHED_START or not (start and gains):
+        return None
+    if all(abs(start[k] - gains[k]) <= START_RTOL * abs(gains[k]) for k in ("kp", "ti", "td")):
+        return None
+    return (f"{results.label(row)} started at {gains_text(start)}, Table I's gains are "
+            f"{gains_text(gains)}")
+
+
+def _law_text(rows: list) -> str:
+    laws = sorted({r["pid_law"] for r in rows if r.get("pid_law")})
+    return ("the incremental PID law " + " / ".join(laws)) if laws else (
+        "the incremental PID law a = clip(Kp e' + Kp dt/Ti e + Kp Td/dt e'', ±a_max)")
+
+
+def _starts_text(rows: list) -> str:
+    tags = list(dict.fromkeys(results.row_key(r).tag for r in rows if results.row_key(r).tag))
+    return f"from {len(tags)} start(s) ({'; '.join(tags)})" if tags else "from its start"
+
+
+def _saturation(rows: list) -> str:
+    shares = [(results.label(r), float(np.mean(r["saturated_share"]))) for r in rows
+              if r.get("saturated_share")]
+    return ("; ".join(f"{n}: {100 * s:.0f}%" for n, s in shares)) if shares else ""
+
+
 def h1(t1: Optional[dict], t2: Optional[dict]) -> Verdict:
     """Per cap, the better RL-PID row (the PID law tuned by RPO, from each start it was
-    given) vs the searched PID of Table I."""
+    given) vs the searched PID of Table I. A row that claims the searched gains as its
+    start but started elsewhere (:func:`stale_start`) is left out and named."""
     pid = {c: row_of(t1, "pid", "pid", c) for c in PID_CAPS}
     tuned = {c: rows_of(t2, "rl", "pid", c, "pid", tag=None) for c in PID_CAPS}
+    stale = [why for c in PID_CAPS for r in tuned[c] if (why := stale_start(r, pid[c]))]
+    tuned = {c: [r for r in rows if not stale_start(r, pid[c])] for c, rows in tuned.items()}
     if not all(pid.values()) or not any(tuned.values()):
         return not_yet("H1", H1_CLAIM, "**H1** cannot be judged yet: it needs Table I's PID "
                        "rows and Table II's RL-PID rows (`make ablation-gpu`).")
@@ -156,12 +192,17 @@ def h1(t1: Optional[dict], t2: Optional[dict]) -> Verdict:
         else:
             pairs[c] = (results.best(tuned[c]), pid[c])
     v = per_cap("H1", H1_CLAIM, pairs, "the better RL-tuned PID vs the searched PID", skipped)
+    rows = [r for c in PID_CAPS for r in tuned[c]]
     text = v.sentence + (
-        " Compared: RL-PID, the incremental PID law a = clip(Kp e' + Kp dt/Ti e + "
-        "Kp Td/dt e'', ±a_max) whose three gains are log parameters, trained by RPO in "
-        "Table II's program (curriculum, privileged critic, budget and seeds) from two "
-        "starts, the PID search box's geometric centre and the searched gains, the better "
-        "of the two per cap, vs the searched PID (Table I) at the same cap. ")
+        f" Compared: RL-PID, {_law_text(rows)} whose three gains are log parameters, trained "
+        "by RPO in Table II's program (curriculum, privileged critic, budget and seeds) "
+        f"{_starts_text(rows)}, the best per cap, vs the searched PID (Table I) at the same "
+        "cap. ")
+    if stale:
+        text += "Left out, a start that is not Table I's current gains: " + "; ".join(stale) + ". "
+    saturated = _saturation(rows)
+    if saturated:
+        text += f"Share of evaluation steps at |a| >= 0.9999 a_max: {saturated}. "
     where = [reach(r, pid[c].get("gains")) for c in PID_CAPS for r in tuned[c]
              if r.get("learned_pid")]
     text += ("Where the optimiser went (geometric mean over seeds): " + "; ".join(where) + "."
