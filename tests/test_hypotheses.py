@@ -175,3 +175,66 @@ def test_an_rl_pid_row_from_other_than_todays_searched_gains_is_left_out_of_h1()
     assert "Left out, a start that is not Table I's current gains" in v.sentence
     assert [c for c, _ in v.compared] == [0.1, 0.3]
     assert dict(v.skipped) == {0.5: "no RL-PID row"}
+
+
+# ---- Table V, the noise diagnosis and the engine cross-check on hand-made rows --------------
+def _cell(controller, obs, cond, sr, cont, noise, delay=0, seeds=1, fr=0.0, **extra):
+    return dict(row(controller, obs, 0.5 if controller != "pid" else 0.1, sr, cont, seeds=seeds,
+                    fr=fr, **extra), condition=cond, noise=noise, delay=delay)
+
+
+def _t5():
+    conds = (("noise x0", 0.0, 0), ("noise x1", 1.0, 0), ("noise x1 + latency 1 step", 1.0, 1))
+    rows = []
+    for cond, noise, delay in conds:
+        rows.append(_cell("pid", "pid", cond, 100.0 if noise == 0 else 10.0, 2.0, noise, delay))
+        rows.append(_cell("lqg", "full", cond, 100.0 if noise == 0 else 97.0, 1.5, noise, delay))
+        for obs, sr in (("full", 99.0), ("pid", 60.0)):
+            rows.append(_cell("rl", obs, cond, sr if noise else 100.0, 1.8, noise, delay, seeds=5,
+                              actor="mlp", tag="noise-trained", noise_trained=True, memory=0))
+    return {"rows": rows}
+
+
+def test_table5_names_the_best_per_condition_the_goal_and_h3_under_noise():
+    out = findings.table5(_t5())
+    assert out[0] == "**noise x0**: best LQG (full obs), v_max 0.5 (SR 100.0%, CONT 1.50 s)."  # CONT breaks the tie
+    assert out[1].startswith("**noise x1**: best RL (full obs, noise-trained), v_max 0.5 (SR 99.0%")
+    goal = next(s for s in out if s.startswith("**Goal at noise x1**"))
+    assert "met by LQG (full obs), v_max 0.5, RL (full obs, noise-trained), v_max 0.5." in goal
+    h3 = next(s for s in out if s.startswith("**Rich observations under noise (H3)**"))
+    assert "noise x1: better (SR 99.0" in h3 and "noise x0: level" in h3
+
+
+def test_table5_keeps_a_failed_training_out_of_every_finding():
+    t5 = _t5()
+    for r in t5["rows"]:
+        if r["controller"] == "rl" and r["obs"] == "pid":
+            r["FR"] = stat([100.0] * 5)
+    out = findings.table5(t5)
+    assert out[0].startswith("**RL (pid obs, noise-trained), v_max 0.5**: its training failed")
+    assert all("RL (pid obs" not in s for s in out[1:-1])
+    assert "no verdict (RL (pid obs, noise-trained), v_max 0.5: training failed)" in out[-1]
+
+
+def test_did_dropping_the_ball_pay_reads_the_returns():
+    ret = lambda c, noise, without, with_cap, fr: {"controller": c, "noise": noise, "FR": fr,
+                                                    "return_without_cap": without,
+                                                    "return_with_cap": with_cap}
+    doc = {"returns": [ret("RL (pid obs, noise-trained)", 1.0, -41.4, -41.1, 99.9),
+                       ret("PID filtered, v_max 0.1", 1.0, -14.9, -14.9, 0.0)]}
+    [s] = findings.dropping_paid(doc)
+    assert s.startswith("**Did dropping the ball pay (noise x1)?** No:") and "training that failed" in s
+    doc["returns"][0]["return_without_cap"] = -5.0
+    [s] = findings.dropping_paid(doc)
+    assert s.startswith("**Did dropping the ball pay (noise x1)?** Yes:") and "exploit explains" in s
+
+
+def test_sim2sim_findings_say_within_or_outside_the_targets():
+    r = lambda name, dsr, dcont, met: {"name": name, "controller": "pid", "obs": "pid", "v_max": 0.3,
+                                       "diff_c_minus_mjx": {"SR": {"mean": dsr}, "CONT_s": {"mean": dcont}},
+                                       "met": {"all": met}}
+    doc = {"targets": {"SR_points": 2.0, "CONT_s": 0.05},
+           "rows": [r("a", 0.0, 0.0, True), r("b", 3.5, -0.097, False)]}
+    a, b = findings.sim2sim(doc)
+    assert a.endswith("SR +0.0 points, CONT +0.000 s (within the targets 2 points / 0.05 s).")
+    assert b.endswith("SR +3.5 points, CONT -0.097 s (outside the targets 2 points / 0.05 s).")
