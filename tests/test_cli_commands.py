@@ -6,17 +6,9 @@ from __future__ import annotations
 
 import pytest
 
-from ballbeam_mjx.cli import main
+from test_cli import in_process  # cli.main in this process: (exit status, stderr)
 
 MISSING = "/nonexistent-ballbeam/p.msgpack"
-
-
-def in_process(capsys, *args) -> tuple[int, str]:
-    try:
-        rc = main(list(args))
-    except SystemExit as exit_:  # argparse's usage errors
-        rc = exit_.code
-    return rc, capsys.readouterr().err
 
 
 @pytest.mark.parametrize("args,needle", [
