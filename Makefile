@@ -184,7 +184,8 @@ notebook: $(VENV)/.notebook
 # The Gymnasium example (docs/gymnasium.md): Stable-Baselines3's PPO (torch, CPU) on
 # gymnasium.make_vec("BallBeam-v0"), then our evaluation protocol on the torch policy ->
 # experiments/results/gym_sb3_ppo.json. torch and SB3: requirements-torch.lock (the [torch]
-# extra), --no-deps on top of requirements.lock. ARGS="--env-steps N" sets the budget.
+# extra), --no-deps on top of requirements.lock; first examples/test_sb3_ppo.py (the
+# adapter and the torch-to-JAX copy: outside the suite, as torch is). ARGS="--env-steps N".
 .PHONY: gym-example
 TORCH_LOCK := requirements-torch.lock
 $(VENV)/.torch: $(VENV)/.installed $(TORCH_LOCK)
@@ -192,6 +193,7 @@ $(VENV)/.torch: $(VENV)/.installed $(TORCH_LOCK)
 	touch $@
 
 gym-example: $(VENV)/.torch
+	$(PY) -m pytest -q -p no:cacheprovider examples/test_sb3_ppo.py
 	BALLBEAM_COMMAND="make $(RECORD)" $(PY) examples/sb3_ppo.py $(ARGS)
 
 # RL (committed policy) and PID (v_max 0.1) from the same start, side by side, e(t) under

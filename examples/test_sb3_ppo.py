@@ -1,7 +1,7 @@
 """The Gymnasium example's parts (examples/sb3_ppo.py) without its training: the SB3 VecEnv
 adapter keeps SB3's contract, and the JAX copy of a torch policy acts as torch does.
-Skipped where the ``[torch]`` extra (requirements-torch.lock) is not installed; the
-vector env is test_gym_env.py's (N = 2, default settings: its compiled programs)."""
+Outside the suite (tests/), since torch is an optional extra: ``make gym-example`` installs
+the ``[torch]`` extra (requirements-torch.lock) and runs these tests before training."""
 
 from __future__ import annotations
 
@@ -13,12 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-pytest.importorskip("stable_baselines3")
-torch = pytest.importorskip("torch")
+import stable_baselines3  # noqa: F401 (the [torch] extra: make gym-example installs it)
+import torch
 
-import ballbeam_mjx  # noqa: E402
-from ballbeam_mjx import gym_env  # noqa: E402
-from ballbeam_mjx.config import REPO_ROOT, ConfigError  # noqa: E402
+import ballbeam_mjx  # noqa: F401
+from ballbeam_mjx import gym_env
+from ballbeam_mjx.config import REPO_ROOT, ConfigError
 
 N, SEED = 2, 7
 
