@@ -63,7 +63,7 @@ gl:
 # Two worker processes that take tests as they free up (worksteal: the few long end-to-end
 # tests do not end up queued behind each other on one worker): most of the suite is
 # single-threaded XLA compiles and Python tracing, so two overlap on 2 cores (about 8
-# and a half minutes, 268 tests: experiments/results/PERF.md).
+# and a half minutes, 352 tests: experiments/results/PERF.md).
 TEST_WORKERS ?= 2
 test: install
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal tests $(ARGS)
