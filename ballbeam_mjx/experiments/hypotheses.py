@@ -17,7 +17,7 @@ Rows whose training failed carry no verdict (results.training_failed).
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple, Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -303,8 +303,3 @@ def judge(t1: Optional[dict], t2: Optional[dict], t3: Optional[dict] = None) -> 
 
 def sentences(t1: Optional[dict], t2: Optional[dict], t3: Optional[dict] = None) -> list[str]:
     return [v.sentence for v in judge(t1, t2, t3).values()]
-
-
-def comparisons(*verdicts: Verdict) -> list[tuple[Any, results.Comparison]]:
-    """Every (cap or setting, comparison) the verdicts made, in order."""
-    return [pair for v in verdicts for pair in v.compared]
