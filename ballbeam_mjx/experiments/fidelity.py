@@ -96,11 +96,15 @@ def holds(setting: dict) -> bool:
     return all(r["within"] for r in setting["controllers"]) and setting["engines"]["all_hold"]
 
 
-def choose(per_setting: dict) -> Optional[str]:
-    """The fastest measured setting (SETTINGS' order) that holds."""
+def ranked(keys) -> list[str]:
+    """Setting names fastest first (SETTINGS' order; names it does not hold last)."""
     order = [name(s) for s in SETTINGS]
-    ranked = sorted(per_setting, key=lambda k: order.index(k) if k in order else len(order))
-    return next((k for k in ranked if holds(per_setting[k])), None)
+    return sorted(keys, key=lambda k: order.index(k) if k in order else len(order))
+
+
+def choose(per_setting: dict) -> Optional[str]:
+    """The fastest measured setting that holds."""
+    return next((k for k in ranked(per_setting) if holds(per_setting[k])), None)
 
 
 def write_setting(path: Path, key: str, body: dict) -> dict:
@@ -111,8 +115,7 @@ def write_setting(path: Path, key: str, body: dict) -> dict:
         doc = {}
     per = dict(doc.get("settings", {}), **{key: body})
     doc = {"table": "solver_fidelity", "settings": per, "chosen": choose(per),
-           "measured": sorted(per, key=lambda k: [name(s) for s in SETTINGS].index(k)
-                              if k in [name(s) for s in SETTINGS] else 99),
+           "measured": ranked(per),
            "order": "fastest first, as measured by bench --profile (PERF.md)"}
     results.atomic_write_json(path, doc)
     return doc

@@ -31,8 +31,8 @@ def _by_label(key: results.RowKey) -> str:
 def trainers(t1: Optional[dict]) -> list[str]:
     """RPO against stock Brax PPO on the full observation: same networks (one factory),
     evaluation and cap; the sentence names the budgets, which the rows record."""
-    rpo = row_of(t1, "rl", "full", 0.5, "mlp")
     stock = next((r for r in (t1 or {}).get("rows", []) if results.row_key(r).controller == "brax_ppo"), None)
+    rpo = stock and row_of(t1, "rl", "full", stock["v_max"], "mlp")  # at the stock row's cap
     if not (rpo and stock) or any(results.training_failed(r) for r in (rpo, stock)):
         return []
     cmp = results.compare(rpo, stock)
