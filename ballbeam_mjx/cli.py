@@ -318,7 +318,7 @@ def cmd_eval(args, s: Settings) -> None:
     row of Tables I-III rebuilt (RL from its policy, PID from its gains, LQR from its K)
     and compared with the committed JSON, copies with their source rows."""
     from .design import pid_search  # lazy: loads only when this command runs
-    from .experiments import recheck, pid_search as tune_pid  # lazy: loads only when this command runs
+    from .experiments import recheck, tune_pid  # lazy: loads only when this command runs
     gains = pid_search.load_gains(Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH)
     rows, _ = tune_pid.pid_rows(s.env, gains, s.eval, spread_seeds=())
     print(f"evaluation set: {s.eval.episodes} episodes x {s.eval.duration_s:g} s, seed {s.eval.seed}, "
@@ -347,7 +347,7 @@ def _out_paths(args, names: dict) -> dict:
 
 
 def cmd_tune(args, s: Settings) -> None:
-    from .experiments import pid_search, presets  # lazy: loads only when this command runs
+    from .experiments import tune_pid, presets  # lazy: loads only when this command runs
     preset = presets.pick(args.preset, presets.PID_SEARCH)
     kw = _out_paths(args, {"gains_path": "pid_gains.json", "table_path": "table1.json",
                            "fig_path": "pid_timeseries.png"})
@@ -356,16 +356,16 @@ def cmd_tune(args, s: Settings) -> None:
         kw = {"gains_path": HAND_GAINS_PATH,
               "table_path": results.RUNS_DIR / "pid_hand" / "table1.json",
               "fig_path": results.RUNS_DIR / "pid_hand" / "pid_timeseries.png"}
-    pid_search.run(presets.PID_SEARCH[preset], preset, s.env, s.eval, **kw)
+    tune_pid.run(presets.PID_SEARCH[preset], preset, s.env, s.eval, **kw)
 
 
 def cmd_lqr(args, s: Settings) -> None:
-    from .experiments import lqr, presets  # lazy: loads only when this command runs
+    from .experiments import tune_lqr, presets  # lazy: loads only when this command runs
     preset = presets.pick(args.preset, presets.LQR)
     kw = _out_paths(args, {"gains_path": "lqr_gains.json", "table_path": "table3.json",
                            "fig_path": "lqr_timeseries.png"})
     kw.setdefault("fig_path", results.RESULTS_DIR / "lqr_timeseries.png")
-    lqr.run(presets.LQR[preset], preset, s.env, s.eval, **kw)
+    tune_lqr.run(presets.LQR[preset], preset, s.env, s.eval, **kw)
 
 
 def cmd_ablation(args, s: Settings) -> None:
@@ -405,7 +405,7 @@ def _conditions(text: Optional[str]):
 
 
 def cmd_robustness(args, s: Settings) -> None:
-    from .design import controllers, lqr, pid_search  # lazy: loads only when this command runs
+    from .design import controllers, lqr_design, pid_search  # lazy: loads only when this command runs
     from .experiments import presets, robustness  # lazy: loads only when this command runs
     preset = presets.pick(args.preset, presets.ROBUSTNESS)
     episodes, duration = presets.ROBUSTNESS[preset]
@@ -416,7 +416,7 @@ def cmd_robustness(args, s: Settings) -> None:
     robustness.run(s.env, ev, out / "table4.json", out / "robustness_sr.png",
                    Path(args.policy) if args.policy else controllers.POLICY_PATH,
                    Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH,
-                   Path(args.lqr_gains) if args.lqr_gains else lqr.GAINS_PATH,
+                   Path(args.lqr_gains) if args.lqr_gains else lqr_design.GAINS_PATH,
                    _conditions(args.conditions))
 
 
@@ -424,7 +424,7 @@ def _sensing_outputs(args, name: str, trains: bool):
     """Where ``make sensing`` writes: --out-dir, the committed places (full, gpu), or
     runs/sensing_<preset>; the noise-trained policies beside the table when it trains them."""
     from .design.sensor_noise import FILTERED_GAINS_PATH  # lazy: loads only when this command runs
-    from .experiments.sensing import Outputs  # lazy: loads only when this command runs
+    from .experiments.sensing_table import Outputs  # lazy: loads only when this command runs
     if not args.out_dir and name in ("full", "gpu"):
         return Outputs(results.RESULTS_DIR / "table5.json", results.RESULTS_DIR / "noise_sr.png",
                        FILTERED_GAINS_PATH, results.POLICY_DIR)
@@ -434,16 +434,16 @@ def _sensing_outputs(args, name: str, trains: bool):
 
 
 def cmd_sensing(args, s: Settings) -> None:
-    from .design import controllers, lqr, pid_search  # lazy: loads only when this command runs
-    from .experiments import presets, sensing  # lazy: loads only when this command runs
+    from .design import controllers, lqr_design, pid_search  # lazy: loads only when this command runs
+    from .experiments import presets, sensing_table  # lazy: loads only when this command runs
     name = presets.pick(args.preset, presets.SENSING)
     preset = presets.SENSING[name]
     ev = dataclasses.replace(s.eval, duration_s=preset.duration_s,
                              episodes=preset.episodes if args.episodes is None else args.episodes)
-    sensing.run(s.env, ev, preset, name, _sensing_outputs(args, name, preset.train is not None),
+    sensing_table.run(s.env, ev, preset, name, _sensing_outputs(args, name, preset.train is not None),
                 Path(args.policy) if args.policy else controllers.POLICY_PATH,
                 Path(args.pid_gains) if args.pid_gains else pid_search.GAINS_PATH,
-                Path(args.lqr_gains) if args.lqr_gains else lqr.GAINS_PATH,
+                Path(args.lqr_gains) if args.lqr_gains else lqr_design.GAINS_PATH,
                 reuse_gains=args.reuse_gains)
 
 

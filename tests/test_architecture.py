@@ -191,3 +191,14 @@ def test_every_import_inside_a_function_says_why():
             elif (_rel(path), outer) not in UNEXPLAINED_ALLOWED:
                 bare.append(f"{_rel(path)}:{node.lineno} in {outer}")
     assert not bare, bare
+
+
+def test_no_two_modules_share_a_file_name():
+    """One name, one thing: ``lqr`` or ``sensing`` names one module, so an import or a
+    traceback never leaves a reader guessing which (packages' __init__ files aside)."""
+    seen: dict[str, list[str]] = {}
+    for name, path in MODULES.items():
+        if path.name != "__init__.py":
+            seen.setdefault(path.name, []).append(name)
+    shared = {f: ms for f, ms in seen.items() if len(ms) > 1}
+    assert not shared, shared

@@ -21,7 +21,7 @@ import pytest
 from PIL import Image
 
 from ballbeam_mjx import cli, render
-from ballbeam_mjx.design import lqr, pid_search
+from ballbeam_mjx.design import lqr_design, pid_search
 from ballbeam_mjx.experiments import video
 from ballbeam_mjx.config import ConfigError, EnvConfig, PhysicsConfig
 from ballbeam_mjx.evaluate import TRACE_KEYS, rollout
@@ -39,7 +39,7 @@ def model():
 def pid_pick():
     from ballbeam_mjx.results import POLICY_DIR
     return video.pick_controller("pid", EnvConfig(), POLICY_DIR / "rl_full.msgpack",
-                                 pid_search.GAINS_PATH, lqr.GAINS_PATH)
+                                 pid_search.GAINS_PATH, lqr_design.GAINS_PATH)
 
 
 def ball_qpos(mj_model, idx, positions):

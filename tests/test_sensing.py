@@ -16,7 +16,7 @@ from ballbeam_mjx import batch_env, observation, sensing
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.control import lqr, pid
 from ballbeam_mjx.evaluate import Disturbance, perturb
-from ballbeam_mjx.design import lqr as lqr_design, pid_search
+from ballbeam_mjx.design import lqr_design, pid_search
 
 DT = 1.0 / 60.0
 

@@ -18,7 +18,7 @@ from ..control import lqr
 from ..control.base import Controller
 from ..env import BallBeamEnv
 from ..policy import load_policy
-from . import lqr as lqr_design, pid_search
+from . import lqr_design, pid_search
 
 POLICY_PATH = results.POLICY_DIR / "rl_full.msgpack"  # Table I's full-observation RL row
 

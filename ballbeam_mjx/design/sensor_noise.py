@@ -6,7 +6,7 @@ sensors at DESIGN_NOISE (x sensing.NOISE_STD):
   committed PID gains, practically unfiltered and with the textbook Tf = Td / 10, are
   candidates too. Its gains go to experiments/configs/pid_filtered_gains.json;
 - LQG (control/lqr.py): Table III's LQR gain per cap on a steady-state Kalman filter of
-  the identified model (design/lqr.py's gains file), measurement noise from the noise
+  the identified model (design/lqr_design.py's gains file), measurement noise from the noise
   model at DESIGN_NOISE, process noise from the identification's one-step residuals.
 
 SensingPreset holds the sizes of ``make sensing`` (this search, the evaluation, the

@@ -16,7 +16,7 @@ import jax
 from .. import training
 from ..brax_env import BraxPPOConfig
 from ..config import ConfigError
-from ..design.lqr import LQRPreset
+from ..design.lqr_design import LQRPreset
 from ..design.pid_search import SearchConfig, hand_grid
 from ..design.sensor_noise import FilteredSearchConfig, SensingPreset
 from ..randomize import DEFAULT_RANGES

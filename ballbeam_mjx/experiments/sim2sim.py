@@ -46,7 +46,7 @@ from ..control import geometric, lqr
 from ..control.base import Controller
 from ..design.controllers import POLICY_PATH, Committed, load
 from ..design.envs import full_env, pid_env
-from ..design.lqr import GAINS_PATH as LQR_GAINS_PATH
+from ..design.lqr_design import GAINS_PATH as LQR_GAINS_PATH
 from ..design.pid_search import CONTROLLER, GAINS_PATH as PID_GAINS_PATH
 from .. import env as envlib
 from ..env import BallBeamEnv, EnvState

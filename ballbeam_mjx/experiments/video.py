@@ -20,7 +20,7 @@ from ..cap import VelocityCap
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..design import controllers
 from ..design.envs import full_env
-from ..design.lqr import GAINS_PATH as LQR_GAINS_PATH
+from ..design.lqr_design import GAINS_PATH as LQR_GAINS_PATH
 from ..design.pid_search import GAINS_PATH as PID_GAINS_PATH
 from ..evaluate import rollouts
 from ..render import (GIF_FPS, VIDEO_FPS, ControllerLoop, Pick, panel, prepare_gl,

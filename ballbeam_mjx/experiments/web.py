@@ -40,7 +40,7 @@ from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import PID_CAPS, RL_V_MAX
 from ..design.controllers import POLICY_PATH, load
 from ..design.pid_search import GAINS_PATH as PID_GAINS_PATH
-from ..design.lqr import GAINS_PATH as LQR_GAINS_PATH
+from ..design.lqr_design import GAINS_PATH as LQR_GAINS_PATH
 from ..env import BallBeamEnv
 from . import sim2sim
 from ..export import policy_arrays

@@ -36,7 +36,7 @@ from ..config import ConfigError, EnvConfig, EvalConfig, to_dict
 from ..constants import PID_SEARCH_SEEDS
 from ..control import lqr
 from ..control.base import Controller
-from ..design import controllers as committed, lqr as lqr_design, pid_search
+from ..design import controllers as committed, lqr_design, pid_search
 from ..design.envs import full_env
 from ..design.sensor_noise import (DESIGN_NOISE, FILTERED_CONTROLLER, SensingPreset,
                                    design_filtered_pid, lqg_params, load_filtered_gains)

@@ -1,4 +1,4 @@
-"""``make lqr``: the LQR design of Table III (design/lqr.py: identification, one gain per
+"""``make lqr``: the LQR design of Table III (design/lqr_design.py: identification, one gain per
 error weight, the weight picked per cap on training initial states), its gains and model
 committed to experiments/configs/lqr_gains.json, then every cap's gain on the shared
 evaluation set (table3.json) and the figure."""
@@ -19,7 +19,7 @@ from ..constants import LQR_ID_SEED, LQR_TUNE_SEED, PID_CAPS, SPREAD_EVAL_SEEDS
 from ..control import lqr
 from ..design import pid_search
 from ..design.envs import full_env
-from ..design.lqr import GAINS_PATH, Q_E_SCALES, LQRPreset, design, load_gains
+from ..design.lqr_design import GAINS_PATH, Q_E_SCALES, LQRPreset, design, load_gains
 from ..evaluate import evaluate, example_episode, on_other_sets, summarize
 from . import plots
 
