@@ -46,16 +46,18 @@ class PhysicsConfig:
     tau_down: float = 0.025  # s, rotor lag when spinning down
     gravity: float = 9.81  # m/s^2
     physics_dt: float = 1.0 / 180.0  # s, MuJoCo timestep (<= the low-level period)
-    # Constraint solver (Newton) iteration limits. With one rope constraint Newton converges in a few
-    # iterations: 4/4 gives the same trajectories as MuJoCo's defaults (100/50, still an
-    # option: --set physics.solver_iterations=100 --set physics.ls_iterations=50) at about
-    # twice the speed (tests/test_physics.py holds the equivalence; PERF.md the speed).
-    solver_iterations: int = 4
-    ls_iterations: int = 4
+    # Constraint solver (Newton) iteration limits. With one rope constraint Newton converges in
+    # one iteration: at 1/1 (with the substeps unrolled) every Table I row re-evaluates inside
+    # its interval and every sim2sim row against MuJoCo's C engine holds as at 4/4 and at
+    # MuJoCo's defaults (100/50, still an option: --set physics.solver_iterations=100 --set
+    # physics.ls_iterations=50), at about twice 4/4's speed (`make solver-fidelity`,
+    # experiments/results/solver_fidelity.json; PERF.md).
+    solver_iterations: int = 1
+    ls_iterations: int = 1
     # The 3 low-level periods (and their physics substeps) as straight-line code instead
     # of a loop: on a GPU every loop iteration is a separate launch, unrolled the step is
     # one sequence of kernels (a larger program: longer compile). Same arithmetic.
-    unroll_substeps: bool = False
+    unroll_substeps: bool = True
 
     @property
     def max_thrust(self) -> float:

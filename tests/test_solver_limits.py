@@ -1,10 +1,12 @@
-"""Solver iteration limits 4/4 (the default) against MuJoCo's defaults 100/50: with one rope
-constraint Newton converges in a few iterations, so 10 s rollouts of the PID and of the
+"""The default solver iteration limits (1/1, substeps unrolled: the setting `make
+solver-fidelity` chose) against MuJoCo's defaults 100/50: with one rope constraint Newton
+converges in one iteration, so 10 s rollouts of the PID and of the
 committed policy stay together and the metrics agree on a small evaluation set."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import jax
 import numpy as np
@@ -15,7 +17,8 @@ from ballbeam_mjx.evaluate import evaluate
 from ballbeam_mjx.design import pid_search
 from ballbeam_mjx.design.envs import pid_env
 from ballbeam_mjx.policy import load_policy
-from ballbeam_mjx.results import POLICY_DIR
+from ballbeam_mjx.experiments import fidelity
+from ballbeam_mjx.results import POLICY_DIR, RESULTS_DIR
 
 EVAL = EvalConfig(episodes=6, duration_s=10.0)
 MUJOCO_DEFAULTS = {"solver_iterations": 100, "ls_iterations": 50}
@@ -30,7 +33,7 @@ def _with_limits(env: BallBeamEnv, limits: dict) -> BallBeamEnv:
 
 
 def _compare(env: BallBeamEnv, ctrl, params, batch: bool):
-    env_fast = _with_limits(env, {"solver_iterations": 4, "ls_iterations": 4})
+    env_fast = env  # the defaults
     env_slow = _with_limits(env, MUJOCO_DEFAULTS)
     (m_fast, tr_fast), (m_slow, tr_slow) = (
         jax.device_get(evaluate(e, ctrl, params, EVAL, keep_traces=True, batch_params=batch))
@@ -43,8 +46,10 @@ def _compare(env: BallBeamEnv, ctrl, params, batch: bool):
         assert np.max(np.abs(m_fast[key] - m_slow[key])) <= 1.0 / 60 + 1e-6
 
 
-def test_default_solver_limits_are_4_4():
-    assert (PhysicsConfig().solver_iterations, PhysicsConfig().ls_iterations) == (4, 4)
+def test_default_solver_limits_are_the_setting_the_fidelity_check_chose():
+    doc = json.loads((RESULTS_DIR / "solver_fidelity.json").read_text())
+    p = PhysicsConfig()
+    assert fidelity.name((p.solver_iterations, p.ls_iterations, p.unroll_substeps)) == doc["chosen"]
 
 
 def test_pid_rollouts_agree_under_both_solver_limits():
