@@ -132,6 +132,12 @@ $(eval $(call cpu,sim2sim,sim2sim))
 # and sim2sim at 1/1 unrolled, 1/1 and 4/4 -> solver_fidelity.json, the fastest that holds.
 $(eval $(call twin,solver-fidelity,solver-fidelity,solver-fidelity))
 
+# The training presets' knobs by measurement (experiments/sweep.py): per candidate of
+# presets.SWEEP, the env steps to Table I's quality and the final row (quality), and the
+# update's share of a call on this machine (speed) -> preset_sweep.json. On the GPU,
+# ARGS="--preset cpu --part quality" measures the CPU preset's candidates' quality there.
+$(eval $(call twin,sweep,sweep --preset cpu,sweep --preset gpu))
+
 # Table V (docs/beyond.md, realistic sensing; CPU part): the filtered PID searched under noise x1 and LQG designed,
 # then PID, filtered PID, LQR, LQG and the committed RL policy at noise x0/x0.3/x1/x3 and
 # x1 + latency. CPU: 50 episodes into runs/sensing_cpu; sensing-full: the protocol

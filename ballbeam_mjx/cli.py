@@ -227,7 +227,7 @@ def _parse_report_bench(sub) -> None:
 
 # Commands defined beside what they run: each module has add_parser(sub, common).
 PLUGINS: tuple[str, ...] = (".export", ".experiments.web", ".experiments.video",
-                            ".experiments.sim2sim", ".experiments.fidelity",
+                            ".experiments.sim2sim", ".experiments.fidelity", ".experiments.sweep",
                             ".experiments.noise_diagnosis", ".experiments.paper")
 
 

@@ -183,14 +183,11 @@ def _call_time(rl_env: BallBeamEnv, cfg: rpo.TrainConfig) -> tuple[float, float]
     return median_time(chunk, ts, repeats=2), first
 
 
-def _throughput(env_cfg: EnvConfig, rl_env: BallBeamEnv, sizes, train_cfg: rpo.TrainConfig, log):
-    """(env rows, training env steps/s, training compile s, the call's shares): the shares
-    from the same call with one epoch of one minibatch (its SGD cut to one gradient step):
-    ``update`` = 1 - that call's time / the full call's, ``rollout`` the rest (an upper
-    bound: it keeps one gradient step)."""
-    log("environment throughput")
-    env_rows = env_throughput(BallBeamEnv(env_cfg), sizes, log=log)
-    log("training throughput")
+def train_call_shares(rl_env: BallBeamEnv, train_cfg: rpo.TrainConfig, log=print):
+    """(training env steps/s, compile s, the call's shares): the shares from the same call
+    with one epoch of one minibatch (its SGD cut to one gradient step): ``update`` = 1 -
+    that call's time / the full call's, ``rollout`` the rest (an upper bound: it keeps one
+    gradient step)."""
     t_call, first = _call_time(rl_env, train_cfg)
     rate = train_cfg.iterations_per_call * train_cfg.steps_per_iteration / t_call
     t_one, _ = _call_time(rl_env, dataclasses.replace(train_cfg, num_epochs=1, num_minibatches=1))
@@ -198,7 +195,16 @@ def _throughput(env_cfg: EnvConfig, rl_env: BallBeamEnv, sizes, train_cfg: rpo.T
               "rollout": min(1.0, t_one / t_call), "update": max(0.0, 1.0 - t_one / t_call)}
     log(f"  {rate:,.0f} env steps/s while training ({train_cfg.num_envs} envs); "
         f"compile {first - t_call:.1f} s; update {100 * shares['update']:.0f}% of a call")
-    return env_rows, rate, first - t_call, shares
+    return rate, first - t_call, shares
+
+
+def _throughput(env_cfg: EnvConfig, rl_env: BallBeamEnv, sizes, train_cfg: rpo.TrainConfig, log):
+    """(env rows, training env steps/s, training compile s, the call's shares)."""
+    log("environment throughput")
+    env_rows = env_throughput(BallBeamEnv(env_cfg), sizes, log=log)
+    log("training throughput")
+    rate, compile_s, shares = train_call_shares(rl_env, train_cfg, log)
+    return env_rows, rate, compile_s, shares
 
 
 def eval_time(env_cfg: EnvConfig, eval_cfg: EvalConfig, log):

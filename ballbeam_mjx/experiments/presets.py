@@ -46,6 +46,40 @@ TRAIN = {
                          eval_episodes=4, checkpoint_every=1),
 }
 
+# `make sweep` / `make sweep-gpu` (experiments/sweep.py): each training preset's candidate
+# knobs, measured for the env steps a run needs (quality, seeds as the preset runs them:
+# the CPU preset's 3, the GPU's 5) and for what a call costs (speed: the update's share).
+# The first candidate of each is today's preset. What was chosen and why: PERF.md.
+_CPU_SEEDS = dict(num_seeds=3)
+SWEEP = {
+    "cpu": {
+        "e16_3.6M": dataclasses.replace(TRAIN["cpu"], **_CPU_SEEDS),
+        "e8_2.4M": dataclasses.replace(TRAIN["cpu"], num_epochs=8, total_env_steps=2_400_000,
+                                       **_CPU_SEEDS),
+        "e4_2.4M": dataclasses.replace(TRAIN["cpu"], num_epochs=4, total_env_steps=2_400_000,
+                                       **_CPU_SEEDS),
+        "e4_lr1e-3_2.4M": dataclasses.replace(TRAIN["cpu"], num_epochs=4, total_env_steps=2_400_000,
+                                              learning_rate=1e-3, learning_rate_end=1e-4,
+                                              **_CPU_SEEDS),
+        "e4_lr1e-3_1.6M": dataclasses.replace(TRAIN["cpu"], num_epochs=4, total_env_steps=1_600_000,
+                                              learning_rate=1e-3, learning_rate_end=1e-4,
+                                              **_CPU_SEEDS),
+        "e2_lr1e-3_2.4M": dataclasses.replace(TRAIN["cpu"], num_epochs=2, total_env_steps=2_400_000,
+                                              learning_rate=1e-3, learning_rate_end=1e-4,
+                                              **_CPU_SEEDS),
+    },
+    "gpu": {
+        "e4_mb16_4096": TRAIN["gpu"],
+        "e4_mb8_4096": dataclasses.replace(TRAIN["gpu"], num_minibatches=8),
+        "e2_mb16_4096": dataclasses.replace(TRAIN["gpu"], num_epochs=2),
+        "e4_mb16_8192": dataclasses.replace(TRAIN["gpu"], num_envs=8192, iterations_per_call=10),
+        "e2_mb8_8192": dataclasses.replace(TRAIN["gpu"], num_envs=8192, num_epochs=2,
+                                           num_minibatches=8, iterations_per_call=10),
+    },
+    "smoke": {"smoke": TRAIN["smoke"],
+              "smoke_e2": dataclasses.replace(TRAIN["smoke"], num_epochs=2)},
+}
+
 # `make ablation H=...`: what each preset trains, how long, and when it stops. On a GPU
 # every condition at the paper's budget (Table I's TrainConfig, the whole budget). The cpu
 # preset is sized for an indicative verdict within 10 minutes on 2 cores (1 seed): make
