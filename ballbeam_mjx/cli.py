@@ -222,6 +222,9 @@ def _parse_report_bench(sub) -> None:
                         "the JAX env's (phase 'gym' unless --tag)")
     p.add_argument("--tag", default="", help="the phase's name in the device's bench file "
                                              "(default 'default')")
+    p.add_argument("--solve-seeds", default=None,
+                   help="time to solve on the gpu preset: the seed counts to run, e.g. 1 "
+                        "(default 1,5)")
     p.set_defaults(func=cmd_bench)
 
 
@@ -477,6 +480,16 @@ def cmd_report(args, s: Settings) -> None:
     print(path.read_text())
 
 
+def _solve_seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(n) for n in text.split(","))
+    except ValueError:
+        seeds = ()
+    if not seeds or min(seeds) < 1:
+        raise ConfigError(f"--solve-seeds must be positive seed counts like 1,5; got {text!r}")
+    return seeds
+
+
 def cmd_bench(args, s: Settings) -> None:
     from .experiments import bench, presets, profile  # lazy: loads only when this command runs
     preset = presets.pick(args.preset, presets.BENCH_SIZES)
@@ -487,6 +500,7 @@ def cmd_bench(args, s: Settings) -> None:
         solve = dataclasses.replace(train_cfg, eval_episodes=s.eval.episodes,
                                     iterations_per_call=5, total_env_steps=40_000_000,
                                     checkpoint_every=1000)
+        seeds = _solve_seeds(args.solve_seeds) if args.solve_seeds else seeds
     elif args.solve_only and not args.no_solve:  # make train's own job: its whole budget
         solve, seeds, stop_sr = train_cfg, (1,), None
     if args.tag and not args.tag.replace("_", "").replace("-", "").isalnum():

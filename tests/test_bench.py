@@ -168,3 +168,10 @@ def test_profile_component_programs_keep_the_batch(env):
         assert jax.tree_util.tree_structure(out) == jax.tree_util.tree_structure(state)
         assert all(a.shape == b.shape for a, b in zip(jax.tree_util.tree_leaves(out),
                                                       jax.tree_util.tree_leaves(state)))
+
+
+def test_bad_solve_seeds_are_one_line_and_exit_2(capsys):
+    from ballbeam_mjx.cli import main
+    assert main(["bench", "--preset", "gpu", "--solve-only", "--solve-seeds", "0,x"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--solve-seeds" in err[0]

@@ -50,23 +50,24 @@ TRAIN = {
 # knobs, measured for the env steps a run needs (quality, seeds as the preset runs them:
 # the CPU preset's 3, the GPU's 5) and for what a call costs (speed: the update's share).
 # The first candidate of each is today's preset. What was chosen and why: PERF.md.
-_CPU_SEEDS = dict(num_seeds=3)
+def _cpu(**changes) -> TrainConfig:
+    """A CPU candidate: the CPU preset with ``changes``, at the sweep's 3 seeds."""
+    return dataclasses.replace(TRAIN["cpu"], num_seeds=3, **changes)
+
+
 SWEEP = {
     "cpu": {
-        "e16_3.6M": dataclasses.replace(TRAIN["cpu"], **_CPU_SEEDS),
-        "e8_2.4M": dataclasses.replace(TRAIN["cpu"], num_epochs=8, total_env_steps=2_400_000,
-                                       **_CPU_SEEDS),
-        "e4_2.4M": dataclasses.replace(TRAIN["cpu"], num_epochs=4, total_env_steps=2_400_000,
-                                       **_CPU_SEEDS),
-        "e4_lr1e-3_2.4M": dataclasses.replace(TRAIN["cpu"], num_epochs=4, total_env_steps=2_400_000,
-                                              learning_rate=1e-3, learning_rate_end=1e-4,
-                                              **_CPU_SEEDS),
-        "e4_lr1e-3_1.6M": dataclasses.replace(TRAIN["cpu"], num_epochs=4, total_env_steps=1_600_000,
-                                              learning_rate=1e-3, learning_rate_end=1e-4,
-                                              **_CPU_SEEDS),
-        "e2_lr1e-3_2.4M": dataclasses.replace(TRAIN["cpu"], num_epochs=2, total_env_steps=2_400_000,
-                                              learning_rate=1e-3, learning_rate_end=1e-4,
-                                              **_CPU_SEEDS),
+        "e16_3.6M": _cpu(),
+        "e8_2.4M": _cpu(num_epochs=8, total_env_steps=2_400_000),
+        "e4_2.4M": _cpu(num_epochs=4, total_env_steps=2_400_000),
+        "e16_2.4M": _cpu(total_env_steps=2_400_000),
+        "e8_lr6e-4_2.4M": _cpu(num_epochs=8, total_env_steps=2_400_000, learning_rate=6e-4,
+                               learning_rate_end=6e-5),
+        "e4_lr1e-3_2.4M": _cpu(num_epochs=4, total_env_steps=2_400_000, learning_rate=1e-3,
+                               learning_rate_end=1e-4),
+        "e4_mb8_lr1e-3_2.4M": _cpu(num_epochs=4, num_minibatches=8, total_env_steps=2_400_000,
+                                   learning_rate=1e-3, learning_rate_end=1e-4),
+        "e8_mb8_2.4M": _cpu(num_epochs=8, num_minibatches=8, total_env_steps=2_400_000),
     },
     "gpu": {
         "e4_mb16_4096": TRAIN["gpu"],
