@@ -56,8 +56,10 @@ class PhysicsConfig:
     ls_iterations: int = 1
     # The 3 low-level periods (and their physics substeps) as straight-line code instead
     # of a loop: on a GPU every loop iteration is a separate launch, unrolled the step is
-    # one sequence of kernels (a larger program: longer compile). Same arithmetic.
-    unroll_substeps: bool = True
+    # one sequence of kernels (a larger program: longer compile). Same arithmetic. None:
+    # unrolled on an accelerator, a loop on the CPU, where loops cost nothing
+    # (env.unrolled).
+    unroll_substeps: Optional[bool] = None
 
     @property
     def max_thrust(self) -> float:

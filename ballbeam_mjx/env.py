@@ -152,7 +152,7 @@ class BallBeamEnv:
             return physics_step(model, d), None
 
         data, _ = jax.lax.scan(physics, data, None, length=self.n_sub,
-                               unroll=self.cfg.physics.unroll_substeps)
+                               unroll=unrolled(self.cfg.physics))
         return (data, geo_state, v_cmd), None
 
     def command(self, state: EnvState, a) -> jnp.ndarray:
@@ -172,7 +172,7 @@ class BallBeamEnv:
         v_cmd = self.command(state, a)
         (data, geo_state, _), _ = jax.lax.scan(
             functools.partial(self._low_level, model), (state.data, state.geo, v_cmd), None,
-            length=self.n_low, unroll=self.cfg.physics.unroll_substeps)
+            length=self.n_low, unroll=unrolled(self.cfg.physics))
 
         i = self.idx
         p_b = data.qpos[i.ball_qpos]
@@ -196,6 +196,17 @@ class BallBeamEnv:
 
 # ---- the laws around the physics: one function each, called by env.step and by the C-engine
 # rollout (experiments/sim2sim.py), so that changing one changes both ------------------------
+
+def unrolled(physics) -> bool:
+    """Whether the low-level periods and substeps run as straight-line code:
+    ``physics.unroll_substeps``, or where it is None (the default) on an accelerator only.
+    Unrolling saves a GPU one launch per loop iteration; on the CPU a loop costs nothing
+    and the unrolled program only compiles longer. The arithmetic is the same either way."""
+    if physics.unroll_substeps is not None:
+        return bool(physics.unroll_substeps)
+    return jax.default_backend() != "cpu"
+
+
 def increment(task, action) -> jnp.ndarray:
     """The applied increment a_k: the controller's action clipped to +-a_max (float32 scalar)."""
     return jnp.clip(jnp.reshape(jnp.asarray(action, jnp.float32), ()), -task.a_max, task.a_max)

@@ -51,3 +51,20 @@ def test_noise_trained_rows_are_held_to_the_sensing_preset():
     # The committed policy evaluated in Table V is Table I's training, not the sensing one's.
     assert drift.table_rows("table5", {"rows": [_rl(to_dict(presets.TRAIN["gpu"]),
                                                     command="make sensing-gpu")]}) == []
+
+
+def test_a_row_made_at_other_solver_limits_is_stale_whatever_its_controller():
+    from ballbeam_mjx.config import PhysicsConfig
+    today = to_dict(PhysicsConfig())
+    pid = {"controller": "pid", "obs": "pid", "v_max": 0.1, "tag": "",
+           "provenance": {"command": "make robustness-gpu", "config": {"env": {"physics": today}}}}
+    assert drift.table_rows("table4", {"rows": [pid]}) == []
+    old = dict(today, solver_iterations=today["solver_iterations"] + 3, unroll_substeps=False)
+    pid["provenance"]["config"]["env"]["physics"] = old
+    [s] = drift.table_rows("table4", {"rows": [pid]})
+    assert s.fields == {"physics.solver_iterations": (old["solver_iterations"],
+                                                      today["solver_iterations"])}
+    rl = _rl(dict(to_dict(presets.TRAIN["gpu"]), total_env_steps=5))
+    rl["provenance"]["config"]["env"] = {"physics": old}
+    [s] = drift.table_rows("table1", {"rows": [rl]})
+    assert set(s.fields) == {"total_env_steps", "physics.solver_iterations"}

@@ -41,3 +41,23 @@ def test_perf_fidelity_table_is_the_result_files():
                       PERF.read_text(), re.S)
     assert block, "PERF.md has no fidelity block"
     assert block.group(1) == fidelity.table_md(doc)
+
+
+def _block(name: str) -> str:
+    block = re.search(rf"<!-- {name}:start -->\n(.*?)\n<!-- {name}:end -->", PERF.read_text(), re.S)
+    assert block, f"PERF.md has no {name} block"
+    return block.group(1)
+
+
+def test_perf_time_to_solve_table_is_the_bench_files():
+    from ballbeam_mjx.experiments import bench
+    docs = [json.loads((results.RESULTS_DIR / f).read_text())
+            for f in ("bench_nvidia_h200.json", "bench_nvidia_h100_80gb_hbm3.json")]
+    assert _block("solve") == bench.solve_table_md(docs)
+
+
+def test_perf_sweep_tables_are_the_sweep_file():
+    from ballbeam_mjx.experiments import sweep
+    doc = json.loads((results.RESULTS_DIR / "preset_sweep.json").read_text())
+    for preset in ("gpu", "cpu"):
+        assert _block(f"sweep-{preset}") == sweep.table_md(doc, preset)

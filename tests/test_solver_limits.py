@@ -12,7 +12,7 @@ import jax
 import numpy as np
 
 from ballbeam_mjx.config import EnvConfig, EvalConfig, PhysicsConfig
-from ballbeam_mjx.env import BallBeamEnv
+from ballbeam_mjx.env import BallBeamEnv, unrolled
 from ballbeam_mjx.evaluate import evaluate
 from ballbeam_mjx.design import pid_search
 from ballbeam_mjx.design.envs import pid_env
@@ -47,9 +47,15 @@ def _compare(env: BallBeamEnv, ctrl, params, batch: bool):
 
 
 def test_default_solver_limits_are_the_setting_the_fidelity_check_chose():
+    """On an accelerator the default is the chosen setting; on the CPU the same limits with
+    the loop kept (unrolling only saves GPU launches; the arithmetic is the same)."""
     doc = json.loads((RESULTS_DIR / "solver_fidelity.json").read_text())
     p = PhysicsConfig()
-    assert fidelity.name((p.solver_iterations, p.ls_iterations, p.unroll_substeps)) == doc["chosen"]
+    assert p.unroll_substeps is None
+    assert fidelity.name((p.solver_iterations, p.ls_iterations, True)) == doc["chosen"]
+    assert unrolled(p) == (jax.default_backend() != "cpu")
+    assert unrolled(dataclasses.replace(p, unroll_substeps=True))
+    assert not unrolled(dataclasses.replace(p, unroll_substeps=False))
 
 
 def test_pid_rollouts_agree_under_both_solver_limits():

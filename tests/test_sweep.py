@@ -46,6 +46,7 @@ def test_sweep_records_each_part_once_per_commit(tmp_path, monkeypatch):
     assert set(q["final"]) >= {"SR", "SE_mm", "CONT_s"} and q["provenance"]["git_commit"]
     table = sweep.table_md(doc, "smoke").splitlines()
     assert len(table) == 3 and table[2].startswith("| smoke | 1 x 2 | 16 |") and "80%" in table[2]
+    assert table[2].endswith("| CPU | CPU |")
     lines.clear()
     sweep.run(cands, "smoke", EnvConfig(), SMOKE_EVAL, path=path, log=lines.append)
     assert sum("skipped" in ln for ln in lines) == 2 and len(calls) == 1

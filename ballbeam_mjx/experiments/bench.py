@@ -11,9 +11,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -375,3 +376,53 @@ def _summary(doc: dict, measured: dict, log) -> None:
         v = doc[k]
         missing = "not solved" if k in measured.values() else "-"
         log(f"{k:<28}{(format(v, fmt) if v is not None else missing):>16}")
+
+
+def _card(device: str) -> str:
+    """'gpu:NVIDIA H100 80GB HBM3 x1' -> 'H100'; the CPU as 'CPU'."""
+    found = re.search(r"\b([A-Z]\d{2,4})\b", device or "")
+    return found.group(1) if found else ("CPU" if "cpu" in (device or "") else device)
+
+
+def _limits(physics: dict, device: str) -> str:
+    """'4/4', '1/1u' (unrolled; None, the default, unrolls on an accelerator)."""
+    unroll = physics.get("unroll_substeps")
+    unroll = (not device.startswith("cpu")) if unroll is None else unroll
+    return f"{physics['solver_iterations']}/{physics['ls_iterations']}" + ("u" if unroll else "")
+
+
+def _command_buffers(xla_flags: Optional[str]) -> str:
+    found = re.search(r"--xla_gpu_enable_command_buffer=(\S*)", xla_flags or "")
+    return "XLA's defaults" if not found else (found.group(1) or "off")
+
+
+def solve_table_md(bench_docs: Sequence[dict]) -> str:
+    """Every time-to-solve run of the bench files as PERF.md's table: per phase and seed
+    count, the card, the solver limits, the evaluator's compile (beside the first training
+    call or after it), XLA's command buffers, the time to solve, the calls, and where the
+    time went (first call: training + evaluation, compiles included; then the means per
+    later call; the rest; the final evaluation and files after the solve)."""
+    lines = ["| phase (in the card's bench file) | card | solver limits | evaluator compile "
+             "| XLA command buffers | seeds | time to solve | calls | first call (train + eval) "
+             "| train per call | eval per call | other | after solve |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    mean = lambda xs: sum(xs) / len(xs) if xs else 0.0
+    for doc in bench_docs:
+        for tag, phase in doc["phases"].items():
+            prov, runs = phase["provenance"], phase.get("time_to_solve_detail") or {}
+            cfg = prov["config"]
+            # No key: a run from before the option, which compiled the evaluator after the
+            # first call; None: the default, beside it on an accelerator.
+            overlap = cfg.get("overlap_compile", False)
+            compile_mode = "serial" if overlap is False else "overlapped"
+            for n, d in runs.items():
+                if not d.get("solved"):
+                    continue
+                tr, ev = d["train_call_s"], d["eval_call_s"]
+                lines.append(
+                    f"| `{tag}` | {_card(doc['device'])} | {_limits(cfg['env']['physics'], prov['device'])} | "
+                    f"{compile_mode} | {_command_buffers(prov.get('xla_flags'))} | {n} | "
+                    f"**{d['wall_s']:.1f} s** | {d['calls']} | {tr[0]:.1f} + {ev[0]:.1f} s | "
+                    f"{mean(tr[1:]):.2f} s | {mean(ev[1:]):.2f} s | {d['other_s']:.1f} s | "
+                    f"{d['after_solve_s']:.1f} s |")
+    return "\n".join(lines)

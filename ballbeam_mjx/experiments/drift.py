@@ -17,7 +17,9 @@ What is compared, per kind of row:
   recorded;
 - PID rows (Table I) and pid_gains.json: the search config against PID_SEARCH of the preset
   recorded (a preset name that now means another search shows here);
-- LQR rows (Table III): the design preset against LQR's.
+- LQR rows (Table III): the design preset against LQR's;
+- every row (Tables I-V): the solver limits of the physics it was made with against
+  today's defaults (PhysicsConfig).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from pathlib import Path
 from typing import NamedTuple, Optional
 
 from .. import results
-from ..config import REPO_ROOT, to_dict
+from ..config import REPO_ROOT, PhysicsConfig, to_dict
 from . import presets
 
 VARIANT_FIELDS = {"curriculum", "actors", "seeds", "num_seeds", "history"}  # per run or program
@@ -124,8 +126,26 @@ def table_rows(table: str, doc: dict) -> list[Stale]:
             found = Stale(f"{table}.json", results.label(row), "", fields) if fields else None
         else:
             found = None
+        found = _with_physics(found, table, row, config)
         out += [found] if found else []
     return out
+
+
+PHYSICS_FIELDS = ("solver_iterations", "ls_iterations")  # what changes the trajectories
+
+
+def _with_physics(found: Optional[Stale], table: str, row: dict, config: dict) -> Optional[Stale]:
+    """``found`` with the solver limits the row was made at, where they are not today's
+    defaults (PhysicsConfig): a row made at 4/4 is not what 1/1 makes (the unroll is left
+    out: the same arithmetic)."""
+    recorded = (config.get("env") or {}).get("physics")
+    today = {k: getattr(PhysicsConfig(), k) for k in PHYSICS_FIELDS}
+    fields = {f"physics.{k}": v for k, v in differ(recorded or {}, today).items()} if recorded else {}
+    if not fields:
+        return found
+    if found is None:
+        return Stale(f"{table}.json", results.label(row), "", fields)
+    return found._replace(fields={**found.fields, **fields})
 
 
 def pid_gains_file(path: Path) -> list[Stale]:
@@ -144,7 +164,7 @@ def stale(results_dir: Path = results.RESULTS_DIR,
           gains: Path = REPO_ROOT / "experiments" / "configs" / "pid_gains.json") -> list[Stale]:
     """Every committed row (and the PID gains file) whose config differs from today's."""
     out = []
-    for table in ("table1", "table2", "table3", "table5"):
+    for table in ("table1", "table2", "table3", "table4", "table5"):
         path = Path(results_dir) / f"{table}.json"
         if path.is_file():
             out += table_rows(table, json.loads(path.read_text()))

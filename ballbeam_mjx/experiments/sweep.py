@@ -148,6 +148,13 @@ def run(candidates: dict, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig,
     return doc
 
 
+def _card(device: Optional[str]) -> str:
+    """'gpu:NVIDIA H200 x1' -> 'NVIDIA H200'; 'cpu:cpu x1' -> 'CPU'."""
+    if not device:
+        return "-"
+    return "CPU" if device.startswith("cpu") else device.split(":", 1)[-1].rsplit(" x", 1)[0]
+
+
 def _fmt(v, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
@@ -155,8 +162,8 @@ def _fmt(v, spec: str) -> str:
 def table_md(doc: dict, preset: str) -> str:
     """The preset's candidates as a Markdown table (PERF.md's sweep sections)."""
     lines = ["| candidate | epochs x minibatches | envs | env steps | SR % | SE mm | CONT s "
-             "| solved at (env steps) | train / raw | update share | quality on |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| solved at (env steps) | train / raw | update share | quality on | speed on |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, cand in doc.get("presets", {}).get(preset, {}).items():
         q, cfg = cand.get("quality", {}), None
         for part in (cand.get("quality"), *(cand.get("speed") or {}).values()):
@@ -171,10 +178,11 @@ def table_md(doc: dict, preset: str) -> str:
         sp = speeds[sorted(speeds)[0]] if speeds else {}
         lines.append(
             f"| {name} | {cfg['num_epochs']} x {cfg['num_minibatches']} | {cfg['num_envs']} | "
-            f"{cfg['total_env_steps'] / 1e6:.2f}M | {mean('SR', '.1f')} | {mean('SE_mm', '.2f')} | "
+            f"{q.get('env_steps_per_seed', cfg['total_env_steps']) / 1e6:.2f}M | {mean('SR', '.1f')} | {mean('SE_mm', '.2f')} | "
             f"{mean('CONT_s', '.2f')} | {_fmt(q.get('solved_at_env_steps'), ',.0f')} | "
             f"{_fmt(sp.get('train_over_raw'), '.0%')} | "
-            f"{_fmt((sp.get('shares') or {}).get('update'), '.0%')} | {q.get('device', '-')} |")
+            f"{_fmt((sp.get('shares') or {}).get('update'), '.0%')} | {_card(q.get('device'))} | "
+            f"{_card(sp.get('device'))} |")
     return "\n".join(lines)
 
 
