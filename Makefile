@@ -106,6 +106,8 @@ $(eval $(call cpu,eval,eval))
 # Table I's PID rows (the gain search); LQR (Table III's LQR rows, beyond the paper:
 # docs/beyond.md) on the full observation, identified with the searched PID gains.
 $(eval $(call twin,tune-pid,tune-pid,tune-pid --preset gpu))
+# CMA-ES over the log gains from 3 starts per cap, beside the search (pid_cmaes_gains.json).
+$(eval $(call twin,tune-pid-cmaes,tune-pid --tuner cmaes,tune-pid --tuner cmaes --preset gpu))
 $(eval $(call twin,lqr,lqr,lqr --preset gpu))
 
 # Table II (H1-H3). H=H1|H2|H3 runs the subset that tests that hypothesis (ablation.py).

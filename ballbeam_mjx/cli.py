@@ -125,6 +125,9 @@ def _parse_design(sub) -> None:
                    "hand-tuning grid, its winners to experiments/configs/pid_hand_gains.json "
                    "(RL-PID's hand-tuned start), its rows under runs/pid_hand")
     p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
+    p.add_argument("--tuner", choices=("search", "cmaes"), default="search",
+                   help="search: the halving search (Table I's PID rows); cmaes: CMA-ES over the "
+                   "log gains from 3 starts, to experiments/configs/pid_cmaes_gains.json")
     p.set_defaults(func=cmd_tune)
     p = sub.add_parser("lqr", help="identify a linear model, design LQR per cap, write table3.json rows")
     _common(p)
@@ -348,6 +351,11 @@ def _out_paths(args, names: dict) -> dict:
 
 def cmd_tune(args, s: Settings) -> None:
     from .experiments import tune_pid, presets  # lazy: loads only when this command runs
+    if args.tuner == "cmaes":
+        preset = presets.pick(args.preset, presets.PID_CMAES)
+        kw = _out_paths(args, {"out_path": "pid_cmaes_gains.json"})
+        tune_pid.run_cmaes(presets.PID_CMAES[preset], preset, s.env, s.eval, **kw)
+        return
     preset = presets.pick(args.preset, presets.PID_SEARCH)
     kw = _out_paths(args, {"gains_path": "pid_gains.json", "table_path": "table1.json",
                            "fig_path": "pid_timeseries.png"})

@@ -92,6 +92,29 @@ def convergence(curves: dict, path: Path, title: str) -> None:
     _save(fig, path)
 
 
+def cmaes_convergence(found: dict, search: dict, path: Path, title: str) -> None:
+    """Per cap, best objective so far vs candidate-episodes: one line per CMA-ES start
+    (``found``: cmaes_tune.tune's value) and the halving search's (``search``:
+    tune_pid.search_curves; its first rung dashed, scored on other episodes)."""
+    caps = list(found)
+    fig, axes = plt.subplots(1, len(caps), figsize=(4.2 * len(caps), 3.6), squeeze=False)
+    for ax, cap in zip(axes[0], caps):
+        for start, r in found[cap].items():
+            x, y = np.asarray(r["convergence"], float).T
+            ax.plot(x, y, marker=".", label=f"CMA-ES from {start}")
+        for part, pts in (search.get(cap) or {}).items():
+            x, y = np.asarray(pts, float).T
+            ax.plot(x, y, "k--" if part == "first rung" else "k-", lw=1,
+                    label=f"halving search, {part}")
+        ax.set_xscale("log")
+        ax.set_title(f"v_max {cap}", fontsize=10)
+        ax.set_xlabel("candidate-episodes")
+        ax.set_ylabel("best objective (SR - FR - 0.1 CONT)")
+        ax.legend(fontsize=6)
+    fig.suptitle(title, fontsize=11)
+    _save(fig, path)
+
+
 def heatmap(controllers: Sequence[str], conditions: Sequence[str], sr, path: Path,
             title: str) -> None:
     """SR (%) by controller (rows) and condition (columns), the value written in each cell."""

@@ -16,6 +16,7 @@ import jax
 from .. import training
 from ..brax_env import BraxPPOConfig
 from ..config import ConfigError
+from ..design.cmaes_tune import CMAConfig
 from ..design.lqr_design import LQRPreset
 from ..design.pid_search import SearchConfig, hand_grid
 from ..design.sensor_noise import FilteredSearchConfig, SensingPreset
@@ -111,6 +112,15 @@ PID_SEARCH = {
                          episodes_stage2=1000, rungs=((len(hand_grid()), 1000),),
                          refine_rounds=0, max_widen=0, chunk=3 * len(hand_grid())),
 }
+
+# CMA-ES over the log gains (make tune-pid-cmaes), each matched to the halving search of the
+# same name: its training episodes and at least its candidate-episodes per cap, per start.
+# Population 8 (CMA-ES's default for 3 parameters is 7): on the GPU 19 generations of 1000
+# episodes (152,000 >= the search's 145,152); on the CPU 3 of 64 (1,536 = the search's).
+# Smoke: one cap, 2 generations of 4 candidates on 2 episodes (16 = the smoke search's).
+PID_CMAES = {"gpu": CMAConfig(search=PID_SEARCH["gpu"], popsize=8),
+             "cpu": CMAConfig(search=PID_SEARCH["cpu"], popsize=8),
+             "smoke": CMAConfig(search=PID_SEARCH["smoke"], popsize=4, caps=(0.1,))}
 
 LQR = {"gpu": LQRPreset(id_episodes=2048, tune_episodes=1000),
        "cpu": LQRPreset(),

@@ -5,6 +5,7 @@ evaluation set and the figure."""
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Optional
@@ -18,8 +19,10 @@ from ..config import EnvConfig, EvalConfig
 from ..constants import PID_CAPS, PID_SEARCH_SEEDS, SPREAD_EVAL_SEEDS
 from ..control import pid
 from ..design.envs import pid_env
-from ..design.pid_search import (BOUND_MARGIN, CONTROLLER, GAINS_PATH, SearchConfig,
-                                 episodes_per_cap, load_gains, search, stage_plan)
+from ..design import cmaes_tune
+from ..design.pid_search import (BOUND_MARGIN, CONTROLLER, GAINS_PATH, HAND_GAINS_PATH,
+                                 SearchConfig, box_centre, episodes_per_cap, load_gains, search,
+                                 stage_plan)
 from ..evaluate import evaluate, example_episode, on_other_sets, summarize
 from . import plots
 
@@ -29,10 +32,11 @@ def _stack(gains_list) -> pid.PIDGains:
 
 
 def pid_rows(env_cfg: EnvConfig, gains: dict[float, pid.PIDGains], eval_cfg: EvalConfig,
-             spread_seeds=SPREAD_EVAL_SEEDS):
+             spread_seeds=SPREAD_EVAL_SEEDS, tag: str = ""):
     """Every cap's gains on the evaluation set in one batched call: (rows, traces per cap).
     Each row carries its intervals over the episodes and its values on the further
-    evaluation sets of ``spread_seeds`` (results.key_row)."""
+    evaluation sets of ``spread_seeds`` (results.key_row); ``tag``: the rows' key tag
+    (who tuned them: "hand-tuned", "CMA-ES"; "" for Table I's searched gains)."""
     env = pid_env(env_cfg)
     caps = sorted(gains)
     ctrl, stacked = CONTROLLER(env.cfg.task.dt), _stack([gains[c] for c in caps])
@@ -45,7 +49,7 @@ def pid_rows(env_cfg: EnvConfig, gains: dict[float, pid.PIDGains], eval_cfg: Eva
     for i, cap in enumerate(caps):
         g, ep = gains[cap], {k: v[i] for k, v in per_ep.items()}
         rows.append(results.key_row(
-            results.RowKey.of("pid", "pid", cap), [0], [summarize(ep)], episodes=[ep],
+            results.RowKey.of("pid", "pid", cap, tag=tag), [0], [summarize(ep)], episodes=[ep],
             spread={s: summarize({k: v[i] for k, v in o.items()}) for s, o in zip(spread_seeds, others)},
             gains={"kp": float(g.kp), "ti": float(g.ti), "td": float(g.td)}))
         traces[cap] = jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tr)
@@ -83,3 +87,93 @@ def run(cfg: SearchConfig, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig
                      f"PID on evaluation episode {k} (p_b0 = {traces[PID_CAPS[0]]['e'][k, 0] + env_cfg.task.p_g:.3f} m)")
     log(results.format_table(rows))
     return {"rows": rows, "gains": found}
+
+
+# ---- make tune-pid-cmaes: the second tuner ------------------------------------------------
+CMAES_PATH = GAINS_PATH.with_name("pid_cmaes_gains.json")
+
+
+def _gains_tuple(g: pid.PIDGains) -> tuple:
+    return float(g.kp), float(g.ti), float(g.td)
+
+
+def cmaes_starts(env, cfg: cmaes_tune.CMAConfig, eval_cfg: EvalConfig, gains_path: Path,
+                 hand_path: Path, log=print) -> tuple[dict, dict]:
+    """The three starts per cap ({name: {cap: gains}}) and where each came from: the
+    hand-tuned gains (``hand_path``, else the hand grid scored here), the box centre, the
+    search's winners (``gains_path``)."""
+    batch = cmaes_tune.batch_size(cfg, 3)
+    if Path(hand_path).is_file():
+        hand = {c: _gains_tuple(g) for c, g in load_gains(hand_path).items()}
+        hand_from = Path(hand_path).name
+    else:
+        hand, hand_from = cmaes_tune.hand_start(env, cfg, eval_cfg, batch, log), (
+            "the hand grid (pid_search.HAND_GRID) scored on the tuner's episodes")
+    searched = {c: _gains_tuple(g) for c, g in load_gains(gains_path).items()}
+    centre = box_centre(cfg.search)
+    starts = {cmaes_tune.HAND: {c: hand[c] for c in cfg.caps},
+              cmaes_tune.CENTRE: {c: centre for c in cfg.caps},
+              cmaes_tune.SEARCHED: {c: searched[c] for c in cfg.caps}}
+    where = {cmaes_tune.HAND: hand_from, cmaes_tune.CENTRE: "pid_search.box_centre()",
+             cmaes_tune.SEARCHED: Path(gains_path).name}
+    return starts, where
+
+
+def run_cmaes(cfg: cmaes_tune.CMAConfig, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig,
+              out_path: Path = CMAES_PATH, gains_path: Path = GAINS_PATH,
+              hand_path: Path = HAND_GAINS_PATH, rows: bool = True, log=print) -> dict:
+    """``make tune-pid-cmaes``: CMA-ES from each start per cap (design/cmaes_tune.py), the
+    best over starts and the hand-tuned start evaluated on the evaluation set (rows tagged
+    "CMA-ES" and "hand-tuned", with ``rows``), written to ``out_path`` with the convergence
+    figure beside it."""
+    t0, env = time.time(), pid_env(env_cfg)
+    n_gen = cmaes_tune.generations(cfg)
+    log(f"CMA-ES over log gains, v_max in {cfg.caps} ({preset} preset): population "
+        f"{cfg.popsize}, {n_gen} generations x {cfg.episodes} training episodes = "
+        f"{n_gen * cfg.popsize * cfg.episodes:,} candidate-episodes per start and cap "
+        f"(the halving search: {episodes_per_cap(cfg.search):,} per cap)")
+    starts, where = cmaes_starts(env, cfg, eval_cfg, gains_path, hand_path, log)
+    found = cmaes_tune.tune(env, cfg, eval_cfg, starts, log)
+    best = {cap: {"from": s, **r} for cap, (s, r) in cmaes_tune.best_of_starts(found).items()}
+    doc = {"tuner": cmaes_tune.TUNER, "parameters": "log Kp, log Ti, log Td",
+           "objective": "SR% - FR% - 0.1*CONT_s on training initial states",
+           "training_seed": PID_SEARCH_SEEDS[1], "episodes": cfg.episodes,
+           "search_budget_per_cap": episodes_per_cap(cfg.search), "generations": n_gen,
+           "bounds": {k: list(map(float, np.exp(b))) for k, b in
+                      zip(cfg.search.box, cmaes_tune.log_bounds(cfg))},
+           "starts": where, "results": found, "best": best, "preset": preset}
+    if rows:
+        caps = [float(c) for c in cfg.caps]
+        pick = lambda src: {c: pid.PIDGains.make(*src(c)) for c in caps}
+        hand_rows, _ = pid_rows(env_cfg, pick(lambda c: starts[cmaes_tune.HAND][c]), eval_cfg,
+                                tag=cmaes_tune.HAND)
+        cma_rows, _ = pid_rows(env_cfg, pick(lambda c: tuple(best[f"{c:g}"]["gains"].values())),
+                               eval_cfg, tag=cmaes_tune.TUNER)
+        doc["rows"] = hand_rows + cma_rows
+        log(results.format_table(doc["rows"]))
+    doc["provenance"] = results.provenance({"cmaes": cfg, "env": env_cfg, "eval": eval_cfg},
+                                           time.time() - t0, seeds=list(PID_SEARCH_SEEDS))
+    results.atomic_write_json(out_path, doc)
+    plots.cmaes_convergence(doc["results"], search_curves(json.loads(Path(gains_path).read_text())),
+                            Path(out_path).with_name("pid_cmaes_convergence.png"),
+                            f"CMA-ES ({preset} preset) and the halving search: best objective "
+                            "vs candidate-episodes")
+    return doc
+
+
+def search_curves(search_doc: dict) -> dict:
+    """{cap: {"first rung": [[candidate-episodes, best]], "last rung and refinement": ...}}
+    of a gains file: its convergence placed at what each candidate cost (the first rung on
+    its own episodes; the last rung and the refinement on the tuner's episodes, after every
+    earlier rung's cost)."""
+    cfg = (search_doc.get("provenance") or {}).get("config", {}).get("search", {})
+    plan = search_doc.get("rungs") or cfg.get("rungs") or (
+        (cfg["candidates"], cfg["episodes_stage1"]), (cfg["finalists"], cfg["episodes_stage2"]))
+    before = sum(n * e for n, e in plan[:-1])
+    e1, e2 = plan[0][1], plan[-1][1]
+    out = {}
+    for cap, c in search_doc["convergence"].items():
+        out[cap] = {"first rung": [[(i + 1) * e1, v] for i, v in enumerate(c["stage1"])],
+                    "last rung and refinement": [[before + (j + 1) * e2, v] for j, v in
+                                                 enumerate(c["stage2_and_refinement"])]}
+    return out
