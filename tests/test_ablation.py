@@ -259,3 +259,23 @@ def test_the_ablation_ends_with_this_runs_rows_only(tmp_path):
     assert "900,000 env steps per run" in text and "**H2**" in text
     shown_all = "\n".join(ablation.verdict_lines("H2", doc, cfg, "cpu", tmp_path / "t.json"))
     assert h1["name"] in shown_all  # without names: every row of the file
+
+
+def test_the_h1_run_ends_with_the_gap_decomposition_at_its_caps(tmp_path):
+    """`make ablation H=H1` (cpu: caps 0.1 and 0.5): its RL-PID rows on the ladder beside the
+    committed PID rows, the steps it lacks named with their targets, the ladder's verdicts."""
+    rows = [_row(f"RL-PID (pid obs, from the searched gains), v_max {c}", "rl", "pid", c, sr,
+                 actor="pid", tag=ablation.SEARCHED_TAG, env_steps_per_seed=300_000, std=0.0)
+            for c, sr in ((0.1, 100.0), (0.5, 5.0))]
+    for r in rows:
+        r.update({k: dict(r[k], std=0.0) for k in ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")})
+    cfg = training.rpo.TrainConfig(num_seeds=1, total_env_steps=1_200_000)
+    text = "\n".join(ablation.verdict_lines("H1", {"rows": rows}, cfg, "cpu", tmp_path / "t.json"))
+    assert "== The gap decomposition at v_max 0.1 and v_max 0.5" in text
+    assert "v_max 0.3" not in text.split("== The gap decomposition")[1]
+    assert f"| 2. RL-tuned PID (best of its starts) | {rows[1]['name']} | RPO, 0.3M env steps per seed, 5 seed(s) |" in text
+    assert "| 3. best PID any tuner finds | PID, v_max 0.5 |" in text  # the committed row
+    # SR 5 vs the committed PID's 44: the RL-tuned PID is worse than the best PID at 0.5.
+    vs_best = [x for x in text.splitlines() if x.startswith("**H1** (RL-tuned PID vs the best")][0]
+    assert "is worse than PID, v_max 0.5" in vs_best
+    assert "MLP on PID's inputs at v_max 0.1 and v_max 0.5: `make ablation-gpu H=H2`" in text

@@ -84,7 +84,7 @@ def test_missing_steps_name_their_make_target_and_carry_no_verdict():
                                                 dec.MEASURED, dec.MEASURED, dec.MISSING]
     lines = dec.missing(ladders)
     assert any("hand-tuned PID" in x and "make tune-pid-cmaes-gpu" in x for x in lines)
-    assert any("same program" in x and "`make ablation-gpu`" in x for x in lines)
+    assert any("same program" in x and "no make target yet" in x for x in lines)
     got = outcomes(t1, t2, None)
     assert got[("H1", 0)] == (dec.NOT_YET, [dec.NOT_YET] * 3)
     assert got[("H3", 0)] == (dec.NOT_YET, [dec.NOT_YET] * 3)

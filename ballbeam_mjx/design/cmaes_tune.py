@@ -24,6 +24,7 @@ from ..constants import PID_SEARCH_SEEDS
 from . import pid_search
 from .pid_search import SearchConfig
 
+PATH = pid_search.GAINS_PATH.with_name("pid_cmaes_gains.json")  # make tune-pid-cmaes-gpu
 TUNER = "CMA-ES"
 # RL-PID's and CMA-ES's starts, by the names the result files and the report use.
 HAND, CENTRE, SEARCHED = "hand-tuned", "box centre", "searched"

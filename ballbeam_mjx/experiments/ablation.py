@@ -37,7 +37,8 @@ from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, PID_CAPS
 from ..design import pid_search
 from ..training import Variant
-from . import hypotheses, plots, report
+from ..design import cmaes_tune
+from . import decomposition, hypotheses, plots, report
 from .train import clear_run, export_policies, policy_file_name, train_and_evaluate
 
 # Table II: the paper's MLP actor on PID's inputs, and beside it (same program, same
@@ -252,4 +253,22 @@ def verdict_lines(h: str, doc: dict, cfg: rpo.TrainConfig, preset: str, table_pa
              results.format_table(trained + against), ""]
     verdicts = hypotheses.judge(t1, t2, t3)
     lines += [verdicts[name].sentence for name in ANSWERS[h]]
+    if h in ("H1", "H2", "all"):
+        lines += ladder_lines(t1, doc, report.load(cmaes_tune.PATH), trained)
     return lines + ["", f"Budget: {budget}.", f"Wrote {shown(table_path)} (policies beside it)."]
+
+
+def ladder_lines(t1: Optional[dict], doc: dict, cma: Optional[dict], trained: list) -> list[str]:
+    """The gap decomposition at this run's caps (decomposition.py): this run's rows in
+    place of Table II, beside the committed PID rows (Table I, the CMA-ES file)."""
+    caps = sorted({r["v_max"] for r in trained if r["v_max"] in PID_CAPS})
+    if not caps:
+        return []
+    ladders = decomposition.decompose(t1, doc, cma, caps)
+    lines = ["", "== The gap decomposition at " + hypotheses.and_list(
+        [hypotheses.cap_label(c) for c in caps]) + ": this run's rows, the committed PID rows"]
+    for cap, steps in ladders.items():
+        lines += ["", hypotheses.cap_label(cap), report.ladder_md(steps)]
+    gone = decomposition.missing(ladders)
+    lines += ["", "Missing steps:"] + [f"- {g}" for g in gone] if gone else []
+    return lines + [""] + decomposition.sentences(ladders)

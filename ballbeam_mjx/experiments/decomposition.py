@@ -13,7 +13,8 @@ The steps, per cap 0.1 / 0.3 / 0.5:
    linear actor, the best;
 5. the MLP on PID's inputs (Table II);
 6. the MLP on the full observation, trained in Table II's program (same curriculum, budget
-   and seeds).
+   and seeds): a row no make target trains yet (Table III's identically trained pair, at
+   one cap and without the curriculum, is hypotheses.h3's).
 
 A step is measured (a row), missing (the make target that makes it named) or failed (a
 training marked failed: shown, never judged). Verdicts: H1 = step 2 vs step 1 (the paper's
@@ -39,7 +40,8 @@ STEPS = (("hand", "hand-tuned PID", "make tune-pid-cmaes-gpu"),
          ("best_pid", "best PID any tuner finds", "make tune-pid-gpu, make tune-pid-cmaes-gpu"),
          ("linear", "best linear controller on PID's inputs", "make ablation-gpu H=H2"),
          ("mlp", "MLP on PID's inputs", "make ablation-gpu H=H2"),
-         ("full", "MLP on the full observation, same program", "make ablation-gpu"))
+         ("full", "MLP on the full observation, same program",
+          "no make target yet (Table II's program, ablation.table2, has no full-observation condition)"))
 WHAT = {k: w for k, w, _ in STEPS}
 TARGET = {k: t for k, _, t in STEPS}
 
@@ -58,7 +60,13 @@ class Step(NamedTuple):
 
     @property
     def target(self) -> str:
-        return TARGET[self.key]
+        return how_to_make(self.key)
+
+
+def how_to_make(key: str) -> str:
+    """The make target(s) that make a step's row, as code; or why none does yet."""
+    t = TARGET[key]
+    return ", ".join(f"`{x}`" for x in t.split(", ")) if t.startswith("make ") else t
 
 
 class Judged(NamedTuple):
@@ -77,7 +85,7 @@ def _step(key: str, row: Optional[dict], how: str = "") -> Step:
 
 def trained_how(row: dict) -> str:
     """How a row was made, from what it records: RPO's budget and seeds, or one run."""
-    n = len(row.get("seeds") or [])
+    n = len(row["SR"]["per_seed"])
     steps = row.get("env_steps_per_seed")
     if row.get("controller") == "rl":
         return (f"RPO, {steps / 1e6:.1f}M env steps per seed" if steps else "RPO") + f", {n} seed(s)"
@@ -144,17 +152,16 @@ def judge_pair(cap, a: Step, b: Step) -> Judged:
     """Step a against step b at a cap: missing, failed, or compare's sign as an outcome."""
     if MISSING in (a.status, b.status):
         gone = [s for s in (a, b) if s.status == MISSING]
-        return Judged(cap, NOT_YET, f"{cap_label(cap)}: cannot be judged yet ("
-                      + "; ".join(f"{s.what} missing: `{s.target}`" for s in gone) + ")")
+        return Judged(cap, NOT_YET, "cannot be judged yet ("
+                      + "; ".join(f"{s.what} missing: {s.target}" for s in gone) + ")")
     if FAILED in (a.status, b.status):
         bad = [results.label(s.row) for s in (a, b) if s.status == FAILED]
-        return Judged(cap, NO_VERDICT, f"{cap_label(cap)}: no verdict (the training of "
+        return Judged(cap, NO_VERDICT, "no verdict (the training of "
                       f"{and_list(bad)} failed)")
     c = results.compare(a.row, b.row)
     outcome = {1: SUPPORTED, -1: NOT_SUPPORTED, 0: INCONCLUSIVE}[c.sign]
     shown = {1: "better than", -1: "worse than", 0: "level with (within the intervals)"}[c.sign]
-    return Judged(cap, outcome, f"{cap_label(cap)}: {_named(a)} is {shown} {_named(b)}: "
-                  f"{c.why}")
+    return Judged(cap, outcome, f"{_named(a)} is {shown} {_named(b)}: {c.why}")
 
 
 def overall(judged: list) -> str:
@@ -183,9 +190,16 @@ def verdicts(ladders: dict) -> list[tuple[str, str, str, list]]:
 
 
 def sentences(ladders: dict) -> list[str]:
-    """One sentence per verdict: outcome, then per cap what was compared and the numbers."""
-    return [f"**{h}** ({name}): {outcome}. " + "; ".join(j.text for j in judged) + "."
-            for h, name, outcome, judged in verdicts(ladders)]
+    """One sentence per verdict: outcome, then per cap what was compared and the numbers
+    (caps with the same text, e.g. the same missing rows, named together)."""
+    out = []
+    for h, name, outcome, judged in verdicts(ladders):
+        same = {}
+        for j in judged:
+            same.setdefault(j.text, []).append(cap_label(j.cap))
+        out.append(f"**{h}** ({name}): {outcome}. "
+                   + "; ".join(f"{and_list(caps)}: {text}" for text, caps in same.items()) + ".")
+    return out
 
 
 def missing(ladders: dict) -> list[str]:
@@ -195,4 +209,4 @@ def missing(ladders: dict) -> list[str]:
         for s in steps:
             if s.status == MISSING:
                 gone.setdefault(s.key, []).append(cap_label(c))
-    return [f"{WHAT[k]} at {and_list(caps)}: `{TARGET[k]}`" for k, caps in gone.items()]
+    return [f"{WHAT[k]} at {and_list(caps)}: {how_to_make(k)}" for k, caps in gone.items()]

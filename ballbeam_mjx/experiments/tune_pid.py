@@ -90,7 +90,7 @@ def run(cfg: SearchConfig, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig
 
 
 # ---- make tune-pid-cmaes: the second tuner ------------------------------------------------
-CMAES_PATH = GAINS_PATH.with_name("pid_cmaes_gains.json")
+CMAES_PATH = cmaes_tune.PATH
 
 
 def _gains_tuple(g: pid.PIDGains) -> tuple:
