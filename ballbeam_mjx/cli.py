@@ -17,6 +17,7 @@ import dataclasses
 import importlib
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Optional
 
@@ -329,8 +330,10 @@ def cmd_eval(args, s: Settings) -> None:
     print(results.format_table(rows))
     if args.no_policy:
         return
-    found = recheck.recheck(Path(args.results_dir) if args.results_dir else results.RESULTS_DIR,
-                            recheck.protocol_of(s.eval))
+    t0, where = time.time(), Path(args.results_dir) if args.results_dir else results.RESULTS_DIR
+    found = recheck.recheck(where, recheck.protocol_of(s.eval))
+    if found and recheck.protocol_of(s.eval) is None:  # each table's own protocol: the records
+        print(f"wrote {recheck.write_records(found, where, time.time() - t0)}")
     from .experiments import drift  # lazy: loads only when this command runs
     old = drift.stale(Path(args.results_dir) if args.results_dir else results.RESULTS_DIR)
     print(f"{len(old)} committed row(s) made with a config today's presets no longer give"

@@ -124,3 +124,15 @@ def test_table1_takes_another_tuners_gains_only_beyond_the_intervals():
     t1, t2, cma = tables(cma=(100.0, 75.0, 60.0))
     step = dec.decompose(t1, t2, cma, CAPS)[0.5][2]
     assert step.row["tag"] == "CMA-ES" and step.how.startswith("CMA-ES over the log gains")
+
+
+def test_the_report_renders_each_step_and_the_figure_marks_the_missing(tmp_path):
+    from ballbeam_mjx.experiments import plots, report
+    t1, t2, cma = tables(rl_pid_fr=90.0, full=(None, None, None))
+    ladders = dec.decompose(t1, t2, cma, CAPS)
+    text = report.ladder_md(ladders[0.5])
+    assert "| 2. RL-tuned PID (best of its starts) | RL-PID (pid obs, from the hand-tuned gains), v_max 0.5 (training failed) |" in text
+    assert "| 1. hand-tuned PID | PID (hand-tuned), v_max 0.5 | the 27-point hand grid on 1000 training episodes | 14.0 [14.0, 14.0] |" in text
+    assert "| 6. MLP on the full observation, same program | missing: no make target yet" in text
+    plots.ladders(ladders, tmp_path / "ladder.png")
+    assert (tmp_path / "ladder.png").stat().st_size > 10_000

@@ -84,3 +84,28 @@ def test_scaled_moves_every_float_leaf_and_nothing_else():
     out = recheck.scaled(tree, 1.0 + 1e-6)
     assert out["n"] == 4 and out["w"].dtype == jnp.float32
     assert float(out["w"][0]) != 1.0
+
+
+def test_make_evals_records_are_written_with_provenance_and_shown_in_the_report(tmp_path, monkeypatch):
+    """Two rows re-evaluated (one inside the allowance, one outside: measured under rounding),
+    their records written atomically beside the tables, and the report's table of them."""
+    from ballbeam_mjx.experiments import report
+    monkeypatch.setattr(recheck, "rebuild", _fake_rebuild(0.5))
+    rows = [{"name": name, "controller": "pid", "obs": "pid", "v_max": 0.3, "seeds": [0],
+             "gains": {"kp": 1.0, "ti": 1.0, "td": 1.0}, "SR": _stat(sr), "FR": _stat(0.0),
+             "SE_mm": _stat(6.5), "CONT_s": _stat(5.0), "CLIT_s": _stat(1.0)}
+            for name, sr in (("PID, v_max 0.3", 75.0), ("PID (other), v_max 0.3", 76.8))]
+    doc = {"eval": {"episodes": 1000, "duration_s": 10.0, "seed": 12345}, "rows": rows}
+    (tmp_path / "table1.json").write_text(json.dumps(doc))
+    assert "`make eval` re-evaluates" in "\n".join(report._sensitivity_part(tmp_path))  # none yet
+    found = recheck.recheck(tmp_path, tables=("table1.json",), log=lambda *a: None)
+    path = recheck.write_records(found, tmp_path, 1.5)
+    saved = json.loads(path.read_text())
+    assert saved["records"] == json.loads(json.dumps(found))
+    assert saved["max_span_share"] == recheck.MAX_SPAN_SHARE and saved["provenance"]["wall_s"] == 1.5
+    assert not list(tmp_path.glob("*.tmp"))
+    text = "\n".join(report._sensitivity_part(tmp_path))
+    lines = {ln.split(" | ")[1]: ln for ln in text.splitlines() if ln.startswith("| table1.json")}
+    assert "not measured (within the allowance)" in lines["PID, v_max 0.3"]
+    lo, hi = found[1]["perturbed"]["SR"]
+    assert f"{lo:.1f}-{hi:.1f} / 5.000-5.000 | {found[1]['span_flips']:.1f} | matches" in lines["PID (other), v_max 0.3"]

@@ -1,6 +1,6 @@
 """CMA-ES over the PID's log gains: a second parameter-space tuner beside the halving search
 (design/pid_search.py), so that "the best PID" is what two independent optimisers find, not
-one search's luck (issue 47, point 2).
+one search's luck.
 
 Per cap and per start (the hand-tuned gains, the search box's centre, the search's winner),
 one CMA-ES (the ``cmaes`` package) walks (log Kp, log Ti, log Td) on the search's own

@@ -1,6 +1,6 @@
-"""The RL-PID gap taken apart (issue 47): per cap, a ladder of measured rows from a
+"""The RL-PID gap taken apart: per cap, a ladder of measured rows from a
 hand-tuned PID to RL on the full observation, each step one change, and the verdicts read
-off its steps. Pure functions: tables in, a :class:`Ladder` per cap out; the report,
+off its steps. Pure functions: tables in, a ladder of :class:`Step` per cap out; the report,
 ``make ablation``'s closing lines and the tests call them on whatever tables they hold.
 
 The steps, per cap 0.1 / 0.3 / 0.5:

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..results import atomic_write_bytes, grid  # noqa: E402
+from ..results import atomic_write_bytes, grid, interval  # noqa: E402
 
 
 def _save(fig, path: Path) -> None:
@@ -112,6 +112,38 @@ def cmaes_convergence(found: dict, search: dict, path: Path, title: str) -> None
         ax.set_ylabel("best objective (SR - FR - 0.1 CONT)")
         ax.legend(fontsize=6)
     fig.suptitle(title, fontsize=11)
+    _save(fig, path)
+
+
+def ladders(ladders: dict, path: Path) -> None:
+    """The gap decomposition (experiments/decomposition.py), one column per cap: SR (top)
+    and CONT (bottom) of each step with its 95% interval; a missing step is marked, never
+    drawn; a failed training is drawn hollow."""
+    caps = list(ladders)
+    fig, axes = plt.subplots(2, len(caps), figsize=(4.6 * len(caps), 6.4), squeeze=False,
+                             sharex=True)
+    for j, cap in enumerate(caps):
+        steps = ladders[cap]
+        for i, key in enumerate(("SR", "CONT_s")):
+            ax = axes[i, j]
+            for x, s in enumerate(steps, 1):
+                if s.row is None:
+                    ax.text(x, 0.5, "missing", rotation=90, ha="center", va="center",
+                            transform=ax.get_xaxis_transform(), color="0.5", fontsize=8)
+                    continue
+                lo, hi = interval(s.row, key)
+                m = s.row[key]["mean"]
+                ax.errorbar([x], [m], yerr=[[m - lo], [hi - m]], fmt="o", capsize=3, color="C0",
+                            mfc="none" if s.status == "training failed" else "C0")
+            ax.set_xlim(0.5, len(steps) + 0.5)
+            ax.set_ylabel("SR %" if key == "SR" else "CONT s")
+        axes[0, j].set_title(f"v_max {cap:g}", fontsize=10)
+        axes[1, j].set_xticks(range(1, len(steps) + 1),
+                              [f"{i} {s.key}" for i, s in enumerate(steps, 1)], fontsize=8,
+                              rotation=30)
+        axes[0, j].set_ylim(-3, 103)
+    fig.suptitle("The gap decomposition (REPORT.md names the steps): hand-tuned PID -> RL on "
+                 "the full observation", fontsize=11)
     _save(fig, path)
 
 

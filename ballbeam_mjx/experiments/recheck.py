@@ -235,6 +235,21 @@ def recheck(results_dir: Path, eval_cfg: Optional[EvalConfig] = None,
     return records
 
 
+SENSITIVITY_FILE = "rounding_sensitivity.json"  # make eval's records, beside the tables
+
+
+def write_records(records: list[dict], results_dir: Path, wall_s: float) -> Path:
+    """make eval's records (each row's re-evaluation, its flips and, for a row outside the
+    allowance, its span under rounding-level parameter moves) to SENSITIVITY_FILE beside
+    the tables, atomically, with provenance: what the report shows beside each row."""
+    path = Path(results_dir) / SENSITIVITY_FILE
+    rules = {"perturbations": list(PERTURBATIONS), "flip_share": FLIP_SHARE,
+             "max_span_share": MAX_SPAN_SHARE}
+    results.atomic_write_json(path, {**rules, "records": records,
+                                     "provenance": results.provenance(rules, wall_s)})
+    return path
+
+
 def protocol_of(s_eval: EvalConfig, default: EvalConfig = EvalConfig()) -> Optional[EvalConfig]:
     """None (each table's own protocol) unless the command line changed the evaluation."""
     return None if s_eval == default else s_eval
