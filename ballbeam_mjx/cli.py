@@ -356,7 +356,7 @@ def cmd_tune(args, s: Settings) -> None:
     from .experiments import tune_pid, presets  # lazy: loads only when this command runs
     if args.tuner == "cmaes":
         preset = presets.pick(args.preset, presets.PID_CMAES)
-        kw = _out_paths(args, {"out_path": "pid_cmaes_gains.json"})
+        kw = tune_pid.cmaes_paths(Path(args.out_dir) if args.out_dir else None)
         tune_pid.run_cmaes(presets.PID_CMAES[preset], preset, s.env, s.eval, **kw)
         return
     preset = presets.pick(args.preset, presets.PID_SEARCH)

@@ -73,3 +73,46 @@ def test_tune_pid_cmaes_smoke_writes_gains_convergence_and_figure(tmp_path):
     assert doc["best"]["0.1"]["from"] in doc["results"]["0.1"]
     assert doc["provenance"]["seeds"] and "git_commit" in doc["provenance"]
     assert (tmp_path / "pid_cmaes_convergence.png").stat().st_size > 10_000
+
+
+def _pid_row(cap, sr, lo, hi, tag=""):
+    from ballbeam_mjx import results
+    st = lambda m: {"mean": m, "std": 0.0, "per_seed": [m], "ci95": [m, m]}
+    key = results.RowKey.of("pid", "pid", cap, tag=tag)
+    return {"name": key.label, "controller": "pid", "obs": "pid", "v_max": cap, "tag": tag,
+            "seeds": [0], "gains": {"kp": 10.0 + sr, "ti": 1.0, "td": 0.5},
+            "SR": dict(st(sr), ci95=[lo, hi]), "FR": st(0.0), "SE_mm": st(5.0),
+            "CONT_s": st(9.0), "CLIT_s": st(1.0)}
+
+
+def test_table1_takes_cmaes_gains_only_where_they_win_beyond_the_intervals(tmp_path):
+    from ballbeam_mjx.config import EvalConfig
+    from ballbeam_mjx.experiments import report, tune_pid
+    table, gains = tmp_path / "table1.json", tmp_path / "pid_gains.json"
+    table.write_text(json.dumps({"rows": [_pid_row(0.3, 75.0, 72.0, 78.0),
+                                          _pid_row(0.5, 44.0, 41.0, 47.0)]}))
+    gains.write_text(json.dumps({"gains": {c: {"kp": 1.0, "ti": 1.0, "td": 1.0} for c in ("0.3", "0.5")}}))
+    cma = [_pid_row(0.3, 78.0, 75.0, 81.0, "CMA-ES"), _pid_row(0.5, 60.0, 57.0, 63.0, "CMA-ES")]
+    best = {"0.3": {"objective": 77.0}, "0.5": {"objective": 58.0}}
+    got = tune_pid.adopt_better(cma, best, table, gains, EvalConfig(), 0.5, {"command": "t"},
+                                log=lambda *a: None)
+    assert got == [0.5]  # 78 vs 75 overlaps: Table I keeps its row at 0.3
+    rows = {r["v_max"]: r for r in json.loads(table.read_text())["rows"]}
+    assert rows[0.3]["SR"]["mean"] == 75.0 and "tuner" not in rows[0.3]
+    assert rows[0.5]["SR"]["mean"] == 60.0 and rows[0.5]["tuner"] == "CMA-ES"
+    assert rows[0.5]["name"] == "PID, v_max 0.5" and rows[0.5]["tag"] == ""
+    g = json.loads(gains.read_text())["gains"]
+    assert g["0.5"]["kp"] == 70.0 and g["0.5"]["tuner"] == "CMA-ES" and g["0.3"]["kp"] == 1.0
+    text = "\n".join(report._paper_part(json.loads(table.read_text()), None, None))
+    assert "PID, v_max 0.5: gains found by CMA-ES" in text and "PID, v_max 0.3: gains" not in text
+    assert tune_pid.adopt_better(cma[:1], best, table, gains, EvalConfig(), 0.5, {}) == []
+
+
+def test_out_dir_gets_copies_of_what_the_tuner_reads_and_may_change(tmp_path):
+    from ballbeam_mjx import results
+    from ballbeam_mjx.experiments import tune_pid
+    assert tune_pid.cmaes_paths(None) == {}
+    kw = tune_pid.cmaes_paths(tmp_path / "out")
+    assert kw["out_path"] == tmp_path / "out" / "pid_cmaes_gains.json" and not kw["out_path"].exists()
+    assert kw["gains_path"].read_bytes() == pid_search.GAINS_PATH.read_bytes()
+    assert kw["table_path"].read_bytes() == (results.RESULTS_DIR / "table1.json").read_bytes()

@@ -109,12 +109,13 @@ def tuner_budgets(cma: Optional[dict]) -> dict:
 def best_pid(committed: Optional[dict], others: dict) -> tuple[Optional[str], Optional[dict]]:
     """The rule for Table I's PID row at a cap: the committed (searched) row, unless another
     tuner's row beats it beyond the intervals (results.compare); among several that do, the
-    best. ``others``: {tuner: row or None}. Returns (tuner, row); (None, None) if no row."""
+    best. ``others``: {tuner: row or None}. Returns (tuner, row: a committed row adopted
+    from another tuner names it, ``tuner``); (None, None) if there is no row."""
     beat = [r for r in others.values() if r and (committed is None or results.compare(r, committed).sign > 0)]
     row = results.best(beat) if beat else committed
     if row is None:
         return None, None
-    return next((t for t, r in others.items() if r is row), SEARCH), row
+    return next((t for t, r in others.items() if r is row), row.get("tuner") or SEARCH), row
 
 
 def _pid_rows(cma: Optional[dict], tag: str, cap) -> Optional[dict]:

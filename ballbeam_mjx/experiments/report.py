@@ -129,6 +129,9 @@ def _paper_part(t1, t2, t3) -> list[str]:
         parts += ["## Table I: RL (full observation) vs PID", "", table_md(t1, PAPER_T1), ""]
         parts += provenance_lines(t1) + [""]
         budgets = [f"{results.label(r)}: {r['budget']}." for r in t1["rows"] if r.get("budget")]
+        budgets += [f"{results.label(r)}: gains found by {r['tuner']} (`make tune-pid-cmaes-gpu`), "
+                    "which beat the halving search's beyond the intervals." for r in t1["rows"]
+                    if r.get("tuner")]
         parts += budgets + ([""] if budgets else [])
         trainers = findings.trainers(t1)
         parts += _bullets(trainers) if trainers else []

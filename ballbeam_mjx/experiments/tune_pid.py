@@ -24,7 +24,7 @@ from ..design.pid_search import (BOUND_MARGIN, CONTROLLER, GAINS_PATH, HAND_GAIN
                                  SearchConfig, box_centre, episodes_per_cap, load_gains, search,
                                  stage_plan)
 from ..evaluate import evaluate, example_episode, on_other_sets, summarize
-from . import plots
+from . import decomposition, hypotheses, plots
 
 
 def _stack(gains_list) -> pid.PIDGains:
@@ -121,11 +121,14 @@ def cmaes_starts(env, cfg: cmaes_tune.CMAConfig, eval_cfg: EvalConfig, gains_pat
 
 def run_cmaes(cfg: cmaes_tune.CMAConfig, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig,
               out_path: Path = CMAES_PATH, gains_path: Path = GAINS_PATH,
-              hand_path: Path = HAND_GAINS_PATH, rows: bool = True, log=print) -> dict:
+              hand_path: Path = HAND_GAINS_PATH, rows: bool = True,
+              table_path: Optional[Path] = None, log=print) -> dict:
     """``make tune-pid-cmaes``: CMA-ES from each start per cap (design/cmaes_tune.py), the
     best over starts and the hand-tuned start evaluated on the evaluation set (rows tagged
     "CMA-ES" and "hand-tuned", with ``rows``), written to ``out_path`` with the convergence
-    figure beside it."""
+    figure beside it; where CMA-ES's row beats Table I's beyond the intervals (in
+    ``table_path``, default the committed table1.json), Table I takes its gains
+    (:func:`adopt_better`)."""
     t0, env = time.time(), pid_env(env_cfg)
     n_gen = cmaes_tune.generations(cfg)
     log(f"CMA-ES over log gains, v_max in {cfg.caps} ({preset} preset): population "
@@ -151,6 +154,10 @@ def run_cmaes(cfg: cmaes_tune.CMAConfig, preset: str, env_cfg: EnvConfig, eval_c
                                eval_cfg, tag=cmaes_tune.TUNER)
         doc["rows"] = hand_rows + cma_rows
         log(results.format_table(doc["rows"]))
+        prov = results.provenance({"cmaes": cfg, "env": env_cfg, "eval": eval_cfg},
+                                  time.time() - t0, seeds=[0])
+        doc["adopted"] = adopt_better(cma_rows, best, table_path or results.RESULTS_DIR / "table1.json",
+                                      gains_path, eval_cfg, env_cfg.task.p_g, prov, log)
     doc["provenance"] = results.provenance({"cmaes": cfg, "env": env_cfg, "eval": eval_cfg},
                                            time.time() - t0, seeds=list(PID_SEARCH_SEEDS))
     results.atomic_write_json(out_path, doc)
@@ -177,3 +184,44 @@ def search_curves(search_doc: dict) -> dict:
                     "last rung and refinement": [[before + (j + 1) * e2, v] for j, v in
                                                  enumerate(c["stage2_and_refinement"])]}
     return out
+
+
+def adopt_better(cma_rows: list, best: dict, table_path: Path, gains_path: Path,
+                 eval_cfg: EvalConfig, p_g: float, prov: dict, log=print) -> list:
+    """Table I's PID row at a cap takes CMA-ES's gains where decomposition.best_pid (the
+    rule: beyond the intervals) picks them: the row, re-keyed as Table I's and naming its
+    tuner, merged into ``table_path``, and the gains (with their tuner) into ``gains_path``.
+    Returns the caps adopted."""
+    t1 = json.loads(Path(table_path).read_text()) if Path(table_path).is_file() else None
+    adopted = []
+    for r in cma_rows:
+        tuner, _ = decomposition.best_pid(hypotheses.row_of(t1, "pid", "pid", r["v_max"]),
+                                          {cmaes_tune.TUNER: r})
+        if tuner == cmaes_tune.TUNER:
+            key = results.RowKey.of("pid", "pid", r["v_max"])
+            adopted.append(dict(r, name=key.label, tag="", tuner=cmaes_tune.TUNER, provenance=prov))
+    if not adopted:
+        return []
+    results.write_table(table_path, "table1", adopted, eval_cfg, p_g, prov)
+    gains = json.loads(Path(gains_path).read_text())
+    for r in adopted:
+        cap = f"{r['v_max']:g}"
+        gains["gains"][cap] = dict(r["gains"], train_score=best[cap]["objective"],
+                                   tuner=cmaes_tune.TUNER, provenance=prov)
+    results.atomic_write_json(gains_path, gains)
+    log(f"Table I's PID rows at v_max {[r['v_max'] for r in adopted]} take CMA-ES's gains "
+        f"(beyond the intervals): {Path(table_path).name}, {Path(gains_path).name}")
+    return [r["v_max"] for r in adopted]
+
+
+def cmaes_paths(out_dir: Optional[Path]) -> dict:
+    """run_cmaes's paths under ``out_dir`` (None: the committed ones): the CMA-ES file, and
+    copies of the committed gains (its starts) and Table I (what it may adopt into)."""
+    if out_dir is None:
+        return {}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    kw = {"out_path": out_dir / CMAES_PATH.name, "gains_path": out_dir / GAINS_PATH.name,
+          "table_path": out_dir / "table1.json"}
+    for src, name in ((GAINS_PATH, "gains_path"), (results.RESULTS_DIR / "table1.json", "table_path")):
+        results.atomic_write_bytes(kw[name], Path(src).read_bytes())
+    return kw
