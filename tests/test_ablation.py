@@ -17,9 +17,13 @@ from ballbeam_mjx.config import ConfigError
 
 
 @pytest.mark.heavy
-def test_ablation_smoke_pipeline(tmp_path):
+def test_ablation_smoke_pipeline(tmp_path, capsys):
     out = tmp_path / "abl"
     assert main(["ablation", "--preset", "smoke", "--episodes", "4", "--out-dir", str(out)]) == 0
+    printed = capsys.readouterr().out  # ends with the gap decomposition at PID's caps
+    assert "== The gap decomposition at v_max 0.1, v_max 0.3 and v_max 0.5" in printed
+    assert "| 2. RL-tuned PID (best of its starts) | RL-PID (pid obs" in printed
+    assert "**H1** (RL-tuned PID vs the best PID any tuner finds" in printed
     doc = json.loads((out / "table2.json").read_text())
     assert doc["table"] == "table2"
     conds = ablation.table2()
@@ -278,4 +282,4 @@ def test_the_h1_run_ends_with_the_gap_decomposition_at_its_caps(tmp_path):
     # SR 5 vs the committed PID's 44: the RL-tuned PID is worse than the best PID at 0.5.
     vs_best = [x for x in text.splitlines() if x.startswith("**H1** (RL-tuned PID vs the best")][0]
     assert "is worse than PID, v_max 0.5" in vs_best
-    assert "MLP on PID's inputs at v_max 0.1 and v_max 0.5: `make ablation-gpu H=H2`" in text
+    assert "**H2** (MLP vs" not in text  # the ladder's verdicts on H1 only    assert "MLP on PID's inputs at v_max 0.1 and v_max 0.5: `make ablation-gpu H=H2`" in text

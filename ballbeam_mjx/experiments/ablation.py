@@ -254,13 +254,15 @@ def verdict_lines(h: str, doc: dict, cfg: rpo.TrainConfig, preset: str, table_pa
     verdicts = hypotheses.judge(t1, t2, t3)
     lines += [verdicts[name].sentence for name in ANSWERS[h]]
     if h in ("H1", "H2", "all"):
-        lines += ladder_lines(t1, doc, report.load(cmaes_tune.PATH), trained)
+        lines += ladder_lines(t1, doc, report.load(cmaes_tune.PATH), trained, ANSWERS[h])
     return lines + ["", f"Budget: {budget}.", f"Wrote {shown(table_path)} (policies beside it)."]
 
 
-def ladder_lines(t1: Optional[dict], doc: dict, cma: Optional[dict], trained: list) -> list[str]:
+def ladder_lines(t1: Optional[dict], doc: dict, cma: Optional[dict], trained: list,
+                 hypotheses_=("H1", "H2", "H3")) -> list[str]:
     """The gap decomposition at this run's caps (decomposition.py): this run's rows in
-    place of Table II, beside the committed PID rows (Table I, the CMA-ES file)."""
+    place of Table II, beside the committed PID rows (Table I, the CMA-ES file), and the
+    ladder's verdicts on ``hypotheses_``."""
     caps = sorted({r["v_max"] for r in trained if r["v_max"] in PID_CAPS})
     if not caps:
         return []
@@ -271,4 +273,4 @@ def ladder_lines(t1: Optional[dict], doc: dict, cma: Optional[dict], trained: li
         lines += ["", hypotheses.cap_label(cap), report.ladder_md(steps)]
     gone = decomposition.missing(ladders)
     lines += ["", "Missing steps:"] + [f"- {g}" for g in gone] if gone else []
-    return lines + [""] + decomposition.sentences(ladders)
+    return lines + [""] + decomposition.sentences(ladders, hypotheses_)

@@ -190,11 +190,12 @@ def verdicts(ladders: dict) -> list[tuple[str, str, str, list]]:
     return out
 
 
-def sentences(ladders: dict) -> list[str]:
-    """One sentence per verdict: outcome, then per cap what was compared and the numbers
-    (caps with the same text, e.g. the same missing rows, named together)."""
+def sentences(ladders: dict, only=("H1", "H2", "H3")) -> list[str]:
+    """One sentence per verdict (of the hypotheses ``only``): outcome, then per cap what was
+    compared and the numbers (caps with the same text, e.g. the same missing rows, named
+    together)."""
     out = []
-    for h, name, outcome, judged in verdicts(ladders):
+    for h, name, outcome, judged in (v for v in verdicts(ladders) if v[0] in only):
         same = {}
         for j in judged:
             same.setdefault(j.text, []).append(cap_label(j.cap))
