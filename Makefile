@@ -159,7 +159,7 @@ $(eval $(call twin,brax-ppo,brax-ppo --preset cpu --out-dir experiments/results,
 # The whole paper in one command: every phase as its own command (a target of this table),
 # skipped when its results already carry this commit, so a call cut off by the GPU
 # machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
-# paper-gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, report (one GPU).
+# paper-gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, tune-pid-cmaes, report (one GPU).
 # paper: brax-ppo (CPU budget), sim2sim, eval, report. ARGS="--only lqr,train" / "--force" /
 # "--time-limit-s 540" (start no phase that would not end in time, by its last recorded time).
 $(eval $(call twin,paper,paper --device cpu,paper --device gpu))

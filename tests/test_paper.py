@@ -145,7 +145,8 @@ def test_phase_lists_parse_and_depend_backwards():
     from ballbeam_mjx import cli
     parser = cli.build_parser()
     assert [p.name for p in paper.PHASES["gpu"]] == [
-        "tune-pid", "lqr", "train", "sensing", "robustness", "ablation", "obs", "report"]
+        "tune-pid", "lqr", "train", "sensing", "robustness", "ablation", "obs", "tune-pid-cmaes",
+        "report"]
     assert [p.name for p in paper.PHASES["cpu"]] == ["brax-ppo", "sim2sim", "eval", "report"]
     for phases in paper.PHASES.values():
         for i, p in enumerate(phases):

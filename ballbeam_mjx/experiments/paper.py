@@ -134,6 +134,11 @@ PHASES: dict[str, tuple[Phase, ...]] = {
         Phase("obs", cli("ablation", "--preset", "gpu", "--hypothesis", "obs"),
               (_table("table3.json", _ablation_rows("obs")),), after=("train",),
               target="obs-ablation-gpu"),
+        # The second tuner beside the search: the gap decomposition's hand-tuned and CMA-ES
+        # rows; Table I's PID rows take its gains only where they win beyond the intervals.
+        Phase("tune-pid-cmaes", cli("tune-pid", "--tuner", "cmaes", "--preset", "gpu"),
+              (Output(CONFIG_DIR / "pid_cmaes_gains.json"),), after=("tune-pid",),
+              target="tune-pid-cmaes-gpu"),
         Phase("report", cli("report"), after=("*",), target="report-gpu"),
     ),
     "cpu": (
@@ -445,7 +450,7 @@ def add_parser(sub, common) -> None:
                                      "phases done at this commit -> paper_<device>.json")
     common(p)
     p.add_argument("--device", choices=sorted(PHASES), default="cpu",
-                   help="gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, report; "
+                   help="gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, tune-pid-cmaes, report; "
                         "cpu: brax-ppo, sim2sim, eval, report (default cpu)")
     p.add_argument("--only", help="comma-separated phases to run (others untouched)")
     p.add_argument("--force", action="store_true", help="run the chosen phases even when done")
