@@ -126,7 +126,8 @@ def ladder(t1: Optional[dict], t2: Optional[dict], cma: Optional[dict], cap) -> 
     """The six steps at one cap (see the module's docstring)."""
     how = tuner_budgets(cma)
     hand = _pid_rows(cma, HAND_TAG, cap)
-    tuner, pid_best = best_pid(row_of(t1, "pid", "pid", cap), {CMAES_TAG: _pid_rows(cma, CMAES_TAG, cap), HAND_TAG: hand})
+    tuner, pid_best = best_pid(row_of(t1, "pid", "pid", cap),
+                               {CMAES_TAG: _pid_rows(cma, CMAES_TAG, cap), HAND_TAG: hand})
     rl_pid = rows_of(t2, "rl", "pid", cap, "pid", tag=None)
     linear = [r for r in [pid_best] + rl_pid + rows_of(t2, "rl", "pid", cap, "linear", tag=None) if r]
     lin = results.best(linear)

@@ -450,8 +450,8 @@ def add_parser(sub, common) -> None:
                                      "phases done at this commit -> paper_<device>.json")
     common(p)
     p.add_argument("--device", choices=sorted(PHASES), default="cpu",
-                   help="gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, tune-pid-cmaes, report; "
-                        "cpu: brax-ppo, sim2sim, eval, report (default cpu)")
+                   help="gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, "
+                        "tune-pid-cmaes, report; cpu: brax-ppo, sim2sim, eval, report (default cpu)")
     p.add_argument("--only", help="comma-separated phases to run (others untouched)")
     p.add_argument("--force", action="store_true", help="run the chosen phases even when done")
     p.add_argument("--time-limit-s", type=float,
