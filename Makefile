@@ -106,6 +106,8 @@ $(eval $(call cpu,eval,eval))
 # Table I's PID rows (the gain search); LQR (Table III's LQR rows, beyond the paper:
 # docs/beyond.md) on the full observation, identified with the searched PID gains.
 $(eval $(call twin,tune-pid,tune-pid,tune-pid --preset gpu))
+# CMA-ES over the log gains from 3 starts per cap, beside the search (pid_cmaes_gains.json).
+$(eval $(call twin,tune-pid-cmaes,tune-pid --tuner cmaes,tune-pid --tuner cmaes --preset gpu))
 $(eval $(call twin,lqr,lqr,lqr --preset gpu))
 
 # Table II (H1-H3). H=H1|H2|H3 runs the subset that tests that hypothesis (ablation.py).
@@ -163,7 +165,7 @@ $(eval $(call twin,brax-ppo,brax-ppo --preset cpu --out-dir experiments/results,
 # The whole paper in one command: every phase as its own command (a target of this table),
 # skipped when its results already carry this commit, so a call cut off by the GPU
 # machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
-# paper-gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, report (one GPU).
+# paper-gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, tune-pid-cmaes, report (one GPU).
 # paper: brax-ppo (CPU budget), sim2sim, eval, report. ARGS="--only lqr,train" / "--force" /
 # "--time-limit-s 540" (start no phase that would not end in time, by its last recorded time).
 $(eval $(call twin,paper,paper --device cpu,paper --device gpu))

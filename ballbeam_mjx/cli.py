@@ -17,6 +17,7 @@ import dataclasses
 import importlib
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Optional
 
@@ -125,6 +126,9 @@ def _parse_design(sub) -> None:
                    "hand-tuning grid, its winners to experiments/configs/pid_hand_gains.json "
                    "(RL-PID's hand-tuned start), its rows under runs/pid_hand")
     p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
+    p.add_argument("--tuner", choices=("search", "cmaes"), default="search",
+                   help="search: the halving search (Table I's PID rows); cmaes: CMA-ES over the "
+                   "log gains from 3 starts, to experiments/configs/pid_cmaes_gains.json")
     p.set_defaults(func=cmd_tune)
     p = sub.add_parser("lqr", help="identify a linear model, design LQR per cap, write table3.json rows")
     _common(p)
@@ -329,8 +333,10 @@ def cmd_eval(args, s: Settings) -> None:
     print(results.format_table(rows))
     if args.no_policy:
         return
-    found = recheck.recheck(Path(args.results_dir) if args.results_dir else results.RESULTS_DIR,
-                            recheck.protocol_of(s.eval))
+    t0, where = time.time(), Path(args.results_dir) if args.results_dir else results.RESULTS_DIR
+    found = recheck.recheck(where, recheck.protocol_of(s.eval))
+    if found and recheck.protocol_of(s.eval) is None:  # each table's own protocol: the records
+        print(f"wrote {recheck.write_records(found, where, time.time() - t0)}")
     from .experiments import drift  # lazy: loads only when this command runs
     old = drift.stale(Path(args.results_dir) if args.results_dir else results.RESULTS_DIR)
     print(f"{len(old)} committed row(s) made with a config today's presets no longer give"
@@ -351,6 +357,11 @@ def _out_paths(args, names: dict) -> dict:
 
 def cmd_tune(args, s: Settings) -> None:
     from .experiments import tune_pid, presets  # lazy: loads only when this command runs
+    if args.tuner == "cmaes":
+        preset = presets.pick(args.preset, presets.PID_CMAES)
+        kw = tune_pid.cmaes_paths(Path(args.out_dir) if args.out_dir else None)
+        tune_pid.run_cmaes(presets.PID_CMAES[preset], preset, s.env, s.eval, **kw)
+        return
     preset = presets.pick(args.preset, presets.PID_SEARCH)
     kw = _out_paths(args, {"gains_path": "pid_gains.json", "table_path": "table1.json",
                            "fig_path": "pid_timeseries.png"})
