@@ -201,7 +201,7 @@ def test_short_training_improves_reward():
     """A learning signal on 2 CPU cores in under a minute (26 iterations): the mean reward
     per step of the last iterations clearly beats the untrained policy's (which drops the
     ball). At the task's default cap (0.1), where it comes sooner than at the RL cap."""
-    cfg = dataclasses.replace(presets.TRAIN["cpu"], num_envs=128, unroll_length=32,
+    cfg = dataclasses.replace(presets.CPU_16_EPOCHS, num_envs=128, unroll_length=32,
                               total_env_steps=110_000, iterations_per_call=1,
                               learning_rate_end=None)
     env = BallBeamEnv(EnvConfig())

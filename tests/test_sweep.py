@@ -58,8 +58,9 @@ def test_unknown_candidate_is_an_error(tmp_path):
                   path=tmp_path / "s.json")
 
 
-def test_every_preset_s_first_candidate_is_today_s_preset():
+def test_every_preset_is_one_of_its_measured_candidates():
+    import dataclasses
     for name in ("cpu", "gpu"):
-        first = next(iter(presets.SWEEP[name].values()))
-        assert first.num_epochs == presets.TRAIN[name].num_epochs
-        assert first.total_env_steps == presets.TRAIN[name].total_env_steps
+        today = presets.TRAIN[name]
+        assert any(dataclasses.replace(c, num_seeds=today.num_seeds) == today
+                   for c in presets.SWEEP[name].values()), name

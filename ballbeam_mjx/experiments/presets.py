@@ -24,18 +24,23 @@ from ..randomize import DEFAULT_RANGES
 from ..rpo import TrainConfig
 from ..sensing import FILTER
 
+# The CPU preset before the sweep: 16 epochs x 4 minibatches on a 64 x 64 network, the
+# learning rate decaying 3e-4 -> 3e-5 over 3.6M env steps. The sweep's reference, and still
+# the training of the ablation's CPU plans (their times and verdicts in docs/training.md).
+CPU_16_EPOCHS = TrainConfig(num_envs=256, unroll_length=32, num_minibatches=4, num_epochs=16,
+                            hidden=(64, 64), total_env_steps=3_600_000, learning_rate_end=3e-5,
+                            num_seeds=1, iterations_per_call=20, eval_episodes=64,
+                            checkpoint_every=2)
 TRAIN = {
-    # 2 CPU cores, sized for a policy of Table I's quality within 3 minutes of training
-    # (PERF.md, CPU section): 16 epochs on a 64 x 64 network (SGD on the GPU's 256 x 256
-    # dominated the CPU's time; the smaller net takes 3x less time per call), and the
-    # learning rate decaying 3e-4 -> 3e-5 over a fixed 3.6M env steps: high while it learns
-    # (the monitor says SR 100% from about 1.6M on), small at the end, where the
-    # steady-state error falls. It trains its whole budget: stopped the moment the monitor
-    # first says 100%, a policy sits at the edge of the success tolerance (SE 9 mm).
-    "cpu": TrainConfig(num_envs=256, unroll_length=32, num_minibatches=4, num_epochs=16,
-                       hidden=(64, 64), total_env_steps=3_600_000, learning_rate_end=3e-5,
-                       num_seeds=1, iterations_per_call=20, eval_episodes=64,
-                       checkpoint_every=2),
+    # 2 CPU cores (`make train`), chosen by the sweep (PERF.md, "Training presets by
+    # measurement"): 4 epochs x 8 minibatches and the learning rate decaying 1e-3 -> 1e-4
+    # over 2.4M env steps. Of the candidates it alone had every seed (0-2) at SR 100% below
+    # 3.6M env steps (its monitor: 1.3M), with a quarter of the 16 epochs' SGD per env step.
+    # It trains its whole budget: the small rate at the end is where the steady-state
+    # error falls.
+    "cpu": dataclasses.replace(CPU_16_EPOCHS, num_epochs=4, num_minibatches=8,
+                               learning_rate=1e-3, learning_rate_end=1e-4,
+                               total_env_steps=2_400_000),
     # One H100/H200: the paper's 5 seeds in one program. 20 iterations (2.6M env steps per
     # run) between monitoring evaluations, 8 over the budget: the evaluation is latency-bound
     # (at 10 iterations, 2.1 of the 4.1 s of each of Table I's calls 2-16 went to other
@@ -50,10 +55,10 @@ TRAIN = {
 # `make sweep` / `make sweep-gpu` (experiments/sweep.py): each training preset's candidate
 # knobs, measured for the env steps a run needs (quality, seeds as the preset runs them:
 # the CPU preset's 3, the GPU's 5) and for what a call costs (speed: the update's share).
-# The first candidate of each is today's preset. What was chosen and why: PERF.md.
+# Each preset is one of its candidates (seeds aside). What was chosen and why: PERF.md.
 def _cpu(**changes) -> TrainConfig:
-    """A CPU candidate: the CPU preset with ``changes``, at the sweep's 3 seeds."""
-    return dataclasses.replace(TRAIN["cpu"], num_seeds=3, **changes)
+    """A CPU candidate: the preset before the sweep with ``changes``, at the sweep's 3 seeds."""
+    return dataclasses.replace(CPU_16_EPOCHS, num_seeds=3, **changes)
 
 
 SWEEP = {
@@ -98,7 +103,7 @@ class AblationPlan:
 
 
 _ABLATION_CPU = AblationPlan(  # a constant learning rate: these runs stop when solved
-    dataclasses.replace(TRAIN["cpu"], total_env_steps=1_200_000, iterations_per_call=10,
+    dataclasses.replace(CPU_16_EPOCHS, total_env_steps=1_200_000, iterations_per_call=10,
                         learning_rate_end=None),
     training.Loop(stop_when_sr=100.0, plateau_calls=2))
 ABLATION = {
