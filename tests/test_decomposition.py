@@ -84,7 +84,7 @@ def test_missing_steps_name_their_make_target_and_carry_no_verdict():
                                                 dec.MEASURED, dec.MEASURED, dec.MISSING]
     lines = dec.missing(ladders)
     assert any("hand-tuned PID" in x and "make tune-pid-cmaes-gpu" in x for x in lines)
-    assert any("same program" in x and "no make target yet" in x for x in lines)
+    assert any("same program" in x and dec.TARGET["full"] in x for x in lines)
     got = outcomes(t1, t2, None)
     assert got[("H1", 0)] == (dec.NOT_YET, [dec.NOT_YET] * 3)
     assert got[("H3", 0)] == (dec.NOT_YET, [dec.NOT_YET] * 3)
@@ -133,6 +133,6 @@ def test_the_report_renders_each_step_and_the_figure_marks_the_missing(tmp_path)
     text = report.ladder_md(ladders[0.5])
     assert "| 2. RL-tuned PID (best of its starts) | RL-PID (pid obs, from the hand-tuned gains), v_max 0.5 (training failed) |" in text
     assert "| 1. hand-tuned PID | PID (hand-tuned), v_max 0.5 | the 27-point hand grid on 1000 training episodes | 14.0 [14.0, 14.0] |" in text
-    assert "| 6. MLP on the full observation, same program | missing: no make target yet" in text
+    assert f"| 6. MLP on the full observation, same program | missing: `{dec.TARGET['full']}`" in text
     plots.ladders(ladders, tmp_path / "ladder.png")
     assert (tmp_path / "ladder.png").stat().st_size > 10_000

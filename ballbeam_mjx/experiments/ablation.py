@@ -54,6 +54,10 @@ TABLE2_LINEAR = tuple(Variant("pid", cap, PAPER_CURRICULUM, "linear", tag=LINEAR
                       for cap in ABLATION_CAPS)
 TABLE2_CENTRE = tuple(Variant("pid", cap, PAPER_CURRICULUM, "pid", tag=CENTRE_TAG,
                               pid_start=pid_search.box_centre()) for cap in ABLATION_CAPS)
+# The gap decomposition's last step: the MLP on the full observation at each cap, in the
+# same program as the rows above (same curriculum, budget and seeds), so against the MLP on
+# PID's inputs only the information differs.
+TABLE2_FULL = tuple(Variant("full", cap, PAPER_CURRICULUM) for cap in ABLATION_CAPS)
 
 
 def _started_at(gains: dict, tag: str) -> tuple[Variant, ...]:
@@ -80,7 +84,8 @@ def from_hand(gains: Optional[dict] = None) -> tuple[Variant, ...]:
 
 def table2(gains: Optional[dict] = None, hand: Optional[dict] = None) -> tuple[Variant, ...]:
     """Every Table II condition (one program: one curriculum)."""
-    return TABLE2_MLP + TABLE2_LINEAR + TABLE2_CENTRE + from_hand(hand) + from_searched(gains)
+    return (TABLE2_MLP + TABLE2_LINEAR + TABLE2_CENTRE + from_hand(hand) + from_searched(gains)
+            + TABLE2_FULL)
 
 
 # Beyond the paper (docs/beyond.md, table3.json): which signal carries the advantage? PID's inputs,

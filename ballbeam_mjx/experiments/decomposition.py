@@ -13,8 +13,8 @@ The steps, per cap 0.1 / 0.3 / 0.5:
    linear actor, the best;
 5. the MLP on PID's inputs (Table II);
 6. the MLP on the full observation, trained in Table II's program (same curriculum, budget
-   and seeds): a row no make target trains yet (Table III's identically trained pair, at
-   one cap and without the curriculum, is hypotheses.h3's).
+   and seeds; ablation.TABLE2_FULL). Table III's identically trained pair, at one cap and
+   without the curriculum, is hypotheses.h3's.
 
 A step is measured (a row), missing (the make target that makes it named) or failed (a
 training marked failed: shown, never judged). Verdicts: H1 = step 2 vs step 1 (the paper's
@@ -41,7 +41,7 @@ STEPS = (("hand", "hand-tuned PID", "make tune-pid-cmaes-gpu"),
          ("linear", "best linear controller on PID's inputs", "make ablation-gpu H=H2"),
          ("mlp", "MLP on PID's inputs", "make ablation-gpu H=H2"),
          ("full", "MLP on the full observation, same program",
-          "no make target yet (Table II's program, ablation.table2, has no full-observation condition)"))
+          "make ablation-gpu H=all"))
 WHAT = {k: w for k, w, _ in STEPS}
 TARGET = {k: t for k, _, t in STEPS}
 
