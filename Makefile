@@ -106,6 +106,9 @@ $(eval $(call cpu,eval,eval))
 # Table I's PID rows (the gain search); LQR (Table III's LQR rows, beyond the paper:
 # docs/beyond.md) on the full observation, identified with the searched PID gains.
 $(eval $(call twin,tune-pid,tune-pid,tune-pid --preset gpu))
+# The hand-tuned gains: the 27-point grid a person would try, on 1000 training episodes per
+# cap -> experiments/configs/pid_hand_gains.json (RL-PID's start from manual tuning).
+$(eval $(call twin,tune-pid-hand,tune-pid --preset hand,tune-pid --preset hand))
 # CMA-ES over the log gains from 3 starts per cap, beside the search (pid_cmaes_gains.json).
 $(eval $(call twin,tune-pid-cmaes,tune-pid --tuner cmaes,tune-pid --tuner cmaes --preset gpu))
 $(eval $(call twin,lqr,lqr,lqr --preset gpu))
@@ -165,8 +168,8 @@ $(eval $(call twin,brax-ppo,brax-ppo --preset cpu --out-dir experiments/results,
 # The whole paper in one command: every phase as its own command (a target of this table),
 # skipped when its results already carry this commit, so a call cut off by the GPU
 # machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
-# paper-gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, tune-pid-cmaes, report (one GPU).
-# paper: brax-ppo (CPU budget), sim2sim, eval, report. ARGS="--only lqr,train" / "--force" /
+# paper-gpu: tune-pid, lqr, train, tune-pid-hand, brax-ppo (Table I budget), sensing, robustness, ablation, obs, tune-pid-cmaes, report (one GPU).
+# paper: sim2sim, eval, report. ARGS="--only lqr,train" / "--force" /
 # "--time-limit-s 540" (start no phase that would not end in time, by its last recorded time).
 $(eval $(call twin,paper,paper --device cpu,paper --device gpu))
 

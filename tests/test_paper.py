@@ -145,9 +145,9 @@ def test_phase_lists_parse_and_depend_backwards():
     from ballbeam_mjx import cli
     parser = cli.build_parser()
     assert [p.name for p in paper.PHASES["gpu"]] == [
-        "tune-pid", "lqr", "train", "sensing", "robustness", "ablation", "obs", "tune-pid-cmaes",
-        "report"]
-    assert [p.name for p in paper.PHASES["cpu"]] == ["brax-ppo", "sim2sim", "eval", "report"]
+        "tune-pid", "lqr", "train", "tune-pid-hand", "brax-ppo", "sensing", "robustness",
+        "ablation", "obs", "tune-pid-cmaes", "report"]
+    assert [p.name for p in paper.PHASES["cpu"]] == ["sim2sim", "eval", "report"]
     for phases in paper.PHASES.values():
         for i, p in enumerate(phases):
             assert p.argv[:3] == (sys.executable, "-m", "ballbeam_mjx")

@@ -123,6 +123,14 @@ PHASES: dict[str, tuple[Phase, ...]] = {
               after=("tune-pid",), target="lqr-gpu"),
         Phase("train", cli("train", "--preset", "gpu", "--fresh", "--write-results"),
               (_table("table1.json", _rl_row),), target="train-gpu"),
+        # The hand-tuned gains (the 27-point grid): RL-PID's start from manual tuning.
+        Phase("tune-pid-hand", cli("tune-pid", "--preset", "hand"),
+              (Output(CONFIG_DIR / "pid_hand_gains.json"),), target="tune-pid-hand-gpu"),
+        # Stock Brax PPO at Table I's budget (its ppo.train on this jax: brax_env.py).
+        Phase("brax-ppo", cli("brax-ppo", "--preset", "gpu", "--out-dir",
+                              results.RESULTS_DIR.relative_to(REPO_ROOT).as_posix()),
+              (_table("table1.json", _brax_row), _table("brax_ppo_history.json", None)),
+              target="brax-ppo-gpu"),
         Phase("sensing", cli("sensing", "--preset", "gpu"),
               (_table("table5.json", ALL_ROWS), Output(CONFIG_DIR / "pid_filtered_gains.json")),
               after=("tune-pid", "lqr", "train"), target="sensing-gpu"),
@@ -130,7 +138,8 @@ PHASES: dict[str, tuple[Phase, ...]] = {
               (_table("table4.json", ALL_ROWS),), after=("tune-pid", "lqr", "train"),
               target="robustness-gpu"),
         Phase("ablation", cli("ablation", "--preset", "gpu", "--hypothesis", "all"),
-              (_table("table2.json", _ablation_rows("all")),), target="ablation-gpu"),
+              (_table("table2.json", _ablation_rows("all")),), after=("tune-pid", "tune-pid-hand"),
+              target="ablation-gpu"),
         Phase("obs", cli("ablation", "--preset", "gpu", "--hypothesis", "obs"),
               (_table("table3.json", _ablation_rows("obs")),), after=("train",),
               target="obs-ablation-gpu"),
@@ -142,12 +151,8 @@ PHASES: dict[str, tuple[Phase, ...]] = {
         Phase("report", cli("report"), after=("*",), target="report-gpu"),
     ),
     "cpu": (
-        Phase("brax-ppo", cli("brax-ppo", "--preset", "cpu", "--out-dir",
-                              results.RESULTS_DIR.relative_to(REPO_ROOT).as_posix()),
-              (_table("table1.json", _brax_row), _table("brax_ppo_history.json", None)),
-              target="brax-ppo"),
         Phase("sim2sim", cli("sim2sim"), (_table("sim2sim.json", None),), target="sim2sim"),
-        Phase("eval", cli("eval"), after=("brax-ppo",), target="eval"),
+        Phase("eval", cli("eval"), target="eval"),
         Phase("report", cli("report"), after=("*",), target="report"),
     ),
 }
@@ -450,8 +455,9 @@ def add_parser(sub, common) -> None:
                                      "phases done at this commit -> paper_<device>.json")
     common(p)
     p.add_argument("--device", choices=sorted(PHASES), default="cpu",
-                   help="gpu: tune-pid, lqr, train, sensing, robustness, ablation, obs, "
-                        "tune-pid-cmaes, report; cpu: brax-ppo, sim2sim, eval, report (default cpu)")
+                   help="gpu: tune-pid, lqr, train, tune-pid-hand, brax-ppo, sensing, robustness, "
+                        "ablation, obs, tune-pid-cmaes, report; cpu: sim2sim, eval, report "
+                        "(default cpu)")
     p.add_argument("--only", help="comma-separated phases to run (others untouched)")
     p.add_argument("--force", action="store_true", help="run the chosen phases even when done")
     p.add_argument("--time-limit-s", type=float,
