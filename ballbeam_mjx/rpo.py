@@ -41,6 +41,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from . import randomize, sensing
 from .batch_env import BatchEnv, actor_mask, actor_size, make_batch_env, rows_where
 from .config import ConfigError, TaskConfig
+from .control import pid
 from .control.base import Controller
 from .env import BallBeamEnv, EnvState, check_failure_dominates
 from .observation import IDX, PID, SIZE, actor_input
@@ -206,12 +207,11 @@ def pid_gains(log_params) -> jnp.ndarray:
 
 
 def pid_increment(gains, x, dt: float):
-    """The incremental PID law on x = [e, e', e'', ...]: Kp e' + Kp dt / Ti e + Kp Td / dt e''
-    (control/pid.py's increment, on the observation's differences)."""
-    kp, ti, td = gains[0], gains[1], gains[2]
+    """The incremental PID law (control/pid.py's :func:`~ballbeam_mjx.control.pid.law`) of
+    ``gains`` = (Kp, Ti, Td) on x = [e, e', e'', ...], the observation's differences."""
     # The actor's inputs start with PID's fields (every Subset of observation.py does).
     e, de, dde = (x[..., i] for i in range(PID.size))
-    return kp * de + kp * dt / ti * e + kp * td / dt * dde
+    return pid.law(pid.PIDGains(kp=gains[0], ti=gains[1], td=gains[2]), e, de, dde, dt)
 
 
 def pid_mean(u):

@@ -305,6 +305,38 @@ def test_pid_actor_starts_at_its_gains_and_is_the_tanh_saturated_incremental_pid
             assert abs(float(a) - want) <= 1e-5 * env.cfg.task.a_max, (scale, a, want)
 
 
+def test_the_pid_law_is_written_once_for_the_pid_controller_and_the_rl_pid_head(monkeypatch):
+    """control/pid.py's ``law`` is the one expression of the incremental PID: perturbing it
+    moves the PID controller's action and RL-PID's head mean alike (no env, no compile:
+    both paths called on hand-made arrays)."""
+    from brax.training import networks as brax_networks
+    from ballbeam_mjx.control import pid
+    dt, a_max, gains = 1.0 / 60.0, 0.05, (40.0, 1.4, 0.46)
+    mlp = brax_networks.FeedForwardNetwork(init=lambda key: {},
+                                           apply=lambda n, p, obs: jnp.zeros((2,)))
+    heads = rpo.with_actor_heads(mlp, ("mlp", "pid"), 3, dt, a_max)
+    params = heads.init(jax.random.PRNGKey(0))
+    params.update(use_pid=jnp.float32(1.0), pid=dict(
+        params["pid"], log_gains=jnp.log(jnp.asarray(gains, jnp.float32)) / rpo.PID_LOG_SCALE))
+    e, e1, e2 = 0.02, 0.015, 0.012
+    full = jnp.asarray([e, e - e1, e - 2 * e1 + e2, 0, 0, 0, 0, 0], jnp.float32)
+    ctrl = pid.make_controller(dt)
+    g = pid.PIDGains.make(*gains)
+
+    def both():
+        a, _ = ctrl.act(g, pid.PIDHistory(e1=jnp.float32(e1), e2=jnp.float32(e2)), full)
+        mean = heads.apply(None, params, {"state": full[:3]})[0]
+        return float(a), float(mean)
+
+    a, mean = both()
+    assert mean == pytest.approx(a / a_max, rel=1e-5)  # the head's mean is the law over a_max
+    plain = pid.law
+    monkeypatch.setattr(pid, "law", lambda g, e, de, dde, dt: plain(g, e, de, dde, dt) + 0.01)
+    a2, mean2 = both()
+    assert a2 == pytest.approx(a + 0.01, abs=1e-6)
+    assert mean2 == pytest.approx((a + 0.01) / a_max, rel=1e-5)
+
+
 @pytest.mark.heavy
 def test_mlp_linear_and_pid_runs_share_a_program_and_keep_their_heads(rl_env):
     """Three runs of one program, flags mlp, linear, pid: one iteration of training moves

@@ -40,11 +40,17 @@ class PIDHistory:
     e2: jnp.ndarray  # e_{k-2}
 
 
+def law(gains: PIDGains, e, de, dde, dt: float):
+    """The incremental PID law, a = Kp e' + Kp dt / Ti e + Kp Td / dt e'', on the error
+    ``e`` and its first and second differences ``de``, ``dde``: written once, evaluated by
+    the PID controller (:func:`increment`, on its error history) and by RL-PID's actor head
+    (rpo.pid_increment, on the observation's differences), so the two cannot drift apart."""
+    return gains.kp * de + gains.kp * dt / gains.ti * e + gains.kp * gains.td / dt * dde
+
+
 def increment(gains: PIDGains, e, hist: PIDHistory, dt: float):
     """One incremental-PID step: returns (a_k, new history)."""
-    de = e - hist.e1
-    dde = e - 2.0 * hist.e1 + hist.e2
-    a = gains.kp * de + gains.kp * dt / gains.ti * e + gains.kp * gains.td / dt * dde
+    a = law(gains, e, e - hist.e1, e - 2.0 * hist.e1 + hist.e2, dt)
     return a, PIDHistory(e1=e, e2=hist.e1)
 
 
