@@ -304,9 +304,9 @@ def cmd_train(args, s: Settings) -> None:
                     resume=args.resume, fresh=args.fresh, stop_after_calls=args.stop_after_calls,
                     stop_when_sr=args.stop_sr,
                     logdir=Path(args.logdir) if args.logdir else None)
-    if out["stopped"]:
+    if out.stopped:
         return
-    prov = out["provenance"]
+    prov = out.provenance
     first = ("no call left to train" if prov["compile_s"] is None  # resumed at the end
              else f"first call with compile {prov['compile_s']:.0f} s")
     print(f"done: {prov['wall_s']:.0f} s in all (training {prov['train_wall_s']:.0f} s, {first}, "

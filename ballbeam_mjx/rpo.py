@@ -358,14 +358,61 @@ def rpo_network(nets: ppo_networks.PPONetworks, alpha: float, key) -> ppo_networ
 
 
 def rpo_loss(params, normalizer_params, data: types.Transition, key, nets, cfg: TrainConfig):
-    """Brax's PPO loss on the RPO-perturbed policy; identical to PPO when alpha = 0."""
+    """Brax's PPO loss on the RPO-perturbed policy; identical to PPO when alpha = 0. Its
+    metrics are Brax's and the PPO diagnostics (:func:`loss_diagnostics`)."""
     nets_rpo = rpo_network(nets, cfg.rpo_alpha, jax.random.fold_in(key, 7))
-    return ppo_losses.compute_ppo_loss(
+    loss, metrics = ppo_losses.compute_ppo_loss(
         params, normalizer_params, data, key, nets_rpo,
         entropy_cost=cfg.entropy_cost, discounting=cfg.discounting,
         reward_scaling=cfg.reward_scaling, gae_lambda=cfg.gae_lambda,
         clipping_epsilon=cfg.clipping_epsilon, normalize_advantage=True,
         vf_coefficient=cfg.vf_coefficient)
+    return loss, {**metrics, **loss_diagnostics(params, normalizer_params, data, nets_rpo, cfg)}
+
+
+# ---- PPO diagnostics: read-only metrics of the update --------------------------------------
+DIAGNOSTICS = ("approx_kl", "clip_fraction", "explained_variance")
+
+
+def explained_variance(values, returns):
+    """1 - Var[returns - values] / Var[returns] (CleanRL's): 1 for a value function that
+    predicts the returns, 0 for one no better than their mean, below 0 for worse; NaN
+    where the returns do not vary."""
+    var = jnp.var(returns)
+    return jnp.where(var > 0, 1.0 - jnp.var(returns - values) / var, jnp.nan)
+
+
+def ppo_diagnostics(log_ratio, values, returns, clipping_epsilon: float) -> dict:
+    """CleanRL's diagnostics of a PPO minibatch from its log importance ratios, the value
+    predictions and their targets: approximate KL ((ratio - 1) - log ratio, an unbiased,
+    non-negative estimator of KL(old || new)), the share of ratios outside the clip
+    (|ratio - 1| > epsilon) and the value function's explained variance."""
+    ratio = jnp.exp(log_ratio)
+    return {"approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
+            "clip_fraction": jnp.mean((jnp.abs(ratio - 1.0) > clipping_epsilon).astype(jnp.float32)),
+            "explained_variance": explained_variance(values, returns)}
+
+
+def loss_diagnostics(params, normalizer_params, data: types.Transition, nets_rpo, cfg: TrainConfig):
+    """:func:`ppo_diagnostics` of what Brax's loss computes but does not return: the ratio
+    of the (RPO-perturbed, as CleanRL's RPO) policy it clips, the critic's values and
+    their GAE targets, recomputed as it does (time first) on stop-gradient parameters, so
+    the gradient is the loss's alone and the training unchanged."""
+    params = jax.lax.stop_gradient(params)
+    data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data)
+    extras, value = data.extras, nets_rpo.value_network.apply
+    logits = nets_rpo.policy_network.apply(normalizer_params, params.policy, data.observation)
+    log_ratio = (nets_rpo.parametric_action_distribution.log_prob(
+        logits, extras["policy_extras"]["raw_action"]) - extras["policy_extras"]["log_prob"])
+    values = value(normalizer_params, params.value, data.observation)
+    last = jax.tree_util.tree_map(lambda x: x[-1], data.next_observation)
+    truncation = extras["state_extras"]["truncation"]
+    returns, _ = ppo_losses.compute_gae(
+        truncation=truncation, termination=(1 - data.discount) * (1 - truncation),
+        rewards=data.reward * cfg.reward_scaling, values=values,
+        bootstrap_value=value(normalizer_params, params.value, last),
+        lambda_=cfg.gae_lambda, discount=cfg.discounting)
+    return ppo_diagnostics(log_ratio, values, returns, cfg.clipping_epsilon)
 
 
 def make_optimizer(cfg: TrainConfig):
@@ -527,7 +574,8 @@ def update(cfg: TrainConfig, gradient_update: Callable, ts: TrainState, normaliz
 
 
 # ---- one iteration: collect, then update ----------------------------------------------------
-LOSS_METRICS = ("total_loss", "policy_loss", "v_loss", "entropy_loss", "policy_dist_mean_std")
+LOSS_METRICS = ("total_loss", "policy_loss", "v_loss", "entropy_loss",
+                "policy_dist_mean_std") + DIAGNOSTICS  # means over epochs x minibatches
 
 
 def iterate(cfg: TrainConfig, task: TaskConfig, nets: ppo_networks.PPONetworks,

@@ -8,8 +8,10 @@ that blocks the next one (a PID file alone would leave a stale claim to guess ab
 file itself stays (removing it could let two processes lock two different files); it
 holds the holder's PID and command, read only to name the other process in the refusal.
 
-``hold`` nests: a job that holds its run directory can write a table there (which holds
-the table's folder) without locking itself out.
+A job holds its run directory once, for all it does there; the functions it calls that
+write there check the hold (:func:`require`). ``hold`` nests: a job that holds its run
+directory can write a table there (which holds the table's folder) without locking itself
+out.
 """
 
 from __future__ import annotations
@@ -90,3 +92,12 @@ def hold(directory: Optional[Path], wait_s: float = 0.0,
         _held[d][1] -= 1
         if _held[d][1] == 0:
             os.close(_held.pop(d)[0])  # closing the last descriptor releases the lock
+
+
+def require(directory: Optional[Path]) -> None:
+    """Refuse to touch ``directory`` unless this process holds it (None: nothing to hold).
+    One job holds its run directory once, around all it does there (experiments/train.run,
+    the ablation's and the bench's groups); what works inside (training.train, clear_run)
+    checks the hold instead of taking it again."""
+    if directory is not None and Path(directory).resolve() not in _held:
+        raise RuntimeError(f"{directory} is not held: wrap the work in runlock.hold(run_dir)")

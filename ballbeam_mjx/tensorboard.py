@@ -1,6 +1,7 @@
 """TensorBoard event files of a training run, one scalar per metric and iteration: every
-loss term, the return, the failure rate, the curriculum's e_goal, and the monitoring SR
-once per call. Tags are ``run<i>/<metric>``; run i is variant-major, seed-minor
+loss term, the PPO diagnostics (approximate KL, clip fraction, explained variance:
+rpo.DIAGNOSTICS), the return, the failure rate, the curriculum's e_goal, and the
+monitoring SR once per call. Tags are ``run<i>/<metric>``; run i is variant-major, seed-minor
 (training.Runs).
 
 Use as a progress callback: ``training.train(..., progress_fn=TensorBoard(logdir, cfg))``

@@ -148,7 +148,8 @@ def shard_runs(tree, n_runs: int):
 
 
 HISTORY_KEYS = ("env_steps", "reward_per_step", "episode_return", "eval_sr", "eval_se_mm",
-                "eval_cont_s", "failure_rate", "wall_s", "train_call_s", "eval_call_s")
+                "eval_cont_s", "failure_rate", "wall_s", "train_call_s", "eval_call_s"
+                ) + rpo.DIAGNOSTICS
 
 
 class TrainResult(NamedTuple):
@@ -227,7 +228,13 @@ def _monitor(env, controller, cfg: EvalConfig, caps) -> Callable:
 
 
 def _start(tr: rpo.Trainer, runs: Runs, loop: Loop, meta: dict):
-    """(first call, state, history): fresh, or restored from the newest checkpoint."""
+    """(first call, state, history): fresh, or restored from the newest checkpoint. A
+    fresh start never overwrites a run directory's checkpoints."""
+    if loop.resume and loop.run_dir is None:
+        raise ConfigError("resume needs a run directory")
+    if not loop.resume and loop.run_dir is not None and checkpoint.steps(loop.run_dir):
+        raise ConfigError(f"{loop.run_dir} already holds checkpoints: pass --resume to "
+                          "continue that run or --fresh to start over")
     v_init = jax.jit(jax.vmap(tr.init))
     args = (runs.keys, runs.caps, runs.masks, runs.actor, runs.frames, runs.pid_start)
     if not loop.resume:
@@ -244,6 +251,9 @@ def _record(history: dict, ts, metrics, mon: dict, t_start: float, dt_call: floa
         [float(x) for x in np.asarray(metrics["reward_per_step"]).mean(1)])
     history["episode_return"].append([float(x) for x in last["episode_return"]])
     history["failure_rate"].append([float(x) for x in last["failure_rate"]])
+    for key in rpo.DIAGNOSTICS:  # the call's mean; absent from histories of older runs
+        history.setdefault(key, []).append(
+            [float(x) for x in np.asarray(metrics[key]).mean(1)])
     for key, name in (("eval_sr", "SR"), ("eval_se_mm", "SE_mm"), ("eval_cont_s", "CONT_s")):
         history.setdefault(key, []).append([float(x) for x in mon[name]])
     history["wall_s"].append(time.time() - t_start)
@@ -264,14 +274,10 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
     one vmapped program. After each jitted call of ``cfg.iterations_per_call`` iterations
     the policy is evaluated on ``monitor_cfg`` and ``progress_fn(call, metrics, sr,
     history)`` is called (metrics: per run and iteration); checkpoints every
-    ``cfg.checkpoint_every`` calls and at the end. The run directory is held (runlock)
-    for the whole training: a second process on it is refused at once."""
-    with runlock.hold(loop.run_dir):
-        return _train(env_cfg, cfg, variants, monitor_cfg, progress_fn, loop)
-
-
-def _train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
-           monitor_cfg: EvalConfig, progress_fn: Optional[Callable], loop: Loop) -> TrainResult:
+    ``cfg.checkpoint_every`` calls and at the end. The caller holds the run directory
+    (``with runlock.hold(loop.run_dir)``, so a second process on it is refused at once)
+    for as long as its job works there, this training and what it writes after."""
+    runlock.require(loop.run_dir)
     t_start = time.time()
     cfg = dataclasses.replace(cfg, curriculum=variants[0].curriculum, actors=actors(variants),
                               history=max(v.history for v in variants)).validate()
@@ -280,11 +286,6 @@ def _train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant]
     runs = make_runs(env, cfg, variants)
     meta = {"config": {"env": to_dict(env.cfg), "train": to_dict(cfg),
                        "variants": to_dict(list(variants))}, "seeds": runs.seeds}
-    if loop.resume and loop.run_dir is None:
-        raise ConfigError("resume needs a run directory")
-    if not loop.resume and loop.run_dir is not None and checkpoint.steps(loop.run_dir):
-        raise ConfigError(f"{loop.run_dir} already holds checkpoints: pass --resume to "
-                          "continue that run or --fresh to start over")
     start, ts, history = _start(tr, runs, loop, meta)
     if finished(history, loop):
         start = cfg.num_calls  # resumed after the stop: nothing left to train

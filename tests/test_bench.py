@@ -2,6 +2,7 @@
 
 import json
 import time
+from types import SimpleNamespace
 
 import jax
 
@@ -9,6 +10,7 @@ import pytest
 
 from ballbeam_mjx import rpo
 from ballbeam_mjx.experiments import bench, presets
+from ballbeam_mjx.experiments.train import Evaluated
 from ballbeam_mjx.config import EnvConfig, EvalConfig
 
 
@@ -81,7 +83,7 @@ def test_time_to_solve_stops_at_the_solving_evaluation(tmp_path, monkeypatch):
                 "eval_call_s": [0.003, 0.002], "env_steps": [10.0, 20.0],
                 "eval_sr": [[50.0] * n, [100.0] * n]}
         time.sleep(0.2)  # the final evaluation, checkpoint and plots
-        return {"history": hist, "compile_s": 0.01}
+        return Evaluated(SimpleNamespace(history=hist, compile_s=0.01, stopped=False))
 
     monkeypatch.setattr(bench, "train_and_evaluate", fake_run)
     train = rpo.TrainConfig(num_envs=16, hidden=(16,), num_seeds=1)

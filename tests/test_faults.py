@@ -277,7 +277,7 @@ def test_fault_campaign_resumes_bitwise_and_leaves_no_damaged_file(tmp_path, cap
     if full_disk_after == len(events):
         _full_disk(cut)
     # Without --resume the checkpoints are never overwritten silently (refused at once).
-    with pytest.raises(ConfigError, match="--resume"):
+    with pytest.raises(ConfigError, match="--resume"), runlock.hold(cut):
         training.train(EnvConfig(), presets.TRAIN["smoke"], [training.Variant()], EvalConfig(),
                        loop=training.Loop(run_dir=cut))
     out = _ok(_train(cut, "--resume"))
@@ -305,7 +305,10 @@ def test_fault_campaign_resumes_bitwise_and_leaves_no_damaged_file(tmp_path, cap
     # --fresh removes the earlier run's checkpoints and results before it starts.
     from ballbeam_mjx.experiments.train import clear_run
     (whole / "stale.txt").write_text("kept")  # not ours: left alone
-    clear_run(whole)
+    with pytest.raises(RuntimeError, match="not held"):
+        clear_run(whole)  # only under the run's lock
+    with runlock.hold(whole):
+        clear_run(whole)
     assert sorted(p.name for p in whole.iterdir()) == sorted([runlock.LOCK_NAME, "stale.txt"])
 
 

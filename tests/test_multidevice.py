@@ -22,7 +22,7 @@ DEVICES = 2
 SCRIPT = textwrap.dedent("""
     import dataclasses, json, sys
     import jax
-    from ballbeam_mjx import training
+    from ballbeam_mjx import runlock, training
     from ballbeam_mjx.config import EnvConfig, EvalConfig
     from ballbeam_mjx.experiments import presets, train
     smoke = presets.TRAIN["smoke"]
@@ -33,16 +33,18 @@ SCRIPT = textwrap.dedent("""
     training.chunk_program = lambda *a: programs.append(chunk_program(*a)) or programs[-1]
 
     def run(name, variants, **loop):
-        out = train.train_and_evaluate(EnvConfig(), cfg, variants, EvalConfig(episodes=4, duration_s=0.5),
-                                       training.Loop(run_dir=sys.argv[1] + name, **loop),
-                                       log=lambda *a: None)
-        if out["stopped"]:
+        with runlock.hold(sys.argv[1] + name):
+            out = train.train_and_evaluate(EnvConfig(), cfg, variants,
+                                           EvalConfig(episodes=4, duration_s=0.5),
+                                           training.Loop(run_dir=sys.argv[1] + name, **loop),
+                                           log=lambda *a: None)
+        if out.stopped:
             return None
-        sharding = jax.tree_util.tree_leaves(out["result"].ts.params)[0].sharding
+        sharding = jax.tree_util.tree_leaves(out.result.ts.params)[0].sharding
         return {"n_shards": len(sharding.device_set), "calls": cfg.num_calls,
                 "compiles": programs[-1]._cache_size(),
-                "rows": [[r["SE_mm"]["per_seed"], r["CLIT_s"]["per_seed"]] for r in out["rows"]],
-                "reward": out["history"]["reward_per_step"]}
+                "rows": [[r["SE_mm"]["per_seed"], r["CLIT_s"]["per_seed"]] for r in out.rows],
+                "reward": out.history["reward_per_step"]}
 
     sharded = run("sharded", variants)
     alone = [run(f"alone{i}", [v]) for i, v in enumerate(variants)]

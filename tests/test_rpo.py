@@ -27,11 +27,18 @@ def rl_env():
 
 
 @pytest.fixture(scope="module")
-def batch(rl_env):
-    """One unroll of the untrained policy, as the loss sees it ([envs, T])."""
+def first_iteration(rl_env):
+    """The smoke trainer, its state after one training iteration and that iteration's metrics."""
     t = rpo.make_trainer(rl_env, SMOKE)
     ts = jax.jit(t.init)(jax.random.PRNGKey(0))
-    ts, _ = jax.jit(t.iterate)(ts)  # normaliser has statistics
+    ts, metrics = jax.jit(t.iterate)(ts)
+    return t, ts, metrics
+
+
+@pytest.fixture(scope="module")
+def batch(rl_env, first_iteration):
+    """One unroll of the untrained policy, as the loss sees it ([envs, T])."""
+    t, ts, _ = first_iteration  # normaliser has statistics
 
     # Re-collect with the trainer's own unroll by running one more iteration's collection:
     # the simplest faithful batch is a Transition built from real env steps.
@@ -98,7 +105,7 @@ def _hand_ppo(logits, values, bootstrap, data, cfg):
     rho = np.exp(_hand_log_prob(logits, raw, cfg) - f(data.extras["policy_extras"]["log_prob"]))
     eps = cfg.clipping_epsilon
     policy_loss = -np.mean(np.minimum(rho * adv, np.clip(rho, 1 - eps, 1 + eps) * adv))
-    return policy_loss, 0.5 * cfg.vf_coefficient * np.mean((vs - v) ** 2)
+    return policy_loss, 0.5 * cfg.vf_coefficient * np.mean((vs - v) ** 2), vs
 
 
 def _off_policy(data, key):
@@ -134,15 +141,42 @@ def test_rpo_loss_is_the_hand_written_ppo_loss_on_its_perturbed_policy(batch, al
     time_major = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data.observation)
     logits = jnp.swapaxes(nets.policy_network.apply(ts.normalizer, ts.params.policy,
                                                     time_major), 0, 1)  # as the loss draws z
-    policy_loss, v_loss = _hand_ppo(logits, *_critic(t, ts, data), data, cfg)
-    rho = np.exp(_hand_log_prob(logits, data.extras["policy_extras"]["raw_action"], cfg)
-                 - np.asarray(data.extras["policy_extras"]["log_prob"]))
-    eps = cfg.clipping_epsilon
+    values, bootstrap = _critic(t, ts, data)
+    policy_loss, v_loss, returns = _hand_ppo(logits, values, bootstrap, data, cfg)
+    log_rho = (_hand_log_prob(logits, data.extras["policy_extras"]["raw_action"], cfg)
+               - np.asarray(data.extras["policy_extras"]["log_prob"], np.float64))
+    rho, eps = np.exp(log_rho), cfg.clipping_epsilon
     assert (rho < 1 - eps).any() and (rho > 1 + eps).any()  # both sides of the clip
     assert float(m["policy_loss"]) == pytest.approx(policy_loss, rel=1e-4, abs=1e-6)
     assert float(m["v_loss"]) == pytest.approx(v_loss, rel=1e-4)
+    # The PPO diagnostics, written out as CleanRL computes them
+    assert float(m["approx_kl"]) == pytest.approx(np.mean(rho - 1 - log_rho), rel=1e-3, abs=1e-6)
+    assert float(m["clip_fraction"]) == pytest.approx(np.mean(np.abs(rho - 1) > eps), abs=0.02)
+    ev = 1 - np.var(returns - np.asarray(values, np.float64)) / np.var(returns)
+    assert float(m["explained_variance"]) == pytest.approx(ev, rel=1e-3, abs=1e-4)
     assert float(loss) == pytest.approx(float(m["policy_loss"] + m["v_loss"] + m["entropy_loss"]),
                                         rel=1e-6)
+
+
+def test_the_ppo_diagnostics_are_in_a_training_iterations_metrics(first_iteration):
+    """Approximate KL, clip fraction and explained variance come out of one smoke training
+    iteration, finite and in their ranges (KL >= 0, a share in [0, 1], EV <= 1)."""
+    _, _, metrics = first_iteration
+    got = {k: float(metrics[k]) for k in rpo.DIAGNOSTICS}
+    assert all(np.isfinite(v) for v in got.values()), got
+    assert got["approx_kl"] >= 0 and 0 <= got["clip_fraction"] <= 1
+    assert got["explained_variance"] <= 1
+
+
+def test_explained_variance_is_one_for_the_returns_and_zero_for_a_constant():
+    returns = jnp.asarray(np.random.default_rng(0).normal(1.0, 2.0, (16, 8)), jnp.float32)
+    assert float(rpo.explained_variance(returns, returns)) == 1.0
+    constant = jnp.full_like(returns, 3.7)
+    assert float(rpo.explained_variance(constant, returns)) == pytest.approx(0.0, abs=1e-6)
+    noisy = returns + 0.5 * jnp.asarray(np.random.default_rng(1).normal(size=(16, 8)), jnp.float32)
+    assert 0 < float(rpo.explained_variance(noisy, returns)) < 1
+    on_policy = rpo.ppo_diagnostics(jnp.zeros((16, 8)), returns, returns, 0.2)
+    assert float(on_policy["approx_kl"]) == 0.0 and float(on_policy["clip_fraction"]) == 0.0
 
 
 def test_the_hand_log_prob_is_the_rollouts(batch):

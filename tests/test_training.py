@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ballbeam_mjx import checkpoint, training
+from ballbeam_mjx import checkpoint, rpo, runlock, training
 from ballbeam_mjx.config import ConfigError, EnvConfig, EvalConfig
 from ballbeam_mjx.experiments import presets
 
@@ -86,16 +86,25 @@ def test_training_stops_once_the_monitor_says_solved(tmp_path, monkeypatch):
 
     monkeypatch.setattr(training, "_monitor", fake_monitor)
     cfg = dataclasses.replace(presets.TRAIN["smoke"], total_env_steps=768)  # 6 calls
-    run_dir = tmp_path / "run"
+    run_dir, lines = tmp_path / "run", []
     out = train.run(EnvConfig(), cfg, training.Variant(), EvalConfig(episodes=4, duration_s=0.5),
                     run_dir, train.Outputs(table=run_dir / "table1.json",
                                            policy=run_dir / "rl_full.msgpack"),
-                    stop_when_sr=STOP, log=lambda *a: None)
+                    stop_when_sr=STOP, log=lines.append)
     per_call = cfg.iterations_per_call * cfg.steps_per_iteration
     assert cfg.num_calls == 6 and seen == [per_call, 2 * per_call]
-    assert not out["stopped"] and max(checkpoint.steps(run_dir)) == 2
+    assert isinstance(out, train.Evaluated) and not out.stopped
+    assert max(checkpoint.steps(run_dir)) == 2
     row = json.loads((run_dir / "table1.json").read_text())["rows"][0]
     assert row["env_steps_per_seed"] == 2 * per_call and (run_dir / "rl_full.msgpack").exists()
+    # The written row names its policy file; the returned rows were not changed to say so.
+    assert row["policy"].endswith("rl_full.msgpack") and "policy" not in out.rows[0]
+    # The PPO diagnostics: per call in the history, in each progress line.
+    for key in rpo.DIAGNOSTICS:
+        assert len(out.history[key]) == 2 and np.isfinite(out.history[key]).all(), key
+    progress = [x for x in lines if x.startswith("[")]
+    assert len(progress) == 2 and all(" KL " in x and " clip " in x and " EV " in x
+                                      for x in progress)
     # Resumed after the stop (killed while writing, say): nothing more is trained, the
     # final evaluation and the outputs are the same.
     policy = (run_dir / "rl_full.msgpack").read_bytes()
@@ -104,8 +113,8 @@ def test_training_stops_once_the_monitor_says_solved(tmp_path, monkeypatch):
                                              policy=run_dir / "rl_full.msgpack"),
                       resume=True, stop_when_sr=STOP, log=lambda *a: None)
     assert seen == [per_call, 2 * per_call] and max(checkpoint.steps(run_dir)) == 2
-    assert [{k: r[k] for k in ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")} for r in again["rows"]] \
-        == [{k: r[k] for k in ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")} for r in out["rows"]]
+    assert [{k: r[k] for k in ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")} for r in again.rows] \
+        == [{k: r[k] for k in ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")} for r in out.rows]
     assert (run_dir / "rl_full.msgpack").read_bytes() == policy
 
 
@@ -122,3 +131,15 @@ def test_a_run_ends_when_solved_or_on_a_plateau():
     rising = hist([100.0, 50.0], [100.0, 50.0], [100.0, 50.0 + gain])
     assert not training.finished(rising, loop)
     assert not training.finished(stalled, training.Loop(stop_when_sr=100.0))  # no plateau rule
+
+
+def test_training_in_a_run_directory_needs_the_jobs_hold(tmp_path):
+    """The job takes its run directory's lock once; training there without it is refused
+    before anything is built or written."""
+    loop = training.Loop(run_dir=tmp_path / "run")
+    with pytest.raises(RuntimeError, match="not held"):
+        training.train(EnvConfig(), presets.TRAIN["smoke"], [training.Variant()], EvalConfig(),
+                       loop=loop)
+    assert not (tmp_path / "run").exists()
+    with runlock.hold(loop.run_dir):
+        runlock.require(loop.run_dir)  # held: passes

@@ -26,7 +26,7 @@ from ballbeam_mjx.config import REPO_ROOT
 SCRIPT = """
 import dataclasses, sys
 import flax.serialization, jax
-from ballbeam_mjx import training
+from ballbeam_mjx import runlock, training
 from ballbeam_mjx.config import EnvConfig, EvalConfig
 from ballbeam_mjx.experiments import presets
 cfg = dataclasses.replace(presets.TRAIN["smoke"], total_env_steps=512)  # 4 calls
@@ -34,9 +34,11 @@ assert cfg.num_calls == 4
 # No monitoring evaluation (a second large compile under these flags): a constant reading.
 training._monitor = lambda env, ctrl, mcfg, caps: (
     lambda ts: {k: [0.0] * caps.shape[0] for k in training.MONITOR_KEYS})
-run = lambda d, **kw: training.train(EnvConfig(), cfg, [training.Variant()],
-                                     EvalConfig(episodes=2, duration_s=0.1),
-                                     loop=training.Loop(run_dir=sys.argv[1] + d, **kw))
+def run(d, **kw):
+    with runlock.hold(sys.argv[1] + d):
+        return training.train(EnvConfig(), cfg, [training.Variant()],
+                              EvalConfig(episodes=2, duration_s=0.1),
+                              loop=training.Loop(run_dir=sys.argv[1] + d, **kw))
 whole = run("/whole")
 assert run("/cut", stop_after_calls=2).stopped
 cut = run("/cut", resume=True)

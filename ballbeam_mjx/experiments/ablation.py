@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from .. import observation, results, rpo, training
+from .. import observation, results, rpo, runlock, training
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import ABLATION_CAPS, PAPER_CURRICULUM, PID_CAPS
 from ..design import pid_search
@@ -181,14 +181,15 @@ def run(conditions, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, eval_cfg: Ev
         log(f"== RL, {[(c.obs, c.v_max) for c in group]}, curriculum {group[0].curriculum}")
         sub = group[0].obs if len({c.obs for c in group}) == 1 else "subsets"
         run_dir = Path(run_root) / f"{sub}_obs"
-        clear_run(run_dir)
-        out = train_and_evaluate(env_cfg, train_cfg, group, eval_cfg,
-                                 dataclasses.replace(stop, run_dir=run_dir), log=log,
-                                 show_rows=False)
-        if policy_dir is not None:
-            export_policies(out, [Path(policy_dir) / policy_file_name(table_name, v) for v in group])
-        for cond, row, example in zip(group, out["rows"], out["examples"]):
-            rows.append(_annotate(dict(row, provenance=out["provenance"]), cond))
+        with runlock.hold(run_dir):
+            clear_run(run_dir)
+            out = train_and_evaluate(env_cfg, train_cfg, group, eval_cfg,
+                                     dataclasses.replace(stop, run_dir=run_dir), log=log,
+                                     show_rows=False)
+        trained = out.rows if policy_dir is None else export_policies(
+            out, [Path(policy_dir) / policy_file_name(table_name, v) for v in group])
+        for cond, row, example in zip(group, trained, out.examples):
+            rows.append(_annotate(dict(row, provenance=out.provenance), cond))
             panels.append((cond.name, example))
     prov = results.provenance({"conditions": list(conditions), "env": env_cfg,
                                "train": train_cfg, "eval": eval_cfg},

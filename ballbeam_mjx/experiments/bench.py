@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import results, rpo, training
+from .. import results, rpo, runlock, training
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..control import pid
 from ..env import BallBeamEnv
@@ -239,17 +239,18 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
     t0, load_start = time.time(), _load()
     loop = training.Loop(run_dir=Path("runs") / f"bench_solve_{cfg.num_seeds}",
                          stop_when_sr=stop_sr, overlap_compile=overlap_compile)
-    clear_run(loop.run_dir)
-    out = train_and_evaluate(env_cfg, cfg, [training.Variant("full")], eval_cfg,
-                             loop, log=log)
-    wall_all, hist = time.time() - t0, out["history"]
+    with runlock.hold(loop.run_dir):
+        clear_run(loop.run_dir)
+        out = train_and_evaluate(env_cfg, cfg, [training.Variant("full")], eval_cfg,
+                                 loop, log=log)
+    wall_all, hist = time.time() - t0, out.history
     solved = bool(hist["eval_sr"]) and min(hist["eval_sr"][-1]) >= (stop_sr or SOLVED_SR)
     wall = hist["wall_s"][-1] if solved else None
     tr_s, ev_s = hist["train_call_s"], hist["eval_call_s"]
-    row = out["rows"][0] if out.get("rows") else None
+    row = out.rows[0] if out.rows else None
     final = lambda k: row[k]["mean"] if row else None
-    d = {"wall_s": wall, "solved": solved, "seeds": cfg.seeds, "compile_s": out["compile_s"],
-         "wall_without_compile_s": (wall - out["compile_s"]) if solved else None,
+    d = {"wall_s": wall, "solved": solved, "seeds": cfg.seeds, "compile_s": out.compile_s,
+         "wall_without_compile_s": (wall - out.compile_s) if solved else None,
          "calls": len(tr_s), "training_s": sum(tr_s[1:]), "evaluations_s": sum(ev_s),
          "eval_call_median_s": float(np.median(ev_s[1:] or ev_s)),
          "other_s": (wall - sum(tr_s) - sum(ev_s)) if solved else None,

@@ -10,7 +10,7 @@ import re
 import shutil
 import time
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import Callable, NamedTuple, Optional, Sequence
 
 import jax
 import numpy as np
@@ -39,6 +39,9 @@ def progress_printer(cfg: rpo.TrainConfig, n_runs: int, log=print) -> Callable:
             f"  reward/step {np.mean(history['reward_per_step'][-1]):7.3f}"
             f"  ep return {np.mean(m['episode_return']):8.2f}"
             f"  fail {100 * np.mean(m['failure_rate']):5.1f}%  e_goal {float(m['e_goal'][0]):.2f}"
+            f"  KL {np.mean(history['approx_kl'][-1]):.2e}"
+            f" clip {100 * np.mean(history['clip_fraction'][-1]):4.1f}%"
+            f" EV {np.mean(history['explained_variance'][-1]):5.2f}"
             f"  eval SR {np.mean(sr):5.1f}% (per run {' '.join(f'{x:.0f}' for x in sr)};"
             f" SE {np.mean(history['eval_se_mm'][-1]):.1f} mm, CONT {np.mean(history['eval_cont_s'][-1]):.2f} s;"
             f" {history['eval_call_s'][-1]:.1f} s)  at {history['wall_s'][-1]:.0f} s")
@@ -140,19 +143,43 @@ def run_provenance(res: training.TrainResult, variants: Sequence[training.Varian
     return prov
 
 
+class Evaluated(NamedTuple):
+    """What :func:`train_and_evaluate` returns, as Brax's ``train()`` returns (make_policy,
+    params, metrics): the training result and, unless it stopped early (``stopped``), the
+    evaluation of every run."""
+
+    result: training.TrainResult  # the trained state, history, env, config and runs
+    rows: tuple = ()  # one table row per variant (results.key_row), its seeds' metrics
+    provenance: Optional[dict] = None  # the rows' (run_provenance)
+    example_index: Optional[int] = None  # the evaluation episode the examples show
+    examples: tuple = ()  # per variant, that episode's trace of its first seed
+
+    @property
+    def stopped(self) -> bool:
+        """Ended by stop_after_calls: a checkpoint holds the state, nothing was evaluated."""
+        return self.result.stopped
+
+    @property
+    def history(self) -> dict:
+        return self.result.history
+
+    @property
+    def compile_s(self) -> Optional[float]:
+        return self.result.compile_s
+
+
 def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
                        variants: Sequence[training.Variant], eval_cfg: EvalConfig,
                        loop: training.Loop = training.Loop(), logdir: Optional[Path] = None,
-                       log=print, show_rows: bool = True) -> dict:
+                       log=print, show_rows: bool = True) -> Evaluated:
     """Train one group of variants, evaluate every run; nothing is written but checkpoints
-    and TensorBoard events. Returns rows, history, provenance, examples, the result.
-    ``show_rows``: log the rows' table (a caller that shows them itself says no)."""
+    and TensorBoard events. ``show_rows``: log the rows' table (a caller that shows them
+    itself says no). With ``loop.run_dir``, the caller holds it (runlock.hold)."""
     t0 = time.time()
     res = train_runs(env_cfg, train_cfg, variants, eval_cfg, loop, logdir, log)
-    out = {"result": res, "history": res.history, "compile_s": res.compile_s, "stopped": res.stopped}
     if res.stopped:
         log("stopping early as asked; continue with --resume")
-        return out
+        return Evaluated(res)
     if len(res.history["eval_sr"]) < res.cfg.num_calls and res.history["eval_sr"]:
         why = [f"monitoring SR >= {loop.stop_when_sr:g}%"] if loop.stop_when_sr is not None else []
         why += [f"no gain of {training.PLATEAU_GAIN:g} SR points in {loop.plateau_calls} calls"
@@ -163,17 +190,18 @@ def train_and_evaluate(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig,
     prov = run_provenance(res, variants, t0, eval_cfg, eval_wall_s=round(eval_wall, 2))
     if show_rows:
         log(results.format_table(rows))
-    return dict(out, rows=rows, provenance=prov, example_index=k, examples=examples)
+    return Evaluated(res, tuple(rows), prov, k, tuple(examples))
 
 
 def clear_run(run_dir: Path) -> None:
-    """``--fresh``: the run directory's checkpoints and the results an earlier run left."""
+    """``--fresh``: the run directory's checkpoints and the results an earlier run left.
+    The caller holds the directory (runlock.hold): never under a run still going."""
     run_dir = Path(run_dir)
-    with runlock.hold(run_dir):  # never under a run that is still going
-        checkpoint.clear(run_dir)
-        for pattern in RUN_OUTPUTS:
-            for p in run_dir.glob(pattern):
-                shutil.rmtree(p) if p.is_dir() else p.unlink()
+    runlock.require(run_dir)
+    checkpoint.clear(run_dir)
+    for pattern in RUN_OUTPUTS:
+        for p in run_dir.glob(pattern):
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,19 +234,21 @@ def write_policies(res: training.TrainResult, paths: Sequence[Path], prov: dict)
         export_policy(path, env_cfg, res.cfg, params, res.runs.seeds, prov)
 
 
-def export_policies(out: dict, paths: Sequence[Path]) -> None:
-    """One policy file per variant (its seeds stacked), and each row's ``policy`` key: the
-    file, relative to the repository, so every RL row can be re-evaluated (make eval)."""
-    write_policies(out["result"], paths, out["provenance"])
-    for row, path in zip(out["rows"], paths):
-        row["policy"] = to_dict(Path(path).resolve())
+def export_policies(out: Evaluated, paths: Sequence[Path]) -> list[dict]:
+    """One policy file per variant (its seeds stacked); returns the rows, each with its
+    ``policy`` key: the file, relative to the repository, so every RL row can be
+    re-evaluated (make eval). ``out`` is left as it was."""
+    write_policies(out.result, paths, out.provenance)
+    return [dict(row, policy=to_dict(Path(path).resolve()))
+            for row, path in zip(out.rows, paths, strict=True)]
 
 
-def write_outputs(out: dict, eval_cfg: EvalConfig, where: Outputs, table_name: str = "table1") -> None:
+def write_outputs(out: Evaluated, eval_cfg: EvalConfig, where: Outputs,
+                  table_name: str = "table1") -> None:
     """The policy file, the table row and the figures of a finished run."""
-    res, rows, prov = out["result"], out["rows"], out["provenance"]
+    res, rows, prov = out.result, list(out.rows), out.provenance
     if where.policy is not None:
-        export_policies(out, [where.policy])
+        rows = export_policies(out, [where.policy])
     if where.table is not None:
         results.write_table(where.table, table_name, rows, eval_cfg, res.env.cfg.task.p_g, prov)
     hist = res.history
@@ -228,22 +258,23 @@ def write_outputs(out: dict, eval_cfg: EvalConfig, where: Outputs, table_name: s
                              f"RPO, {rows[0]['name']}, {res.runs.n} run(s)")
     if where.timeseries is not None:
         plots.timeseries([(f"{r['name']}, seed {res.runs.seeds[0]}", ex)
-                          for r, ex in zip(rows, out["examples"])], res.env.cfg.task.dt,
-                         where.timeseries, f"RL policy on evaluation episode {out['example_index']}")
+                          for r, ex in zip(rows, out.examples)], res.env.cfg.task.dt,
+                         where.timeseries, f"RL policy on evaluation episode {out.example_index}")
 
 
 def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, variant: training.Variant,
         eval_cfg: EvalConfig, run_dir: Path, where: Outputs, resume: bool = False,
         fresh: bool = False, stop_after_calls: Optional[int] = None,
         stop_when_sr: Optional[float] = None, logdir: Optional[Path] = None,
-        log=print) -> dict:
+        log=print) -> Evaluated:
     """The ``make train`` job: one variant's seeds, then its row, policy and figures.
     ``stop_when_sr``: end training once every seed's monitoring SR reaches it (the final
     evaluation still runs). TensorBoard events go to ``logdir`` (default: the run
     directory's tensorboard/).
 
-    The run directory is held for the whole job (runlock: a second process is refused at
-    once), and every output folder is checked writable before the first training call.
+    The run directory is held for the whole job, here and only here (runlock: a second
+    process is refused at once; clearing and training require the hold), and every output
+    folder is checked writable before the first training call.
     ``resume`` continues from the newest complete checkpoint; from the final one (a run
     killed in its evaluation or while writing) it evaluates and writes again."""
     if resume and not Path(run_dir).is_dir():  # said before any folder is made
@@ -258,6 +289,6 @@ def run(env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, variant: training.Varian
                              stop_when_sr=stop_when_sr)
         out = train_and_evaluate(env_cfg, train_cfg, [variant], eval_cfg, loop,
                                  logdir=logdir, log=log)
-        if not out["stopped"]:
+        if not out.stopped:
             write_outputs(out, eval_cfg, where)
     return out
