@@ -28,9 +28,7 @@ serves any wrapper stack, since the adapter only reshapes what ``BallBeamEnv`` c
 
 from __future__ import annotations
 
-import dataclasses
-import math
-from typing import Optional, Union
+from typing import Union
 
 import jax
 import jax.numpy as jnp
@@ -38,7 +36,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .config import ConfigError, EnvConfig
+from .config import EnvConfig
 from .env import BallBeamEnv, EnvState, reward_terms
 from .observation import IDX, SIZE
 
@@ -124,64 +122,3 @@ class BraxBallBeam(Env):
     @property
     def backend(self) -> str:
         return "mjx"
-
-
-# ---- the stock trainer's config ---------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class BraxPPOConfig:
-    """Arguments of stock ``ppo.train`` on this adapter (per seed), mirroring
-    rpo.TrainConfig's defaults; experiments/brax_ppo.py runs it, experiments/presets.py
-    holds its sizes.
-
-    One training step collects ``batch_size * num_minibatches`` unrolls of ``unroll_length``
-    steps; with batch_size * num_minibatches = num_envs that is one unroll per env, as in
-    rpo.py's iteration."""
-
-    num_timesteps: int = 20_971_520  # per seed: Table I's budget, the RL row's exact 160 x 4096 x 32
-    num_envs: int = 4096
-    unroll_length: int = 32
-    batch_size: int = 256
-    num_minibatches: int = 16
-    num_updates_per_batch: int = 4
-    episode_length: Optional[int] = None  # None: the task's (5 s = 300 steps)
-    learning_rate: float = 3e-4
-    entropy_cost: float = 1e-3
-    discounting: float = 0.99
-    gae_lambda: float = 0.95
-    clipping_epsilon: float = 0.2
-    reward_scaling: float = 0.1
-    max_grad_norm: float = 1.0
-    init_noise_std: float = 0.3  # initial std of the pre-tanh Gaussian (rpo.py's)
-    hidden: tuple[int, ...] = (256, 256)
-    # ppo.train's epochs (pmapped calls; it calls this num_evals - 1). One: its second call
-    # compiles the epoch again (measured on the CPU: 38 s, the third call none), and the
-    # training-metrics logger prints progress lines from inside the epoch anyway.
-    num_epochs: int = 1
-    num_seeds: int = 5
-    seed: int = 0
-
-    @property
-    def seeds(self) -> list[int]:
-        return [self.seed + i for i in range(self.num_seeds)]
-
-    @property
-    def steps_per_training_step(self) -> int:
-        return self.batch_size * self.num_minibatches * self.unroll_length
-
-    @property
-    def env_steps(self) -> int:
-        """What ppo.train runs: whole training steps per epoch, at least num_timesteps."""
-        per_epoch = math.ceil(self.num_timesteps / (self.num_epochs * self.steps_per_training_step))
-        return self.num_epochs * per_epoch * self.steps_per_training_step
-
-    def validate(self) -> "BraxPPOConfig":
-        for name in ("num_timesteps", "num_envs", "unroll_length", "batch_size",
-                     "num_minibatches", "num_updates_per_batch", "num_epochs", "num_seeds"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"train.{name} must be >= 1, got {getattr(self, name)}")
-        if (self.batch_size * self.num_minibatches) % self.num_envs:
-            raise ConfigError("train.batch_size * train.num_minibatches must be a multiple of "
-                              "train.num_envs (ppo.train's rule)")
-        if not self.init_noise_std > 0:
-            raise ConfigError(f"train.init_noise_std must be positive, got {self.init_noise_std}")
-        return self

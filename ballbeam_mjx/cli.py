@@ -23,8 +23,8 @@ from typing import Optional
 from . import observation, results
 from .cap import CapError, VelocityCap
 from .config import (REPO_ROOT, ConfigError, EnvConfig, EvalConfig, GeometricConfig,
-                     PhysicsConfig, RewardConfig, TaskConfig, apply_overrides, parse_overrides,
-                     shown)
+                     PhysicsConfig, RewardConfig, TaskConfig, apply_overrides, describe,
+                     parse_overrides, shown)
 from .constants import RL_V_MAX
 
 
@@ -72,7 +72,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="SECTION.FIELD=VALUE",
                    help="override any config value, e.g. --set physics.ball_mass=0.06 "
-                        "(sections: physics, geometric, task, reward, eval, train)")
+                        "(sections: physics, geometric, task, reward, eval, train; "
+                        "--set help lists every field, its default and its doc)")
     p.add_argument("--mjcf", help="path of the MJCF model (default: assets/mjcf/drone_ballbeam.xml)")
     p.add_argument("--goal", type=float, help="goal position p_g on the beam, m")
     p.add_argument("--episodes", type=int, help="evaluation episodes (default 1000)")
@@ -267,6 +268,16 @@ def _settings(args) -> Settings:
     s.eval.validate()
     args.train_overrides = [o.within("train") for o in overrides if o.keys[0] == "train"]
     return s
+
+
+def set_help(command: str) -> list[str]:
+    """``--set help``: every section.field ``--set`` reaches for ``command``, its default
+    and its doc (config.describe); ``train`` is brax-ppo's BraxPPOConfig, else TrainConfig."""
+    from .experiments import brax_ppo  # lazy: loads only when asked
+    from .rpo import TrainConfig
+    sections = {f.name: type(f.default) for f in dataclasses.fields(Settings)}
+    sections["train"] = brax_ppo.BraxPPOConfig if command == "brax-ppo" else TrainConfig
+    return describe(sections)
 
 
 def _rl_cap(args) -> Optional[float]:
@@ -524,6 +535,9 @@ def deterministic_mode() -> None:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if "help" in args.overrides:
+        print("\n".join(set_help(args.command)))
+        return 0
     if args.deterministic:
         deterministic_mode()
     results.git_commit()  # the commit of the code that runs, read before the work starts

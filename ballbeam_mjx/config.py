@@ -1,24 +1,41 @@
-"""Every number of the task in one place (docs/task.md says where each comes from).
+"""The task's configs: physics, the SE(3) controller, the MDP, the reward and the
+evaluation protocol (docs/task.md says where each number comes from).
+
+Every other config lives beside the code it drives, and only there:
+
+* ``train``: RPO's hyperparameters, rpo.TrainConfig (stock Brax PPO's, derived from its
+  defaults: experiments/brax_ppo.BraxPPOConfig);
+* the PID gain search, design/pid_search.SearchConfig (the filtered PID's,
+  design/sensor_noise.FilteredSearchConfig; Table V's sensing, sensor_noise.SensingPreset);
+* the LQR design, design/lqr_design.LQRPreset;
+* the sensors' noise and filter constants, sensing.py; the paper's caps and seeds,
+  constants.py; the sizes of every job (cpu, gpu, smoke), experiments/presets.py;
+* where committed files are, paths.py.
 
 Configs are frozen dataclasses: hashable (so they can be static arguments of jitted
 functions), printable into result files, and overridable from the command line with
-``--set section.field=value`` (see :func:`apply_overrides`).
+``--set section.field=value`` (see :func:`apply_overrides`). Each field's doc is the
+comment on its line, or the comment lines just above it; ``--set help`` lists them
+(:func:`describe`).
 """
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import inspect
+import io
 import json
 import math
+import textwrap
+import tokenize
 from pathlib import Path
 from typing import Any, NamedTuple, Optional
 
 from . import observation
 from .cap import CapError, VelocityCap
 from .constants import EVAL_SEED, PID_CAPS
-
-REPO_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_MJCF = REPO_ROOT / "assets" / "mjcf" / "drone_ballbeam.xml"
+from .paths import DEFAULT_MJCF, REPO_ROOT
 
 
 class ConfigError(ValueError):
@@ -29,7 +46,7 @@ class ConfigError(ValueError):
 class PhysicsConfig:
     """The physical system (docs/task.md, physics defaults). The code edits the MjModel to match."""
 
-    mjcf_path: str = str(DEFAULT_MJCF)
+    mjcf_path: str = str(DEFAULT_MJCF)  # the MJCF model the code edits to these numbers
     pivot_height: float = 1.0  # m
     beam_length: float = 1.0  # m
     beam_mass: float = 0.2  # kg
@@ -53,7 +70,7 @@ class PhysicsConfig:
     # physics.ls_iterations=50), at about twice 4/4's speed (`make solver-fidelity`,
     # experiments/results/solver_fidelity.json; PERF.md).
     solver_iterations: int = 1
-    ls_iterations: int = 1
+    ls_iterations: int = 1  # the Newton solver's line-search iteration limit (as above)
     # The 3 low-level periods (and their physics substeps) as straight-line code instead
     # of a loop: on a GPU every loop iteration is a separate launch, unrolled the step is
     # one sequence of kernels (a larger program: longer compile). Same arithmetic.
@@ -111,8 +128,8 @@ class TaskConfig:
     """The high-level MDP (docs/task.md, hierarchy and MDP)."""
 
     p_g: float = 0.5  # m, goal position on the beam
-    high_level_hz: float = 60.0
-    low_level_hz: float = 180.0
+    high_level_hz: float = 60.0  # Hz, the controller's rate (RL or PID: one action a step)
+    low_level_hz: float = 180.0  # Hz, the SE(3) geometric controller's rate
     # m/s velocity cap, None = no cap (cap.VelocityCap: --set task.v_max=none, inf or 0.3);
     # the task's default, PID's tightest cap (the RL row's: training.Variant)
     v_max: Optional[float] = dataclasses.field(default=PID_CAPS[0],
@@ -123,7 +140,7 @@ class TaskConfig:
     theta_max: float = 0.3  # rad, termination
     episode_s: float = 5.0  # training episode length
     init_low: float = 0.05  # m, ball initial position range
-    init_high: float = 0.95
+    init_high: float = 0.95  # m, its upper end
     init_outside_goal: bool = False  # draw the ball outside |e| < e_goal (curriculum)
     e_goal: float = 0.05  # m, goal neighbourhood for r_goal
 
@@ -197,9 +214,9 @@ class RewardConfig:
 class EvalConfig:
     """The evaluation protocol (docs/task.md, evaluation)."""
 
-    episodes: int = 1000
-    duration_s: float = 10.0
-    seed: int = EVAL_SEED
+    episodes: int = 1000  # evaluation episodes, each from its own random start
+    duration_s: float = 10.0  # s, each episode's length
+    seed: int = EVAL_SEED  # the evaluation set's seed (constants.py): every row's starts
     success_tol: float = 0.01  # m, SR threshold on |e| at the end
     settle_tol: float = 0.02  # m, CONT/CLIT zone
 
@@ -358,3 +375,37 @@ def _replace_path(obj: Any, keys: list[str], text: str, path: str) -> Any:
     if not dataclasses.is_dataclass(current):
         raise ConfigError(f"unknown option {path!r}: {keys[0]!r} has no fields")
     return dataclasses.replace(obj, **{keys[0]: _replace_path(current, keys[1:], text, path)})
+
+
+# ---- each field's doc: `--set help` ------------------------------------------------------
+def field_docs(cls: type) -> dict[str, str]:
+    """{field: its doc} of a config dataclass, read from its source as CleanRL's Args are
+    read: the comment on the field's line(s), else the comment lines just above it, as
+    one line ("" where there is none)."""
+    src = textwrap.dedent(inspect.getsource(cls))
+    comments = {t.start[0]: t.string.lstrip("#").strip()
+                for t in tokenize.generate_tokens(io.StringIO(src).readline)
+                if t.type == tokenize.COMMENT}
+    lines, docs = src.splitlines(), {}
+    for node in ast.parse(src).body[0].body:
+        if not (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)):
+            continue
+        text = [comments[i] for i in range(node.lineno, node.end_lineno + 1) if i in comments]
+        above = node.lineno - 1
+        while not text and above in comments and lines[above - 1].lstrip().startswith("#"):
+            above -= 1
+        text = text or [comments[i] for i in range(above + 1, node.lineno)]
+        docs[node.target.id] = " ".join(text)
+    return docs
+
+
+def describe(sections: dict[str, type]) -> list[str]:
+    """One line per ``section.field`` of ``sections`` ({section: config class}): the
+    field, its default and its doc (:func:`field_docs`)."""
+    out = []
+    for section, cls in sections.items():
+        docs = field_docs(cls)
+        for f in dataclasses.fields(cls):
+            default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+            out.append(f"{section}.{f.name} = {json.dumps(to_dict(default))}  # {docs.get(f.name, '')}")
+    return out

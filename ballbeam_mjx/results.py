@@ -20,10 +20,7 @@ import numpy as np
 from . import faults, runlock
 from .cap import VelocityCap
 from .config import REPO_ROOT, ConfigError, EvalConfig, shown, to_dict
-
-RESULTS_DIR = REPO_ROOT / "experiments" / "results"  # the committed results
-POLICY_DIR = RESULTS_DIR / "policies"  # the committed policy files behind the RL rows
-RUNS_DIR = REPO_ROOT / "runs"  # checkpoints and results of uncommitted runs
+from .paths import POLICY_DIR, RESULTS_DIR, RUNS_DIR  # noqa: F401 (results.RESULTS_DIR, ...)
 METRIC_KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
 
 

@@ -52,27 +52,27 @@ from .observation import IDX, PID, SIZE, actor_input
 class TrainConfig:
     """RPO hyperparameters; experiments/presets.py holds the CPU, GPU and smoke sizes."""
 
-    num_envs: int = 4096
-    unroll_length: int = 32
-    num_minibatches: int = 16
-    num_epochs: int = 4
+    num_envs: int = 4096  # parallel envs (episodes) per seed
+    unroll_length: int = 32  # steps of every env per iteration (one unroll)
+    num_minibatches: int = 16  # minibatches (gradient steps) per epoch, split by env
+    num_epochs: int = 4  # passes of SGD over each iteration's unrolls
     total_env_steps: int = 20_000_000  # per seed (a 2-seed probe on an H200 reached SR 100% by 12M)
-    learning_rate: float = 3e-4
+    learning_rate: float = 3e-4  # Adam's (its start, with learning_rate_end)
     # None: a constant rate; else linear from learning_rate to this over the whole budget
     # (every gradient step of num_iterations)
     learning_rate_end: Optional[float] = None
-    max_grad_norm: float = 1.0
-    discounting: float = 0.99
-    gae_lambda: float = 0.95
-    clipping_epsilon: float = 0.2
-    entropy_cost: float = 1e-3
-    vf_coefficient: float = 0.5
-    reward_scaling: float = 0.1
-    rpo_alpha: float = 0.5
+    max_grad_norm: float = 1.0  # global-norm gradient clip
+    discounting: float = 0.99  # gamma
+    gae_lambda: float = 0.95  # GAE's lambda
+    clipping_epsilon: float = 0.2  # PPO's ratio clip (and the clip fraction's bound)
+    entropy_cost: float = 1e-3  # weight of the entropy bonus in the loss
+    vf_coefficient: float = 0.5  # weight of the value loss
+    reward_scaling: float = 0.1  # rewards times this in the loss
+    rpo_alpha: float = 0.5  # RPO's mean perturbation z ~ U(-alpha, alpha); 0: PPO
     init_noise_std: float = 0.3  # initial std of the pre-tanh Gaussian
-    hidden: tuple[int, ...] = (256, 256)
-    num_seeds: int = 5
-    seed: int = 0
+    hidden: tuple[int, ...] = (256, 256)  # actor and critic MLP widths
+    num_seeds: int = 5  # seeds, trained side by side (vmapped)
+    seed: int = 0  # the first seed
     iterations_per_call: int = 10  # iterations per jitted call = per progress line
     eval_episodes: int = 256  # quick evaluation at each progress line
     curriculum: Optional[tuple[tuple[float, float], ...]] = None  # ((progress, e_goal), ...)
@@ -88,7 +88,7 @@ class TrainConfig:
     history: int = 0  # frames the actor's input stacks (the variants' most; 0: no stack)
     randomize: tuple = ()  # ((physics field, low, high) scales, ...), drawn per episode
     plants: int = 64  # the bank of randomised plants (randomize.make_bank)
-    plant_seed: int = 0
+    plant_seed: int = 0  # the seed of the plant bank's draw
 
     @property
     def sensed(self) -> bool:

@@ -11,7 +11,7 @@ from typing import Any, NamedTuple, Optional
 
 import jax.numpy as jnp
 
-from .. import results
+from .. import paths, results
 from ..config import ConfigError, EnvConfig
 from ..constants import PID_CAPS
 from ..control import lqr
@@ -20,7 +20,7 @@ from ..env import BallBeamEnv
 from ..policy import load_policy
 from . import lqr_design, pid_search
 
-POLICY_PATH = results.POLICY_DIR / "rl_full.msgpack"  # Table I's full-observation RL row
+POLICY_PATH = paths.RL_POLICY  # Table I's full-observation RL row
 
 
 class Committed(NamedTuple):

@@ -15,16 +15,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import results
+from .. import paths, results
 from ..cap import VelocityCap
-from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, shown
+from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import LQR_ID_SEED, LQR_TUNE_SEED, PID_CAPS
 from ..control import lqr, pid
 from ..evaluate import evaluate, rollouts, summarize
 from .envs import full_env
 from .pid_search import score
 
-GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "lqr_gains.json"
+GAINS_PATH = paths.LQR_GAINS
 Q_E_SCALES = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)
 
 

@@ -32,19 +32,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import results
-from ..config import REPO_ROOT, EvalConfig
+from .. import paths, results
+from ..config import EvalConfig
 from ..constants import PID_CAPS, PID_SEARCH_SEEDS
 from ..control import pid
 from ..env import BallBeamEnv
 from ..evaluate import Disturbance, evaluate, summarize
 
-GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "pid_gains.json"
+GAINS_PATH = paths.PID_GAINS
 # The hand-tuned gains (RL-PID's start beside the searched ones: the paper's H1 is RL's
 # optimisation against manual tuning): the winners of the coarse grid a person tuning by
 # hand would try, 3 values of each gain a factor 4 apart around the prototype's best point
 # (docs/task.md, PID), scored as the search scores (presets.PID_SEARCH["hand"]).
-HAND_GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "pid_hand_gains.json"
+HAND_GAINS_PATH = paths.PID_HAND_GAINS
 HAND_GRID = {"kp": (2.0, 8.0, 32.0), "ti": (0.25, 1.0, 4.0), "td": (0.25, 1.0, 4.0)}  # s for Ti, Td
 
 

@@ -20,14 +20,14 @@ import functools
 from pathlib import Path
 from typing import Optional
 
-from .. import results, rpo
-from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
+from .. import paths, results, rpo
+from ..config import ConfigError, EnvConfig, EvalConfig
 from ..constants import PID_CAPS
 from ..control import lqr, pid
 from .envs import pid_env
 from .pid_search import SearchConfig, search
 
-FILTERED_GAINS_PATH = REPO_ROOT / "experiments" / "configs" / "pid_filtered_gains.json"
+FILTERED_GAINS_PATH = paths.PID_FILTERED_GAINS
 DESIGN_NOISE = 1.0  # the noise scale both designs are made for
 
 # One Controller per dt, so the evaluator's cache (and its compile) is shared across calls.

@@ -16,6 +16,7 @@ If ``ppo.train`` fails all the same, the command stops with a ConfigError naming
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -28,13 +29,79 @@ from brax.training.agents.ppo import train as ppo_train
 
 from .. import observation, results, rpo
 from ..cap import VelocityCap
-from ..brax_env import BraxBallBeam, BraxPPOConfig, ensure_device_put_replicated
+from ..brax_env import BraxBallBeam, ensure_device_put_replicated
 from ..config import ConfigError, EnvConfig, EvalConfig, shown, to_dict
 from ..control.base import Controller
 from ..env import check_failure_dominates
 from ..evaluate import evaluate, summarize
 from ..policy import export_policy
 from ..rpo import TrainConfig
+
+
+# ---- the stock trainer's config ---------------------------------------------------------------
+_RPO = TrainConfig()  # the RL row's hyperparameters, which stock PPO's row shares
+
+
+@dataclasses.dataclass(frozen=True)
+class BraxPPOConfig:
+    """Arguments of stock ``ppo.train`` on the Brax adapter (per seed), its defaults those
+    of rpo.TrainConfig (the RL row's: derived from it, not restated); experiments/presets.py
+    holds its sizes.
+
+    One training step collects ``batch_size * num_minibatches`` unrolls of ``unroll_length``
+    steps; with batch_size * num_minibatches = num_envs that is one unroll per env, as in
+    rpo.py's iteration."""
+
+    # per seed: Table I's budget, the RL row's exact iterations x envs x unroll
+    num_timesteps: int = _RPO.num_iterations * _RPO.steps_per_iteration
+    num_envs: int = _RPO.num_envs  # parallel envs
+    unroll_length: int = _RPO.unroll_length  # steps of each env per unroll
+    # unrolls per minibatch: batch_size x num_minibatches = num_envs, one unroll per env
+    batch_size: int = _RPO.num_envs // _RPO.num_minibatches
+    num_minibatches: int = _RPO.num_minibatches  # gradient steps per pass over the batch
+    num_updates_per_batch: int = _RPO.num_epochs  # passes (epochs) over each batch
+    episode_length: Optional[int] = None  # None: the task's (5 s = 300 steps)
+    learning_rate: float = _RPO.learning_rate  # Adam's, constant
+    entropy_cost: float = _RPO.entropy_cost  # weight of the entropy bonus
+    discounting: float = _RPO.discounting  # gamma
+    gae_lambda: float = _RPO.gae_lambda  # GAE's lambda
+    clipping_epsilon: float = _RPO.clipping_epsilon  # PPO's ratio clip
+    reward_scaling: float = _RPO.reward_scaling  # rewards times this in the loss
+    max_grad_norm: float = _RPO.max_grad_norm  # global-norm gradient clip
+    init_noise_std: float = _RPO.init_noise_std  # initial std of the pre-tanh Gaussian
+    hidden: tuple[int, ...] = _RPO.hidden  # actor and critic MLP widths
+    # ppo.train's epochs (pmapped calls; it calls this num_evals - 1). One: its second call
+    # compiles the epoch again (measured on the CPU: 38 s, the third call none), and the
+    # training-metrics logger prints progress lines from inside the epoch anyway.
+    num_epochs: int = 1
+    num_seeds: int = _RPO.num_seeds  # seeds, trained one after another
+    seed: int = _RPO.seed  # the first seed
+
+    @property
+    def seeds(self) -> list[int]:
+        return [self.seed + i for i in range(self.num_seeds)]
+
+    @property
+    def steps_per_training_step(self) -> int:
+        return self.batch_size * self.num_minibatches * self.unroll_length
+
+    @property
+    def env_steps(self) -> int:
+        """What ppo.train runs: whole training steps per epoch, at least num_timesteps."""
+        per_epoch = math.ceil(self.num_timesteps / (self.num_epochs * self.steps_per_training_step))
+        return self.num_epochs * per_epoch * self.steps_per_training_step
+
+    def validate(self) -> "BraxPPOConfig":
+        for name in ("num_timesteps", "num_envs", "unroll_length", "batch_size",
+                     "num_minibatches", "num_updates_per_batch", "num_epochs", "num_seeds"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train.{name} must be >= 1, got {getattr(self, name)}")
+        if (self.batch_size * self.num_minibatches) % self.num_envs:
+            raise ConfigError("train.batch_size * train.num_minibatches must be a multiple of "
+                              "train.num_envs (ppo.train's rule)")
+        if not self.init_noise_std > 0:
+            raise ConfigError(f"train.init_noise_std must be positive, got {self.init_noise_std}")
+        return self
 
 
 def rpo_config(cfg: BraxPPOConfig) -> rpo.TrainConfig:

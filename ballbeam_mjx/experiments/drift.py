@@ -27,7 +27,7 @@ import re
 from pathlib import Path
 from typing import NamedTuple, Optional
 
-from .. import results
+from .. import paths, results
 from ..config import REPO_ROOT, to_dict
 from . import presets
 
@@ -141,7 +141,7 @@ def pid_gains_file(path: Path) -> list[Stale]:
 
 
 def stale(results_dir: Path = results.RESULTS_DIR,
-          gains: Path = REPO_ROOT / "experiments" / "configs" / "pid_gains.json") -> list[Stale]:
+          gains: Path = paths.PID_GAINS) -> list[Stale]:
     """Every committed row (and the PID gains file) whose config differs from today's."""
     out = []
     for table in ("table1", "table2", "table3", "table5"):

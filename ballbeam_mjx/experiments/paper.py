@@ -48,11 +48,11 @@ import time
 from pathlib import Path
 from typing import Callable, Optional, Sequence, Union
 
-from .. import results
+from .. import paths, results
 from ..config import REPO_ROOT, ConfigError, shown
 from ..constants import PID_CAPS, RL_V_MAX
 
-CONFIG_DIR = REPO_ROOT / "experiments" / "configs"
+CONFIG_DIR = paths.CONFIGS_DIR
 # Tracked paths the phases write: their changes do not make the code's commit dirty.
 OUTPUT_PATHS = ("experiments/results", "experiments/configs", "experiments/logs", "README.md")
 ALL_ROWS = "all"

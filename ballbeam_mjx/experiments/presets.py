@@ -14,7 +14,7 @@ from typing import Optional
 import jax
 
 from .. import training
-from ..brax_env import BraxPPOConfig
+from .brax_ppo import BraxPPOConfig
 from ..config import ConfigError
 from ..design.lqr_design import LQRPreset
 from ..design.pid_search import SearchConfig, hand_grid
