@@ -44,8 +44,8 @@ class Mutation(NamedTuple):
 
 MUTATIONS = (
     Mutation("pid_integral_sign", "ballbeam_mjx/control/pid.py",
-             "a = gains.kp * de + gains.kp * dt / gains.ti * e",
-             "a = gains.kp * de - gains.kp * dt / gains.ti * e",
+             "return gains.kp * de + gains.kp * dt / gains.ti * e",
+             "return gains.kp * de - gains.kp * dt / gains.ti * e",
              ("tests/test_pid.py",)),
     Mutation("pid_derivative_dt", "ballbeam_mjx/control/pid.py",
              "gains.kp * gains.td / dt * dde", "gains.kp * gains.td * dt * dde",
