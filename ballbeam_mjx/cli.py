@@ -24,8 +24,8 @@ from typing import Optional
 from . import observation, results
 from .cap import CapError, VelocityCap
 from .config import (REPO_ROOT, ConfigError, EnvConfig, EvalConfig, GeometricConfig,
-                     PhysicsConfig, RewardConfig, TaskConfig, apply_overrides, parse_overrides,
-                     shown)
+                     PhysicsConfig, RewardConfig, TaskConfig, apply_overrides, describe,
+                     parse_overrides, shown)
 from .constants import RL_V_MAX
 
 
@@ -73,7 +73,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="SECTION.FIELD=VALUE",
                    help="override any config value, e.g. --set physics.ball_mass=0.06 "
-                        "(sections: physics, geometric, task, reward, eval, train)")
+                        "(sections: physics, geometric, task, reward, eval, train; "
+                        "--set help lists every field, its default and its doc)")
     p.add_argument("--mjcf", help="path of the MJCF model (default: assets/mjcf/drone_ballbeam.xml)")
     p.add_argument("--goal", type=float, help="goal position p_g on the beam, m")
     p.add_argument("--episodes", type=int, help="evaluation episodes (default 1000)")
@@ -276,6 +277,16 @@ def _settings(args) -> Settings:
     return s
 
 
+def set_help(command: str) -> list[str]:
+    """``--set help``: every section.field ``--set`` reaches for ``command``, its default
+    and its doc (config.describe); ``train`` is brax-ppo's BraxPPOConfig, else TrainConfig."""
+    from .experiments import brax_ppo  # lazy: loads only when asked
+    from .rpo import TrainConfig
+    sections = {f.name: type(f.default) for f in dataclasses.fields(Settings)}
+    sections["train"] = brax_ppo.BraxPPOConfig if command == "brax-ppo" else TrainConfig
+    return describe(sections)
+
+
 def _rl_cap(args) -> Optional[float]:
     """An RL job's cap: the command line's (args.cap), else the RL row's."""
     return RL_V_MAX if args.cap is None else args.cap.value
@@ -311,9 +322,9 @@ def cmd_train(args, s: Settings) -> None:
                     resume=args.resume, fresh=args.fresh, stop_after_calls=args.stop_after_calls,
                     stop_when_sr=args.stop_sr,
                     logdir=Path(args.logdir) if args.logdir else None)
-    if out["stopped"]:
+    if out.stopped:
         return
-    prov = out["provenance"]
+    prov = out.provenance
     first = ("no call left to train" if prov["compile_s"] is None  # resumed at the end
              else f"first call with compile {prov['compile_s']:.0f} s")
     print(f"done: {prov['wall_s']:.0f} s in all (training {prov['train_wall_s']:.0f} s, {first}, "
@@ -549,6 +560,9 @@ def deterministic_mode() -> None:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if "help" in args.overrides:
+        print("\n".join(set_help(args.command)))
+        return 0
     if args.deterministic:
         deterministic_mode()
     results.git_commit()  # the commit of the code that runs, read before the work starts

@@ -41,6 +41,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from . import randomize, sensing
 from .batch_env import BatchEnv, actor_mask, actor_size, make_batch_env, rows_where
 from .config import ConfigError, TaskConfig
+from .control import pid
 from .control.base import Controller
 from .env import BallBeamEnv, EnvState, check_failure_dominates
 from .observation import IDX, PID, SIZE, actor_input
@@ -51,27 +52,27 @@ from .observation import IDX, PID, SIZE, actor_input
 class TrainConfig:
     """RPO hyperparameters; experiments/presets.py holds the CPU, GPU and smoke sizes."""
 
-    num_envs: int = 4096
-    unroll_length: int = 32
-    num_minibatches: int = 16
-    num_epochs: int = 4
+    num_envs: int = 4096  # parallel envs (episodes) per seed
+    unroll_length: int = 32  # steps of every env per iteration (one unroll)
+    num_minibatches: int = 16  # minibatches (gradient steps) per epoch, split by env
+    num_epochs: int = 4  # passes of SGD over each iteration's unrolls
     total_env_steps: int = 20_000_000  # per seed (a 2-seed probe on an H200 reached SR 100% by 12M)
-    learning_rate: float = 3e-4
+    learning_rate: float = 3e-4  # Adam's (its start, with learning_rate_end)
     # None: a constant rate; else linear from learning_rate to this over the whole budget
     # (every gradient step of num_iterations)
     learning_rate_end: Optional[float] = None
-    max_grad_norm: float = 1.0
-    discounting: float = 0.99
-    gae_lambda: float = 0.95
-    clipping_epsilon: float = 0.2
-    entropy_cost: float = 1e-3
-    vf_coefficient: float = 0.5
-    reward_scaling: float = 0.1
-    rpo_alpha: float = 0.5
+    max_grad_norm: float = 1.0  # global-norm gradient clip
+    discounting: float = 0.99  # gamma
+    gae_lambda: float = 0.95  # GAE's lambda
+    clipping_epsilon: float = 0.2  # PPO's ratio clip (and the clip fraction's bound)
+    entropy_cost: float = 1e-3  # weight of the entropy bonus in the loss
+    vf_coefficient: float = 0.5  # weight of the value loss
+    reward_scaling: float = 0.1  # rewards times this in the loss
+    rpo_alpha: float = 0.5  # RPO's mean perturbation z ~ U(-alpha, alpha); 0: PPO
     init_noise_std: float = 0.3  # initial std of the pre-tanh Gaussian
-    hidden: tuple[int, ...] = (256, 256)
-    num_seeds: int = 5
-    seed: int = 0
+    hidden: tuple[int, ...] = (256, 256)  # actor and critic MLP widths
+    num_seeds: int = 5  # seeds, trained side by side (vmapped)
+    seed: int = 0  # the first seed
     iterations_per_call: int = 10  # iterations per jitted call = per progress line
     eval_episodes: int = 256  # quick evaluation at each progress line
     curriculum: Optional[tuple[tuple[float, float], ...]] = None  # ((progress, e_goal), ...)
@@ -87,7 +88,7 @@ class TrainConfig:
     history: int = 0  # frames the actor's input stacks (the variants' most; 0: no stack)
     randomize: tuple = ()  # ((physics field, low, high) scales, ...), drawn per episode
     plants: int = 64  # the bank of randomised plants (randomize.make_bank)
-    plant_seed: int = 0
+    plant_seed: int = 0  # the seed of the plant bank's draw
 
     @property
     def sensed(self) -> bool:
@@ -206,12 +207,11 @@ def pid_gains(log_params) -> jnp.ndarray:
 
 
 def pid_increment(gains, x, dt: float):
-    """The incremental PID law on x = [e, e', e'', ...]: Kp e' + Kp dt / Ti e + Kp Td / dt e''
-    (control/pid.py's increment, on the observation's differences)."""
-    kp, ti, td = gains[0], gains[1], gains[2]
+    """The incremental PID law (control/pid.py's :func:`~ballbeam_mjx.control.pid.law`) of
+    ``gains`` = (Kp, Ti, Td) on x = [e, e', e'', ...], the observation's differences."""
     # The actor's inputs start with PID's fields (every Subset of observation.py does).
     e, de, dde = (x[..., i] for i in range(PID.size))
-    return kp * de + kp * dt / ti * e + kp * td / dt * dde
+    return pid.law(pid.PIDGains(kp=gains[0], ti=gains[1], td=gains[2]), e, de, dde, dt)
 
 
 def pid_mean(u):
@@ -358,14 +358,61 @@ def rpo_network(nets: ppo_networks.PPONetworks, alpha: float, key) -> ppo_networ
 
 
 def rpo_loss(params, normalizer_params, data: types.Transition, key, nets, cfg: TrainConfig):
-    """Brax's PPO loss on the RPO-perturbed policy; identical to PPO when alpha = 0."""
+    """Brax's PPO loss on the RPO-perturbed policy; identical to PPO when alpha = 0. Its
+    metrics are Brax's and the PPO diagnostics (:func:`loss_diagnostics`)."""
     nets_rpo = rpo_network(nets, cfg.rpo_alpha, jax.random.fold_in(key, 7))
-    return ppo_losses.compute_ppo_loss(
+    loss, metrics = ppo_losses.compute_ppo_loss(
         params, normalizer_params, data, key, nets_rpo,
         entropy_cost=cfg.entropy_cost, discounting=cfg.discounting,
         reward_scaling=cfg.reward_scaling, gae_lambda=cfg.gae_lambda,
         clipping_epsilon=cfg.clipping_epsilon, normalize_advantage=True,
         vf_coefficient=cfg.vf_coefficient)
+    return loss, {**metrics, **loss_diagnostics(params, normalizer_params, data, nets_rpo, cfg)}
+
+
+# ---- PPO diagnostics: read-only metrics of the update --------------------------------------
+DIAGNOSTICS = ("approx_kl", "clip_fraction", "explained_variance")
+
+
+def explained_variance(values, returns):
+    """1 - Var[returns - values] / Var[returns] (CleanRL's): 1 for a value function that
+    predicts the returns, 0 for one no better than their mean, below 0 for worse; NaN
+    where the returns do not vary."""
+    var = jnp.var(returns)
+    return jnp.where(var > 0, 1.0 - jnp.var(returns - values) / var, jnp.nan)
+
+
+def ppo_diagnostics(log_ratio, values, returns, clipping_epsilon: float) -> dict:
+    """CleanRL's diagnostics of a PPO minibatch from its log importance ratios, the value
+    predictions and their targets: approximate KL ((ratio - 1) - log ratio, an unbiased,
+    non-negative estimator of KL(old || new)), the share of ratios outside the clip
+    (|ratio - 1| > epsilon) and the value function's explained variance."""
+    ratio = jnp.exp(log_ratio)
+    return {"approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
+            "clip_fraction": jnp.mean((jnp.abs(ratio - 1.0) > clipping_epsilon).astype(jnp.float32)),
+            "explained_variance": explained_variance(values, returns)}
+
+
+def loss_diagnostics(params, normalizer_params, data: types.Transition, nets_rpo, cfg: TrainConfig):
+    """:func:`ppo_diagnostics` of what Brax's loss computes but does not return: the ratio
+    of the (RPO-perturbed, as CleanRL's RPO) policy it clips, the critic's values and
+    their GAE targets, recomputed as it does (time first) on stop-gradient parameters, so
+    the gradient is the loss's alone and the training unchanged."""
+    params = jax.lax.stop_gradient(params)
+    data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data)
+    extras, value = data.extras, nets_rpo.value_network.apply
+    logits = nets_rpo.policy_network.apply(normalizer_params, params.policy, data.observation)
+    log_ratio = (nets_rpo.parametric_action_distribution.log_prob(
+        logits, extras["policy_extras"]["raw_action"]) - extras["policy_extras"]["log_prob"])
+    values = value(normalizer_params, params.value, data.observation)
+    last = jax.tree_util.tree_map(lambda x: x[-1], data.next_observation)
+    truncation = extras["state_extras"]["truncation"]
+    returns, _ = ppo_losses.compute_gae(
+        truncation=truncation, termination=(1 - data.discount) * (1 - truncation),
+        rewards=data.reward * cfg.reward_scaling, values=values,
+        bootstrap_value=value(normalizer_params, params.value, last),
+        lambda_=cfg.gae_lambda, discount=cfg.discounting)
+    return ppo_diagnostics(log_ratio, values, returns, cfg.clipping_epsilon)
 
 
 def make_optimizer(cfg: TrainConfig):
@@ -527,7 +574,8 @@ def update(cfg: TrainConfig, gradient_update: Callable, ts: TrainState, normaliz
 
 
 # ---- one iteration: collect, then update ----------------------------------------------------
-LOSS_METRICS = ("total_loss", "policy_loss", "v_loss", "entropy_loss", "policy_dist_mean_std")
+LOSS_METRICS = ("total_loss", "policy_loss", "v_loss", "entropy_loss",
+                "policy_dist_mean_std") + DIAGNOSTICS  # means over epochs x minibatches
 
 
 def iterate(cfg: TrainConfig, task: TaskConfig, nets: ppo_networks.PPONetworks,
