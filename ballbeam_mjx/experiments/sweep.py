@@ -34,7 +34,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .. import results, rpo, training
+from .. import results, rpo, runlock, training
 from ..config import ConfigError, EnvConfig, EvalConfig, shown, to_dict
 from ..env import BallBeamEnv
 from . import bench
@@ -70,16 +70,17 @@ def quality(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig, name
             log=print) -> dict:
     """The candidate's whole training and its final row (see the module docstring)."""
     run_dir = results.RUNS_DIR / f"sweep_{name}"
-    clear_run(run_dir)
     t0 = time.time()
-    out = train_and_evaluate(env_cfg, cfg, [training.Variant("full")], eval_cfg,
-                             training.Loop(run_dir=run_dir), log=log)
-    hist, row = out["history"], out["rows"][0]
+    with runlock.hold(run_dir):
+        clear_run(run_dir)
+        out = train_and_evaluate(env_cfg, cfg, [training.Variant("full")], eval_cfg,
+                                 training.Loop(run_dir=run_dir), log=log)
+    hist, row = out.history, out.rows[0]
     return {"final": _summary(row), "solved_at_env_steps": first_solved_steps(hist),
             "env_steps_per_seed": float(hist["env_steps"][-1]), "seeds": cfg.seeds,
             "monitor_sr": [list(map(float, sr)) for sr in hist["eval_sr"]],
             "monitor_env_steps": [float(s) for s in hist["env_steps"]],
-            "compile_s": out["compile_s"], "training_s": float(sum(hist["train_call_s"][1:])),
+            "compile_s": out.compile_s, "training_s": float(sum(hist["train_call_s"][1:])),
             "wall_s": round(time.time() - t0, 2), "device": results.device_name()}
 
 
