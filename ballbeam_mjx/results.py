@@ -17,7 +17,7 @@ import jax
 import mujoco
 import numpy as np
 
-from . import faults, runlock
+from . import faults, registry, runlock
 from .cap import VelocityCap
 from .config import REPO_ROOT, ConfigError, EvalConfig, shown, to_dict
 
@@ -332,13 +332,9 @@ def best(rows) -> Optional[dict]:
 
 
 # ---- what a row is: its key, and the label it is shown by ------------------------------------
-# How a row's controller is named in its label; "rl" by its actor (ACTOR_LABELS).
-CONTROLLER_LABELS = {"pid": "PID", "pid_filtered": "PID filtered", "lqr": "LQR", "lqg": "LQG",
-                     "brax_ppo": "Brax PPO"}
+# A row's controller is named in its label by the registry's label (registry.Entry: the
+# label, and whether it names the observation); "rl" by its actor (ACTOR_LABELS).
 ACTOR_LABELS = {"mlp": "RL", "pid": "RL-PID"}  # any other actor a: "RL a"
-# Controllers whose label leaves out the observation (PID reads its own inputs; the stock
-# Brax row was named by its trainer).
-OBS_NOT_SHOWN = {"pid", "pid_filtered", "brax_ppo"}
 # Rows trained by another trainer than RPO (their "trainer" field) are that controller.
 TRAINERS = {"brax ppo.train": "brax_ppo"}
 
@@ -369,7 +365,7 @@ class RowKey(NamedTuple):
         """The label's controller part: 'PID', 'RL linear', 'RL-PID', 'Brax PPO'."""
         if self.controller == "rl":
             return ACTOR_LABELS.get(self.actor, f"RL {self.actor}")
-        return CONTROLLER_LABELS.get(self.controller, self.controller)
+        return registry.label(self.controller)
 
     @property
     def label(self) -> str:
@@ -377,7 +373,7 @@ class RowKey(NamedTuple):
         obs), no cap', 'RL linear (pid obs, zero-initialised), v_max 0.1', 'RL (pid obs,
         noise-trained, memory 4), v_max 0.5', 'Brax PPO (stock), v_max 0.5'."""
         cap = VelocityCap.parse(self.cap).label
-        obs = None if self.controller in OBS_NOT_SHOWN else self.obs
+        obs = self.obs if registry.shows_obs(self.controller) else None
         inner = ", ".join(x for x in ((f"{obs} obs" if obs else ""), self.tag) if x)
         return f"{self.head} ({inner}), {cap}" if inner else f"{self.head}, {cap}"
 
@@ -405,7 +401,7 @@ def _tag_of(shown: str, base: RowKey) -> str:
     if not (shown.startswith(start) and shown.endswith(end)):
         return shown
     inner = shown[len(start):-len(end)]
-    if base.controller in OBS_NOT_SHOWN or not base.obs:
+    if not registry.shows_obs(base.controller) or not base.obs:
         return inner
     obs = f"{base.obs} obs, "
     return inner[len(obs):] if inner.startswith(obs) else shown

@@ -44,7 +44,7 @@ def group():
     run, one batch (one MJX compile)."""
     gains = {c: PROTOTYPE for c in PID_CAPS}
     gains[np.inf] = WILD
-    return sim2sim.pid_group(EnvConfig(), gains, PID_CAPS + (np.inf,))
+    return sim2sim.entry_group(EnvConfig(), "pid", gains, PID_CAPS + (np.inf,))
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +144,7 @@ def test_one_termination_law_serves_both_engines(both, monkeypatch):
     from ballbeam_mjx import env as envlib
     assert not both[0]["FR"][:len(PID_CAPS)].any() and not both[2]["FR"][:len(PID_CAPS)].any()
     monkeypatch.setattr(envlib, "terminated", lambda task, length, p_b, theta: p_b == p_b)
-    g = sim2sim.pid_group(EnvConfig(), {0.1: PROTOTYPE}, (0.1,))  # a fresh env: fresh traces
+    g = sim2sim.entry_group(EnvConfig(), "pid", {0.1: PROTOTYPE}, (0.1,))  # a fresh env: fresh traces
     ev = EvalConfig(episodes=2, duration_s=0.2)
     c, _ = sim2sim.c_rollout(g, initial_states(g.env, ev.seed, ev.episodes), 12, ev)
     m, _ = sim2sim.mjx_rollout(g, ev)

@@ -98,8 +98,12 @@ def design(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: LQRPreset, pid_gain
 
 def load_gains(path: Path = GAINS_PATH) -> dict[float, np.ndarray]:
     """Committed gains K per cap, with a clear error if the file is missing or corrupt."""
-    return results.load_per_cap(path, "LQR gains", "make lqr",
-                                lambda g: np.asarray(g["K"], np.float32))
+    return results.load_per_cap(path, "LQR gains", "make lqr", row_gains)
+
+
+def row_gains(row: dict) -> np.ndarray:
+    """The gain K of a gains file's entry or of an LQR result row (its "K")."""
+    return np.asarray(row["K"], np.float32)
 
 
 def load_model(path: Path = GAINS_PATH) -> lqr.LinearModel:

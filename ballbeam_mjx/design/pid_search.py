@@ -270,8 +270,16 @@ def search(env: BallBeamEnv, cfg: SearchConfig, eval_cfg: EvalConfig, caps=PID_C
 
 def load_gains(path: Path = GAINS_PATH) -> dict[float, pid.PIDGains]:
     """Committed gains per cap, with a clear error if the file is missing or corrupt."""
-    return results.load_per_cap(path, "PID gains", "make tune-pid",
-                                lambda g: pid.PIDGains.make(g["kp"], g["ti"], g["td"]))
+    return results.load_per_cap(path, "PID gains", "make tune-pid", _parse)
+
+
+def _parse(g: dict) -> pid.PIDGains:
+    return pid.PIDGains.make(g["kp"], g["ti"], g["td"])
+
+
+def row_gains(row: dict) -> pid.PIDGains:
+    """The gains a PID result row ran with (its "gains"): what ``make eval`` rebuilds."""
+    return _parse(row["gains"])
 
 
 # One Controller per dt, so the evaluator's cache (and its compile) is shared across calls.

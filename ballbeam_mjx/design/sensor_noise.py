@@ -24,6 +24,7 @@ from .. import results, rpo
 from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
 from ..constants import PID_CAPS
 from ..control import lqr, pid
+from . import lqr_design
 from .envs import pid_env
 from .pid_search import SearchConfig, search
 
@@ -92,3 +93,13 @@ def lqg_params(model: lqr.LinearModel, gains: dict) -> dict:
     """LQG's params per cap: each LQR gain K of ``gains`` on the Kalman filter of the
     identified ``model`` designed for DESIGN_NOISE."""
     return {c: lqr.lqg_params(model, gains[c], DESIGN_NOISE) for c in sorted(gains)}
+
+
+def load_lqg(path: Path = lqr_design.GAINS_PATH) -> dict:
+    """LQG's params per cap from the LQR gains file (its K and its identified model)."""
+    return lqg_params(lqr_design.load_model(path), lqr_design.load_gains(path))
+
+
+def lqg_fields(params) -> dict:
+    """What an LQG row records of its design: the noise its Kalman filter assumes."""
+    return {"design_noise": DESIGN_NOISE}

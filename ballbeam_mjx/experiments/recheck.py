@@ -22,11 +22,9 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .. import results
+from .. import registry, results
 from ..cap import VelocityCap
 from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig
-from ..control import lqr, pid
-from ..design.pid_search import CONTROLLER
 from ..env import BallBeamEnv
 from ..evaluate import evaluate, summarize
 from ..policy import env_cfg_from_dict, load_policy
@@ -73,11 +71,12 @@ def flips(diff: dict, episodes: int, duration_s: float) -> float:
 
 
 def checkable(row: dict) -> bool:
-    """A row make eval can rebuild: an RL row with a policy file, a PID row with its gains,
-    an LQR row with its K, or a copy of another table's row."""
-    return "source" in row or bool(row.get("policy")) or (
-        row.get("controller") == "pid" and "gains" in row) or (
-        row.get("controller") == "lqr" and "K" in row)
+    """A row make eval can rebuild: an RL row with a policy file, a row of a registered
+    controller that carries its parameters (its entry's row_field: PID's gains, LQR's K),
+    or a copy of another table's row."""
+    entry = registry.get(row.get("controller") or "")
+    return "source" in row or bool(row.get("policy")) or bool(
+        entry and entry.row_params and entry.row_field in row)
 
 
 def rows_to_check(results_dir: Path, tables: Sequence[str] = TABLES) -> list[tuple[str, dict, dict]]:
@@ -121,12 +120,10 @@ def rebuild(row: dict, physics_edit=None):
             return {k: results.stat([s[k] for s in per_seed])["mean"] for k in results.METRIC_KEYS}
         return metrics, params
     v_max = VelocityCap.parse(row["v_max"]).limit
-    if row["controller"] == "pid":
-        env = edit(_row_env(row, "pid"))
-        g = row["gains"]
-        ctrl, params = CONTROLLER(env.cfg.task.dt), pid.PIDGains.make(g["kp"], g["ti"], g["td"])
-    else:
-        env, ctrl, params = edit(_row_env(row, "full")), lqr.make_controller(), jnp.asarray(row["K"], jnp.float32)
+    entry = registry.get(row["controller"])
+    env = edit(_row_env(row, entry.obs))
+    ctrl = entry.call("factory", env.cfg.task.dt)
+    params = jax.tree_util.tree_map(jnp.asarray, entry.call("row_params", row))
     return (lambda p, eval_cfg: summarize(evaluate(env, ctrl, p, eval_cfg, v_max=v_max)[0])), params
 
 

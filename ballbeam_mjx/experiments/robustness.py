@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import randomize, results, sensing
+from .. import randomize, registry, results, sensing
 from ..cap import VelocityCap
 from ..config import ConfigError, EnvConfig, EvalConfig
 from ..env import BallBeamEnv
@@ -104,7 +104,8 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, table_path: Path, fig_path: Op
         log=print) -> dict:
     t0 = time.time()
     rows, sr = [], []
-    members = suite(env_cfg, load(policy_path, pid_gains_path, lqr_gains_path))
+    files = {"pid": pid_gains_path, "lqr": lqr_gains_path}
+    members = suite(env_cfg, load(registry.ROBUSTNESS, policy_path, files))
     for key, ctrl, params, cap, seeds in members:
         t1 = time.time()
         per_ep = evaluate_suite(env_cfg, ctrl, params, cap, eval_cfg, conds,

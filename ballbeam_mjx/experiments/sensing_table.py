@@ -30,16 +30,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import results, rpo, sensing
+from .. import registry, results, rpo, sensing
 from ..cap import limits
 from ..config import ConfigError, EnvConfig, EvalConfig, to_dict
 from ..constants import PID_SEARCH_SEEDS
-from ..control import lqr
 from ..control.base import Controller
-from ..design import controllers as committed, lqr_design, pid_search
+from ..design import controllers as committed, pid_search
 from ..design.envs import full_env
-from ..design.sensor_noise import (DESIGN_NOISE, FILTERED_CONTROLLER, SensingPreset,
-                                   design_filtered_pid, lqg_params, load_filtered_gains)
+from ..design.sensor_noise import (DESIGN_NOISE, SensingPreset, design_filtered_pid,
+                                   load_filtered_gains)
 from ..env import BallBeamEnv
 from ..evaluate import EPISODES, RUNS, Disturbance, along, initial_states, program, summarize
 from ..policy import load_policy
@@ -125,7 +124,7 @@ def bank(members: Sequence[Controller]) -> Controller:
 @dataclasses.dataclass(frozen=True)
 class Run:
     key: results.RowKey  # the row it is one run of (its label: the name before " | condition")
-    kind: str  # a bank member: one of KINDS (the noise-trained policies are RL rows too)
+    kind: str  # a bank member: one of kinds_of_bank() (the noise-trained policies are RL rows too)
     params: object
     seed: int = 0
     extra: tuple = ()  # (key, value) pairs for the row
@@ -135,30 +134,31 @@ class Run:
         return self.key.cap
 
 
-KINDS = ("pid", "pid_filtered", "lqr", "lqg", "rl", "rl_noise")
+def kinds_of_bank() -> list[str]:
+    """The bank's members: every controller registered for Table V (registry.SENSING),
+    RL's committed policy and the noise-trained RL last."""
+    return [e.name for e in registry.entries(registry.SENSING) if e.name != "rl"] + ["rl", "rl_noise"]
 
 
-def controllers(env_cfg: EnvConfig, fpid: dict, policy_path: Path, pid_gains_path: Path,
-                lqr_gains_path: Path, policy_dir: Path, log=print) -> tuple[list[Run], dict]:
-    """(runs, bank members by kind): Table IV's three unchanged (design.controllers.suite:
-    PID at v_max 0.1, LQR and RL at the RL cap; one run per RL seed), then the filtered PID
-    and LQG at every cap they were designed for, then the noise-trained RL found in
-    ``policy_dir``."""
-    loaded = committed.load(policy_path, pid_gains_path, lqr_gains_path)
-    rl, pid_m, lqr_m = committed.suite(env_cfg, loaded)
-    gains = lambda x: (("gains", {f.name: float(getattr(x, f.name)) for f in dataclasses.fields(x)}),)
-    out = [Run(pid_m.key, "pid", pid_m.params, extra=gains(pid_m.params))]
-    out += [Run(results.RowKey.of("pid_filtered", "pid", c), "pid_filtered", fpid[c],
-                extra=gains(fpid[c])) for c in sorted(fpid)]
-    out.append(Run(lqr_m.key, "lqr", lqr_m.params))
-    lqg = lqg_params(lqr_design.load_model(lqr_gains_path), loaded.lqr_gains)
-    out += [Run(results.RowKey.of("lqg", "full", c), "lqg", lqg[c],
-                extra=(("design_noise", DESIGN_NOISE),)) for c in sorted(lqg)]
+def controllers(env_cfg: EnvConfig, files: dict, policy_path: Path, policy_dir: Path,
+                log=print) -> tuple[list[Run], dict]:
+    """(runs, bank members by kind): every controller registered for Table V at its caps
+    (design.controllers.members: Table IV's PID at v_max 0.1 and LQR at the RL cap, the
+    filtered PID and LQG at every cap they were designed for), ``files`` {name: its
+    committed file}; then the committed RL (one run per seed), then the noise-trained RL
+    found in ``policy_dir``."""
+    loaded = committed.load(registry.SENSING, policy_path, files)
+    out, members = [], {}
+    for m in committed.entry_members(env_cfg, loaded, registry.SENSING):
+        entry = registry.get(m.key.controller)
+        extra = tuple(entry.call("row_fields", m.params).items()) if entry.row_fields else ()
+        out.append(Run(m.key, entry.name, m.params, extra=extra))
+        members.setdefault(entry.name, m.controller)
+    rl = committed.rl_member(loaded)
     rl_extra = (("policy", to_dict(Path(policy_path).resolve())),)  # Table I's MLP
     out += [Run(rl.key, "rl", jax.tree_util.tree_map(lambda x: x[i], rl.params),
                 seed=s, extra=rl_extra) for i, s in enumerate(rl.seeds)]
-    members = {"pid": pid_m.controller, "pid_filtered": FILTERED_CONTROLLER(env_cfg.task.dt),
-               "lqr": lqr_m.controller, "lqg": lqr.make_lqg_controller(), "rl": rl.controller}
+    members["rl"] = rl.controller
     noise_runs, noise_ctrl = noise_rl_runs(policy_dir, log)
     if noise_ctrl is not None:
         out, members = out + noise_runs, dict(members, rl_noise=noise_ctrl)
@@ -251,9 +251,10 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_
     if preset.train is not None:
         log(f"noise-trained RL: {len(VARIANTS)} variants x {preset.train.num_seeds} seeds")
         trained = train_noise_rl(env_cfg, preset.train, eval_cfg, out.policies, log)
-    runs, members = controllers(env_cfg, load_filtered_gains(out.gains), policy_path,
-                                pid_gains_path, lqr_gains_path, out.policies, log)
-    kinds = [k for k in KINDS if k in members]
+    files = {"pid": pid_gains_path, "pid_filtered": out.gains, "lqr": lqr_gains_path,
+             "lqg": lqr_gains_path}
+    runs, members = controllers(env_cfg, files, policy_path, out.policies, log)
+    kinds = [k for k in kinds_of_bank() if k in members]
     t1 = time.time()
     per_ep = evaluate_grid(full_env(env_cfg), bank([members[k] for k in kinds]),
                            bank_params(runs, kinds), [r.v_max for r in runs], conds, eval_cfg)

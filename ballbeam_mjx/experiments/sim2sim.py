@@ -30,7 +30,7 @@ import dataclasses
 import functools
 import time
 from pathlib import Path
-from typing import Any, NamedTuple, Optional
+from typing import Any, NamedTuple, Optional, Sequence
 
 import flax.struct
 import jax
@@ -38,16 +38,16 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from .. import observation, results
+from .. import observation, registry, results
 from ..cap import VelocityCap, limits
 from ..config import ConfigError, EnvConfig, EvalConfig, parse_overrides
-from ..constants import PID_CAPS, SIM2SIM_CONT_TOL_S, SIM2SIM_SR_TOL_PTS
-from ..control import geometric, lqr
+from ..constants import SIM2SIM_CONT_TOL_S, SIM2SIM_SR_TOL_PTS
+from ..control import geometric
 from ..control.base import Controller
 from ..design.controllers import POLICY_PATH, Committed, load
 from ..design.envs import full_env, pid_env
 from ..design.lqr_design import GAINS_PATH as LQR_GAINS_PATH
-from ..design.pid_search import CONTROLLER, GAINS_PATH as PID_GAINS_PATH
+from ..design.pid_search import GAINS_PATH as PID_GAINS_PATH
 from .. import env as envlib
 from ..env import BallBeamEnv, EnvState
 from ..evaluate import (MetricAcc, evaluate, initial_states, metric_finish, metric_init,
@@ -259,39 +259,37 @@ def rl_group(loaded: Committed, n_seeds: Optional[int] = None) -> Group:
     return Group(loaded.rl_env, loaded.rl, params, np.full(len(seeds), cap, np.float32), (row,))
 
 
-def pid_group(env_cfg: EnvConfig, gains: dict, caps=PID_CAPS) -> Group:
-    """PID's committed gains at every cap (Table I's rows), one batch."""
+def entry_group(env_cfg: EnvConfig, name: str, gains: dict, caps: Sequence) -> Group:
+    """A registered controller's committed parameters at ``caps``, one batch, in the env of
+    the observation it reads (PID's own, as Table I's rows were made; the others the full)."""
     missing = [c for c in caps if c not in gains]
+    entry = registry.get(name)
     if missing:
-        raise ConfigError(f"no PID gains for v_max {missing}: run `make tune-pid`")
-    env = pid_env(env_cfg)
-    rows = tuple(Row(results.RowKey.of("pid", "pid", c).label, "pid", "pid", c, [0], (i,))
+        raise ConfigError(f"no {entry.label} gains for v_max {missing}: see docs/extending.md")
+    env = pid_env(env_cfg) if entry.obs == "pid" else full_env(env_cfg)
+    rows = tuple(Row(results.RowKey.of(name, entry.obs, c).label, name, entry.obs, c, [0], (i,))
                  for i, c in enumerate(caps))
-    return Group(env, CONTROLLER(env.cfg.task.dt), _stack([gains[c] for c in caps]),
+    return Group(env, entry.call("factory", env.cfg.task.dt),
+                 _stack([jax.tree_util.tree_map(jnp.asarray, gains[c]) for c in caps]),
                  limits(caps), rows)
-
-
-def lqr_group(env_cfg: EnvConfig, gains: dict, cap: float) -> Group:
-    """LQR's committed gain at the RL row's cap (Table III's row at that cap)."""
-    if cap not in gains:
-        raise ConfigError(f"no LQR gains for the RL cap v_max {cap}: run `make lqr`")
-    row = Row(results.RowKey.of("lqr", "full", cap).label, "lqr", "full", cap, [0], (0,))
-    return Group(full_env(env_cfg, VelocityCap.parse(cap)), lqr.make_controller(),
-                 jnp.asarray(gains[cap])[None], limits([cap]), (row,))
 
 
 def build_groups(env_cfg: EnvConfig, policy_path: Path, pid_gains_path: Path,
                  lqr_gains_path: Path, rl_seeds: Optional[int] = None,
                  same_physics: bool = False) -> list[Group]:
-    """RL, PID at every cap of PID_CAPS, LQR at the RL row's cap: Tables I and III's rows.
-    The RL group runs in its policy's env; ``same_physics``: with env_cfg's physics instead
-    (the solver-limit comparison, experiments/fidelity.py, edits every group's physics)."""
-    loaded = load(policy_path, pid_gains_path, lqr_gains_path)
+    """RL, then every controller registered for the cross-check (registry.SIM2SIM) at its
+    caps, one group each: PID at every cap, LQR at the RL row's cap (Tables I and III's
+    rows). The RL group runs in its policy's env; ``same_physics``: with env_cfg's physics
+    instead (the solver-limit comparison, experiments/fidelity.py, edits every group's)."""
+    files = {"pid": pid_gains_path, "lqr": lqr_gains_path}
+    loaded = load(registry.SIM2SIM, policy_path, files)
     if same_physics:
         loaded = loaded._replace(rl_env=loaded.rl_env.with_config(physics=env_cfg.physics))
     rl = rl_group(loaded, rl_seeds)
-    return [rl, pid_group(env_cfg, loaded.pid_gains),
-            lqr_group(env_cfg, loaded.lqr_gains, rl.rows[0].v_max)]
+    return [rl] + [entry_group(env_cfg, e.name, loaded.gains[e.name],
+                               registry.caps(e, registry.SIM2SIM, loaded.gains[e.name],
+                                             loaded.rl_cap))
+                   for e in registry.entries(registry.SIM2SIM) if e.name != "rl"]
 
 
 # ---- comparison -----------------------------------------------------------------------------

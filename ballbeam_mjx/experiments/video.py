@@ -16,6 +16,7 @@ import jax
 import mujoco
 import numpy as np
 
+from .. import registry
 from ..cap import VelocityCap
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..design import controllers
@@ -27,7 +28,7 @@ from ..render import (GIF_FPS, VIDEO_FPS, ControllerLoop, Pick, panel, prepare_g
                       require_display, side_by_side, view, write_gif, write_mp4)
 from ..results import RUNS_DIR
 
-CONTROLLERS = ("rl", "pid", "lqr")  # design.controllers.suite's order
+CONTROLLERS = tuple(e.name for e in registry.entries(registry.ROBUSTNESS))  # the suite's
 
 
 def pick_controller(name: str, env_cfg: EnvConfig, policy_path: Path, pid_gains_path: Path,
@@ -35,8 +36,10 @@ def pick_controller(name: str, env_cfg: EnvConfig, policy_path: Path, pid_gains_
     """One of design.controllers.suite (RL: its first seed), by name."""
     if name not in CONTROLLERS:
         raise ConfigError(f"unknown controller {name!r}: choose from {', '.join(CONTROLLERS)}")
-    loaded = controllers.load(policy_path, pid_gains_path, lqr_gains_path)
-    key, ctrl, params, cap, seeds = controllers.suite(env_cfg, loaded)[CONTROLLERS.index(name)]
+    files = {"pid": pid_gains_path, "lqr": lqr_gains_path}
+    loaded = controllers.load(registry.ROBUSTNESS, policy_path, files)
+    key, ctrl, params, cap, seeds = next(m for m in controllers.suite(env_cfg, loaded)
+                                         if m.key.controller == name)
     label = key.label
     if seeds is not None:
         params = jax.tree_util.tree_map(lambda x: x[0], params)

@@ -34,13 +34,12 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from .. import results
+from .. import registry, results
 from ..cap import VelocityCap
 from ..config import REPO_ROOT, ConfigError, EnvConfig, EvalConfig, shown
 from ..constants import PID_CAPS, RL_V_MAX
 from ..design.controllers import POLICY_PATH, load
 from ..design.pid_search import GAINS_PATH as PID_GAINS_PATH
-from ..design.lqr_design import GAINS_PATH as LQR_GAINS_PATH
 from ..env import BallBeamEnv
 from . import sim2sim
 from ..export import policy_arrays
@@ -118,7 +117,7 @@ def _packed(a) -> dict:
 def controllers(ev: EvalConfig = EvalConfig(), policy_path: Path = POLICY_PATH,
                 pid_gains_path: Path = PID_GAINS_PATH) -> dict:
     """controllers.json: everything web/control.js reads."""
-    c = load(policy_path, pid_gains_path, LQR_GAINS_PATH)
+    c = load(registry.SIM2SIM, policy_path, {"pid": pid_gains_path})
     env = c.rl_env
     if c.rl_env.cfg.task.obs != "full" or np.ndim(c.rl_params[2]) != 2:  # [seeds, SIZE]
         raise ConfigError(f"the web page runs a memoryless full-observation policy, not "
@@ -153,11 +152,9 @@ def groups(env_cfg: EnvConfig = EnvConfig(), policy_path: Path = POLICY_PATH,
            pid_gains_path: Path = PID_GAINS_PATH) -> dict:
     """{"rl": the policy's first seed at its cap, "pid": PID at PID_WEB_CAP} as sim2sim
     groups (one run each)."""
-    c = load(policy_path, pid_gains_path, LQR_GAINS_PATH)
-    if PID_WEB_CAP not in c.pid_gains:
-        raise ConfigError(f"no PID gains for v_max {PID_WEB_CAP}: run `make tune-pid`")
+    c = load(registry.SIM2SIM, policy_path, {"pid": pid_gains_path})
     return {"rl": sim2sim.rl_group(c, 1),
-            "pid": sim2sim.pid_group(env_cfg, c.pid_gains, caps=(PID_WEB_CAP,))}
+            "pid": sim2sim.entry_group(env_cfg, "pid", c.gains["pid"], (PID_WEB_CAP,))}
 
 
 def _leaves(name: str, cstate) -> list:
