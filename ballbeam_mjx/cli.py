@@ -1,4 +1,6 @@
-"""``python -m ballbeam_mjx <command>``: argument parsing and errors, nothing else.
+"""``python -m ballbeam_mjx <command>``: argument parsing and errors, nothing else: the
+settings come from the arguments (which stay as parsed), the jobs' configs from
+experiments/presets.py.
 
 Every bad input (unknown option value, out-of-range physics, missing file, corrupt
 checkpoint) ends as one line on stderr and exit status 2.
@@ -81,9 +83,9 @@ def _common(p: argparse.ArgumentParser) -> None:
                         "deterministic ops; slower, PERF.md); the default stays fast")
 
 
-def _parse_train(sub) -> None:
+def _parse_train(sub, common) -> None:
     p = sub.add_parser("train", help="train RPO (seeds vmapped), evaluate, print the Table I line")
-    _common(p)
+    common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto (gpu if one is present)")
     p.add_argument("--obs", choices=sorted(observation.SUBSETS), help="actor observation (default full)")
     p.add_argument("--v-max", type=_v_max, default=None,
@@ -107,10 +109,10 @@ def _parse_train(sub) -> None:
     p.set_defaults(func=cmd_train)
 
 
-def _parse_eval(sub) -> None:
+def _parse_eval(sub, common) -> None:
     p = sub.add_parser("eval", help="evaluate the committed PID gains, and re-evaluate every "
                                     "committed RL row from its policy file against the JSON")
-    _common(p)
+    common(p)
     p.add_argument("--pid-gains", help="PID gains file (default experiments/configs/pid_gains.json)")
     p.add_argument("--results-dir", help="tables whose RL rows are re-evaluated from their "
                                          "policy files (default experiments/results)")
@@ -118,24 +120,24 @@ def _parse_eval(sub) -> None:
     p.set_defaults(func=cmd_eval)
 
 
-def _parse_design(sub) -> None:
+def _parse_design(sub, common) -> None:
     p = sub.add_parser("tune-pid", help="search PID gains per velocity cap, write gains, Table I PID rows, figure")
-    _common(p)
+    common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto; hand: the 27-point "
                    "hand-tuning grid, its winners to experiments/configs/pid_hand_gains.json "
                    "(RL-PID's hand-tuned start), its rows under runs/pid_hand")
     p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
     p.set_defaults(func=cmd_tune)
     p = sub.add_parser("lqr", help="identify a linear model, design LQR per cap, write table3.json rows")
-    _common(p)
+    common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu, smoke or auto")
     p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
     p.set_defaults(func=cmd_lqr)
 
 
-def _parse_ablation(sub) -> None:
+def _parse_ablation(sub, common) -> None:
     p = sub.add_parser("ablation", help="train the Table II conditions (RL on PID inputs), write table2.json")
-    _common(p)
+    common(p)
     p.add_argument("--hypothesis", default="all",
                    help="H1, H2, H3 or all (Table II), or obs: the observation-subset "
                         "ablation (table3.json, beyond the paper); see experiments/ablation.py")
@@ -149,10 +151,10 @@ def _parse_ablation(sub) -> None:
     p.set_defaults(func=cmd_ablation)
 
 
-def _parse_robustness(sub) -> None:
+def _parse_robustness(sub, common) -> None:
     p = sub.add_parser("robustness", help="RL, PID and LQR under goal changes, impulses, plant "
                                           "changes, noise and latency -> table4.json + heat map")
-    _common(p)
+    common(p)
     p.add_argument("--preset", default="auto", help="full or gpu (1000 episodes x 10 s), cpu (50), smoke (2 x 0.5 s) or auto")
     p.add_argument("--conditions", help="comma-separated subset of condition names (default all)")
     p.add_argument("--policy", help="RL policy file (default experiments/results/policies/rl_full.msgpack)")
@@ -163,10 +165,10 @@ def _parse_robustness(sub) -> None:
     p.set_defaults(func=cmd_robustness)
 
 
-def _parse_sensing(sub) -> None:
+def _parse_sensing(sub, common) -> None:
     p = sub.add_parser("sensing", help="Table V: PID, filtered PID, LQR, LQG and RL under sensor "
                                        "noise and latency -> table5.json + noise_sr.png")
-    _common(p)
+    common(p)
     p.add_argument("--preset", default="cpu",
                    help="full (1000 episodes x 10 s; gpu: the same), cpu (default) or smoke")
     p.add_argument("--policy", help="RL policy file (default experiments/results/policies/rl_full.msgpack)")
@@ -180,10 +182,10 @@ def _parse_sensing(sub) -> None:
     p.set_defaults(func=cmd_sensing)
 
 
-def _parse_brax_ppo(sub) -> None:
+def _parse_brax_ppo(sub, common) -> None:
     p = sub.add_parser("brax-ppo", help="train stock Brax PPO on the Brax adapter, evaluate, "
                                         "write the 'Brax PPO (stock)' row of table1.json")
-    _common(p)
+    common(p)
     p.add_argument("--preset", default="cpu",
                    help="gpu: Table I's budget (20M env steps x 5 seeds); cpu: ~10 min on 2 "
                         "cores, 1 seed; smoke: seconds of training, to check the command")
@@ -192,13 +194,13 @@ def _parse_brax_ppo(sub) -> None:
     p.set_defaults(func=cmd_brax_ppo)
 
 
-def _parse_report_bench(sub) -> None:
+def _parse_report_bench(sub, common) -> None:
     p = sub.add_parser("report", help="regenerate experiments/results/REPORT.md from the result files")
-    _common(p)
+    common(p)
     p.add_argument("--results-dir", help="folder with table1.json/table2.json (default experiments/results)")
     p.set_defaults(func=cmd_report)
     p = sub.add_parser("bench", help="throughput, compile time, time to solve, eval time, memory -> JSON")
-    _common(p)
+    common(p)
     p.add_argument("--preset", default="auto", help="cpu, gpu or auto")
     p.add_argument("--no-solve", action="store_true", help="skip the time-to-solve runs")
     p.add_argument("--eval-only", action="store_true",
@@ -225,37 +227,58 @@ def _parse_report_bench(sub) -> None:
     p.set_defaults(func=cmd_bench)
 
 
-# Commands defined beside what they run: each module has add_parser(sub, common).
-PLUGINS: tuple[str, ...] = (".export", ".experiments.web", ".experiments.video",
-                            ".experiments.sim2sim", ".experiments.fidelity",
-                            ".experiments.noise_diagnosis", ".experiments.paper")
+def _beside(module: str):
+    """The ``add_parser(sub, common)`` of a command defined beside what it runs."""
+    return lambda sub, common: importlib.import_module(module, __package__).add_parser(sub, common)
+
+
+# Every command, in --help's order, registered one way: an ``add_parser(sub, common)`` that
+# adds its subparser (``common``: the options every command takes) and sets its ``func``,
+# ``cmd(args, settings)``. The ones above are the paper's jobs; the rest live beside their code.
+COMMANDS = (_parse_train, _parse_eval, _parse_design, _parse_ablation, _parse_robustness,
+            _parse_sensing, _parse_brax_ppo, _parse_report_bench,
+            *map(_beside, (".export", ".experiments.web", ".experiments.video",
+                           ".experiments.sim2sim", ".experiments.fidelity",
+                           ".experiments.noise_diagnosis", ".experiments.paper")))
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="python -m ballbeam_mjx",
                      description="Drone ball-balancing in MuJoCo-MJX: PID, SE(3) control, RPO.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_parse_train, _parse_eval, _parse_design, _parse_ablation, _parse_robustness,
-                _parse_sensing, _parse_brax_ppo, _parse_report_bench):
-        add(sub)
-    for name in PLUGINS:
-        importlib.import_module(name, __package__).add_parser(sub, _common)
+    for add in COMMANDS:
+        add(sub, _common)
     return parser
 
 
+def _set(args) -> Settings:
+    """The settings with the command line's --set overrides (but train.*) applied."""
+    return apply_overrides(Settings(), [o for o in parse_overrides(args.overrides)
+                                        if o.keys[0] != "train"])
+
+
+def cap_of(args) -> Optional[VelocityCap]:
+    """The cap the command line names, parsed (--v-max, else --set task.v_max); None: the
+    command's default (an RL job's is the RL row's, the others' the task's)."""
+    named = any(o.keys == ("task", "v_max") for o in parse_overrides(args.overrides))
+    return getattr(args, "v_max", None) or (VelocityCap.parse(_set(args).task.v_max)
+                                            if named else None)
+
+
+def train_overrides(args) -> list:
+    """The --set train.FIELD=VALUE overrides, within the train config."""
+    return [o.within("train") for o in parse_overrides(args.overrides) if o.keys[0] == "train"]
+
+
 def _settings(args) -> Settings:
-    s = Settings()
-    overrides = parse_overrides(args.overrides)
-    s = apply_overrides(s, [o for o in overrides if o.keys[0] != "train"])
-    # The cap the command line names, parsed (--v-max, else --set task.v_max); None: the
-    # command's default (an RL job's is the RL row's, the others' the task's).
-    args.cap = getattr(args, "v_max", None) or next(
-        (VelocityCap.parse(s.task.v_max) for o in overrides if o.keys == ("task", "v_max")), None)
+    """Every config section from the command line (--set, --obs, --v-max, --goal, --mjcf,
+    --episodes), validated; ``args`` is only read."""
+    s, cap = _set(args), cap_of(args)
     task = s.task
     if getattr(args, "obs", None):
         task = dataclasses.replace(task, obs=args.obs)
-    if args.cap is not None:
-        task = dataclasses.replace(task, v_max=args.cap.value)
+    if cap is not None:
+        task = dataclasses.replace(task, v_max=cap.value)
     if args.goal is not None:
         task = dataclasses.replace(task, p_g=args.goal)
     physics = s.physics
@@ -265,13 +288,13 @@ def _settings(args) -> Settings:
     s = dataclasses.replace(s, task=task, physics=physics, eval=ev)
     s.env.validate()
     s.eval.validate()
-    args.train_overrides = [o.within("train") for o in overrides if o.keys[0] == "train"]
     return s
 
 
 def _rl_cap(args) -> Optional[float]:
-    """An RL job's cap: the command line's (args.cap), else the RL row's."""
-    return RL_V_MAX if args.cap is None else args.cap.value
+    """An RL job's cap: the command line's (:func:`cap_of`), else the RL row's."""
+    cap = cap_of(args)
+    return RL_V_MAX if cap is None else cap.value
 
 
 def _train_cfg(args, preset: str, base: Optional[dict] = None):
@@ -283,7 +306,7 @@ def _train_cfg(args, preset: str, base: Optional[dict] = None):
         cfg = dataclasses.replace(cfg, total_env_steps=args.steps)
     if args.seeds is not None:
         cfg = dataclasses.replace(cfg, num_seeds=args.seeds)
-    return apply_overrides(cfg, args.train_overrides).validate()
+    return apply_overrides(cfg, train_overrides(args)).validate()
 
 
 def cmd_train(args, s: Settings) -> None:
@@ -454,13 +477,13 @@ def cmd_brax_ppo(args, s: Settings) -> None:
     if args.preset not in presets.BRAX_PPO:
         raise ConfigError(f"unknown preset {args.preset!r}: choose one of {sorted(presets.BRAX_PPO)}")
     cfg = presets.BRAX_PPO[args.preset]
-    train_overrides = [str(o) for o in args.train_overrides]
-    cfg = apply_overrides(cfg, args.train_overrides).validate()
+    edits = train_overrides(args)
+    cfg = apply_overrides(cfg, edits).validate()
     task = dataclasses.replace(s.task, v_max=_rl_cap(args))
     env_cfg = dataclasses.replace(s.env, task=task).validate()
     out_dir = Path(args.out_dir) if args.out_dir else results.RUNS_DIR / f"brax_ppo_{args.preset}"
-    budget = presets.BRAX_PPO_BUDGETS[args.preset] if not train_overrides else (
-        f"{args.preset} preset with {', '.join(train_overrides)}: {cfg.env_steps:,} env steps "
+    budget = presets.BRAX_PPO_BUDGETS[args.preset] if not edits else (
+        f"{args.preset} preset with {', '.join(map(str, edits))}: {cfg.env_steps:,} env steps "
         f"per seed, {cfg.num_seeds} seed(s)")
     brax_ppo.run(env_cfg, cfg, s.eval, out_dir, budget)
 
@@ -481,17 +504,10 @@ def cmd_bench(args, s: Settings) -> None:
     from .experiments import bench, presets, profile  # lazy: loads only when this command runs
     preset = presets.pick(args.preset, presets.BENCH_SIZES)
     train_cfg = presets.TRAIN[preset]
-    solve, seeds = None, bench.SOLVE_SEEDS
-    stop_sr = bench.SOLVED_SR
-    if preset == "gpu" and not args.no_solve:  # until SR 100% on the 1000 episodes
-        solve = dataclasses.replace(train_cfg, eval_episodes=s.eval.episodes,
-                                    iterations_per_call=5, total_env_steps=40_000_000,
-                                    checkpoint_every=1000)
-    elif args.solve_only and not args.no_solve:  # make train's own job: its whole budget
-        solve, seeds, stop_sr = train_cfg, (1,), None
+    solve = presets.bench_solve(preset, s.eval.episodes, args.no_solve, args.solve_only)
     if args.tag and not args.tag.replace("_", "").replace("-", "").isalnum():
         raise ConfigError(f"--tag must be letters, digits, '-' or '_', got {args.tag!r}")
-    if args.solve_only and solve is None:
+    if args.solve_only and solve.train is None:
         raise ConfigError("--solve-only and --no-solve exclude each other")
     tag = args.tag or ("solve" if args.solve_only else "eval" if args.eval_only
                        else "profile" if args.profile else "")
@@ -503,10 +519,10 @@ def cmd_bench(args, s: Settings) -> None:
                             limits=profile.parse_solver_limits(args.solver_limits)
                             if args.solver_limits else None)
         return
-    bench.run(presets.BENCH_SIZES[preset], train_cfg, solve, s.eval, s.env, tag=tag,
+    bench.run(presets.BENCH_SIZES[preset], train_cfg, solve.train, s.eval, s.env, tag=tag,
               solve_only=args.solve_only, eval_only=args.eval_only,
               overlap_compile={"auto": None, "on": True, "off": False}[args.overlap_compile],
-              solve_seeds=seeds, stop_sr=stop_sr)
+              solve_seeds=solve.seeds, stop_sr=solve.stop_sr)
 
 
 DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"

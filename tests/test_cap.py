@@ -63,10 +63,11 @@ def test_the_command_line_decides_the_cap_from_the_parsed_values():
     from ballbeam_mjx.constants import RL_V_MAX
     parse = lambda *a: (lambda args: (cli._settings(args), args))(cli.build_parser().parse_args(["train", *a]))
     s, args = parse()
-    assert args.cap is None and cli._rl_cap(args) == RL_V_MAX and s.task.v_max == TaskConfig().v_max
+    assert cli.cap_of(args) is None and cli._rl_cap(args) == RL_V_MAX and s.task.v_max == TaskConfig().v_max
     s, args = parse("--set", "task.v_max=inf")
-    assert args.cap == VelocityCap(None) and cli._rl_cap(args) is None and s.task.v_max is None
+    assert cli.cap_of(args) == VelocityCap(None) and cli._rl_cap(args) is None and s.task.v_max is None
     s, args = parse("--v-max", "0.3", "--set", "task.v_max=none")
     assert cli._rl_cap(args) == 0.3 and s.task.v_max == 0.3
     s, args = parse("--set", "train.num_envs=8")
-    assert [str(o) for o in args.train_overrides] == ["num_envs=8"] and args.cap is None
+    assert [str(o) for o in cli.train_overrides(args)] == ["num_envs=8"] and cli.cap_of(args) is None
+    assert not hasattr(args, "cap") and not hasattr(args, "train_overrides")  # args only read

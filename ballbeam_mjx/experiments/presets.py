@@ -22,6 +22,7 @@ from ..design.sensor_noise import FilteredSearchConfig, SensingPreset
 from ..randomize import DEFAULT_RANGES
 from ..rpo import TrainConfig
 from ..sensing import FILTER
+from .bench import SOLVE_SEEDS, SOLVED_SR
 
 TRAIN = {
     # 2 CPU cores, sized for a policy of Table I's quality within 3 minutes of training
@@ -158,6 +159,30 @@ SENSING = {
 # Bench: env batch sizes of the throughput rows.
 BENCH_SIZES = {"cpu": (256, 1024, 4096),
                "gpu": (256, 1024, 4096, 16384, 65536, 262144, 524288)}
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchSolve:
+    """``make bench``'s time-to-solve job: the TrainConfig it trains (None: no such job),
+    the seed counts it times and the monitoring SR it stops at (None: the whole budget)."""
+
+    train: Optional[TrainConfig]
+    seeds: tuple = SOLVE_SEEDS
+    stop_sr: Optional[float] = SOLVED_SR
+
+
+def bench_solve(preset: str, eval_episodes: int, no_solve: bool, solve_only: bool) -> BenchSolve:
+    """The gpu preset: until SR 100% on ``eval_episodes`` (40M env steps at most); with
+    --solve-only on the cpu preset, make train's own job (1 seed, its whole budget, its
+    monitor and stop); else none (the cpu preset's bench, or --no-solve)."""
+    train_cfg = TRAIN[preset]
+    if no_solve:
+        return BenchSolve(None)
+    if preset == "gpu":
+        return BenchSolve(dataclasses.replace(
+            train_cfg, eval_episodes=eval_episodes, iterations_per_call=5,
+            total_env_steps=40_000_000, checkpoint_every=1000))
+    return BenchSolve(train_cfg, (1,), None) if solve_only else BenchSolve(None)
 
 
 # Stock Brax PPO on the Brax adapter (brax_ppo.py), and what each budget is, for its row.
