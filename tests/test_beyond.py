@@ -14,7 +14,7 @@ import pytest
 from mujoco import mjx
 
 from ballbeam_mjx import observation, training
-from ballbeam_mjx.experiments import ablation, findings, presets, report, robustness
+from ballbeam_mjx.experiments import ablation, conditions, findings, presets, report, robustness
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import EnvConfig, EvalConfig, to_dict
 from ballbeam_mjx.control import lqr, pid
@@ -136,21 +136,21 @@ def test_lqr_fit_recovers_a_linear_system_and_stabilises_it():
 
 # ---- robustness ------------------------------------------------------------------------------
 def test_physics_conditions_touch_only_the_listed_model_fields():
-    base = robustness._env(EnvConfig(), robustness.Condition("nominal")).model
+    base = conditions.condition_env(EnvConfig(), conditions.Condition("nominal")).model
     seen = set()
     for c in robustness.CONDITIONS:
         if not c.physics:
             continue
-        m = robustness._env(EnvConfig(), c).model
+        m = conditions.condition_env(EnvConfig(), c).model
         changed = {f.name for f in dataclasses.fields(mjx.Model)
                    if isinstance(getattr(base, f.name, None), (np.ndarray, jax.Array))
                    and (np.shape(getattr(base, f.name)) != np.shape(getattr(m, f.name))
                         or not np.array_equal(np.asarray(getattr(base, f.name)),
                                               np.asarray(getattr(m, f.name))))}
         assert changed, c.name
-        assert changed <= set(robustness.MODEL_FIELDS), (c.name, changed)
+        assert changed <= set(conditions.MODEL_FIELDS), (c.name, changed)
         seen |= changed
-    assert seen == set(robustness.MODEL_FIELDS)
+    assert seen == set(conditions.MODEL_FIELDS)
 
 
 @pytest.mark.heavy

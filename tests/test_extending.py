@@ -9,14 +9,16 @@ from __future__ import annotations
 import dataclasses
 
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
-from ballbeam_mjx import registry, results
-from ballbeam_mjx.config import EnvConfig
+from ballbeam_mjx import env as envlib, observation, registry, results
+from ballbeam_mjx.config import EnvConfig, EvalConfig, RewardConfig, TaskConfig
 from ballbeam_mjx.control.base import Controller
 from ballbeam_mjx.design import controllers, lqr_design, pid_search
 from ballbeam_mjx.design.sensor_noise import FILTERED_GAINS_PATH
-from ballbeam_mjx.experiments import recheck, report, sensing_table, sim2sim
+from ballbeam_mjx.env import BallBeamEnv
+from ballbeam_mjx.experiments import conditions, recheck, report, sensing_table, sim2sim
 from ballbeam_mjx.observation import IDX
 
 CAPS = (0.1, 0.5)
@@ -108,3 +110,49 @@ def test_every_builtin_reference_resolves():
             if ref is not None:
                 assert callable(registry.resolve(ref)), (e.name, what)
                 assert ".experiments." not in str(ref)  # the library never calls a job
+
+
+# ---- recipe 2: a new env variant -------------------------------------------------------------
+def test_a_new_observation_subset_is_what_the_env_shows_the_actor(monkeypatch):
+    new = observation.Subset("pid+theta", observation.PID.fields + ("theta",))
+    monkeypatch.setitem(observation.SUBSETS, new.name, new)
+    env = BallBeamEnv(EnvConfig(task=dataclasses.replace(TaskConfig(), obs=new.name)))
+    assert env.obs_size == 4 and env.reset_to(0.3).obs.shape == (4,)
+    full = jnp.arange(observation.SIZE, dtype=jnp.float32)  # each field its own position
+    shown = observation.actor_input(full, new.mask(), env.obs_idx)
+    assert shown.tolist() == [float(observation.index(f)[0]) for f in new.fields]
+
+
+def test_a_physics_change_reaches_the_model(env):
+    ph = env.cfg.physics
+    heavier = env.with_config(physics=dataclasses.replace(ph, ball_mass=1.3 * ph.ball_mass))
+    added = float(heavier.mj_model.body_mass.sum() - env.mj_model.body_mass.sum())
+    assert added == pytest.approx(0.3 * ph.ball_mass, rel=1e-6)
+
+
+def test_a_reward_change_from_the_command_line_reaches_the_reward():
+    from ballbeam_mjx import cli
+    s = cli._settings(cli.build_parser().parse_args(["train", "--set", "reward.k1=8"]))
+    base = RewardConfig()
+    e, v_b, v_cmd, a = (jnp.float32(x) for x in (0.1, 0.02, 0.01, 0.001))
+    reward = lambda rw: float(envlib.reward_sum(rw, envlib.reward_terms(
+        rw, e, v_b, v_cmd, a, jnp.bool_(False), jnp.float32(0.01))))
+    assert s.reward.k1 == 8.0
+    assert reward(s.reward) - reward(base) == pytest.approx(-(8.0 - base.k1) * 0.1**2, rel=1e-4)
+
+
+# ---- recipe 3: a new table -------------------------------------------------------------------
+def test_a_new_condition_table_is_written_and_rendered(tmp_path):
+    conds = (conditions.Condition("nominal"), conditions.sensors("noise x2", 2.0))
+    key = results.RowKey.of("lqr", "full", 0.5)
+    runs = [conditions.Run(key)]
+    per_ep = {k: np.full((1, 2, 4), 0.0 if k == "FR" else 1.0) for k in results.METRIC_KEYS}
+    per_ep["SR"] = np.asarray([[[1, 1, 1, 1], [1, 0, 1, 0]]], float)
+    rows = conditions.grid_rows(runs, per_ep, conds, lambda c: {"noise": c.noise})
+    prov = results.provenance({"conditions": [dataclasses.asdict(c) for c in conds]}, 0.0)
+    doc = results.write_table(tmp_path / "table6.json", "table6", rows, EvalConfig(episodes=4),
+                              0.5, prov)
+    md = report.table4_md(doc).splitlines()
+    assert md[0] == "| condition | LQR (full obs), v_max 0.5: SR % / CONT s |"
+    assert md[2:] == ["| nominal | 100.0 / 1.00 |", "| noise x2 | 50.0 / 1.00 |"]
+    assert [r["noise"] for r in doc["rows"]] == [0.0, 2.0]

@@ -28,34 +28,22 @@ from typing import Optional, Sequence
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from .. import registry, results, rpo, sensing
-from ..cap import limits
+from .. import registry, results, rpo
 from ..config import ConfigError, EnvConfig, EvalConfig, to_dict
 from ..constants import PID_SEARCH_SEEDS
 from ..control.base import Controller
 from ..design import controllers as committed, pid_search
-from ..design.envs import full_env
 from ..design.sensor_noise import (DESIGN_NOISE, SensingPreset, design_filtered_pid,
                                    load_filtered_gains)
-from ..env import BallBeamEnv
-from ..evaluate import EPISODES, RUNS, Disturbance, along, initial_states, program, summarize
 from ..policy import load_policy
 from ..training import Variant
 from . import plots, train
+from .conditions import Run, evaluate_conditions, grid_rows, sensors, sr_grid
 
 
-@dataclasses.dataclass(frozen=True)
-class NoiseCondition:
-    name: str
-    noise: float  # x sensing.NOISE_STD
-    delay: int = 0  # steps of latency (0 or 1)
-
-
-CONDITIONS = (NoiseCondition("noise x0", 0.0), NoiseCondition("noise x0.3", 0.3),
-              NoiseCondition("noise x1", 1.0), NoiseCondition("noise x3", 3.0),
-              NoiseCondition("noise x1 + latency 1 step", 1.0, 1))
+CONDITIONS = (sensors("noise x0", 0.0), sensors("noise x0.3", 0.3), sensors("noise x1", 1.0),
+              sensors("noise x3", 3.0), sensors("noise x1 + latency 1 step", 1.0, 1))
 
 
 # ---- RL trained for noise ---------------------------------------------------------------------
@@ -95,8 +83,8 @@ def noise_rl_runs(policy_dir: Path, log=print) -> tuple[list["Run"], Optional[Co
         extra = (("policy", to_dict(path.resolve())), ("noise_trained", True),
                  ("memory", v.history), ("train_noise", meta["train"]["obs_noise"]),
                  ("randomize", meta["train"]["randomize"]))
-        runs += [Run(v.key, "rl_noise", jax.tree_util.tree_map(lambda x: x[i], params),
-                     seed=s, extra=extra) for i, s in enumerate(seeds)]
+        runs += [Run(v.key, jax.tree_util.tree_map(lambda x: x[i], params), seed=s,
+                     extra=extra, kind="rl_noise") for i, s in enumerate(seeds)]
     return runs, ctrl
 
 
@@ -121,19 +109,6 @@ def bank(members: Sequence[Controller]) -> Controller:
     return Controller(name="bank", init=init, act=act, retarget=retarget)
 
 
-@dataclasses.dataclass(frozen=True)
-class Run:
-    key: results.RowKey  # the row it is one run of (its label: the name before " | condition")
-    kind: str  # a bank member: one of kinds_of_bank() (the noise-trained policies are RL rows too)
-    params: object
-    seed: int = 0
-    extra: tuple = ()  # (key, value) pairs for the row
-
-    @property
-    def v_max(self) -> Optional[float]:
-        return self.key.cap
-
-
 def kinds_of_bank() -> list[str]:
     """The bank's members: every controller registered for Table V (registry.SENSING),
     RL's committed policy and the noise-trained RL last."""
@@ -152,12 +127,12 @@ def controllers(env_cfg: EnvConfig, files: dict, policy_path: Path, policy_dir: 
     for m in committed.entry_members(env_cfg, loaded, registry.SENSING):
         entry = registry.get(m.key.controller)
         extra = tuple(entry.call("row_fields", m.params).items()) if entry.row_fields else ()
-        out.append(Run(m.key, entry.name, m.params, extra=extra))
+        out.append(Run(m.key, m.params, extra=extra, kind=entry.name))
         members.setdefault(entry.name, m.controller)
     rl = committed.rl_member(loaded)
     rl_extra = (("policy", to_dict(Path(policy_path).resolve())),)  # Table I's MLP
-    out += [Run(rl.key, "rl", jax.tree_util.tree_map(lambda x: x[i], rl.params),
-                seed=s, extra=rl_extra) for i, s in enumerate(rl.seeds)]
+    out += [Run(rl.key, jax.tree_util.tree_map(lambda x: x[i], rl.params), seed=s,
+                extra=rl_extra, kind="rl") for i, s in enumerate(rl.seeds)]
     members["rl"] = rl.controller
     noise_runs, noise_ctrl = noise_rl_runs(policy_dir, log)
     if noise_ctrl is not None:
@@ -177,35 +152,6 @@ def bank_params(runs: Sequence[Run], kinds: Sequence[str]):
     per_run = [(jnp.int32(list(kinds).index(r.kind)),
                 tuple(r.params if k == r.kind else first[k] for k in kinds)) for r in runs]
     return jax.tree_util.tree_map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *per_run)
-
-
-def evaluate_grid(env: BallBeamEnv, ctrl: Controller, params, caps, conds, eval_cfg: EvalConfig):
-    """Per-episode metrics [runs, conditions, episodes], one compiled program
-    (evaluate.program): the same initial states and noise keys for every run and condition."""
-    states = initial_states(env, eval_cfg.seed, eval_cfg.episodes)
-    keys = sensing.noise_keys(eval_cfg.seed, eval_cfg.episodes)
-    dists = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[
-        Disturbance.make(noise_scale=c.noise, delay=c.delay) for c in conds])
-    caps = jnp.asarray(limits(caps))
-    run = program(env, ctrl, eval_cfg, (EPISODES, along("disturbance"), RUNS))
-    out = run(params, caps, states, dists, keys, None)[0]
-    return jax.tree_util.tree_map(np.asarray, out)
-
-
-def table_rows(runs: Sequence[Run], per_ep: dict, conds) -> list[dict]:
-    """One row per controller and condition; the RL seeds of a row key make one row."""
-    rows = []
-    for key in dict.fromkeys(r.key for r in runs):
-        idx = [i for i, r in enumerate(runs) if r.key == key]
-        r0 = runs[idx[0]]
-        for j, c in enumerate(conds):
-            episodes = [{k: v[i, j] for k, v in per_ep.items()} for i in idx]
-            # episodes: every row carries its interval over the episodes (a one-run row's ci95)
-            rows.append(results.key_row(
-                key, [runs[i].seed for i in idx], [summarize(ep) for ep in episodes],
-                condition=c.name, episodes=episodes, noise=c.noise, delay=c.delay,
-                **dict(r0.extra)))
-    return rows
 
 
 @dataclasses.dataclass(frozen=True)
@@ -256,11 +202,12 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_
     runs, members = controllers(env_cfg, files, policy_path, out.policies, log)
     kinds = [k for k in kinds_of_bank() if k in members]
     t1 = time.time()
-    per_ep = evaluate_grid(full_env(env_cfg), bank([members[k] for k in kinds]),
-                           bank_params(runs, kinds), [r.v_max for r in runs], conds, eval_cfg)
+    per_ep = evaluate_conditions(env_cfg, bank([members[k] for k in kinds]),
+                                 bank_params(runs, kinds), [r.v_max for r in runs], eval_cfg,
+                                 conds, runs=True)
     log(f"  {len(runs)} runs x {len(conds)} conditions x {eval_cfg.episodes} episodes "
         f"in {time.time() - t1:.1f} s")
-    rows = table_rows(runs, per_ep, conds)
+    rows = grid_rows(runs, per_ep, conds, lambda c: {"noise": c.noise, "delay": c.delay})
     prov = results.provenance({"env": env_cfg, "eval": eval_cfg, "preset": preset,
                                "conditions": [dataclasses.asdict(c) for c in conds],
                                "policy": str(policy_path), "pid_gains": str(pid_gains_path),
@@ -271,8 +218,7 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, preset: SensingPreset, preset_
         prov["noise_rl_training"] = {k: trained[k] for k in ("train_wall_s", "compile_s", "seeds")}
     doc = results.write_table(out.table, "table5", rows, eval_cfg, env_cfg.task.p_g, prov,
                               replace_all=True)
-    labels = list(dict.fromkeys(r["controller_label"] for r in rows))
-    sr = [[r["SR"]["mean"] for r in rows if r["controller_label"] == l] for l in labels]
+    labels, sr = sr_grid(rows)
     if out.figure is not None:
         plots.noise_sr_of_table(doc, out.figure)
     log(results.format_grid(labels, [c.name for c in conds], sr))
