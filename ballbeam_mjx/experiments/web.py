@@ -131,8 +131,8 @@ def controllers(ev: EvalConfig = EvalConfig(), policy_path: Path = POLICY_PATH,
             "rl": {"v_max": VelocityCap.parse(env.cfg.task.v_max).limit, "seed": c.rl_seeds[0],
                    "source": policy_path.name,
                    "policy": {k: v for k, v in arrays.items() if v is not None}},
-            "pid": {"caps": {str(cap): _tolist(c.pid_gains[cap]) for cap in PID_CAPS
-                             if cap in c.pid_gains}, "default_cap": PID_WEB_CAP},
+            "pid": {"caps": {str(cap): _tolist(c.gains["pid"][cap]) for cap in PID_CAPS
+                             if cap in c.gains["pid"]}, "default_cap": PID_WEB_CAP},
             "start": {"p_b": START_P_B}, "table1": table1_rows()}
 
 
