@@ -49,11 +49,12 @@ class Member(NamedTuple):
 
 
 def load(table: str, policy_path: Path = POLICY_PATH,
-         files: Mapping[str, Path] = {}) -> Committed:
+         files: Optional[Mapping[str, Path]] = None) -> Committed:
     """The committed policy, and the parameters of every controller registered for
     ``table`` (its file from ``files`` by name, else its loader's default); a missing or
     corrupt file is one ConfigError."""
     env, ctrl, params, seeds, _ = load_policy(policy_path)
+    files = files or {}
     gains = {e.name: e.call("load", *([files[e.name]] if e.name in files else []))
              for e in registry.entries(table) if e.name != "rl"}
     return Committed(env, ctrl, params, list(seeds), gains)
