@@ -30,17 +30,17 @@ def test_a_row_made_with_todays_preset_is_current_and_a_changed_field_is_named()
 
 
 def test_the_preset_is_read_from_the_command():
-    assert drift.preset_of("make tune-pid ARGS='--preset gpu-grid'") == "gpu-grid"
+    assert drift.preset_of("make tune-pid ARGS='--preset gpu-halving'") == "gpu-halving"
     assert drift.preset_of("make paper-gpu (phase train)") == "gpu"
     assert drift.preset_of("make train") == "cpu"
     assert drift.hypothesis_of("make ablation-gpu H=H1") == "H1"
 
 
 def test_a_preset_name_that_now_means_another_search_is_stale():
-    grid = to_dict(presets.PID_SEARCH["gpu-grid"])
-    s = drift.search_config("pid_gains.json", "the searched gains", grid, "gpu")
+    halving = to_dict(presets.PID_SEARCH["gpu-halving"])
+    s = drift.search_config("pid_gains.json", "the searched gains", halving, "gpu")
     assert "rungs" in s.fields
-    assert drift.search_config("pid_gains.json", "the searched gains", grid, "gpu-grid") is None
+    assert drift.search_config("pid_gains.json", "the searched gains", halving, "gpu-halving") is None
 
 
 def test_noise_trained_rows_are_held_to_the_sensing_preset():

@@ -88,10 +88,10 @@ def test_successive_halving_keeps_the_best_of_each_rung(monkeypatch):
         ps.stage_plan(ps.SearchConfig(candidates=64, episodes_stage2=100, rungs=((32, 4), (4, 100))))
 
 
-def test_the_gpu_search_costs_a_quarter_of_the_grid():
+def test_the_halving_search_costs_a_quarter_of_the_grid():
     from ballbeam_mjx.design.pid_search import episodes_per_cap
     from ballbeam_mjx.experiments import presets
-    grid, halving = presets.PID_SEARCH["gpu-grid"], presets.PID_SEARCH["gpu"]
+    grid, halving = presets.PID_SEARCH["gpu"], presets.PID_SEARCH["gpu-halving"]
     assert episodes_per_cap(halving) <= 0.25 * episodes_per_cap(grid)
     assert (halving.candidates, halving.kp_range, halving.ti_range, halving.td_range) == (
         grid.candidates, grid.kp_range, grid.ti_range, grid.td_range)  # the same box and draws

@@ -131,18 +131,20 @@ def ablation_plan(preset: str, hypothesis: Optional[str]) -> AblationPlan:
     return ABLATION.get((preset, hypothesis)) or ABLATION.get(preset) or AblationPlan(TRAIN[preset])
 
 
-# The GPU's search: successive halving on the grid's box and candidates (2048 draws, rungs
-# of 8 -> 32 -> 128 -> 1000 episodes keeping a quarter each time, then 2 rounds of
-# refinement): 145,152 candidate-episodes per cap, 21% of the two-stage grid's 700,288
-# (gpu-grid, the search the committed gains came from). Whether its winners score as the
-# grid's (within the rows' intervals) is measured on the GPU (PERF.md, PID search).
+# The GPU's search: the two-stage grid (2048 log-uniform draws x 256 training episodes per
+# cap, the best 32 re-scored on 1000, 3 rounds of refinement: 700,288 candidate-episodes per
+# cap), the search Table I's committed gains come from. "gpu-halving" draws the same 2048
+# through rungs of 8 -> 32 -> 128 -> 1000 episodes keeping a quarter each time (21% of the
+# grid's episodes), but on one H200 at 9d8b82a its winner at v_max 0.5 scored 39.6 on the
+# training objective against the grid's 47.6 (36.8% SR on the evaluation set against 44.0%;
+# experiments/logs/paper-gpu_h200_9d8b82a.log, PERF.md, PID search): it loses the best PID
+# where the PID is hardest to tune, so it is not the default.
 PID_SEARCH = {
-    "gpu": SearchConfig(candidates=2048, episodes_stage1=8, finalists=32, episodes_stage2=1000,
-                        refine_rounds=2, refine_candidates=32, chunk=1024,
-                        rungs=((2048, 8), (512, 32), (128, 128), (32, 1000))),
-    "gpu-grid": SearchConfig(candidates=2048, episodes_stage1=256, finalists=32,
-                             episodes_stage2=1000, refine_rounds=3, refine_candidates=48,
-                             chunk=1024),
+    "gpu": SearchConfig(candidates=2048, episodes_stage1=256, finalists=32,
+                        episodes_stage2=1000, refine_rounds=3, refine_candidates=48, chunk=1024),
+    "gpu-halving": SearchConfig(candidates=2048, episodes_stage1=8, finalists=32,
+                                episodes_stage2=1000, refine_rounds=2, refine_candidates=32,
+                                chunk=1024, rungs=((2048, 8), (512, 32), (128, 128), (32, 1000))),
     "cpu": SearchConfig(candidates=48, episodes_stage1=16, finalists=4, episodes_stage2=64,
                         refine_rounds=1, refine_candidates=8, chunk=48),
     "smoke": SearchConfig(candidates=4, episodes_stage1=2, finalists=2, episodes_stage2=2,
