@@ -29,7 +29,7 @@ def test_ablation_smoke_pipeline(tmp_path, capsys):
     conds = ablation.table2()
     assert [r["name"] for r in doc["rows"]] == [c.name for c in conds]
     for r, c in zip(doc["rows"], conds):
-        assert r["obs"] == "pid" and r["v_max"] == c.v_max and r["curriculum"]
+        assert r["obs"] == c.obs and r["v_max"] == c.v_max and r["curriculum"]
         assert 0.0 <= r["SR"]["mean"] <= 100.0 and len(r["SR"]["per_seed"]) == 1
     prov = doc["provenance"]
     for key in ("command", "git_commit", "device", "jax", "mujoco", "wall_s", "config", "seeds"):

@@ -322,7 +322,7 @@ def test_report_killed_at_each_output_keeps_the_old_file(tmp_path):
     out = tmp_path / "results"
     out.mkdir()
     for f in [*results.RESULTS_DIR.glob("*.json"), results.RESULTS_DIR / "REPORT.md",
-              results.RESULTS_DIR / "noise_sr.png"]:
+              results.RESULTS_DIR / "noise_sr.png", results.RESULTS_DIR / "gap_ladder.png"]:
         shutil.copy(f, out / f.name)
     (out / "REPORT.md").write_text("the old report\n")
     hit = []
@@ -338,7 +338,8 @@ def test_report_killed_at_each_output_keeps_the_old_file(tmp_path):
         assert damaged(out) == []
         hit.append(writing.name)
         assert len(hit) < 20, hit
-    assert {"REPORT.md", "noise_sr.png"} <= set(hit) and len(set(hit)) == len(hit), hit
+    assert {"REPORT.md", "noise_sr.png", "gap_ladder.png"} <= set(hit), hit
+    assert len(set(hit)) == len(hit), hit
     assert (out / "REPORT.md").read_text() == report.build(out)
     assert damaged(out) == [] and _temps(out) == []
 
