@@ -225,7 +225,7 @@ def eval_time(env_cfg: EnvConfig, eval_cfg: EvalConfig, log):
     return t, first
 
 
-def _load() -> Optional[float]:
+def load_average() -> Optional[float]:
     """The 1-minute load average (None where the OS has none): timings on shared cores."""
     try:
         return round(os.getloadavg()[0], 2)
@@ -243,7 +243,7 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
     ``eval_cfg`` after it is ``after_solve_s``, its row ``final_sr`` / ``final_se_mm`` /
     ``final_cont_s`` (``make train``'s printed result), and the whole job
     ``with_final_eval_s``."""
-    t0, load_start = time.time(), _load()
+    t0, load_start = time.time(), load_average()
     loop = training.Loop(run_dir=Path("runs") / f"bench_solve_{cfg.num_seeds}",
                          stop_when_sr=stop_sr, overlap_compile=overlap_compile)
     with runlock.hold(loop.run_dir):
@@ -270,7 +270,7 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
          "final_sr": final("SR"), "final_se_mm": final("SE_mm"),
          "final_cont_s": final("CONT_s"),
          "final_episodes": eval_cfg.episodes, "with_final_eval_s": wall_all,
-         "load_avg_1min": [load_start, _load()]}  # at start and end: others share the CPU
+         "load_avg_1min": [load_start, load_average()]}  # at start and end: others share the CPU
     log(f"  solved={solved} in {wall if solved else wall_all:.1f} s (compile "
         f"{d['compile_s']:.1f} s, training {d['training_s']:.1f} s, {d['calls']} "
         f"evaluations {d['evaluations_s']:.1f} s; final evaluation and files after it "

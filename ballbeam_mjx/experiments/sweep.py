@@ -87,14 +87,14 @@ def quality(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig, name
 def speed(env_cfg: EnvConfig, cfg: rpo.TrainConfig, log=print) -> dict:
     """Raw env throughput at the candidate's batch, training throughput, the call's shares."""
     timed = dataclasses.replace(cfg, num_seeds=1, iterations_per_call=SPEED_ITERATIONS)
-    load_start = bench._load()
+    load_start = bench.load_average()
     rl_env = BallBeamEnv(training.rl_env_config(env_cfg))
     raw = bench.env_throughput(BallBeamEnv(env_cfg), (cfg.num_envs,), log=log)[0]
     rate, compile_s, shares = bench.train_call_shares(rl_env, timed, log)
     return {"raw_env_steps_per_s": raw["steps_per_s"], "train_env_steps_per_s": rate,
             "train_over_raw": rate / raw["steps_per_s"], "compile_s": compile_s,
             "shares": shares, "machine": bench.machine(), "device": results.device_name(),
-            "load_avg_1min": [load_start, bench._load()]}  # at start and end: shared cores
+            "load_avg_1min": [load_start, bench.load_average()]}  # at start and end: shared cores
 
 
 def _load(path: Path) -> dict:
