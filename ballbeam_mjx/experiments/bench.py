@@ -379,10 +379,13 @@ def _summary(doc: dict, measured: dict, log) -> None:
         log(f"{k:<28}{(format(v, fmt) if v is not None else missing):>16}")
 
 
-def _card(device: str) -> str:
-    """'gpu:NVIDIA H100 80GB HBM3 x1' -> 'H100'; the CPU as 'CPU'."""
-    found = re.search(r"\b([A-Z]\d{2,4})\b", device or "")
-    return found.group(1) if found else ("CPU" if "cpu" in (device or "") else device)
+def card(device: Optional[str]) -> str:
+    """A recorded device as the tables name it: 'gpu:NVIDIA H100 80GB HBM3 x1' -> 'H100',
+    the CPU as 'CPU', none as '-'."""
+    if not device:
+        return "-"
+    found = re.search(r"\b([A-Z]\d{2,4})\b", device)
+    return found.group(1) if found else ("CPU" if "cpu" in device else device)
 
 
 def _limits(physics: dict, device: str) -> str:
@@ -421,7 +424,7 @@ def solve_table_md(bench_docs: Sequence[dict]) -> str:
                     continue
                 tr, ev = d["train_call_s"], d["eval_call_s"]
                 lines.append(
-                    f"| `{tag}` | {_card(doc['device'])} | {_limits(cfg['env']['physics'], prov['device'])} | "
+                    f"| `{tag}` | {card(doc['device'])} | {_limits(cfg['env']['physics'], prov['device'])} | "
                     f"{compile_mode} | {_command_buffers(prov.get('xla_flags'))} | {n} | "
                     f"**{d['wall_s']:.1f} s** | {d['calls']} | {tr[0]:.1f} + {ev[0]:.1f} s | "
                     f"{mean(tr[1:]):.2f} s | {mean(ev[1:]):.2f} s | {d['other_s']:.1f} s | "

@@ -151,13 +151,6 @@ def run(candidates: dict, preset: str, env_cfg: EnvConfig, eval_cfg: EvalConfig,
     return doc
 
 
-def _card(device: Optional[str]) -> str:
-    """'gpu:NVIDIA H200 x1' -> 'NVIDIA H200'; 'cpu:cpu x1' -> 'CPU'."""
-    if not device:
-        return "-"
-    return "CPU" if device.startswith("cpu") else device.split(":", 1)[-1].rsplit(" x", 1)[0]
-
-
 def _fmt(v, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
@@ -184,8 +177,8 @@ def table_md(doc: dict, preset: str) -> str:
             f"{q.get('env_steps_per_seed', cfg['total_env_steps']) / 1e6:.2f}M | {mean('SR', '.1f')} | {mean('SE_mm', '.2f')} | "
             f"{mean('CONT_s', '.2f')} | {_fmt(q.get('solved_at_env_steps'), ',.0f')} | "
             f"{_fmt(sp.get('train_over_raw'), '.0%')} | "
-            f"{_fmt((sp.get('shares') or {}).get('update'), '.0%')} | {_card(q.get('device'))} | "
-            f"{_card(sp.get('device'))} |")
+            f"{_fmt((sp.get('shares') or {}).get('update'), '.0%')} | {bench.card(q.get('device'))} | "
+            f"{bench.card(sp.get('device'))} |")
     return "\n".join(lines)
 
 
