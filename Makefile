@@ -168,9 +168,10 @@ $(eval $(call twin,brax-ppo,brax-ppo --preset cpu --out-dir experiments/results,
 # The whole paper in one command: every phase as its own command (a target of this table),
 # skipped when its results already carry this commit, so a call cut off by the GPU
 # machine's limit finishes in a second one. Record: experiments/results/paper_<device>.json.
-# paper-gpu: tune-pid, lqr, train, tune-pid-hand, brax-ppo (Table I budget), sensing, robustness, ablation, obs, tune-pid-cmaes, report (one GPU).
+# paper-gpu: tune-pid, tune-pid-hand, tune-pid-cmaes, lqr, train, brax-ppo (Table I budget), sensing, robustness, ablation, obs, report (one GPU).
 # paper: sim2sim, eval, report. ARGS="--only lqr,train" / "--force" /
-# "--time-limit-s 540" (start no phase that would not end in time, by its last recorded time).
+# "--time-limit-s 540" (start no phase that would not end in time, by its last recorded time;
+# the later phases that fit and do not read its results still run).
 $(eval $(call twin,paper,paper --device cpu,paper --device gpu))
 
 # Every target of the table and its command (-gpu: python3 on the GPU machine; ARGS appended).

@@ -145,8 +145,8 @@ def test_phase_lists_parse_and_depend_backwards():
     from ballbeam_mjx import cli
     parser = cli.build_parser()
     assert [p.name for p in paper.PHASES["gpu"]] == [
-        "tune-pid", "lqr", "train", "tune-pid-hand", "brax-ppo", "sensing", "robustness",
-        "ablation", "obs", "tune-pid-cmaes", "report"]
+        "tune-pid", "tune-pid-hand", "tune-pid-cmaes", "lqr", "train", "brax-ppo", "sensing",
+        "robustness", "ablation", "obs", "report"]
     assert [p.name for p in paper.PHASES["cpu"]] == ["sim2sim", "eval", "report"]
     for phases in paper.PHASES.values():
         for i, p in enumerate(phases):
@@ -194,7 +194,8 @@ def test_shared_table_rows_checked_per_row(tmp_path):
     when another command rewrote one of them."""
     ev = EvalConfig(episodes=2)
     metrics = {k: 1.0 for k in results.METRIC_KEYS}
-    tune, train = paper.PHASES["gpu"][0], paper.PHASES["gpu"][2]
+    by_name = {p.name: p for p in paper.PHASES["gpu"]}
+    tune, train = by_name["tune-pid"], by_name["train"]
     table = dataclasses.replace(tune.outputs[1], path=tmp_path / "table1.json")
     rl = dataclasses.replace(train.outputs[0], path=tmp_path / "table1.json")
 
@@ -207,8 +208,20 @@ def test_shared_table_rows_checked_per_row(tmp_path):
     write(rl.rows(), "make paper-gpu (phase train)")
     assert paper.carries(table, "tune-pid", COMMIT) and paper.carries(rl, "train", COMMIT)
     assert not paper.carries(table, "tune-pid", "1" * 40)
+    write(table.rows()[:1], "make paper-gpu (phase tune-pid-cmaes)")  # CMA-ES's gains adopted
+    assert paper.carries(table, "tune-pid", COMMIT)  # tune-pid stays done
     write(table.rows()[:1], "make tune-pid")
     assert not paper.carries(table, "tune-pid", COMMIT) and paper.carries(rl, "train", COMMIT)
+
+
+def test_every_reader_of_the_pid_gains_follows_cmaes():
+    """CMA-ES may replace Table I's PID gains: each phase that reads them (LQR's
+    identification, robustness, sensing, RL-PID's start) runs after it, so that a new
+    adoption makes them run again."""
+    phases = {p.name: p for p in paper.PHASES["gpu"]}
+    for name in ("lqr", "sensing", "robustness", "ablation"):
+        assert set(paper.PID_GAINS) <= set(phases[name].after), name
+    assert {"tune-pid", "tune-pid-hand"} <= set(phases["tune-pid-cmaes"].after)
 
 
 CUT_OFF = """
@@ -280,3 +293,52 @@ def test_time_limit_stops_before_a_phase_that_would_not_fit(tmp_path):
     assert ran(tmp_path) == []
     # a phase no record has timed runs
     assert paper.expected_walls({"phases": {}}, tmp_path / "sub" / "paper_x.json") == {}
+
+
+def test_time_limit_runs_later_phases_that_fit(tmp_path):
+    """A phase that would not fit is left for the next call, with every phase that reads
+    its results; a later phase that does not read them and fits still runs, and the call
+    ends non-zero naming what is left."""
+    a, b, c = fake_phases(tmp_path)
+    d = dataclasses.replace(a, name="d", outputs=(),
+                            argv=a.argv[:4] + ("d", str(tmp_path / "gains_d.json")) + a.argv[6:])
+    phases = (a, b, d, c)
+    call(tmp_path, phases)
+    record = tmp_path / "paper_test.json"
+    doc = json.loads(record.read_text())
+    doc["phases"]["a"]["attempts"][-1]["wall_s"] = 1000.0  # a was slow when it last ran
+    record.write_text(json.dumps(doc))
+    ran(tmp_path)
+    new = "3" * 40
+    with pytest.raises(ConfigError, match=r"stopped before phase a \(it took 1000 s.*"
+                                          r"also left: b, c;"):
+        call(tmp_path, phases, commit=new, time_limit_s=100)
+    assert ran(tmp_path) == ["d"]  # b reads a's results and c every phase's: not started
+    rec = call(tmp_path, phases, commit=new, time_limit_s=5000)
+    assert ran(tmp_path) == ["a", "b", "c"]  # d, done at this commit, is skipped
+    assert rec["calls"][-1]["outcome"] == "done"
+
+
+def test_code_commit_ignores_tests_and_docs(tmp_path, monkeypatch):
+    """The code's commit (the skip rule's C) stays over a commit that changes only the
+    tests, the docs or the outputs, and moves with one that changes the package."""
+    monkeypatch.delenv("BALLBEAM_GIT_COMMIT", raising=False)
+    git = lambda *a: subprocess.run(["git", *a], cwd=tmp_path, check=True, capture_output=True,
+                                    text=True).stdout.strip()
+    git("init", "-q")
+    git("config", "user.email", "t@t"), git("config", "user.name", "t")
+    for rel in ("ballbeam_mjx/a.py", "tests/test_a.py", "docs/a.md", "experiments/results/t.json"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("0\n")
+    git("add", "."), git("commit", "-qm", "code")
+    code = git("rev-parse", "HEAD")
+    for rel in ("tests/test_a.py", "docs/a.md", "experiments/results/t.json"):
+        (tmp_path / rel).write_text("1\n")
+        git("commit", "-qam", rel)
+        assert paper.code_commit(tmp_path) == code
+    (tmp_path / "tests/test_a.py").write_text("2\n")
+    assert paper.code_commit(tmp_path) == code  # an uncommitted test change: still clean
+    (tmp_path / "ballbeam_mjx/a.py").write_text("1\n")
+    assert paper.code_commit(tmp_path) == code + "+dirty"
+    git("commit", "-qam", "package")
+    assert paper.code_commit(tmp_path) == git("rev-parse", "HEAD")

@@ -28,8 +28,9 @@ second call: at a clean commit C, a phase is skipped when
 
 A dirty tree or an unknown commit skips nothing. C is the commit of the code: the newest
 commit that changed anything but the outputs (experiments/results, experiments/configs,
-experiments/logs, README.md), "+dirty" only when tracked files other than those differ from
-HEAD: neither the results a call writes nor their commit changes C for the next call.
+experiments/logs, README.md) and the paths no phase runs (tests, docs, .ci), "+dirty" only
+when tracked files other than those differ from HEAD: neither the results a call writes nor
+their commit, nor a fix to a test, changes C for the next call.
 The record (per phase: status ran / skipped / failed, wall seconds of every attempt) is
 written atomically after every phase and merged over the calls at the same commit.
 """
@@ -55,6 +56,9 @@ from ..constants import PID_CAPS, RL_V_MAX
 CONFIG_DIR = paths.CONFIGS_DIR
 # Tracked paths the phases write: their changes do not make the code's commit dirty.
 OUTPUT_PATHS = ("experiments/results", "experiments/configs", "experiments/logs", "README.md")
+# Tracked paths no phase runs or reads (the tests, the docs, CI's script): a commit that
+# changes only these and the outputs keeps the code's commit, so calls over it continue.
+NOT_CODE = OUTPUT_PATHS + ("tests", "docs", ".ci")
 ALL_ROWS = "all"
 RowSpec = Union[None, str, Callable[[], Sequence[Union[str, "results.RowKey"]]]]
 
@@ -64,10 +68,13 @@ class Output:
     """A result file a phase writes. ``rows``: None, the file is the phase's alone (its
     provenance is checked); ALL_ROWS, a table the phase owns (the file's and every own
     row's); a function giving the phase's rows in a shared table by key (results.RowKey,
-    matched by results.row_key; or by name) (lazy: they come from modules that import JAX)."""
+    matched by results.row_key; or by name) (lazy: they come from modules that import JAX).
+    ``also_by``: phases that may rewrite some of those rows at the same commit (CMA-ES's
+    gains adopted into Table I's PID rows), which then still count as done."""
 
     path: Path
     rows: RowSpec = None
+    also_by: tuple[str, ...] = ()  # later phases whose rewrite of one of these rows counts
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,8 +92,8 @@ def cli(*args: str) -> tuple[str, ...]:
     return (sys.executable, "-m", "ballbeam_mjx") + args
 
 
-def _table(name: str, rows: RowSpec) -> Output:
-    return Output(results.RESULTS_DIR / name, rows)
+def _table(name: str, rows: RowSpec, also_by: tuple[str, ...] = ()) -> Output:
+    return Output(results.RESULTS_DIR / name, rows, also_by)
 
 
 def _pid_rows():
@@ -113,19 +120,29 @@ def _brax_row():
     return [brax_ppo.row_key(RL_V_MAX)]
 
 
+# Every phase that reads the PID gains comes after tune-pid-cmaes: Table I's PID rows and
+# pid_gains.json take CMA-ES's gains at a cap where they win beyond the intervals.
+PID_GAINS = ("tune-pid", "tune-pid-cmaes")
+
 PHASES: dict[str, tuple[Phase, ...]] = {
     "gpu": (
         Phase("tune-pid", cli("tune-pid", "--preset", "gpu"),
-              (Output(CONFIG_DIR / "pid_gains.json"), _table("table1.json", _pid_rows)),
+              (Output(CONFIG_DIR / "pid_gains.json"),
+               _table("table1.json", _pid_rows, also_by=("tune-pid-cmaes",))),
               target="tune-pid-gpu"),
-        Phase("lqr", cli("lqr", "--preset", "gpu"),
-              (Output(CONFIG_DIR / "lqr_gains.json"), _table("table3.json", _lqr_rows)),
-              after=("tune-pid",), target="lqr-gpu"),
-        Phase("train", cli("train", "--preset", "gpu", "--fresh", "--write-results"),
-              (_table("table1.json", _rl_row),), target="train-gpu"),
-        # The hand-tuned gains (the 27-point grid): RL-PID's start from manual tuning.
+        # The hand-tuned gains (the 27-point grid): RL-PID's and CMA-ES's start from manual tuning.
         Phase("tune-pid-hand", cli("tune-pid", "--preset", "hand"),
               (Output(CONFIG_DIR / "pid_hand_gains.json"),), target="tune-pid-hand-gpu"),
+        # The second tuner beside the search: the gap decomposition's hand-tuned and CMA-ES
+        # rows; Table I's PID rows take its gains only where they win beyond the intervals.
+        Phase("tune-pid-cmaes", cli("tune-pid", "--tuner", "cmaes", "--preset", "gpu"),
+              (Output(CONFIG_DIR / "pid_cmaes_gains.json"),), after=("tune-pid", "tune-pid-hand"),
+              target="tune-pid-cmaes-gpu"),
+        Phase("lqr", cli("lqr", "--preset", "gpu"),
+              (Output(CONFIG_DIR / "lqr_gains.json"), _table("table3.json", _lqr_rows)),
+              after=PID_GAINS, target="lqr-gpu"),
+        Phase("train", cli("train", "--preset", "gpu", "--fresh", "--write-results"),
+              (_table("table1.json", _rl_row),), target="train-gpu"),
         # Stock Brax PPO at Table I's budget (its ppo.train on this jax: brax_env.py).
         Phase("brax-ppo", cli("brax-ppo", "--preset", "gpu", "--out-dir",
                               results.RESULTS_DIR.relative_to(REPO_ROOT).as_posix()),
@@ -133,21 +150,16 @@ PHASES: dict[str, tuple[Phase, ...]] = {
               target="brax-ppo-gpu"),
         Phase("sensing", cli("sensing", "--preset", "gpu"),
               (_table("table5.json", ALL_ROWS), Output(CONFIG_DIR / "pid_filtered_gains.json")),
-              after=("tune-pid", "lqr", "train"), target="sensing-gpu"),
+              after=PID_GAINS + ("lqr", "train"), target="sensing-gpu"),
         Phase("robustness", cli("robustness", "--preset", "gpu"),
-              (_table("table4.json", ALL_ROWS),), after=("tune-pid", "lqr", "train"),
+              (_table("table4.json", ALL_ROWS),), after=PID_GAINS + ("lqr", "train"),
               target="robustness-gpu"),
         Phase("ablation", cli("ablation", "--preset", "gpu", "--hypothesis", "all"),
-              (_table("table2.json", _ablation_rows("all")),), after=("tune-pid", "tune-pid-hand"),
-              target="ablation-gpu"),
+              (_table("table2.json", _ablation_rows("all")),),
+              after=PID_GAINS + ("tune-pid-hand",), target="ablation-gpu"),
         Phase("obs", cli("ablation", "--preset", "gpu", "--hypothesis", "obs"),
               (_table("table3.json", _ablation_rows("obs")),), after=("train",),
               target="obs-ablation-gpu"),
-        # The second tuner beside the search: the gap decomposition's hand-tuned and CMA-ES
-        # rows; Table I's PID rows take its gains only where they win beyond the intervals.
-        Phase("tune-pid-cmaes", cli("tune-pid", "--tuner", "cmaes", "--preset", "gpu"),
-              (Output(CONFIG_DIR / "pid_cmaes_gains.json"),), after=("tune-pid",),
-              target="tune-pid-cmaes-gpu"),
         Phase("report", cli("report"), after=("*",), target="report-gpu"),
     ),
     "cpu": (
@@ -161,13 +173,13 @@ PHASES: dict[str, tuple[Phase, ...]] = {
 # ---- the commit and the skip rule ------------------------------------------------------------
 
 def code_commit(root: Path = REPO_ROOT) -> str:
-    """The newest commit that changed anything outside OUTPUT_PATHS (so committing the
+    """The newest commit that changed anything outside NOT_CODE (so committing the
     results of a first call keeps the commit of the second), with '+dirty' when tracked
     files outside them differ from HEAD; BALLBEAM_GIT_COMMIT when set (the GPU machine's
     copy has no .git)."""
     if os.environ.get("BALLBEAM_GIT_COMMIT"):
         return os.environ["BALLBEAM_GIT_COMMIT"]
-    code = ["--", "."] + [f":(exclude){p}" for p in OUTPUT_PATHS]
+    code = ["--", "."] + [f":(exclude){p}" for p in NOT_CODE]
     try:
         head = _git(root, "log", "-1", "--format=%H", *code) or _git(root, "rev-parse", "HEAD")
         dirty = _git(root, "status", "--porcelain", "--untracked-files=no", *code)
@@ -207,14 +219,15 @@ def carries(out: Output, phase: str, commit: str) -> bool:
     by_key = {results.row_key(r): r for r in rows}
     by_name = {r.get("name"): r for r in rows}
     found = lambda k: (by_key if isinstance(k, results.RowKey) else by_name).get(k)
-    return all(found(k) is not None and _row_ok(found(k), phase, commit) for k in out.rows())
+    writers = (phase,) + out.also_by
+    return all(found(k) is not None and _row_ok(found(k), writers, commit) for k in out.rows())
 
 
-def _row_ok(row: dict, phase: str, commit: str) -> bool:
-    """A row the phase wrote at ``commit``, or copied (``source``) from a row made then."""
+def _row_ok(row: dict, writers: Sequence[str], commit: str) -> bool:
+    """A row one of ``writers`` wrote at ``commit``, or copied (``source``) from a row made then."""
     if "source" in row:
         return (row.get("provenance") or {}).get("git_commit") == commit
-    return _written_by(row, phase, commit)
+    return any(_written_by(row, w, commit) for w in writers)
 
 
 def _last_ran(record: dict, name: str) -> int:
@@ -359,9 +372,11 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
         only: Optional[str] = None, force: bool = False, time_limit_s: Optional[float] = None,
         log=print) -> dict:
     """Every (or each ``only``) phase in order, skipping the done ones unless ``force``;
-    the record written after each. A failed phase ends the call with a ConfigError, and so
-    does a phase that would not end within ``time_limit_s`` of the call's start by its last
-    recorded time (it is not started: a machine's time limit would cut it off)."""
+    the record written after each. A failed phase ends the call with a ConfigError. A phase
+    that would not end within ``time_limit_s`` of the call's start by its last recorded time
+    is not started (a machine's time limit would cut it off), nor is any phase after it
+    that reads its results; the later phases that fit still run, and the call then ends
+    with a ConfigError naming those left for the next call."""
     chosen = select(phases, only)
     record = load_record(record_file, commit)
     expected = expected_walls(record, record_file) if time_limit_s is not None else {}
@@ -373,17 +388,23 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
     if not clean(commit):
         log(f"paper: commit {commit!r} is not a clean commit: every phase runs")
     env = dict(os.environ, BALLBEAM_GIT_COMMIT=commit)
-    t0, counts = time.time(), {"ran": 0, "skipped": 0}
+    t0, counts, left = time.time(), {"ran": 0, "skipped": 0}, {}
     try:
         with _sigterm_raises():
             for i, phase in enumerate(chosen, 1):
                 tag = f"paper [{i}/{len(chosen)}] {phase.name}"
-                _check_time(phase, phases, record, commit, force, expected, time_limit_s,
-                            time.time() - t0)
+                why = _wont_fit(phase, phases, record, commit, force, expected, time_limit_s,
+                                time.time() - t0, left)
+                if why:
+                    left[phase.name] = why
+                    log(f"{tag}: not started ({why})")
+                    continue
                 status = _step(phase, phases, record, call, commit, force,
                                dict(env, BALLBEAM_COMMAND=f"{command} (phase {phase.name})"),
                                tag, record_file, log)
                 counts[status] += 1
+        if left:
+            raise ConfigError(_left_message(left))
         info["outcome"] = "done"
     except _Stopped:
         info["outcome"] = "cut off by SIGTERM between phases"
@@ -400,16 +421,32 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
     return record
 
 
-def _check_time(phase: Phase, phases: Sequence[Phase], record: dict, commit: str, force: bool,
-                expected: dict, time_limit_s: Optional[float], elapsed: float) -> None:
-    """Stop the call (ConfigError) before a phase that is due and would not fit."""
+def _deps(phase: Phase, phases: Sequence[Phase]) -> Sequence[str]:
+    names = [p.name for p in phases]
+    return names[:names.index(phase.name)] if "*" in phase.after else phase.after
+
+
+def _wont_fit(phase: Phase, phases: Sequence[Phase], record: dict, commit: str, force: bool,
+              expected: dict, time_limit_s: Optional[float], elapsed: float,
+              left: dict) -> Optional[str]:
+    """Why a due phase is not started in this call (None: it starts, or is skipped)."""
+    if not force and done(phase, phases, record, commit):
+        return None
+    waiting = [d for d in _deps(phase, phases) if d in left]
+    if waiting:
+        return f"it reads the results of {', '.join(waiting)}"
     need = expected.get(phase.name)
-    if (time_limit_s is None or need is None or need <= time_limit_s - elapsed
-            or (not force and done(phase, phases, record, commit))):
-        return
-    raise ConfigError(f"paper: stopped before phase {phase.name} (it took {need:.0f} s when it "
-                      f"last ran; {max(0.0, time_limit_s - elapsed):.0f} s of --time-limit-s "
-                      f"{time_limit_s:.0f} left); run the same command again to continue")
+    if time_limit_s is None or need is None or need <= time_limit_s - elapsed:
+        return None
+    return (f"it took {need:.0f} s when it last ran; {max(0.0, time_limit_s - elapsed):.0f} s "
+            f"of --time-limit-s {time_limit_s:.0f} left")
+
+
+def _left_message(left: dict) -> str:
+    first, *rest = left
+    later = f"; also left: {', '.join(rest)}" if rest else ""
+    return (f"paper: stopped before phase {first} ({left[first]}){later}; "
+            "run the same command again to continue")
 
 
 def _step(phase: Phase, phases: Sequence[Phase], record: dict, call: int, commit: str,
@@ -455,8 +492,8 @@ def add_parser(sub, common) -> None:
                                      "phases done at this commit -> paper_<device>.json")
     common(p)
     p.add_argument("--device", choices=sorted(PHASES), default="cpu",
-                   help="gpu: tune-pid, lqr, train, tune-pid-hand, brax-ppo, sensing, robustness, "
-                        "ablation, obs, tune-pid-cmaes, report; cpu: sim2sim, eval, report "
+                   help="gpu: tune-pid, tune-pid-hand, tune-pid-cmaes, lqr, train, brax-ppo, "
+                        "sensing, robustness, ablation, obs, report; cpu: sim2sim, eval, report "
                         "(default cpu)")
     p.add_argument("--only", help="comma-separated phases to run (others untouched)")
     p.add_argument("--force", action="store_true", help="run the chosen phases even when done")
@@ -481,3 +518,7 @@ def cmd_paper(args, settings) -> None:
     command = os.environ.get("BALLBEAM_COMMAND") or f"python -m ballbeam_mjx paper --device {args.device}"
     run(phases, code_commit(), name, record_path(slug), command, args.only, args.force,
         args.time_limit_s)
+
+
+if __name__ == "__main__":  # the code's commit, the BALLBEAM_GIT_COMMIT for the GPU machine
+    print(code_commit())
