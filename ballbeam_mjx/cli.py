@@ -130,7 +130,7 @@ def _parse_design(sub, common) -> None:
                    "(RL-PID's hand-tuned start), its rows under runs/pid_hand")
     p.add_argument("--out-dir", help="write gains/table/figure here instead of the committed places")
     p.add_argument("--tuner", choices=("search", "cmaes"), default="search",
-                   help="search: the halving search (Table I's PID rows); cmaes: CMA-ES over the "
+                   help="search: the gain search (Table I's PID rows); cmaes: CMA-ES over the "
                    "log gains from 3 starts, to experiments/configs/pid_cmaes_gains.json")
     p.set_defaults(func=cmd_tune)
     p = sub.add_parser("lqr", help="identify a linear model, design LQR per cap, write table3.json rows")

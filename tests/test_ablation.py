@@ -94,14 +94,17 @@ def test_rl_pid_starts_from_hand_tuned_gains_beside_the_searched():
 
 def test_hypothesis_subsets():
     h1 = ablation.conditions_for("H1")
+    hand = pid_search.HAND_GAINS_PATH.is_file()  # the hand-tuned start once tune-pid-hand ran
+    starts = (ablation.CENTRE_TAG, ablation.SEARCHED_TAG) + ((ablation.HAND_TAG,) if hand else ())
     assert {(c.v_max, c.actor, c.tag) for c in h1} == {
-        (cap, "pid", tag) for cap in (0.1, 0.3, 0.5)
-        for tag in (ablation.CENTRE_TAG, ablation.SEARCHED_TAG)}
+        (cap, "pid", tag) for cap in (0.1, 0.3, 0.5) for tag in starts}
     centre = pid_search.box_centre()
-    searched = pid_search.load_gains()
+    committed = {ablation.SEARCHED_TAG: pid_search.load_gains()}
+    if hand:
+        committed[ablation.HAND_TAG] = pid_search.load_gains(pid_search.HAND_GAINS_PATH)
     for c in h1:
         want = centre if c.tag == ablation.CENTRE_TAG else tuple(
-            float(getattr(searched[c.v_max], k)) for k in ("kp", "ti", "td"))
+            float(getattr(committed[c.tag][c.v_max], k)) for k in ("kp", "ti", "td"))
         assert c.pid_start == pytest.approx(want)
     h2 = ablation.conditions_for("H2")
     assert len(h2) == 8 and {c.actor for c in h2} == {"mlp", "linear"}

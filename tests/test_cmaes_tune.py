@@ -1,5 +1,5 @@
 """CMA-ES over the PID's log gains (design/cmaes_tune.py, make tune-pid-cmaes): it spends at
-least the halving search's candidate-episodes per start and cap, scores each generation of
+least the gain search's candidate-episodes per start and cap, scores each generation of
 every start and cap as one batch, and climbs the objective; at smoke size the command writes
 the gains file (per cap, per start: gains, objective, evaluations, convergence), the rows
 and the figure."""

@@ -106,7 +106,7 @@ def test_a_failed_training_is_shown_never_judged():
 def test_sentences_name_the_tuners_budgets_and_seeds():
     text = " ".join(dec.sentences(dec.decompose(*tables(), CAPS)))
     for part in ("27-point hand grid on 1000 training episodes", "RPO, 21.0M env steps per seed, 5 seed(s)",
-                 "halving search (Table I, 145,152 candidate-episodes per cap)"):
+                 "gain search (Table I, 145,152 candidate-episodes per cap)"):
         assert part in text
 
 

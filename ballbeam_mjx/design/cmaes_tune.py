@@ -1,4 +1,4 @@
-"""CMA-ES over the PID's log gains: a second parameter-space tuner beside the halving search
+"""CMA-ES over the PID's log gains: a second parameter-space tuner beside the gain search
 (design/pid_search.py), so that "the best PID" is what two independent optimisers find, not
 one search's luck.
 
@@ -33,7 +33,7 @@ HAND, CENTRE, SEARCHED = "hand-tuned", "box centre", "searched"
 @dataclasses.dataclass(frozen=True)
 class CMAConfig:
     """One CMA-ES run per (start, cap); experiments/presets.py holds the GPU, CPU and smoke
-    sizes. ``search`` is the halving search whose box, objective, episodes and budget it
+    sizes. ``search`` is the gain search whose box, objective, episodes and budget it
     matches; ``generations`` None: the fewest that spend at least the search's budget."""
 
     search: SearchConfig = SearchConfig()

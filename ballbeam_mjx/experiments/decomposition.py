@@ -33,7 +33,7 @@ from .hypotheses import and_list, cap_label, row_of, rows_of
 MEASURED, MISSING, FAILED = "measured", "missing", "training failed"
 SUPPORTED, NOT_SUPPORTED, INCONCLUSIVE = "supported", "not supported", "inconclusive"
 NOT_YET, NO_VERDICT = "cannot be judged yet", "no verdict"
-HAND_TAG, CMAES_TAG, SEARCH = "hand-tuned", "CMA-ES", "halving search"
+HAND_TAG, CMAES_TAG, SEARCH = "hand-tuned", "CMA-ES", "gain search"
 # Each step: (key, what it is, the make target that makes its row).
 STEPS = (("hand", "hand-tuned PID", "make tune-pid-cmaes-gpu"),
          ("rl_pid", "RL-tuned PID (best of its starts)", "make ablation-gpu H=H1"),
@@ -96,11 +96,11 @@ def tuner_budgets(cma: Optional[dict]) -> dict:
     """{tuner: how it tuned} of the PID rows, from the CMA-ES file (which records the
     search's budget it matched) or, without it, the tuners' names alone."""
     if not cma:
-        return {SEARCH: "the halving search (Table I)", CMAES_TAG: "CMA-ES",
+        return {SEARCH: "the gain search (Table I)", CMAES_TAG: "CMA-ES",
                 HAND_TAG: "the 27-point hand grid"}
     eps, search = cma.get("episodes"), cma.get("search_budget_per_cap")
     spent = min(r["candidate_episodes"] for runs in cma["results"].values() for r in runs.values())
-    return {SEARCH: f"the halving search (Table I, {search:,} candidate-episodes per cap)",
+    return {SEARCH: f"the gain search (Table I, {search:,} candidate-episodes per cap)",
             CMAES_TAG: f"CMA-ES over the log gains from {and_list(list(cma['starts']))}, "
                        f"{spent:,} candidate-episodes per start, {eps} training episodes",
             HAND_TAG: f"the 27-point hand grid on {eps} training episodes"}

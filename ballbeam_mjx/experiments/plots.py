@@ -94,7 +94,7 @@ def convergence(curves: dict, path: Path, title: str) -> None:
 
 def cmaes_convergence(found: dict, search: dict, path: Path, title: str) -> None:
     """Per cap, best objective so far vs candidate-episodes: one line per CMA-ES start
-    (``found``: cmaes_tune.tune's value) and the halving search's (``search``:
+    (``found``: cmaes_tune.tune's value) and the gain search's (``search``:
     tune_pid.search_curves; its first rung dashed, scored on other episodes)."""
     caps = list(found)
     fig, axes = plt.subplots(1, len(caps), figsize=(4.2 * len(caps), 3.6), squeeze=False)
@@ -105,7 +105,7 @@ def cmaes_convergence(found: dict, search: dict, path: Path, title: str) -> None
         for part, pts in (search.get(cap) or {}).items():
             x, y = np.asarray(pts, float).T
             ax.plot(x, y, "k--" if part == "first rung" else "k-", lw=1,
-                    label=f"halving search, {part}")
+                    label=f"gain search, {part}")
         ax.set_xscale("log")
         ax.set_title(f"v_max {cap}", fontsize=10)
         ax.set_xlabel("candidate-episodes")

@@ -156,10 +156,11 @@ PID_SEARCH = {
                          refine_rounds=0, max_widen=0, chunk=3 * len(hand_grid())),
 }
 
-# CMA-ES over the log gains (make tune-pid-cmaes), each matched to the halving search of the
+# CMA-ES over the log gains (make tune-pid-cmaes), each matched to the gain search of the
 # same name: its training episodes and at least its candidate-episodes per cap, per start.
-# Population 8 (CMA-ES's default for 3 parameters is 7): on the GPU 19 generations of 1000
-# episodes (152,000 >= the search's 145,152); on the CPU 3 of 64 (1,536 = the search's).
+# Population 8 (CMA-ES's default for 3 parameters is 7): on the GPU 88 generations of 1000
+# episodes (704,000 >= the search's 700,288; 315 s on one H100 for 3 starts x 3 caps, the
+# rows included); on the CPU 3 of 64 (1,536 = the search's).
 # Smoke: one cap, 2 generations of 4 candidates on 2 episodes (16 = the smoke search's).
 PID_CMAES = {"gpu": CMAConfig(search=PID_SEARCH["gpu"], popsize=8),
              "cpu": CMAConfig(search=PID_SEARCH["cpu"], popsize=8),

@@ -130,7 +130,7 @@ def _paper_part(t1, t2, t3) -> list[str]:
         parts += provenance_lines(t1) + [""]
         budgets = [f"{results.label(r)}: {r['budget']}." for r in t1["rows"] if r.get("budget")]
         budgets += [f"{results.label(r)}: gains found by {r['tuner']} (`make tune-pid-cmaes-gpu`), "
-                    "which beat the halving search's beyond the intervals." for r in t1["rows"]
+                    "which beat the gain search's beyond the intervals." for r in t1["rows"]
                     if r.get("tuner")]
         parts += budgets + ([""] if budgets else [])
         trainers = findings.trainers(t1)

@@ -134,7 +134,7 @@ def run_cmaes(cfg: cmaes_tune.CMAConfig, preset: str, env_cfg: EnvConfig, eval_c
     log(f"CMA-ES over log gains, v_max in {cfg.caps} ({preset} preset): population "
         f"{cfg.popsize}, {n_gen} generations x {cfg.episodes} training episodes = "
         f"{n_gen * cfg.popsize * cfg.episodes:,} candidate-episodes per start and cap "
-        f"(the halving search: {episodes_per_cap(cfg.search):,} per cap)")
+        f"(the gain search: {episodes_per_cap(cfg.search):,} per cap)")
     starts, where = cmaes_starts(env, cfg, eval_cfg, gains_path, hand_path, log)
     found = cmaes_tune.tune(env, cfg, eval_cfg, starts, log)
     best = {cap: {"from": s, **r} for cap, (s, r) in cmaes_tune.best_of_starts(found).items()}
@@ -163,7 +163,7 @@ def run_cmaes(cfg: cmaes_tune.CMAConfig, preset: str, env_cfg: EnvConfig, eval_c
     results.atomic_write_json(out_path, doc)
     plots.cmaes_convergence(doc["results"], search_curves(json.loads(Path(gains_path).read_text())),
                             Path(out_path).with_name("pid_cmaes_convergence.png"),
-                            f"CMA-ES ({preset} preset) and the halving search: best objective "
+                            f"CMA-ES ({preset} preset) and the gain search: best objective "
                             "vs candidate-episodes")
     return doc
 
