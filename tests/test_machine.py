@@ -15,3 +15,5 @@ def test_machine_names_the_cpu_and_its_vector_units():
     flags = set(next(ln for ln in text.splitlines() if ln.startswith("flags")).split(":", 1)[1].split())
     assert info["vector_units"] == [u for u in bench.VECTOR_UNITS if u in flags]
     assert info["cpu_model"] and info["cpu_model"] in text
+    mhz = [ln.split(":", 1)[1] for ln in text.splitlines() if ln.startswith("cpu MHz")]
+    assert info["cpu_mhz"] == (float(mhz[0]) if mhz else None)

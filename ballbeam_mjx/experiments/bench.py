@@ -8,6 +8,7 @@ calls after warm-up; compile time is reported separately.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -149,14 +150,17 @@ def peak_memory() -> Optional[int]:
         return None
 
 
-VECTOR_UNITS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512_bf16",
-                "amx_tile")
+# The flags that tell vector units, and so CPU generations, apart: a virtual machine's model
+# name is often only "AMD EPYC", while avx512_vp2intersect, say, is there from Zen 5 on.
+VECTOR_UNITS = ("sse4_2", "avx", "avx2", "fma", "avx_vnni", "avx512f", "avx512bw", "avx512vl",
+                "avx512_vnni", "avx512_bf16", "avx512_vp2intersect", "amx_tile")
 
 
 def machine() -> dict:
     """The CPU a bench file was measured on: its model and the vector units its flags name
-    (Linux /proc/cpuinfo; empty elsewhere), so two machines' files can be compared."""
-    info = {"cpu_model": None, "vector_units": [], "cpu_count": os.cpu_count()}
+    (Linux /proc/cpuinfo; empty elsewhere) and its clock as the kernel reports it, so two
+    machines' files can be compared."""
+    info = {"cpu_model": None, "vector_units": [], "cpu_count": os.cpu_count(), "cpu_mhz": None}
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
@@ -165,6 +169,9 @@ def machine() -> dict:
         key, _, value = line.partition(":")
         if key.strip() == "model name" and info["cpu_model"] is None:
             info["cpu_model"] = value.strip()
+        if key.strip() == "cpu MHz" and info["cpu_mhz"] is None:
+            with contextlib.suppress(ValueError):
+                info["cpu_mhz"] = float(value)
         if key.strip() == "flags":
             flags = set(value.split())
             info["vector_units"] = [u for u in VECTOR_UNITS if u in flags]
