@@ -266,16 +266,22 @@ def test_cut_off_call_keeps_its_record(tmp_path):
     assert rec["calls"][0]["outcome"].startswith("paper: phase slow failed")
 
 
+def ran_once_slow(tmp: Path, phases, slow: str) -> Path:
+    """Every phase run once at COMMIT, the record then saying ``slow`` took 1000 s."""
+    call(tmp, phases)
+    record = tmp / "paper_test.json"
+    doc = json.loads(record.read_text())
+    doc["phases"][slow]["attempts"][-1]["wall_s"] = 1000.0
+    record.write_text(json.dumps(doc))
+    ran(tmp)
+    return record
+
+
 def test_time_limit_stops_before_a_phase_that_would_not_fit(tmp_path):
     """--time-limit-s: a phase starts only when its last recorded time fits in what is left
     (from this device's record, kept over a new commit, else another device's record)."""
     phases = fake_phases(tmp_path)
-    call(tmp_path, phases)
-    record = tmp_path / "paper_test.json"
-    doc = json.loads(record.read_text())
-    doc["phases"]["b"]["attempts"][-1]["wall_s"] = 1000.0  # b was slow when it last ran
-    record.write_text(json.dumps(doc))
-    ran(tmp_path)
+    record = ran_once_slow(tmp_path, phases, "b")
     new = "2" * 40
     with pytest.raises(ConfigError, match=r"stopped before phase b \(it took 1000 s"):
         call(tmp_path, phases, commit=new, time_limit_s=100)
@@ -303,12 +309,7 @@ def test_time_limit_runs_later_phases_that_fit(tmp_path):
     d = dataclasses.replace(a, name="d", outputs=(),
                             argv=a.argv[:4] + ("d", str(tmp_path / "gains_d.json")) + a.argv[6:])
     phases = (a, b, d, c)
-    call(tmp_path, phases)
-    record = tmp_path / "paper_test.json"
-    doc = json.loads(record.read_text())
-    doc["phases"]["a"]["attempts"][-1]["wall_s"] = 1000.0  # a was slow when it last ran
-    record.write_text(json.dumps(doc))
-    ran(tmp_path)
+    ran_once_slow(tmp_path, phases, "a")
     new = "3" * 40
     with pytest.raises(ConfigError, match=r"stopped before phase a \(it took 1000 s.*"
                                           r"also left: b, c;"):
