@@ -379,6 +379,11 @@ def cmd_eval(args, s: Settings) -> None:
         print(f"  STALE {drift.describe(s)}")
     if not found:
         print("no committed row to re-evaluate yet: run `make paper-gpu` (or `make train`)")
+    chaotic = [f"{r['table']} {r['name']}" for r in found if r.get("chaotic")]
+    if chaotic:
+        print(f"{len(chaotic)} row(s) uncheckable by re-evaluation (rounding alone moves them "
+              f"further than the bound; each committed value inside its span): "
+              + "; ".join(chaotic))
     if any(r["ok"] is False for r in found):
         raise ConfigError("some re-evaluated rows differ from the committed JSON (DIFFERS or "
                           "STALE above)")

@@ -55,8 +55,9 @@ def _fake_rebuild(slope_sr: float):
     (0.0, 77.0, False),  # outside it, and rounding moves nothing: it differs
     (0.5, 76.8, True),  # outside it, but rounding alone spans 74-76 (20 flips): it matches
     (0.5, 90.0, False),  # outside even that span
-    (3.0, 77.0, False),  # rounding alone spans 69-81 (120 flips, over MAX_SPAN_SHARE's 30):
-])                       # a chaotic row vouches for nothing
+    (3.0, 77.0, None),  # rounding alone spans 69-81 (120 flips, over MAX_SPAN_SHARE's 30):
+    (3.0, 90.0, False),  # a chaotic row vouches for nothing (uncheckable), and outside its
+])                       # span it still differs
 def test_a_row_outside_the_allowance_is_measured_for_rounding(tmp_path, monkeypatch, slope,
                                                                committed_sr, ok):
     monkeypatch.setattr(recheck, "rebuild", _fake_rebuild(slope))
@@ -69,6 +70,8 @@ def test_a_row_outside_the_allowance_is_measured_for_rounding(tmp_path, monkeypa
     lines = []
     [rec] = recheck.recheck(tmp_path, tables=("table1.json",), log=lines.append)
     assert rec["ok"] is ok, lines
+    assert rec.get("chaotic", False) == (ok is None)
+    assert ("UNCHECKABLE" in lines[-1]) == (ok is None) and ("DIFFERS" in lines[-1]) == (ok is False)
     measured = abs(committed_sr - 75.0) > recheck.allowance("SR", committed_sr, 10.0)
     assert ("perturbed" in rec) == measured  # only a row outside the allowance is measured
     if measured:
@@ -109,3 +112,39 @@ def test_make_evals_records_are_written_with_provenance_and_shown_in_the_report(
     assert "not measured (within the allowance)" in lines["PID, v_max 0.3"]
     lo, hi = found[1]["perturbed"]["SR"]
     assert f"{lo:.1f}-{hi:.1f} / 5.000-5.000 | {found[1]['span_flips']:.1f} | matches" in lines["PID (other), v_max 0.3"]
+
+
+def _span_row(sr_mean: float) -> dict:
+    return {k: _stat(v) for k, v in
+            {"SR": sr_mean, "FR": 0.0, "SE_mm": 6.5, "CONT_s": 5.0, "CLIT_s": 1.0}.items()}
+
+
+@pytest.mark.parametrize("sr_span,committed,outcome", [
+    ((74.0, 76.0), 75.5, recheck.VOUCHED),   # 20 flips wide, the value inside
+    ((74.0, 76.0), 80.0, recheck.OUTSIDE),   # the value outside a narrow span
+    ((70.0, 80.0), 75.5, recheck.CHAOTIC),   # 100 flips wide: inside, but it proves nothing
+    ((70.0, 80.0), 95.0, recheck.OUTSIDE),   # outside even a wide span: it differs
+])
+def test_judge_tells_vouched_chaotic_and_outside_apart(sr_span, committed, outcome):
+    span = {"SR": list(sr_span), "FR": [0.0, 0.0], "SE_mm": [6.5, 6.5], "CONT_s": [5.0, 5.0],
+            "CLIT_s": [1.0, 1.0]}
+    assert recheck.judge(_span_row(committed), span, 1000, 10.0) == outcome
+    assert recheck.vouches(_span_row(committed), span, 1000, 10.0) == (outcome == recheck.VOUCHED)
+
+
+def test_the_report_shows_each_records_verdict():
+    """REPORT.md's rounding table names a chaotic row uncheckable, apart from a match, a
+    difference and a copy (report.sensitivity_md on hand-made records)."""
+    from ballbeam_mjx.experiments import report
+    got = {"SR": 75.0, "CONT_s": 5.0}
+    span = {"SR": [70.0, 80.0], "CONT_s": [4.9, 5.1]}
+    records = [{"table": "table1.json", "name": "a", "got": got, "flips": 0.0, "ok": True},
+               {"table": "table1.json", "name": "b", "got": got, "flips": 3.0, "ok": None,
+                "chaotic": True, "perturbed": span, "span_flips": 100.0},
+               {"table": "table1.json", "name": "c", "got": got, "flips": 30.0, "ok": False,
+                "perturbed": span, "span_flips": 100.0},
+               {"table": "table3.json", "name": "d", "ok": True}]
+    lines = report.sensitivity_md({"max_span_share": 0.03, "records": records}).splitlines()
+    verdicts = {ln.split(" | ")[1]: ln.split(" | ")[-1] for ln in lines[2:6]}
+    assert verdicts == {"a": "matches |", "b": "uncheckable (chaotic: wider than the bound) |",
+                        "c": "differs |", "d": "matches its source |"}

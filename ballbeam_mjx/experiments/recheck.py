@@ -159,9 +159,22 @@ def vouches(row: dict, span: dict, episodes: int, duration_s: float) -> bool:
     """The rounding sensitivity accounts for the committed value: every committed mean within
     its span (plus the allowance), and the span itself no wider than MAX_SPAN_SHARE of the
     episodes (a wider one would vouch for nearly any value)."""
-    return (span_flips(span, episodes, duration_s) <= MAX_SPAN_SHARE * episodes
-            and all(within_sensitivity(k, row[k]["mean"], span[k], duration_s)
-                    for k in results.METRIC_KEYS))
+    return judge(row, span, episodes, duration_s) == VOUCHED
+
+
+VOUCHED, CHAOTIC, OUTSIDE = "vouched", "chaotic", "outside"
+
+
+def judge(row: dict, span: dict, episodes: int, duration_s: float) -> str:
+    """What a row outside the allowance is, given its span under rounding-level moves:
+    OUTSIDE (a committed mean outside the span: it differs), VOUCHED (inside a span no wider
+    than MAX_SPAN_SHARE: it matches), or CHAOTIC (inside a wider span: rounding alone moves
+    it further than the bound, so this check can neither confirm nor refute it)."""
+    if not all(within_sensitivity(k, row[k]["mean"], span[k], duration_s)
+               for k in results.METRIC_KEYS):
+        return OUTSIDE
+    return VOUCHED if span_flips(span, episodes, duration_s) <= MAX_SPAN_SHARE * episodes \
+        else CHAOTIC
 
 
 def stale_copy(row: dict, results_dir: Path) -> Optional[str]:
@@ -196,8 +209,13 @@ def compare(table: str, row: dict, cfg: EvalConfig, compared: bool) -> tuple[dic
     if ok is False:  # outside the allowance: is it what rounding alone does to this row?
         span = record["perturbed"] = sensitivity(metrics, params, cfg, got)
         record["span_flips"] = span_flips(span, cfg.episodes, cfg.duration_s)
-        ok = record["ok"] = vouches(row, span, cfg.episodes, cfg.duration_s)
-        verdict = (("matches within its rounding sensitivity" if ok else "DIFFERS")
+        outcome = judge(row, span, cfg.episodes, cfg.duration_s)
+        record["ok"] = {VOUCHED: True, OUTSIDE: False, CHAOTIC: None}[outcome]
+        if outcome == CHAOTIC:
+            record["chaotic"] = True
+        verdict = ({VOUCHED: "matches within its rounding sensitivity", OUTSIDE: "DIFFERS",
+                    CHAOTIC: "UNCHECKABLE: rounding alone moves it further than the bound; "
+                             "the committed value lies inside that span"}[outcome]
                    + f" (under rounding-level parameter moves: SR {span['SR'][0]:.1f}-"
                    f"{span['SR'][1]:.1f}, CONT {span['CONT_s'][0]:.3f}-{span['CONT_s'][1]:.3f}, "
                    f"~{record['span_flips']:.1f} flips wide of at most "

@@ -240,12 +240,15 @@ def sensitivity_md(doc: dict) -> str:
         shown = (f"{span['SR'][0]:.1f}-{span['SR'][1]:.1f} / {span['CONT_s'][0]:.3f}-"
                  f"{span['CONT_s'][1]:.3f}") if span else "not measured (within the allowance)"
         flips = f"{r['span_flips']:.1f}" if span else "–"
-        verdict = {None: "not compared", True: "matches", False: "differs"}[r["ok"]]
+        verdict = ("uncheckable (chaotic: wider than the bound)" if r.get("chaotic") else
+                   {None: "not compared", True: "matches", False: "differs"}[r["ok"]])
         lines.append(f"| {r['table']} | {r['name']} | {r['got']['SR']:.1f} | {r['flips']:.1f} | "
                      f"{shown} | {flips} | {verdict} |")
     return "\n".join(lines) + (f"\n\nA span vouches for a committed value when it is at most "
                                 f"{1000 * bound:g} flips wide per 1000 episodes "
-                                "(recheck.MAX_SPAN_SHARE).")
+                                "(recheck.MAX_SPAN_SHARE); a wider one, with the committed "
+                                "value inside it, leaves the row uncheckable by re-evaluation "
+                                "(rounding alone moves it further).")
 
 
 def _sensitivity_part(results_dir: Path) -> list[str]:
