@@ -136,3 +136,23 @@ def test_the_report_renders_each_step_and_the_figure_marks_the_missing(tmp_path)
     assert f"| 6. MLP on the full observation, same program | missing: `{dec.TARGET['full']}`" in text
     plots.ladders(ladders, tmp_path / "ladder.png")
     assert (tmp_path / "ladder.png").stat().st_size > 10_000
+
+
+def test_the_readme_form_holds_every_cap_in_one_table():
+    """report.ladders_md (the README's short form): a column per cap, a line per step, each
+    cell the step's SR and CONT with their intervals, "missing" where no row is, and a
+    failed training marked."""
+    from ballbeam_mjx.experiments import hypotheses, report
+    t1, t2, cma = tables(rl_pid_fr=90.0, full=(None, None, None))
+    ladders = dec.decompose(t1, t2, cma, CAPS)
+    lines = report.ladders_md(ladders).splitlines()
+    assert lines[0] == "| step | " + " | ".join(
+        f"{hypotheses.cap_label(c)}: SR % / CONT s" for c in CAPS) + " |"
+    steps = lines[2:]
+    assert len(steps) == len(ladders[CAPS[0]])
+    assert all(ln.count(" | ") == len(CAPS) for ln in steps)
+    assert steps[5] == "| 6. MLP on the full observation, same program | " + " | ".join(
+        ["missing"] * len(CAPS)) + " |"
+    assert steps[0].split(" | ")[-1] == "14.0 [14.0, 14.0] / " + report._interval_text(
+        ladders[0.5][0].row, "CONT_s", 2) + " |"
+    assert "(training failed)" in steps[1].split(" | ")[-1]

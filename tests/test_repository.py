@@ -2,7 +2,7 @@
 shared folder, a folder of the machine it was built on, a temporary folder) or cites the
 task description or the tracker by number instead of saying where the reason is
 (docs/task.md). docs/task.md quotes the paper's numbers as published.py holds them, and
-README's layout names every module.
+docs/layout.md names every module.
 
 The patterns are assembled at run time, so this file does not match them itself."""
 
@@ -77,9 +77,9 @@ def test_the_patterns_catch_what_they_should():
                     "issues/39103")
 
 
-def _layout_entries(readme: str, folder: str) -> str:
-    """The lines under ``folder`` in README's layout (indented below it)."""
-    layout = readme.split("## Layout", 1)[1].split("\n## ", 1)[0].splitlines()
+def _layout_entries(page: str, folder: str) -> str:
+    """The lines under ``folder`` in docs/layout.md's tree (indented below it)."""
+    layout = page.split("```", 2)[1].splitlines()
     at = next(i for i, line in enumerate(layout) if line.startswith(folder + " "))
     lines = []
     for line in layout[at + 1:]:
@@ -89,10 +89,10 @@ def _layout_entries(readme: str, folder: str) -> str:
     return "\n".join(lines)
 
 
-def test_readme_layout_names_every_module():
+def test_layout_page_names_every_module():
     """Under ballbeam_mjx/ every module (control/'s and design/'s too) as ``name.py``; under
     ballbeam_mjx/experiments/ every job by its bare name, as the layout writes them."""
-    readme = (REPO_ROOT / "README.md").read_text()
+    readme = (REPO_ROOT / "docs" / "layout.md").read_text()
     package = REPO_ROOT / "ballbeam_mjx"
     missing = []
     for folder, entries, suffix in (
@@ -105,7 +105,7 @@ def test_readme_layout_names_every_module():
             if p.name != "__init__.py" and not re.search(
                     r"(?<![\w.])" + re.escape(p.stem) + suffix, text):
                 missing.append(p.relative_to(REPO_ROOT).as_posix())
-    assert not missing, f"README's layout does not name {missing}"
+    assert not missing, f"docs/layout.md does not name {missing}"
 
 
 def _cells(text: str, heading: str) -> dict[str, list[float]]:
