@@ -235,14 +235,18 @@ def _last_ran(record: dict, name: str) -> int:
     return max((a["call"] for a in attempts if a["status"] == "ran"), default=0)
 
 
+def _deps(phase: Phase, phases: Sequence[Phase]) -> Sequence[str]:
+    """The phases whose results ``phase`` reads ("*": every one before it)."""
+    names = [p.name for p in phases]
+    return names[:names.index(phase.name)] if "*" in phase.after else phase.after
+
+
 def done(phase: Phase, phases: Sequence[Phase], record: dict, commit: str) -> bool:
     """Whether ``phase`` is skipped at ``commit`` (the rule of the module docstring)."""
     if not clean(commit) or record.get("commit") != commit:
         return False
     mine = _last_ran(record, phase.name)
-    names = [p.name for p in phases]
-    deps = names[:names.index(phase.name)] if "*" in phase.after else phase.after
-    if mine == 0 or any(_last_ran(record, d) > mine for d in deps):
+    if mine == 0 or any(_last_ran(record, d) > mine for d in _deps(phase, phases)):
         return False
     return all(carries(o, phase.name, commit) for o in phase.outputs)
 
@@ -419,11 +423,6 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
         f"{info['wall_s']:.0f} s this call, {record['total_wall_s']:.0f} s of phases over "
         f"{call} call(s); record {shown(record_file)}")
     return record
-
-
-def _deps(phase: Phase, phases: Sequence[Phase]) -> Sequence[str]:
-    names = [p.name for p in phases]
-    return names[:names.index(phase.name)] if "*" in phase.after else phase.after
 
 
 def _wont_fit(phase: Phase, phases: Sequence[Phase], record: dict, commit: str, force: bool,

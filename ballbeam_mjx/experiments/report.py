@@ -146,6 +146,10 @@ def _interval_text(row: dict, key: str, prec: int) -> str:
     return f"{row[key]['mean']:.{prec}f} [{lo:.{prec}f}, {hi:.{prec}f}]"
 
 
+def _failed_mark(step) -> str:
+    return " (training failed)" if step.status == decomposition.FAILED else ""
+
+
 def ladder_md(steps) -> str:
     """One cap's ladder (decomposition.ladder) as a table: each step's row, how it was made,
     SR and CONT with the intervals the verdicts read, or what is missing and its target."""
@@ -154,8 +158,7 @@ def ladder_md(steps) -> str:
         if s.row is None:
             lines.append(f"| {i}. {s.what} | missing: {s.target} | – | – | – |")
             continue
-        mark = " (training failed)" if s.status == decomposition.FAILED else ""
-        lines.append(f"| {i}. {s.what} | {results.label(s.row)}{mark} | {s.how} | "
+        lines.append(f"| {i}. {s.what} | {results.label(s.row)}{_failed_mark(s)} | {s.how} | "
                      f"{_interval_text(s.row, 'SR', 1)} | {_interval_text(s.row, 'CONT_s', 2)} |")
     return "\n".join(lines)
 
@@ -170,9 +173,8 @@ def ladders_md(ladders: dict) -> str:
         cells = []
         for cap in caps:
             s = ladders[cap][i]
-            mark = " (training failed)" if s.status == decomposition.FAILED else ""
-            cells.append("missing" if s.row is None else
-                         f"{_interval_text(s.row, 'SR', 1)} / {_interval_text(s.row, 'CONT_s', 2)}{mark}")
+            cells.append("missing" if s.row is None else f"{_interval_text(s.row, 'SR', 1)} / "
+                         f"{_interval_text(s.row, 'CONT_s', 2)}{_failed_mark(s)}")
         lines.append(f"| {i + 1}. {what} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
