@@ -116,6 +116,30 @@ def test_record_merges_two_calls(tmp_path):
     assert len(other["calls"]) == 1 and ran(tmp_path) == ["a", "b", "c"]
 
 
+def test_records_grown_from_one_merge_into_one(tmp_path):
+    phases = fake_phases(tmp_path)
+    call(tmp_path, phases, only="a")
+    first = (tmp_path / "paper_test.json").read_text()
+    call(tmp_path, phases, only="b")  # one copy of the record goes on with b ...
+    with_b = json.loads((tmp_path / "paper_test.json").read_text())
+    (tmp_path / "paper_test.json").write_text(first)
+    call(tmp_path, phases, only="c")  # ... and the other, later, with c
+    with_c = json.loads((tmp_path / "paper_test.json").read_text())
+    with_b["calls"][1]["started"] = "2000-01-01T00:00:00+00:00"  # b's call came first
+    merged = paper.merge_records(with_b, with_c)
+    assert [c["call"] for c in merged["calls"]] == [1, 2, 3]
+    assert [c["command"] for c in merged["calls"]] == ["make paper"] * 3
+    assert {n: [a["call"] for a in p["attempts"]] for n, p in merged["phases"].items()} == {
+        "a": [1], "b": [2], "c": [3]}
+    assert merged["total_wall_s"] == pytest.approx(
+        sum(p["wall_s"] for p in with_c["phases"].values()) + with_b["phases"]["b"]["wall_s"],
+        abs=0.05)
+    with pytest.raises(ConfigError, match="merge the other way round"):
+        paper.merge_records(with_c, with_b)
+    with pytest.raises(ConfigError, match="different commits"):
+        paper.merge_records(with_b, dict(with_c, commit="1" * 40))
+
+
 def test_failing_phase_one_line_nonzero(tmp_path, monkeypatch, capsys):
     from ballbeam_mjx import cli
     bad = paper.Phase("bad", (sys.executable, "-c", "import sys; print('boom', file=sys.stderr); sys.exit(3)"))

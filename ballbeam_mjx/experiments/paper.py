@@ -317,6 +317,41 @@ def add_attempt(record: dict, name: str, call: int, status: str, wall_s: float,
     record["total_wall_s"] = round(sum(p["wall_s"] for p in record["phases"].values()), 2)
 
 
+def _call_of(record: dict, call: int) -> tuple:
+    """Call ``call`` of ``record``: its entry and its phases' attempts."""
+    return (record["calls"][call - 1], sorted(
+        (name, json.dumps(a, sort_keys=True)) for name, entry in record["phases"].items()
+        for a in entry["attempts"] if a["call"] == call))
+
+
+def merge_records(base: dict, other: dict) -> dict:
+    """``base`` with ``other``'s calls that it lacks, renumbered after its own: two records
+    grown from one (the same commit, device and first calls), as when calls run from two
+    copies of the record, become the record of those calls one after another. Each of
+    ``other``'s new calls must have started after ``base``'s last (merge the earlier first)."""
+    if (base.get("commit"), base.get("device")) != (other.get("commit"), other.get("device")):
+        raise ConfigError("paper --merge: the records are of different commits or devices")
+    shared = 0
+    while (shared < min(len(base["calls"]), len(other["calls"]))
+           and _call_of(base, shared + 1) == _call_of(other, shared + 1)):
+        shared += 1
+    if shared == 0 and base["calls"] and other["calls"]:
+        raise ConfigError("paper --merge: the records share no first call")
+    new = other["calls"][shared:]
+    if new and base["calls"][shared:] and new[0]["started"] < base["calls"][-1]["started"]:
+        raise ConfigError("paper --merge: the other record's calls started first; merge the "
+                          "other way round")
+    out = json.loads(json.dumps(base))
+    for info in new:
+        call = len(out["calls"]) + 1
+        out["calls"].append(dict(info, call=call))
+        for name, entry in other["phases"].items():
+            for a in entry["attempts"]:
+                if a["call"] == info["call"]:
+                    add_attempt(out, name, call, a["status"], a["wall_s"], a.get("error"))
+    return out
+
+
 # ---- running --------------------------------------------------------------------------------
 
 class _Stopped(Exception):
@@ -499,6 +534,9 @@ def add_parser(sub, common) -> None:
     p.add_argument("--time-limit-s", type=float,
                    help="start a phase only when its last recorded time fits in what is left "
                         "of this many seconds (a machine's time limit: no phase is cut off)")
+    p.add_argument("--merge", nargs=2, metavar=("RECORD", "OTHER"),
+                   help="write OTHER's calls that RECORD lacks into RECORD (two paper_<device>"
+                        ".json grown from one, e.g. from two copies of it) and run nothing")
     p.set_defaults(func=cmd_paper)
 
 
@@ -506,6 +544,12 @@ def cmd_paper(args, settings) -> None:
     if args.overrides or args.goal is not None or args.mjcf or args.episodes is not None:
         raise ConfigError("paper runs each phase with its own defaults: no --set, --goal, "
                           "--mjcf or --episodes (run the phase's own command for those)")
+    if args.merge:
+        base, other = (_read(Path(f)) for f in args.merge)
+        if base is None or other is None:
+            raise ConfigError(f"paper --merge: {' and '.join(args.merge)} must be paper records")
+        results.atomic_write_json(Path(args.merge[0]), merge_records(base, other))
+        return
     phases = PHASES[args.device]
     select(phases, args.only)  # a bad --only or --time-limit-s fails before JAX starts
     if args.time_limit_s is not None and not args.time_limit_s > 0:
