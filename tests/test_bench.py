@@ -25,6 +25,9 @@ def test_bench_writes_complete_json(tmp_path):
     assert [r["num_envs"] for r in saved["env_rows"]] == [4]
     assert all(r["steps_per_s"] > 0 for r in saved["env_rows"])
     assert saved["train_env_steps_per_s"] > 0 and saved["eval_s"] > 0
+    paired = saved["train_call_shares"]["train_to_raw"]  # pairs of calls at the training's batch
+    assert paired["num_envs"] == train.num_envs and len(paired["ratios"]) == bench.PAIRS
+    assert min(paired["ratios"]) <= paired["median"] <= max(paired["ratios"]) and paired["median"] > 0
     assert saved["time_to_solve_s"] is None and saved["time_to_solve_detail"] == {}
     for key in ("command", "git_commit", "device", "wall_s"):
         assert key in saved["provenance"], key

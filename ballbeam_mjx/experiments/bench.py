@@ -43,7 +43,10 @@ def median_time(fn, *args, repeats: int = 3) -> float:
     return float(np.median(times))
 
 
-def rollout_program(env: BallBeamEnv, steps: int = 60):
+ROLLOUT_STEPS = 60  # high-level steps per call of the throughput program
+
+
+def rollout_program(env: BallBeamEnv, steps: int = ROLLOUT_STEPS):
     """The throughput program: ``steps`` vmapped high-level steps with zero action."""
     v_step = jax.vmap(env.step)
 
@@ -59,7 +62,7 @@ def reset_batch(env: BallBeamEnv, n: int):
     return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
 
 
-def env_throughput(env: BallBeamEnv, sizes, steps: int = 60, log=print) -> list[dict]:
+def env_throughput(env: BallBeamEnv, sizes, steps: int = ROLLOUT_STEPS, log=print) -> list[dict]:
     """High-level steps/s (each = 3 controller steps + physics) for each batch size."""
     rows = []
     run = rollout_program(env, steps)
@@ -179,15 +182,20 @@ def machine() -> dict:
     return info
 
 
-def _call_time(rl_env: BallBeamEnv, cfg: rpo.TrainConfig) -> tuple[float, float]:
-    """(median s per training call, first call s) of ``cfg``'s training program."""
+def _training_call(rl_env: BallBeamEnv, cfg: rpo.TrainConfig):
+    """(``cfg``'s training call compiled, its state after the first call, that call's s)."""
     tr = rpo.make_trainer(rl_env, cfg)
     ts = jax.jit(tr.init)(jax.random.PRNGKey(0))
     chunk = jax.jit(lambda s: jax.lax.scan(lambda c, _: tr.iterate(c), s, None,
                                            length=cfg.iterations_per_call)[0])
     t0 = time.perf_counter()
     ts = jax.block_until_ready(chunk(ts))
-    first = time.perf_counter() - t0
+    return chunk, ts, time.perf_counter() - t0
+
+
+def _call_time(rl_env: BallBeamEnv, cfg: rpo.TrainConfig) -> tuple[float, float]:
+    """(median s per training call, first call s) of ``cfg``'s training program."""
+    chunk, ts, first = _training_call(rl_env, cfg)
     return median_time(chunk, ts, repeats=2), first
 
 
@@ -206,12 +214,38 @@ def train_call_shares(rl_env: BallBeamEnv, train_cfg: rpo.TrainConfig, log=print
     return rate, first - t_call, shares
 
 
+PAIRS = 5  # alternating (raw env call, training call) pairs of the paired ratio
+
+
+def paired_ratio(env: BallBeamEnv, rl_env: BallBeamEnv, train_cfg: rpo.TrainConfig,
+                 pairs: int = PAIRS, log=print) -> dict:
+    """Training's env steps/s over the env's own at the training's batch, from ``pairs``
+    alternating calls of the two programs: the median of the per-pair ratios and each
+    pair's. Why paired: on shared cores a machine's speed drifts by up to a third between
+    runs (PERF.md), and the ratio of two medians timed minutes apart takes the drift
+    whole; calls seconds apart share it."""
+    n = train_cfg.num_envs
+    run, state = rollout_program(env), reset_batch(env, n)
+    jax.block_until_ready(run(state))
+    chunk, ts, _ = _training_call(rl_env, train_cfg)
+    steps = train_cfg.iterations_per_call * train_cfg.steps_per_iteration
+    ratios = []
+    for _ in range(pairs):
+        raw = n * ROLLOUT_STEPS / median_time(run, state, repeats=1)
+        ratios.append((steps / median_time(chunk, ts, repeats=1)) / raw)
+    out = {"num_envs": n, "median": float(np.median(ratios)), "ratios": ratios}
+    log(f"  training / raw env at {n} envs: {100 * out['median']:.0f}% (median of {pairs} pairs, "
+        f"{100 * min(ratios):.0f}-{100 * max(ratios):.0f}%)")
+    return out
+
+
 def _throughput(env_cfg: EnvConfig, rl_env: BallBeamEnv, sizes, train_cfg: rpo.TrainConfig, log):
     """(env rows, training env steps/s, training compile s, the call's shares)."""
     log("environment throughput")
     env_rows = env_throughput(BallBeamEnv(env_cfg), sizes, log=log)
     log("training throughput")
     rate, compile_s, shares = train_call_shares(rl_env, train_cfg, log)
+    shares["train_to_raw"] = paired_ratio(BallBeamEnv(env_cfg), rl_env, train_cfg, log=log)
     return env_rows, rate, compile_s, shares
 
 
