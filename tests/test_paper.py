@@ -367,3 +367,28 @@ def test_code_commit_ignores_tests_and_docs(tmp_path, monkeypatch):
     assert paper.code_commit(tmp_path) == code + "+dirty"
     git("commit", "-qam", "package")
     assert paper.code_commit(tmp_path) == git("rev-parse", "HEAD")
+
+
+def test_run_sh_packs_what_the_gpu_machine_returns(tmp_path):
+    """run.sh's pack comes back whole: parts no larger than PART_MIB (15 MiB by default, as
+    the machine returns files of at most 16) that unpack to every file the target wrote, an
+    incompressible one larger than a part among them (Table II's policies outgrow one)."""
+    repo, out = tmp_path / "repo", tmp_path / "out"
+    (repo / "experiments" / "device").mkdir(parents=True)
+    out.mkdir()
+    shutil.copy(REPO_ROOT / "experiments" / "device" / "run.sh", repo / "experiments" / "device")
+    (repo / "experiments" / "device" / "setup.sh").write_text(":\n")  # no wheels to install here
+    (repo / "requirements-gpu.lock").write_text("jax==0\n")
+    (repo / "Makefile").write_text(
+        "write:\n\thead -c 1500000 /dev/urandom > experiments/big.bin\n\techo 1 > experiments/small.json\n")
+    done = subprocess.run(["bash", "experiments/device/run.sh", "write"], cwd=repo,
+                          env=dict(os.environ, OUT=str(out), PART_MIB="1"), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    parts = sorted(out.iterdir())
+    assert len(parts) == 2 and all(p.stat().st_size <= 2**20 for p in parts)
+    back = tmp_path / "back"
+    back.mkdir()
+    subprocess.run(f"cat {' '.join(shlex.quote(str(p)) for p in parts)} | tar -xJ -C {back}",
+                   shell=True, check=True)
+    for name in ("experiments/big.bin", "experiments/small.json", "requirements-gpu.lock"):
+        assert (back / name).read_bytes() == (repo / name).read_bytes(), name

@@ -4,9 +4,11 @@
 #        experiments/device/run.sh bench-gpu ARGS="--solve-only --tag solve"
 # Sets up the carried wheels (setup.sh), runs `make TARGET` under a time limit a little
 # shorter than the device's, logs to experiments/logs/TARGET.log, and packs every file the
-# run wrote under experiments/ into $OUT/TARGET.tar (with the log and requirements-gpu.lock,
-# the packages as run there: setup.sh), so even a run cut off by
-# the limit brings back what it wrote. Unpack here with `tar -xf TARGET.tar`.
+# run wrote under experiments/ into $OUT/TARGET.tar.xz.00, .01, ... (with the log and
+# requirements-gpu.lock, the packages as run there: setup.sh), so even a run cut off by
+# the limit brings back what it wrote. Parts of 15 MiB (PART_MIB): the machine returns files of at most
+# 16 MiB (eight of them), and Table II's 22 policies pack to more than that uncompressed.
+# Unpack here with `cat TARGET.tar.xz.* | tar -xJ`.
 set -u
 target=${1:?usage: experiments/device/run.sh TARGET [MAKE_VAR=VALUE ...]}
 shift
@@ -17,7 +19,10 @@ stamp=$(mktemp)
 log=experiments/logs/$target.log
 timeout "${RUN_LIMIT_S:-560}" make --no-print-directory "$target" "$@" 2>&1 | tee "$log"
 status=${PIPESTATUS[0]}
+pack=${OUT:-.}/$target.tar.xz
 { find experiments -type f -newer "$stamp" -print0; printf 'requirements-gpu.lock\0'; } |
-  tar -cf "${OUT:-.}/$target.tar" --null -T -
-echo "run.sh: make $target exited $status; $(tar -tf "${OUT:-.}/$target.tar" | wc -l) file(s) in $target.tar"
+  XZ_OPT=-T0 tar -cJf "$pack" --null -T -
+files=$(tar -tJf "$pack" | wc -l)
+split -d -b "${PART_MIB:-15}M" "$pack" "$pack." && rm "$pack"
+echo "run.sh: make $target exited $status; $files file(s) in $(ls "$pack".* | wc -l) part(s) $target.tar.xz.NN"
 exit "$status"
