@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import faults
-from .config import ConfigError, current_names
+from .config import ConfigError
 
 KEEP = 2  # checkpoints kept: the newest, and one to fall back on if it is damaged
 
@@ -94,15 +94,6 @@ def nothing_to_resume(run_dir: Path) -> ConfigError:
                        "checkpoint starts again without --resume)")
 
 
-def _current(config):
-    """A stored run config with fields renamed since under their new names (config.RENAMED),
-    so a checkpoint written before a rename resumes (its values are what they were)."""
-    env = config.get("env") if isinstance(config, dict) else None
-    if not (isinstance(env, dict) and isinstance(env.get("task"), dict)):
-        return config
-    return dict(config, env=dict(env, task=current_names("task", env["task"])))
-
-
 def restore(run_dir: Path, abstract_ts, meta: dict):
     """(call, training state, history) of the newest readable checkpoint. A damaged newest
     one falls back to the one before it, with a warning; none readable is a clear error."""
@@ -117,7 +108,7 @@ def restore(run_dir: Path, abstract_ts, meta: dict):
         except Exception as err:  # orbax raises many types for damaged files
             errors.append(f"step {step}: {str(err).splitlines()[0] if str(err) else type(err).__name__}")
             continue
-        if _current(extra.get("config")) != meta["config"]:
+        if extra.get("config") != meta["config"]:
             raise ConfigError(f"checkpoint {step} in {run_dir} was made with another config: "
                               "resume with the same options, or start over with --fresh")
         if errors:

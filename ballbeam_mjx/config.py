@@ -308,23 +308,6 @@ def _parse_value(text: str, current: Any, where: str) -> Any:
     return value
 
 
-# Fields renamed since result files and checkpoints were written: {section: {old: new}}.
-# Readers of a stored config (policy sidecars, --set) take the old spelling; writers write
-# the new one.
-RENAMED = {"task": {"obs_mode": "obs"}}
-
-
-def current_names(section: str, values: dict) -> dict:
-    """A stored config section's {field: value} with renamed fields under their new names
-    (the new name wins where a file holds both)."""
-    renamed = RENAMED.get(section, {})
-    out = {renamed.get(k, k): v for k, v in values.items() if k not in renamed}
-    for old, new in renamed.items():
-        if old in values:
-            out.setdefault(new, values[old])
-    return out
-
-
 class Override(NamedTuple):
     """One ``--set section.field=value``, parsed: the path of field names and the value's
     text (converted by the field it lands on, :func:`apply_overrides`)."""
@@ -341,8 +324,7 @@ class Override(NamedTuple):
 
 
 def parse_overrides(items) -> tuple[Override, ...]:
-    """``section.field=value`` strings (or Overrides) as Overrides; a renamed field by its
-    old name (RENAMED) is the new field."""
+    """``section.field=value`` strings (or Overrides) as Overrides."""
     out = []
     for item in items:
         if isinstance(item, Override):
@@ -352,8 +334,6 @@ def parse_overrides(items) -> tuple[Override, ...]:
             raise ConfigError(f"override {item!r} is not of the form section.field=value")
         path, text = item.split("=", 1)
         keys = path.strip().split(".")
-        if len(keys) == 2:
-            keys[1] = RENAMED.get(keys[0], {}).get(keys[1], keys[1])
         out.append(Override(tuple(keys), text.strip()))
     return tuple(out)
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import observation, results, rpo
 from .config import (ConfigError, EnvConfig, GeometricConfig, PhysicsConfig, RewardConfig,
-                     TaskConfig, current_names, shown, to_dict)
+                     TaskConfig, shown, to_dict)
 from .env import BallBeamEnv
 
 
@@ -34,7 +34,13 @@ def export_policy(path: Path, env_cfg: EnvConfig, train_cfg: rpo.TrainConfig, pa
 
 
 def _build(cls, values: dict):
-    """A config dataclass from its JSON dict (lists back to tuples)."""
+    """A config dataclass from its JSON dict (lists back to tuples). A key that is no field
+    of ``cls`` (a file of another version) is an error: left out, its field would silently
+    take the default."""
+    unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cls)})
+    if unknown:
+        raise ConfigError(f"policy sidecar: {', '.join(unknown)} {'is' if len(unknown) == 1 else 'are'} "
+                          f"not field(s) of {cls.__name__} (a file written by another version)")
     kw = {}
     for f in dataclasses.fields(cls):
         if f.name in values:
@@ -45,12 +51,10 @@ def _build(cls, values: dict):
 
 
 def env_cfg_from_dict(d: dict) -> EnvConfig:
-    """The EnvConfig of a sidecar; the MJCF is this checkout's (the path is not kept).
-    Fields renamed since the file was written are read under their old names too
-    (config.RENAMED: a sidecar's task.obs_mode is task.obs)."""
+    """The EnvConfig of a sidecar; the MJCF is this checkout's (the path is not kept)."""
     physics = _build(PhysicsConfig, {k: v for k, v in d["physics"].items() if k != "mjcf_path"})
     return EnvConfig(physics=physics, geometric=_build(GeometricConfig, d["geometric"]),
-                     task=_build(TaskConfig, current_names("task", d["task"])),
+                     task=_build(TaskConfig, d["task"]),
                      reward=_build(RewardConfig, d["reward"]))
 
 

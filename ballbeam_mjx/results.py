@@ -376,32 +376,11 @@ class RowKey(NamedTuple):
 
 
 def row_key(row: dict) -> RowKey:
-    """A row's key from the fields it carries. Rows written before the key was recorded
-    whole lack "tag" (and RL rows before the actor head, "actor": "mlp" then): the tag is
-    read back from the label the row was named by (its name before " | condition"), the
-    inverse of :attr:`RowKey.label`; a name of another form is the tag itself, so
-    rows stay apart."""
+    """A row's key from the fields it carries (a row without "tag" has none: sim2sim's
+    rows, which never have one)."""
     controller = TRAINERS.get(row.get("trainer"), row.get("controller") or "")
-    base = RowKey.of(controller, row.get("obs"), row.get("v_max"), row.get("actor"))
-    if "tag" in row:
-        return base._replace(tag=row["tag"])
-    shown = row.get("controller_label") or str(row.get("name", "")).split(" | ")[0]
-    return base._replace(tag=_tag_of(shown, base))
-
-
-def _tag_of(shown: str, base: RowKey) -> str:
-    """The tag in a label ``shown`` of the untagged key ``base`` (see :func:`row_key`)."""
-    if shown == base.label:
-        return ""
-    cap = VelocityCap.parse(base.cap).label
-    start, end = f"{base.head} (", f"), {cap}"
-    if not (shown.startswith(start) and shown.endswith(end)):
-        return shown
-    inner = shown[len(start):-len(end)]
-    if not registry.shows_obs(base.controller) or not base.obs:
-        return inner
-    obs = f"{base.obs} obs, "
-    return inner[len(obs):] if inner.startswith(obs) else shown
+    return RowKey.of(controller, row.get("obs"), row.get("v_max"), row.get("actor"),
+                     row.get("tag", ""))
 
 
 def label(row: dict) -> str:
@@ -456,7 +435,8 @@ TABLE_LOCK_WAIT_S = 60.0  # a merge takes milliseconds: wait that long for anoth
 def write_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalConfig, p_g: float,
                 prov: dict, replace_all: bool = False) -> dict:
     """Merge rows into a table file by key (:func:`join_key`; other rows kept, with their
-    own provenance).
+    own provenance), except a row whose policy file a new row's is: that file now holds the
+    new row's policy, so the old row describes no file any more.
     A row that has a provenance (copied from another table: ``source``; or trained by its
     own program) keeps it; the others get ``prov``. Under the folder's lock (runlock): two
     jobs merging one file at once would lose rows."""
@@ -476,7 +456,9 @@ def _merge_table(path: Path, table: str, rows: Sequence[dict], eval_cfg: EvalCon
             old_rows = []
     new_keys = {join_key(r) for r in rows}
     stamped = [r if "source" in r or "provenance" in r else dict(r, provenance=prov) for r in rows]
-    merged = [r for r in old_rows if join_key(r) not in new_keys] + stamped
+    policies = {r["policy"] for r in rows if r.get("policy")}
+    merged = [r for r in old_rows
+              if join_key(r) not in new_keys and r.get("policy") not in policies] + stamped
     doc = {"table": table,
            "eval": {"episodes": eval_cfg.episodes, "duration_s": eval_cfg.duration_s,
                     "seed": eval_cfg.seed, "p_g": p_g},

@@ -40,7 +40,7 @@ def in_process(capsys, *args) -> tuple[int, str]:
     (["train", "--set", "physics.ball_mass=-1"], "physics.ball_mass must be a positive"),
     (["train", "--set", "task.bogus=1"], "unknown option"),
     (["train", "--set", "task.obs=rgb"], "task.obs must be one of"),
-    (["train", "--set", "task.obs_mode=rgb"], "task.obs must be one of"),  # the old name
+    (["train", "--set", "task.obs_mode=rgb"], "unknown option"),  # the name before task.obs
     (["train", "--preset", "huge"], "unknown preset"),
     (["eval", "--pid-gains", "/nonexistent/gains.json"], "no PID gains file"),
     (["train", "--preset", "smoke", "--resume", "--run-dir", "/nonexistent/run"], "no checkpoint"),

@@ -98,18 +98,19 @@ def test_layout_and_the_one_selection():
     assert jax.jit(lambda x: observation.actor_input(x, pid.mask(), pid.indices))(o).shape == (3,)
 
 
-def test_stored_configs_read_the_old_field_name():
-    """Policy sidecars and checkpoints written before the spec hold task.obs_mode: read as
-    task.obs (config.RENAMED), written as task.obs."""
+def test_a_stored_config_with_an_unknown_field_is_a_clear_error():
+    """Every committed sidecar loads; one holding a field no config has (a file of another
+    version, e.g. task.obs_mode before it was task.obs) is a one-line error, not a run on
+    that field's default."""
     import json
-    from ballbeam_mjx import checkpoint, config, policy
+    from ballbeam_mjx import config, policy
+    from ballbeam_mjx.config import ConfigError
     from ballbeam_mjx.results import POLICY_DIR
-    side = json.loads((POLICY_DIR / "table2_mlp_pid_vmax0.1.json").read_text())
-    assert side["env"]["task"]["obs_mode"] == "pid"  # the committed file, as written then
-    cfg = policy.env_cfg_from_dict(side["env"])
-    assert cfg.task.obs == "pid" and "obs_mode" not in config.to_dict(cfg.task)
-    assert config.current_names("task", {"obs_mode": "pid", "obs": "full"}) == {"obs": "full"}
-    old = {"env": {"task": {"obs_mode": "pid", "v_max": 0.5}}, "train": {}}
-    assert checkpoint._current(old) == {"env": {"task": {"obs": "pid", "v_max": 0.5}}, "train": {}}
-    s = config.apply_overrides(config.EnvConfig(), ["task.obs_mode=pid"])
-    assert s.task.obs == "pid"
+    sides = sorted(POLICY_DIR.glob("*.json"))
+    assert sides and all(policy.env_cfg_from_dict(json.loads(p.read_text())["env"]) for p in sides)
+    env = json.loads(sides[0].read_text())["env"]
+    old = dict(env, task=dict({k: v for k, v in env["task"].items() if k != "obs"}, obs_mode="pid"))
+    with pytest.raises(ConfigError, match="obs_mode is not field"):
+        policy.env_cfg_from_dict(old)
+    with pytest.raises(ConfigError):
+        config.apply_overrides(config.EnvConfig(), ["task.obs_mode=pid"])

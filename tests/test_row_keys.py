@@ -67,6 +67,18 @@ def test_a_table_merges_by_key_not_by_name(tmp_path):
     assert len(doc["rows"]) == 4  # a condition grid's cell is its own row
 
 
+def test_a_row_whose_policy_file_is_rewritten_leaves_the_table(tmp_path):
+    """A new row whose policy goes to an old row's file replaces that row whatever its key
+    (the file holds the new policy now), as when a condition is renamed between runs."""
+    path, ev = tmp_path / "t.json", EvalConfig()
+    old, new = RowKey.of("rl", "pid", 0.1, "linear"), RowKey.of("rl", "pid", 0.1, "linear", "zero-initialised")
+    other = RowKey.of("rl", "pid", 0.3, "linear")
+    results.write_table(path, "t", [_row(old, "L", 1.0, policy="p/a.msgpack"),
+                                    _row(other, "M", 2.0, policy="p/b.msgpack")], ev, 0.5, {})
+    doc = results.write_table(path, "t", [_row(new, "L", 3.0, policy="p/a.msgpack")], ev, 0.5, {})
+    assert {row_key(r): r["policy"] for r in doc["rows"]} == {other: "p/b.msgpack", new: "p/a.msgpack"}
+
+
 def test_renaming_every_label_changes_no_join_in_the_report(tmp_path):
     """The report from the committed tables with every display name replaced (their keys
     written whole, as new rows carry them) is the report from the committed tables."""
