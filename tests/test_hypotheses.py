@@ -227,6 +227,9 @@ def test_did_dropping_the_ball_pay_reads_the_returns():
     doc["returns"][0]["return_without_cap"] = -5.0
     [s] = findings.dropping_paid(doc)
     assert s.startswith("**Did dropping the ball pay (noise x1)?** Yes:") and "exploit explains" in s
+    doc["returns"][0]["FR"] = 2.5  # a policy that keeps the ball: the question does not arise
+    [s] = findings.dropping_paid(doc)
+    assert "does not arise" in s and "Yes" not in s and "collapse" not in s
 
 
 def test_sim2sim_findings_say_within_or_outside_the_targets():

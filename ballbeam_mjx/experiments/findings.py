@@ -213,24 +213,34 @@ def noise_trained(t5: dict) -> list[str]:
 
 
 # ---- the noise diagnosis -----------------------------------------------------------------------
+DROPS_FR = 50.0  # FR (%) above which a policy is one that mostly drops the ball
+
+
 def dropping_paid(doc: dict) -> list[str]:
     """Per noise level: did the noise-trained RL's early termination return more than the
-    filtered PID on the same information (discounted, without and with the step-cost cap)?"""
+    filtered PID on the same information (discounted, without and with the step-cost cap)?
+    Asked only of a policy that mostly drops the ball (FR > DROPS_FR); one that keeps it
+    failed otherwise, and the sentence says so."""
     out = []
     for noise in sorted({r["noise"] for r in doc["returns"]}):
         rl, fpid = (next(r for r in doc["returns"] if r["noise"] == noise
                          and r["controller"].startswith(k)) for k in ("RL", "PID filtered"))
+        returns = (f"without the step-cost cap, {rl['controller']} (FR {rl['FR']:.1f}%) returned "
+                   f"{rl['return_without_cap']:.1f} (discounted) against "
+                   f"{fpid['return_without_cap']:.1f} for the filtered PID on the same "
+                   f"information (FR {fpid['FR']:.1f}%); with the cap {rl['return_with_cap']:.1f} "
+                   f"and {fpid['return_with_cap']:.1f}.")
+        head = f"**Did dropping the ball pay (noise x{noise:g})?** "
+        if rl["FR"] <= DROPS_FR:
+            out.append(head + f"The question does not arise: the policy keeps the ball in most "
+                       f"episodes (FR at most {DROPS_FR:g}%), so early termination is not how "
+                       "it fails; " + returns)
+            continue
         paid = rl["return_without_cap"] > fpid["return_without_cap"]
-        out.append(
-            f"**Did dropping the ball pay (noise x{noise:g})?** "
-            + ("Yes" if paid else "No") + f": without the step-cost cap, {rl['controller']} "
-            f"(FR {rl['FR']:.1f}%) returned {rl['return_without_cap']:.1f} (discounted) against "
-            f"{fpid['return_without_cap']:.1f} for the filtered PID on the same information "
-            f"(FR {fpid['FR']:.1f}%); with the cap {rl['return_with_cap']:.1f} and "
-            f"{fpid['return_with_cap']:.1f}. " + (
-                "The early-termination exploit explains the collapse." if paid else
-                "So the early-termination exploit is not what happened: keeping the ball paid "
-                "better, and the collapse is a training that failed to find it."))
+        out.append(head + ("Yes" if paid else "No") + ": " + returns + " " + (
+            "The early-termination exploit explains the collapse." if paid else
+            "So the early-termination exploit is not what happened: keeping the ball paid "
+            "better, and the collapse is a training that failed to find it."))
     return out
 
 
