@@ -68,3 +68,15 @@ def test_a_row_made_at_other_solver_limits_is_stale_whatever_its_controller():
     rl["provenance"]["config"]["env"] = {"physics": old}
     [s] = drift.table_rows("table1", {"rows": [rl]})
     assert set(s.fields) == {"total_env_steps", "physics.solver_iterations"}
+
+
+def test_the_report_says_whether_any_row_drifted(tmp_path):
+    """The report's drift section: the committed tree current (one line saying so), and a
+    table with a row made at another budget listing that row and the field."""
+    from ballbeam_mjx import results
+    from ballbeam_mjx.experiments import report
+    assert report._drift_part(results.RESULTS_DIR)[0] == "### Rows and today's presets"
+    old = dict(to_dict(presets.TRAIN["gpu"]), total_env_steps=5)
+    (tmp_path / "table1.json").write_text(json.dumps({"rows": [_rl(old, name="RL (full obs), v_max 0.5")]}))
+    part = report._drift_part(tmp_path)
+    assert part[0].startswith("### Rows made with a config") and "total_env_steps" in "\n".join(part)

@@ -90,6 +90,6 @@ def test_renaming_every_label_changes_no_join_in_the_report(tmp_path):
             if "controller_label" in r:
                 r["controller_label"] = "renamed"
         (tmp_path / name).write_text(json.dumps(doc))
-    for name in ("noise_diagnosis.json",):
+    for name in ("noise_diagnosis.json", "rounding_sensitivity.json"):
         shutil.copy(results.RESULTS_DIR / name, tmp_path / name)
     assert report.build(tmp_path) == report.build(results.RESULTS_DIR)

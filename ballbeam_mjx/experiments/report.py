@@ -241,7 +241,9 @@ def _drift_part(results_dir: Path) -> list[str]:
     """The committed rows whose recorded config today's presets no longer give (drift.py)."""
     old = drift.stale(results_dir)
     if not old:
-        return []
+        return ["### Rows and today's presets", "",
+                "Every committed row's recorded config is what its make target's preset gives "
+                "today (drift.py; `make eval` runs the same check).", ""]
     return ["### Rows made with a config today's presets no longer give", "",
             "Each row's recorded config against its make target's preset today (`make eval` "
             "prints the same list; the rows stand as made until regenerated):", ""] + _bullets(
