@@ -20,8 +20,10 @@ A policy with memory (a [K, SIZE] mask, TrainConfig.history) takes the last K su
 [N, K, SIZE], newest first, every frame the first observation at an episode's start
 (sensing.push and initial_frames): the deployment keeps the stack, the files stay stateless
 (a stack whose mask shows one frame exports as a one-observation policy: _one_frame).
-A policy that reads its inputs through the PID filter (TrainConfig.obs_filter) carries a
-filter state the files do not hold: its export is refused with one line.
+A policy trained through the PID filter (TrainConfig.obs_filter: Table V's noise-trained
+actors) takes the filter's output in place of e, e', e'' (sensing.filtered_obs with its Tf,
+Te and the task's dt, all three in the files as ``obs_filter``): the deployment runs the
+filter, as it keeps a stack, and the files stay stateless.
 
 Why the ONNX graph is written with onnx.helper and not traced by jax2onnx: jax2onnx 0.14 to
 0.17.1 require orbax-checkpoint<0.11.37 (this project runs 0.12.13); 0.13.0 exports this
@@ -256,19 +258,19 @@ def export(policy_path: Path, seed_index: int = 0, out_dir: Path = DEFAULT_OUT_D
     """Write <stem>_seed<S>.onnx, .npz and .json into out_dir; check all three against JAX."""
     t0 = time.time()
     policy_path = Path(policy_path)
-    env, controller, params, seeds, meta = load_policy(policy_path)
+    env, controller, params, seeds, meta = load_policy(policy_path, filtered=False)
     if not 0 <= seed_index < len(seeds):
         raise ConfigError(f"--seed-index must be in [0, {len(seeds)}) for {policy_path.name} "
                           f"(seeds {seeds}), got {seed_index}")
-    if meta["train"].get("obs_filter") is not None:
-        raise ConfigError(f"{policy_path.name} reads its inputs through the PID filter "
-                          "(train.obs_filter), a state the ONNX and .npz files do not hold: "
-                          "not exported")
     one = jax.tree_util.tree_map(lambda x: x[seed_index], params)
     p = policy_arrays(env, one)
     seed = seeds[seed_index]
     info = {"source": policy_path.name, "seed": seed, "obs": env.cfg.task.obs,
             "a_max": float(env.cfg.task.a_max), "head": str(p["head"])}
+    obs_filter = meta["train"].get("obs_filter")
+    if obs_filter is not None:  # (Tf, Te) of the PID filter, and the step it runs at
+        p["obs_filter"] = np.asarray([*obs_filter, env.cfg.task.dt], np.float32)
+        info["obs_filter"] = f"Tf={obs_filter[0]:g} Te={obs_filter[1]:g} dt={env.cfg.task.dt:g}"
     model, diff, checked = _checked(p, info, controller, one)
     stem = f"{policy_path.stem}_seed{seed}"  # not with_suffix: "vmax0.5" has a dot
     buf = io.BytesIO()
@@ -277,7 +279,9 @@ def export(policy_path: Path, seed_index: int = 0, out_dir: Path = DEFAULT_OUT_D
     shape = ", ".join(["N"] + [str(d) for d in np.shape(p["obs_mask"])])
     summary = {**info, "seed_index": seed_index, "inputs": list(observation.NAMES),
                "onnx": {"input": f"obs [{shape}] float32"
-                                 + (" (frames newest first)" if p["obs_mask"].ndim == 2 else ""),
+                                 + (" (frames newest first)" if p["obs_mask"].ndim == 2 else "")
+                                 + (" (e, e', e'' from the PID filter: sensing.filtered_obs)"
+                                    if obs_filter is not None else ""),
                         "output": "action [N, 1] float32",
                         "opset": ONNX_OPSET, "ir_version": ONNX_IR_VERSION},
                "max_abs_diff_vs_jax": diff, "checked_observations": checked,

@@ -74,8 +74,11 @@ def _tuples(v):
     return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
 
 
-def load_policy(path: Path):
-    """(env, policy controller, stacked params, seeds, sidecar) from an exported policy."""
+def load_policy(path: Path, filtered: bool = True):
+    """(env, policy controller, stacked params, seeds, sidecar) from an exported policy.
+    ``filtered=False``: a policy trained through the PID filter (TrainConfig.obs_filter)
+    gets a controller that reads its inputs as given, the filter's output (the export's
+    files, whose deployment runs the filter)."""
     path = Path(path)
     side = path.with_suffix(".json")
     if not path.is_file() or not side.is_file():
@@ -97,4 +100,5 @@ def load_policy(path: Path):
     except Exception as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ConfigError(f"corrupt policy file {shown(path)}: {msg}") from err
-    return env, rpo.make_policy_controller(env, nets, train_cfg.obs_filter), params, seeds, meta
+    obs_filter = train_cfg.obs_filter if filtered else None
+    return env, rpo.make_policy_controller(env, nets, obs_filter), params, seeds, meta

@@ -120,8 +120,9 @@ KINDS = {
     "table2_mlp_pid_vmax0.3": "mlp",           # Table II: a file with actor heads, MLP flag
     "table2_linear_pid_vmax0.3": "linear",     # Table II: the linear head
     "table3_mlp_pid-vz_vmax0.5": "mlp",        # Table III: an observation subset (a mask)
-    "table5_mlp_full_vmax0.5": "mlp",          # Table V: noise-trained, randomised plants
-    "table5_mlp_pid_vmax0.5_memory4": "mlp",   # Table V: memory (a 4-frame stack)
+    "table2_pid_pid_vmax0.3_from-the-searched-gains": "pid",  # Table II: RL-PID's head
+    "table5_mlp_full_vmax0.5": "mlp",          # Table V: noise-trained through the filter
+    "table5_mlp_pid_vmax0.5_memory4": "mlp",   # Table V: the filter and memory (4 frames)
 }
 
 
@@ -146,7 +147,8 @@ def test_every_kind_of_committed_policy_exports(name, tmp_path, capsys):
     p = dict(np.load(npz, allow_pickle=False))
     assert str(p["head"]) == KINDS[name]
     assert p["obs_mask"].ndim == (2 if "memory" in name else 1)  # a one-frame stack: one observation
-    env, ctrl, params, _, _ = load_policy(path)
+    env, ctrl, params, _, meta = load_policy(path, filtered=False)  # the files' inputs
+    assert ("obs_filter" in p) == (meta["train"].get("obs_filter") is not None)
     one = jax.tree_util.tree_map(lambda x: x[0], params)
     obs = export.check_observations(p, 300, seed=11)
     ref, d_np, d_onnx = _compare(p, onnx_path.read_bytes(), ctrl, one, obs)
@@ -154,10 +156,31 @@ def test_every_kind_of_committed_policy_exports(name, tmp_path, capsys):
     assert d_np <= TOL and d_onnx <= TOL, (d_np, d_onnx)
 
 
+def test_a_filtered_policy_deploys_as_the_filter_then_the_files(tmp_path):
+    """A policy trained through the PID filter: the filter (sensing.filtered_obs with the
+    files' obs_filter Tf, Te, dt) run over an episode's observations, then the .npz, gives
+    the actions of the controller the evaluation runs (the filter inside it) at 1e-6."""
+    from ballbeam_mjx import sensing
+    name = "table5_mlp_full_vmax0.5"
+    out = export.export(export.results.POLICY_DIR / f"{name}.msgpack", 0, tmp_path)
+    p = dict(np.load(out["paths"]["npz"], allow_pickle=False))
+    tf, te, dt = (float(x) for x in p["obs_filter"])
+    env, ctrl, params, _, _ = load_policy(export.results.POLICY_DIR / f"{name}.msgpack")
+    one = jax.tree_util.tree_map(lambda x: x[0], params)
+    rng = np.random.default_rng(5)
+    obs = export.check_observations(p, 40, seed=3)  # 40 steps of one episode-like stream
+    obs[:, 0] = np.cumsum(rng.normal(0.0, 1e-3, 40)) + 0.2  # e moves smoothly
+    state, filt = ctrl.init(one, obs[0]), sensing.filter_init(obs[0][0])
+    for o in obs:
+        a, state = ctrl.act(one, state, o)
+        seen, filt = sensing.filtered_obs(filt, jnp.asarray(o), tf, te, dt)
+        assert abs(float(export.numpy_policy(p, np.asarray(seen))[0]) - float(a)) <= TOL
+
+
 def test_the_rl_pid_head_exports_its_law():
-    """No committed file holds an RL-PID run yet: one is built here on a Table II file's env
-    and normaliser (the pid flag on, gains 8, 1 s, 0.5 s). Its export is the PID law of those
-    gains over a_max through tanh (rpo.with_actor_heads), as JAX's."""
+    """An RL-PID run built here on a Table II file's env and normaliser (the pid flag on,
+    gains 8, 1 s, 0.5 s): its export is the PID law of those gains over a_max through tanh
+    (rpo.with_actor_heads), as JAX's."""
     from ballbeam_mjx import rpo
     env, _, stacked, _, meta = load_policy(export.results.POLICY_DIR / "table2_linear_pid_vmax0.3.msgpack")
     normalizer, _, mask = jax.tree_util.tree_map(lambda x: x[0], stacked)
@@ -177,22 +200,3 @@ def test_the_rl_pid_head_exports_its_law():
     ref, d_np, d_onnx = _compare(p, export.onnx_model(p).SerializeToString(), ctrl, params, obs)
     assert np.std(ref) > 0.05 * a_max
     assert d_np <= TOL and d_onnx <= TOL, (d_np, d_onnx)
-
-
-def test_a_filtered_policy_is_refused_in_one_line(tmp_path, capsys):
-    """A policy trained through the PID filter (train.obs_filter) keeps a filter state the
-    stateless files cannot: the command refuses it, one line, exit 2, nothing written."""
-    import json
-    import shutil
-    from ballbeam_mjx.cli import main
-    src = export.default_policy_path()
-    dst = tmp_path / "filtered.msgpack"
-    shutil.copy(src, dst)
-    meta = json.loads(src.with_suffix(".json").read_text())
-    meta["train"]["obs_filter"] = [0.01, 0.02]
-    dst.with_suffix(".json").write_text(json.dumps(meta))
-    out = tmp_path / "out"
-    assert main(["export", "--policy", str(dst), "--out-dir", str(out)]) == 2
-    lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 1 and "PID filter" in lines[0], lines
-    assert not out.exists()
