@@ -156,3 +156,18 @@ def test_the_readme_form_holds_every_cap_in_one_table():
     assert steps[0].split(" | ")[-1] == "14.0 [14.0, 14.0] / " + report._interval_text(
         ladders[0.5][0].row, "CONT_s", 2) + " |"
     assert "(training failed)" in steps[1].split(" | ")[-1]
+
+
+def test_a_step_whose_seeds_split_is_named_with_those_seeds():
+    """A trained step with one seed far below the rest (4 at 100%, one at 0% keeping the
+    ball) is named with that seed's SR and FR; even seeds, or all low, are not a split."""
+    t1, t2, cma = tables()
+    full = next(r for r in t2["rows"] if r["obs"] == "full" and r["v_max"] == 0.3)
+    full["SR"] = stat([0.0, 100.0, 100.0, 100.0, 100.0])
+    [s] = dec.split_seeds(dec.decompose(t1, t2, cma, CAPS))
+    assert s.startswith("**RL (full obs), v_max 0.3**") and "seed 0 SR 0.0% (FR 0.0%)" in s
+    assert "other 4" in s
+    full["SR"] = stat([0.0] * 5)  # every seed low: no split (a failed or weak row)
+    full["SR"]["per_seed"][1] = 60.0  # ... nor a middle seed below the bar
+    assert dec.split_seeds(dec.decompose(t1, t2, cma, CAPS)) == []
+    assert dec.split_seeds(dec.decompose(*tables(), CAPS)) == []

@@ -213,3 +213,30 @@ def missing(ladders: dict) -> list[str]:
             if s.status == MISSING:
                 gone.setdefault(s.key, []).append(cap_label(c))
     return [f"{WHAT[k]} at {and_list(caps)}: {how_to_make(k)}" for k, caps in gone.items()]
+
+
+SPLIT_SR = (50.0, 90.0)  # a seed below the first (%) while the others reach the second
+
+
+def split_seeds(ladders: dict) -> list[str]:
+    """One sentence per measured step whose seeds split: some below SPLIT_SR[0] % while
+    every other reaches SPLIT_SR[1] % (the step's wide interval is that split, not a
+    spread), with each such seed's SR and FR, so a reader sees which seeds a verdict of
+    "level" rests on."""
+    low, high = SPLIT_SR
+    out, seen = [], set()
+    for steps in ladders.values():
+        for s in steps:
+            if s.status != MEASURED or results.label(s.row) in seen:
+                continue
+            seen.add(results.label(s.row))
+            sr, fr = s.row["SR"]["per_seed"], s.row["FR"]["per_seed"]
+            seeds = s.row.get("seeds") or list(range(len(sr)))
+            bad = [i for i, v in enumerate(sr) if v < low]
+            if not bad or len(bad) == len(sr) or min(v for i, v in enumerate(sr) if i not in bad) < high:
+                continue
+            what = ", ".join(f"seed {seeds[i]} SR {sr[i]:.1f}% (FR {fr[i]:.1f}%)" for i in bad)
+            out.append(f"**{results.label(s.row)}** ({s.what}): its seeds split, {what}, the "
+                       f"other {len(sr) - len(bad)} at SR {high:g}% or more.")
+    return out
+
