@@ -233,10 +233,10 @@ def split_seeds(ladders: dict) -> list[str]:
             sr, fr = s.row["SR"]["per_seed"], s.row["FR"]["per_seed"]
             seeds = s.row.get("seeds") or list(range(len(sr)))
             bad = [i for i, v in enumerate(sr) if v < low]
-            if not bad or len(bad) == len(sr) or min(v for i, v in enumerate(sr) if i not in bad) < high:
+            good = [v for i, v in enumerate(sr) if i not in bad]
+            if not bad or not good or min(good) < high:
                 continue
             what = ", ".join(f"seed {seeds[i]} SR {sr[i]:.1f}% (FR {fr[i]:.1f}%)" for i in bad)
             out.append(f"**{results.label(s.row)}** ({s.what}): its seeds split, {what}, the "
                        f"other {len(sr) - len(bad)} at SR {high:g}% or more.")
     return out
-

@@ -3,9 +3,10 @@
 1. The noise-trained RL actor on PID's inputs, trained on the unfiltered differences,
    ended early in every episode (FR 100% in every seed and condition, noise x0 included);
    through the filter it keeps the ball but rarely settles. For a policy that drops the
-   ball the first candidate is the early-termination exploit. With negative step rewards a policy that cannot steer pays for
-   every step it keeps the ball, and the failure penalty k5 ends that bill; if the
-   discounted costs to come exceed k5, dropping the ball is the better return.
+   ball the first candidate is the early-termination exploit. With negative step rewards a
+   policy that cannot steer pays for every step it keeps the ball, and the failure penalty
+   k5 ends that bill; if the discounted costs to come exceed k5, dropping the ball is the
+   better return.
    :func:`returns` measures it: the mean discounted training return (the training's
    gamma) of 5 s training episodes under sensor noise, for that policy and for a
    controller on the same information that keeps the ball (the filtered PID at the same

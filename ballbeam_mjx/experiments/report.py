@@ -199,7 +199,8 @@ def _decomposition_part(t1, t2, cma, short: bool = False) -> list[str]:
     gone = decomposition.missing(ladders)
     if gone:
         parts += ["Missing rows, and the make target that makes each:", ""] + _bullets(gone)
-    split = decomposition.split_seeds(ladders)
+    # split seeds in REPORT.md's ladders; the README's short form keeps to its one table
+    split = [] if short else decomposition.split_seeds(ladders)
     if split:
         parts += ["Steps whose seeds split (the interval is that split):", ""] + _bullets(split)
     return parts + ["Verdicts from the ladder:", ""] + _bullets(decomposition.sentences(ladders))
