@@ -388,7 +388,7 @@ def test_run_sh_packs_what_the_gpu_machine_returns(tmp_path):
     assert len(parts) == 2 and all(p.stat().st_size <= 2**20 for p in parts)
     back = tmp_path / "back"
     back.mkdir()
-    subprocess.run(f"cat {' '.join(shlex.quote(str(p)) for p in parts)} | tar -xJ -C {back}",
+    subprocess.run(f"cat {' '.join(shlex.quote(str(p)) for p in parts)} | tar -xz -C {back}",
                    shell=True, check=True)
     for name in ("experiments/big.bin", "experiments/small.json", "requirements-gpu.lock"):
         assert (back / name).read_bytes() == (repo / name).read_bytes(), name
