@@ -129,7 +129,6 @@ def test_judge_tells_vouched_chaotic_and_outside_apart(sr_span, committed, outco
     span = {"SR": list(sr_span), "FR": [0.0, 0.0], "SE_mm": [6.5, 6.5], "CONT_s": [5.0, 5.0],
             "CLIT_s": [1.0, 1.0]}
     assert recheck.judge(_span_row(committed), span, 1000, 10.0) == outcome
-    assert recheck.vouches(_span_row(committed), span, 1000, 10.0) == (outcome == recheck.VOUCHED)
 
 
 def test_the_report_shows_each_records_verdict():

@@ -38,6 +38,7 @@ written atomically after every phase and merged over the calls at the same commi
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import datetime
 import json
@@ -341,7 +342,7 @@ def merge_records(base: dict, other: dict) -> dict:
     if new and base["calls"][shared:] and new[0]["started"] < base["calls"][-1]["started"]:
         raise ConfigError("paper --merge: the other record's calls started first; merge the "
                           "other way round")
-    out = json.loads(json.dumps(base))
+    out = copy.deepcopy(base)
     for info in new:
         call = len(out["calls"]) + 1
         out["calls"].append(dict(info, call=call))

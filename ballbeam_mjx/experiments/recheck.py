@@ -155,13 +155,6 @@ def span_flips(span: dict, episodes: int, duration_s: float) -> float:
     return flips({k: hi - lo for k, (lo, hi) in span.items()}, episodes, duration_s)
 
 
-def vouches(row: dict, span: dict, episodes: int, duration_s: float) -> bool:
-    """The rounding sensitivity accounts for the committed value: every committed mean within
-    its span (plus the allowance), and the span itself no wider than MAX_SPAN_SHARE of the
-    episodes (a wider one would vouch for nearly any value)."""
-    return judge(row, span, episodes, duration_s) == VOUCHED
-
-
 VOUCHED, CHAOTIC, OUTSIDE = "vouched", "chaotic", "outside"
 
 
