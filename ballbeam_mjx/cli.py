@@ -222,8 +222,9 @@ def _parse_report_bench(sub, common) -> None:
                         "evaluation, training with and without SGD (phase 'profile' unless --tag)")
     p.add_argument("--solver-limits", default="",
                    help="--profile: the constraint solver's iteration limits to compare, e.g. "
-                        "4/4,1/1u (iterations/line search; a trailing u: the low-level loop "
-                        "unrolled; default: experiments/profile.py's SOLVER_LIMITS)")
+                        "4/4,1/1u,1/1us (iterations/line search; u: the low-level loop "
+                        "unrolled; s: the straight-line Cholesky, physics.small_linalg; "
+                        "default: experiments/profile.py's SOLVER_LIMITS)")
     p.add_argument("--gym", action="store_true",
                    help="only the Gymnasium vector env's throughput at N = 1, 64, 1024 beside "
                         "the JAX env's (phase 'gym' unless --tag)")
@@ -541,7 +542,7 @@ def _solve_seeds(text: str) -> tuple[int, ...]:
 
 
 def cmd_bench(args, s: Settings) -> None:
-    from .experiments import bench, presets, profile  # lazy: loads only when this command runs
+    from .experiments import bench, physics_setting, presets, profile  # lazy: loads only when run
     preset = presets.pick(args.preset, presets.BENCH_SIZES)
     train_cfg = presets.TRAIN[preset]
     solve = presets.bench_solve(preset, s.eval.episodes, args.no_solve, args.solve_only)
@@ -558,7 +559,7 @@ def cmd_bench(args, s: Settings) -> None:
         return
     if args.profile:
         profile.run_profile(train_cfg, s.eval, s.env, tag=tag,
-                            limits=profile.parse_solver_limits(args.solver_limits)
+                            limits=physics_setting.parse(args.solver_limits)
                             if args.solver_limits else None)
         return
     bench.run(presets.BENCH_SIZES[preset], train_cfg, solve.train, s.eval, s.env, tag=tag,

@@ -77,6 +77,11 @@ class PhysicsConfig:
     # unrolled on an accelerator, a loop on the CPU, where loops cost nothing
     # (env.unrolled).
     unroll_substeps: Optional[bool] = None
+    # MJX's Cholesky factorisations and solves of its 8 x 8 matrices (the inertia, the
+    # Newton Hessian) as straight-line code that XLA fuses (small_linalg.py) instead of
+    # one LAPACK / cuSOLVER call each; the same arithmetic to float rounding. None: the
+    # library (env.straight_line_linalg).
+    small_linalg: Optional[bool] = None
 
     @property
     def max_thrust(self) -> float:

@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from . import observation
+from . import observation, small_linalg
 from .cap import VelocityCap
 from .config import ConfigError, EnvConfig, RewardConfig
 from .control import geometric
@@ -49,8 +49,19 @@ class EnvState:
 # plant: JAX traces it once per process and model layout, and every later program
 # (training, the evaluations, the searches) reuses that trace instead of tracing MJX's
 # Python again (about 2.5 s a program on a CPU). XLA inlines it, so the compiled programs
-# are unchanged.
-physics_step = jax.jit(mjx.step)
+# are unchanged. Two traces: MJX's Cholesky factorisations and solves through the library
+# (LAPACK, cuSOLVER) or as straight-line code (small_linalg.py, physics.small_linalg).
+def _mjx_step_small_linalg(model, data):
+    with small_linalg.in_mjx():
+        return mjx.step(model, data)
+
+
+PHYSICS_STEPS = {False: jax.jit(mjx.step), True: jax.jit(_mjx_step_small_linalg)}
+
+
+def physics_step(physics):
+    """The jitted MuJoCo step for ``physics`` (a PhysicsConfig)."""
+    return PHYSICS_STEPS[straight_line_linalg(physics)]
 
 
 def _strong(tree):
@@ -147,9 +158,10 @@ class BallBeamEnv:
         thrusts, geo_state = geometric.control(
             self.geo, geo_state, q[:3], qd[:3], rot, qd[3:], self.tip_xy, v_cmd)
         data = data.replace(ctrl=thrusts)
+        mj_step = physics_step(self.cfg.physics)
 
         def physics(d, _):
-            return physics_step(model, d), None
+            return mj_step(model, d), None
 
         data, _ = jax.lax.scan(physics, data, None, length=self.n_sub,
                                unroll=unrolled(self.cfg.physics))
@@ -205,6 +217,12 @@ def unrolled(physics) -> bool:
     if physics.unroll_substeps is not None:
         return bool(physics.unroll_substeps)
     return jax.default_backend() != "cpu"
+
+
+def straight_line_linalg(physics) -> bool:
+    """Whether MJX's Cholesky factorisations and solves run as straight-line code
+    (``physics.small_linalg``; None: through the library)."""
+    return bool(physics.small_linalg)
 
 
 def increment(task, action) -> jnp.ndarray:

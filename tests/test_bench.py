@@ -115,11 +115,12 @@ def test_one_bench_file_per_device_keeps_every_phase(tmp_path):
 
 def test_profile_solver_limits_parse_and_reject_bad_input():
     from ballbeam_mjx.config import ConfigError
-    from ballbeam_mjx.experiments import profile
-    assert profile.parse_solver_limits("4/4, 1/1u") == ((4, 4, False), (1, 1, True))
-    for bad in ("4", "4/x", "0/4", ""):
+    from ballbeam_mjx.experiments.physics_setting import Setting, parse
+    assert parse("4/4, 1/1u") == (Setting(4, 4, False), Setting(1, 1, True))
+    assert parse("1/1us") == (Setting(1, 1, True, True),) and parse("2/2s")[0].small_linalg
+    for bad in ("4", "4/x", "0/4", "", "1/1su", "1/1x"):
         with pytest.raises(ConfigError, match="--solver-limits"):
-            profile.parse_solver_limits(bad)
+            parse(bad)
 
 
 def test_profile_counts_the_compiled_program_and_traces_it():
@@ -142,21 +143,25 @@ def test_profile_counts_the_compiled_program_and_traces_it():
 def test_profile_writes_after_every_solver_limit(tmp_path, monkeypatch):
     """A profile cut off after its first solver limit keeps that row (complete: false)."""
     from ballbeam_mjx.experiments import profile
+    from ballbeam_mjx.experiments.physics_setting import Setting
 
     def rollout(env_cfg, limits, sizes, log):
-        if limits[0] == 1:
+        if limits.iterations == 1:
             raise KeyboardInterrupt  # a time limit, mid-profile
-        return {"solver_limits": list(limits), "sizes": {}}
+        return {"solver_limits": limits.as_list(), "sizes": {}}
     monkeypatch.setattr(profile, "rollout_profile", rollout)
     monkeypatch.setattr(profile, "eval_profile", lambda *a: {"eval_s": 1.0})
     monkeypatch.setattr(profile, "component_profile", lambda *a: {})
     monkeypatch.setattr(profile, "train_profile", lambda *a: {"full": {}})
     with pytest.raises(KeyboardInterrupt):
         profile.run_profile(presets.TRAIN["smoke"], out_dir=tmp_path,
-                            limits=((4, 4, False), (1, 1, False)), log=lambda *_: None)
+                            limits=(Setting(4, 4, False), Setting(1, 1, False, True)),
+                            log=lambda *_: None)
     doc = json.loads(bench.bench_path(tmp_path).read_text())["phases"]["profile"]
-    assert doc["complete"] is False and [r["solver_limits"] for r in doc["profile"]] == [[4, 4, False]]
-    assert doc["provenance"]["config"]["solver_limits"] == [[4, 4, False], [1, 1, False]]
+    assert doc["complete"] is False
+    assert [r["solver_limits"] for r in doc["profile"]] == [[4, 4, False, False]]
+    assert doc["provenance"]["config"]["solver_limits"] == [[4, 4, False, False],
+                                                            [1, 1, False, True]]
     assert doc["profile"][0]["training"] == {"full": {}} and "git_commit" in doc["provenance"]
 
 

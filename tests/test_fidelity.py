@@ -6,6 +6,7 @@ from __future__ import annotations
 from ballbeam_mjx import results
 from ballbeam_mjx.cli import main
 from ballbeam_mjx.config import PhysicsConfig
+from ballbeam_mjx.experiments.physics_setting import Setting, parse
 from ballbeam_mjx.experiments import fidelity, sim2sim
 
 
@@ -52,10 +53,13 @@ def test_an_engine_miss_counts_only_as_far_as_the_c_engine_moves_itself():
     assert not sim2sim.explained({"episode_changes": {"SR_changed": 5}})  # not measured
 
 
-def test_physics_edit_sets_the_limits_and_the_unroll():
-    p = fidelity.physics_edit((1, 1, True))(PhysicsConfig())
-    assert (p.solver_iterations, p.ls_iterations, p.unroll_substeps) == (1, 1, True)
-    assert fidelity.name((1, 1, True)) == "1/1u" and fidelity.name((4, 4, False)) == "4/4"
+def test_a_setting_edits_the_limits_the_unroll_and_the_linear_algebra():
+    p = Setting(1, 1, True, True).edit(PhysicsConfig())
+    assert (p.solver_iterations, p.ls_iterations, p.unroll_substeps, p.small_linalg) == (1, 1, True, True)
+    assert [s.name for s in parse("1/1us, 1/1u,4/4")] == ["1/1us", "1/1u", "4/4"]
+    assert Setting.from_list([1, 1, True]) == Setting(1, 1, True, False)  # files before the choice
+    assert Setting.from_list(Setting(2, 3, False, True).as_list()) == Setting(2, 3, False, True)
+    assert Setting(1, 1, True, True).label == "1/1 unrolled, straight-line Cholesky"
 
 
 def test_bad_solver_limits_are_one_line_and_exit_2(capsys):

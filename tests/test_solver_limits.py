@@ -17,7 +17,7 @@ from ballbeam_mjx.evaluate import evaluate
 from ballbeam_mjx.design import pid_search
 from ballbeam_mjx.design.envs import pid_env
 from ballbeam_mjx.policy import load_policy
-from ballbeam_mjx.experiments import fidelity
+from ballbeam_mjx.experiments.physics_setting import Setting
 from ballbeam_mjx.results import POLICY_DIR, RESULTS_DIR
 
 EVAL = EvalConfig(episodes=6, duration_s=10.0)
@@ -52,7 +52,8 @@ def test_default_solver_limits_are_the_setting_the_fidelity_check_chose():
     doc = json.loads((RESULTS_DIR / "solver_fidelity.json").read_text())
     p = PhysicsConfig()
     assert p.unroll_substeps is None
-    assert fidelity.name((p.solver_iterations, p.ls_iterations, True)) == doc["chosen"]
+    chosen = Setting(p.solver_iterations, p.ls_iterations, True, bool(p.small_linalg))
+    assert chosen.name == doc["chosen"]
     assert unrolled(p) == (jax.default_backend() != "cpu")
     assert unrolled(dataclasses.replace(p, unroll_substeps=True))
     assert not unrolled(dataclasses.replace(p, unroll_substeps=False))

@@ -31,21 +31,12 @@ from typing import Optional
 from .. import results
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from . import recheck, sim2sim
+from .physics_setting import Setting, parse
 
-SETTINGS = ((1, 1, True), (1, 1, False), (4, 4, False))  # fastest first (PERF.md's profile)
+# fastest first (PERF.md's profile)
+SETTINGS = tuple(Setting(*s) for s in ((1, 1, True, True), (1, 1, True), (1, 1, False),
+                                       (4, 4, False)))
 CHECKED = ("SR", "CONT_s", "SE_mm")
-
-
-def name(limits) -> str:
-    it, ls, unrolled = limits
-    return f"{it}/{ls}" + ("u" if unrolled else "")
-
-
-def physics_edit(limits):
-    """PhysicsConfig -> the same with these solver limits (and unroll)."""
-    it, ls, unrolled = limits
-    return lambda physics: dataclasses.replace(physics, solver_iterations=it, ls_iterations=ls,
-                                               unroll_substeps=unrolled)
 
 
 def row_check(row: dict, got: dict, duration_s: float) -> dict:
@@ -68,11 +59,11 @@ def controllers(table: dict, limits, log) -> list[dict]:
     for row in table["rows"]:
         if not recheck.checkable(row) or "source" in row:
             continue
-        metrics, params = recheck.rebuild(row, physics_edit(limits))
+        metrics, params = recheck.rebuild(row, limits.edit)
         check = row_check(row, metrics(params, cfg), cfg.duration_s)
         out.append({"name": results.label(row), "metrics": check,
                     "within": all(c["within"] for c in check.values())})
-        log(f"  {name(limits):>5}  {out[-1]['name']:<34} SR {check['SR']['got']:6.1f} "
+        log(f"  {limits.name:>6}  {out[-1]['name']:<34} SR {check['SR']['got']:6.1f} "
             f"(committed {check['SR']['committed']:.1f}, interval {check['SR']['interval'][0]:.1f}-"
             f"{check['SR']['interval'][1]:.1f})  CONT {check['CONT_s']['got']:.3f} "
             f"({check['CONT_s']['committed']:.3f})  {'ok' if out[-1]['within'] else 'OUTSIDE'}")
@@ -81,8 +72,8 @@ def controllers(table: dict, limits, log) -> list[dict]:
 
 def engines(env_cfg: EnvConfig, eval_cfg: EvalConfig, limits, out_dir: Path, log) -> dict:
     """sim2sim's comparison with every group's physics at the setting."""
-    env_cfg = dataclasses.replace(env_cfg, physics=physics_edit(limits)(env_cfg.physics))
-    doc = sim2sim.run(env_cfg, eval_cfg, Path(out_dir) / f"sim2sim_{name(limits).replace('/', 'x')}.json",
+    env_cfg = dataclasses.replace(env_cfg, physics=limits.edit(env_cfg.physics))
+    doc = sim2sim.run(env_cfg, eval_cfg, Path(out_dir) / f"sim2sim_{limits.name.replace('/', 'x')}.json",
                       sim2sim.POLICY_PATH, sim2sim.PID_GAINS_PATH, sim2sim.LQR_GAINS_PATH,
                       log=log, same_physics=True)
     rows = [{"name": r["name"], "met": r["met"]["all"], "explained": sim2sim.explained(r),
@@ -98,7 +89,7 @@ def holds(setting: dict) -> bool:
 
 def ranked(keys) -> list[str]:
     """Setting names fastest first (SETTINGS' order; names it does not hold last)."""
-    order = [name(s) for s in SETTINGS]
+    order = [s.name for s in SETTINGS]
     return sorted(keys, key=lambda k: order.index(k) if k in order else len(order))
 
 
@@ -128,14 +119,14 @@ def run(env_cfg: EnvConfig, sim_eval: EvalConfig, out_dir: Path, settings=SETTIN
     doc = {}
     for limits in settings:
         t0 = time.time()
-        log(f"== solver limits {name(limits)}")
+        log(f"== solver limits {limits.name}")
         body = {"controllers": controllers(table1, limits, log),
                 "engines": engines(env_cfg, sim_eval, limits, out_dir, log)}
         body["holds"] = holds(body)
         body["provenance"] = results.provenance(
-            {"env": env_cfg, "sim2sim_eval": sim_eval, "solver_limits": list(limits)},
+            {"env": env_cfg, "sim2sim_eval": sim_eval, "solver_limits": limits.as_list()},
             time.time() - t0)
-        doc = write_setting(path, name(limits), body)
+        doc = write_setting(path, limits.name, body)
     log(f"chosen: {doc.get('chosen') or 'none of them'} (the fastest measured setting that keeps "
         "every Table I row within its interval and every sim2sim row within its targets or "
         f"its own rounding sensitivity; measured: {', '.join(doc.get('measured', []))}); wrote {shown(path)}")
@@ -148,14 +139,13 @@ def add_parser(sub, common) -> None:
     common(p)
     p.add_argument("--out-dir", default=str(results.RESULTS_DIR),
                    help="where solver_fidelity.json and the sim2sim files go")
-    p.add_argument("--solver-limits", default=",".join(name(s) for s in SETTINGS),
+    p.add_argument("--solver-limits", default=",".join(s.name for s in SETTINGS),
                    help="settings to compare, fastest first (default %(default)s)")
     p.set_defaults(func=cmd_fidelity)
 
 
 def cmd_fidelity(args, settings) -> None:
-    from .profile import parse_solver_limits  # lazy: the profiler's module loads jax.profiler
-    limits = parse_solver_limits(args.solver_limits)
+    limits = parse(args.solver_limits)
     ev = settings.eval
     if args.episodes is None:
         ev = dataclasses.replace(ev, episodes=sim2sim.DEFAULT_EPISODES)

@@ -43,19 +43,17 @@ from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..control import geometric
 from ..env import BallBeamEnv, physics_step
 from . import bench
+from .physics_setting import Setting
 
-# The constraint solver's iteration limits compared: (solver_iterations, ls_iterations,
-# unrolled low-level loop: PhysicsConfig.unroll_substeps). "Limits", never "caps": a cap
-# is the velocity cap (cap.py).
-SOLVER_LIMITS = ((4, 4, False), (2, 2, False), (1, 1, False), (1, 1, True))
+# The settings compared (physics_setting.py: solver limits, unrolled, straight-line Cholesky).
+SOLVER_LIMITS = tuple(Setting(*s) for s in ((4, 4, False), (2, 2, False), (1, 1, False),
+                                            (1, 1, True), (1, 1, True, True)))
 STEPS = 60  # high-level steps per traced rollout (1 s)
 COMPONENT_ENVS = 65536  # the batch the step is taken apart at: about where the card saturates
 
 
-def with_solver_limits(env_cfg: EnvConfig, limits) -> EnvConfig:
-    it, ls, unroll = limits
-    return dataclasses.replace(env_cfg, physics=dataclasses.replace(
-        env_cfg.physics, solver_iterations=it, ls_iterations=ls, unroll_substeps=unroll))
+def with_solver_limits(env_cfg: EnvConfig, limits: Setting) -> EnvConfig:
+    return dataclasses.replace(env_cfg, physics=limits.edit(env_cfg.physics))
 
 
 def hlo_counts(compiled_text: str) -> dict:
@@ -100,7 +98,7 @@ def trace_summary(fn, args, top: int = 8) -> dict:
 def rollout_profile(env_cfg: EnvConfig, limits, sizes, log) -> dict:
     env = BallBeamEnv(with_solver_limits(env_cfg, limits))
     run = bench.rollout_program(env, STEPS)
-    out = {"solver_limits": list(limits), "sizes": {}}
+    out = {"solver_limits": limits.as_list(), "sizes": {}}
     for n in sizes:
         state = bench.reset_batch(env, n)
         compiled = run.lower(state).compile()
@@ -114,7 +112,7 @@ def rollout_profile(env_cfg: EnvConfig, limits, sizes, log) -> dict:
                "busy_per_step_s": per_step.get("busy_s"),
                "busy_fraction": (tr["busy_s"] / tr["span_s"]) if tr.get("span_s") else None}
         out["sizes"][str(n)] = row
-        log(f"  solver limits {limits}, {n:>7} envs: {t / STEPS * 1e6:8.1f} us/step, "
+        log(f"  solver limits {limits.name}, {n:>7} envs: {t / STEPS * 1e6:8.1f} us/step, "
             f"{n * STEPS / t:>12,.0f} steps/s, kernels/step {row['kernels_per_step']}, "
             f"busy {row['busy_fraction']}")
     return out
@@ -126,6 +124,7 @@ def _component_programs(env: BallBeamEnv, cfg: rpo.TrainConfig) -> dict:
     controller (n_low calls per step on a fixed state), the policy network (one forward
     pass and sample per step) and an empty scan (the loop alone)."""
     n_phys = env.n_low * env.n_sub
+    mj_step = physics_step(env.cfg.physics)
     i = env.idx
     nets = rpo.make_networks(env, cfg)
     params = nets.policy_network.init(jax.random.PRNGKey(0))
@@ -135,7 +134,7 @@ def _component_programs(env: BallBeamEnv, cfg: rpo.TrainConfig) -> dict:
 
     def physics(s):
         def body(d, _):
-            return jax.vmap(physics_step, in_axes=(None, 0))(env.model, d), None
+            return jax.vmap(mj_step, in_axes=(None, 0))(env.model, d), None
         return s.replace(data=jax.lax.scan(body, s.data, None, length=STEPS * n_phys)[0])
 
     def controller(s):
@@ -180,7 +179,7 @@ def component_profile(env_cfg: EnvConfig, limits, n: int, cfg: rpo.TrainConfig, 
                      "kernels_per_step": None if tr.get("kernels") is None else tr["kernels"] / STEPS,
                      "busy_per_step_s": None if tr.get("busy_s") is None else tr["busy_s"] / STEPS,
                      "top": tr.get("top")}
-        log(f"  solver limits {limits}, {n:>7} envs, {name:<10}: {t / STEPS * 1e6:8.1f} us/step, "
+        log(f"  solver limits {limits.name}, {n:>7} envs, {name:<10}: {t / STEPS * 1e6:8.1f} us/step, "
             f"kernels/step {out[name]['kernels_per_step']}")
     return out
 
@@ -211,22 +210,9 @@ def train_profile(env_cfg: EnvConfig, limits, cfg: rpo.TrainConfig, log) -> dict
         steps = c.iterations_per_call * c.steps_per_iteration * c.num_seeds
         out[name] = {"call_s": t, "first_call_s": first, "env_steps_per_s": steps / t,
                      "bit_identical_repeat": same}
-        log(f"  solver limits {limits}, training {name}: {t:.3f} s per call, {steps / t:,.0f} env steps/s "
+        log(f"  solver limits {limits.name}, training {name}: {t:.3f} s per call, {steps / t:,.0f} env steps/s "
             f"(first call {first:.1f} s), repeat bit-identical {same}")
     return out
-
-
-def parse_solver_limits(text: str) -> tuple:
-    """``"4/4,1/1u"`` -> ((4, 4, False), (1, 1, True)); a trailing u: unrolled low level."""
-    try:
-        limits = tuple(tuple(int(x) for x in part.strip().rstrip("u").split("/"))
-                       + (part.strip().endswith("u"),) for part in text.split(","))
-    except ValueError:
-        limits = ()
-    if not limits or any(len(c) != 3 or min(c[:2]) < 1 for c in limits):
-        raise ConfigError("--solver-limits: want iterations/line-search pairs like 4/4,1/1u, "
-                          f"got {text!r}")
-    return limits
 
 
 def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, train_cfg: rpo.TrainConfig,
@@ -237,7 +223,7 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, train_cfg: rpo.TrainConfig,
     (Phases written before the rename hold a row's limits under "caps".)"""
     rows = []
     for i, limits in enumerate(limits_list):
-        log(f"== solver limits {limits}")
+        log(f"== solver limits {limits.name}")
         row = rollout_profile(env_cfg, limits, sizes, log)
         row["components"] = component_profile(env_cfg, limits, COMPONENT_ENVS, train_cfg, log)
         row.update(eval_profile(env_cfg, limits, eval_cfg, log))
@@ -260,7 +246,7 @@ def run_profile(train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig = EvalConfig(),
     def write(body: dict, complete: bool) -> dict:
         """After every limit (complete=False until the last), as the bench writes its phases."""
         prov = results.provenance({"env": env_cfg, "train": train_cfg, "eval": eval_cfg,
-                                   "solver_limits": [list(c) for c in limits]}, time.time() - t0,
+                                   "solver_limits": [c.as_list() for c in limits]}, time.time() - t0,
                                   seeds=train_cfg.seeds)
         doc = dict(body, complete=complete, peak_memory_bytes=bench.peak_memory(), provenance=prov)
         bench.write_phase(bench.bench_path(out_dir), tag, doc)
@@ -271,11 +257,6 @@ def run_profile(train_cfg: rpo.TrainConfig, eval_cfg: EvalConfig = EvalConfig(),
     doc = write(body, complete=True)
     log(f"wrote {shown(bench.bench_path(out_dir))} (phase {tag!r})")
     return doc
-
-
-def _limits_name(limits) -> str:
-    it, ls, unrolled = limits
-    return f"{it}/{ls}" + (" unrolled" if unrolled else "")
 
 
 def profile_rows(bench_doc: dict) -> list[dict]:
@@ -316,7 +297,7 @@ def table_md(bench_doc: dict) -> str:
             train = "–"
         busy = small.get("busy_fraction")
         lines.append(
-            f"| {_limits_name(row['solver_limits'])} ({row['phase']}, {row['commit']}) | "
+            f"| {Setting.from_list(row['solver_limits']).label} ({row['phase']}, {row['commit']}) | "
             f"{small['step_s'] * 1e6:,.0f} us at {small['num_envs']:,}, "
             f"{small['kernels_per_step']:.0f}, {'–' if busy is None else f'{busy:.2f}'} | "
             f"{large['steps_per_s'] / 1e6:.2f}M at {large['num_envs']:,} | {pieces} "
