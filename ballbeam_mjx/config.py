@@ -300,6 +300,8 @@ def _parse_value(text: str, current: Any, where: str) -> Any:
         if not isinstance(value, bool):
             raise ConfigError(f"{where} must be true or false, got {text!r}")
         return value
+    if current is None and isinstance(value, bool):  # an Optional[bool] field left at None
+        return value
     if isinstance(current, (int, float)) or current is None:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return type(current)(value) if isinstance(current, (int, float)) else value

@@ -87,3 +87,13 @@ def test_deterministic_mode_sets_the_xla_flag_once(monkeypatch):
     import os
     assert os.environ["XLA_FLAGS"] == f"--xla_foo=1 {cli.DETERMINISTIC_FLAG}"
     assert cli.build_parser().parse_args(["train", "--deterministic"]).deterministic
+
+
+def test_an_optional_switch_left_at_none_takes_true_false_or_none():
+    """--set on a field whose default is None (physics.unroll_substeps, physics.small_linalg)."""
+    from ballbeam_mjx.config import ConfigError, EnvConfig, apply_overrides, parse_overrides
+    for text, want in (("true", True), ("false", False), ("none", None)):
+        cfg = apply_overrides(EnvConfig(), parse_overrides([f"physics.small_linalg={text}"]))
+        assert cfg.physics.small_linalg is want
+    with pytest.raises(ConfigError, match="physics.unroll_substeps"):
+        apply_overrides(EnvConfig(), parse_overrides(["physics.unroll_substeps=[1]"]))
