@@ -7,8 +7,8 @@ model (nv = 8) each is a batch of 8 x 8 matrices, and on a GPU each library call
 cuSOLVER ``potrf`` or two cuBLAS ``trsm`` with their pointer-array set-up kernels and
 copies: about a fifth of a high-level step's kernels at 1,000 envs, and a third of its
 device time at 262,144 (the largest single kernel is ``potrf``, which tiles for large
-matrices). Written out element by element the same arithmetic is a few dozen scalar
-multiply-adds per env that XLA fuses with their neighbours into one kernel.
+matrices). Written out in whole-matrix operations the same arithmetic is a few dozen
+multiply-adds per env that XLA fuses with their neighbours into a few kernels.
 
 :func:`in_mjx` swaps these functions in while MuJoCo's step is traced
 (``env.physics_step``), so MJX's own code runs unchanged; :func:`cho_factor` and
@@ -26,7 +26,7 @@ import threading
 import jax
 import jax.numpy as jnp
 
-MAX_N = 16  # larger matrices go to the library: straight-line code grows as n^3
+MAX_N = 16  # larger matrices go to the library: the straight-line program grows with n
 _LIBRARY = (jax.scipy.linalg.cho_factor, jax.scipy.linalg.cho_solve)
 _LOCK = threading.Lock()
 
@@ -36,27 +36,23 @@ def _small(*arrays) -> bool:
                for a in arrays)
 
 
-def cholesky_lower(a):
+def cholesky_lower(a: jax.Array) -> jax.Array:
+    """L with L L^T = a (read from a's lower triangle), zeros above; where a is not
+    positive definite its triangle is NaN, as ``jax.lax.linalg.cholesky``'s. ``a``: [n, n].
+    Right-looking: column k of L from the k-th pivot, then its outer product leaves the
+    trailing block; each step a few whole-matrix operations, so the program stays small
+    (written entry by entry it runs a little faster at large batch but compiles about
+    twice as long on a GPU: PERF.md)."""
     n = a.shape[-1]
-    lo = [[None] * n for _ in range(n)]
-    pivots = []
-    for j in range(n):
-        diag = a[j, j]
-        for k in range(j):
-            diag = diag - lo[j][k] * lo[j][k]
-        pivots.append(diag)
-        root = jnp.sqrt(diag)
-        lo[j][j] = root
-        for i in range(j + 1, n):
-            s = a[i, j]
-            for k in range(j):
-                s = s - lo[i][k] * lo[j][k]
-            lo[i][j] = s / root
-    zero = jnp.zeros((), a.dtype)
-    full = jnp.stack([jnp.stack([lo[i][j] if j <= i else zero for j in range(n)])
-                      for i in range(n)])
+    rows = jnp.arange(n)
+    cols, pivots = [], []
+    for k in range(n):
+        pivots.append(a[k, k])
+        col = jnp.where(rows >= k, a[:, k] / jnp.sqrt(a[k, k]), 0.0)
+        cols.append(col)
+        a = a - col[:, None] * col[None, :]
     ok = jnp.all(jnp.stack(pivots) > 0)
-    return jnp.where(ok | ~jnp.tri(n, dtype=bool), full, jnp.nan)
+    return jnp.where(ok | ~jnp.tri(n, dtype=bool), jnp.stack(cols, axis=1), jnp.nan)
 
 
 def cho_factor(a, lower: bool = False, overwrite_a: bool = False, check_finite: bool = True):
@@ -70,22 +66,16 @@ def cho_factor(a, lower: bool = False, overwrite_a: bool = False, check_finite: 
     return jnp.swapaxes(factor(jnp.swapaxes(a, -1, -2)), -1, -2), lower
 
 
-def _forward(lo_at, b, n):
-    x = []
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s = s - lo_at(i, k) * x[k]
-        x.append(s / lo_at(i, i))
-    return x
-
-
-def _solve(c, b, lower: bool):
-    n = c.shape[-1]
-    lo_at = (lambda i, k: c[i, k]) if lower else (lambda i, k: c[k, i])
-    y = _forward(lo_at, b, n)
-    up_at = lambda i, k: lo_at(n - 1 - k, n - 1 - i)
-    x = _forward(up_at, y[::-1], n)[::-1]
+def _substitute(lo, b, backward: bool):
+    """x with lo x = b (forward) or lo^T x = b (backward), lo lower triangular [n, n], b [n]
+    or [n, m]: each unknown in turn, its column then taken off the remaining right side."""
+    n = lo.shape[-1]
+    rows = jnp.arange(n)
+    x = [None] * n
+    for k in (reversed(range(n)) if backward else range(n)):
+        x[k] = b[k] / lo[k, k]
+        col = jnp.where(rows < k, lo[k, :], 0.0) if backward else jnp.where(rows > k, lo[:, k], 0.0)
+        b = b - (col * x[k] if x[k].ndim == 0 else col[:, None] * x[k][None, :])
     return jnp.stack(x)
 
 
@@ -95,7 +85,8 @@ def cho_solve(c_and_lower, b, overwrite_b: bool = False, check_finite: bool = Tr
     c, b = jnp.asarray(c), jnp.asarray(b)
     if not _small(c) or b.dtype != c.dtype or c.ndim != 2 or b.ndim not in (1, 2):
         return _LIBRARY[1](c_and_lower, b, overwrite_b=overwrite_b, check_finite=check_finite)
-    return _solve(c, b, lower)
+    lo = c if lower else c.T  # a = lo lo^T
+    return _substitute(lo, _substitute(lo, b, backward=False), backward=True)
 
 
 def _batched(fn, batch_dims: int):
