@@ -79,8 +79,9 @@ class PhysicsConfig:
     unroll_substeps: Optional[bool] = None
     # MJX's Cholesky factorisations and solves of its 8 x 8 matrices (the inertia, the
     # Newton Hessian) as straight-line code that XLA fuses (small_linalg.py) instead of
-    # one LAPACK / cuSOLVER call each; the same arithmetic to float rounding. None: the
-    # library (env.straight_line_linalg).
+    # one LAPACK / cuSOLVER call each; the same arithmetic to float rounding. On a GPU:
+    # fewer kernels, 1.4-1.7x the large batch, a longer compile (PERF.md). None: the
+    # library, until make solver-fidelity holds the setting (env.straight_line_linalg).
     small_linalg: Optional[bool] = None
 
     @property

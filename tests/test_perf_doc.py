@@ -9,14 +9,16 @@ from ballbeam_mjx.experiments import profile
 PERF = results.RESULTS_DIR / "PERF.md"
 
 
-def test_perf_profile_table_is_the_bench_files():
-    """The block between the profile markers equals profile.table_md of the H100 bench file;
-    a number edited by hand in either fails here."""
-    doc = json.loads((results.RESULTS_DIR / "bench_nvidia_h100_80gb_hbm3.json").read_text())
-    block = re.search(r"<!-- profile:start -->\n(.*?)\n<!-- profile:end -->",
-                      PERF.read_text(), re.S)
-    assert block, "PERF.md has no profile block"
-    assert block.group(1) == profile.table_md(doc)
+def test_perf_profile_tables_are_the_bench_files():
+    """The blocks between the profile markers equal profile.table_md of the H100 and the
+    H200 bench file; a number edited by hand in either fails here."""
+    for marker, name in (("profile", "bench_nvidia_h100_80gb_hbm3.json"),
+                         ("profile-h200", "bench_nvidia_h200.json")):
+        doc = json.loads((results.RESULTS_DIR / name).read_text())
+        block = re.search(rf"<!-- {marker}:start -->\n(.*?)\n<!-- {marker}:end -->",
+                          PERF.read_text(), re.S)
+        assert block, f"PERF.md has no {marker} block"
+        assert block.group(1) == profile.table_md(doc)
 
 
 def test_profile_table_reads_every_phase_and_the_update_share():
@@ -25,13 +27,14 @@ def test_profile_table_reads_every_phase_and_the_update_share():
         size = {"num_envs": 10, "step_s": 1e-3, "steps_per_s": 1e4, "kernels_per_step": 5.0,
                 "busy_fraction": 0.5}
         return {"solver_limits": limits, "sizes": {"10": size}, "eval_s": eval_s,
-                "training": {"full": {"call_s": 4.0, "env_steps_per_s": 1e6},
+                "eval_first_call_s": 12.0,
+                "training": {"full": {"call_s": 4.0, "env_steps_per_s": 1e6, "first_call_s": 30.0},
                              "one_minibatch": {"call_s": 1.0, "env_steps_per_s": 4e6}}}
     doc = {"phases": {"a": {"profile": [row([4, 4, False], 1.5)]},
                       "b": {"profile": [row([1, 1, True], 0.5)]}}}
     lines = profile.table_md(doc).splitlines()[2:]
     assert [ln.split(" (")[0] for ln in lines] == ["| 4/4", "| 1/1 unrolled"]
-    assert all(ln.endswith("| 1.00M (4.00M); 75% |") for ln in lines)
+    assert all(ln.endswith("| 1.00M (4.00M); 75% | 12.0 s / 30.0 s |") for ln in lines)
 
 
 def test_perf_fidelity_table_is_the_result_files():

@@ -276,11 +276,13 @@ def table_md(bench_doc: dict) -> str:
     """The profile of a bench file as PERF.md's table: per solver-limit setting the smallest
     and largest batch (us per high-level step, env steps/s, kernels per step, the device's
     busy share), the step's pieces at the component batch, the evaluation and the training
-    call with and without its SGD (the update's share is the difference over the whole)."""
+    call with and without its SGD (the update's share is the difference over the whole),
+    and the first calls of the evaluation and the training, where their compiles fall."""
     head = ("| solver limits (phase, commit) | small batch: us/step, kernels/step, busy | "
             "large batch: env steps/s | physics / controller / policy us/step (envs) | "
-            "eval 1000 x 10 s | training env steps/s (one minibatch); update share |")
-    lines = [head, "|---|---|---|---|---|---|"]
+            "eval 1000 x 10 s | training env steps/s (one minibatch); update share | "
+            "first call (compile): eval / training |")
+    lines = [head, "|---|---|---|---|---|---|---|"]
     for row in profile_rows(bench_doc):
         sizes = sorted(row["sizes"].values(), key=lambda s: s["num_envs"])
         small, large = sizes[0], sizes[-1]
@@ -296,10 +298,12 @@ def table_md(bench_doc: dict) -> str:
         else:
             train = "–"
         busy = small.get("busy_fraction")
+        firsts = " / ".join("–" if v is None else f"{v:.1f} s" for v in (
+            row.get("eval_first_call_s"), (tr.get("full") or {}).get("first_call_s")))
         lines.append(
             f"| {Setting.from_list(row['solver_limits']).label} ({row['phase']}, {row['commit']}) | "
             f"{small['step_s'] * 1e6:,.0f} us at {small['num_envs']:,}, "
             f"{small['kernels_per_step']:.0f}, {'–' if busy is None else f'{busy:.2f}'} | "
             f"{large['steps_per_s'] / 1e6:.2f}M at {large['num_envs']:,} | {pieces} "
-            f"({COMPONENT_ENVS:,}) | {row['eval_s']:.2f} s | {train} |")
+            f"({COMPONENT_ENVS:,}) | {row['eval_s']:.2f} s | {train} | {firsts} |")
     return "\n".join(lines)
