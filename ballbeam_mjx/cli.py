@@ -196,6 +196,9 @@ def _parse_brax_ppo(sub, common) -> None:
                         "cores, 1 seed; smoke: seconds of training, to check the command")
     p.add_argument("--out-dir", help="folder of table1.json and brax_ppo_history.json "
                                      "(default runs/brax_ppo_<preset>)")
+    p.add_argument("--concurrent-seeds", choices=("auto", "on", "off"), default="auto",
+                   help="each seed's ppo.train call in a thread of its own, side by side "
+                        "(auto: on an accelerator; the same results either way)")
     p.set_defaults(func=cmd_brax_ppo)
 
 
@@ -516,7 +519,8 @@ def cmd_brax_ppo(args, s: Settings) -> None:
     budget = presets.BRAX_PPO_BUDGETS[args.preset] if not edits else (
         f"{args.preset} preset with {', '.join(map(str, edits))}: {cfg.env_steps:,} env steps "
         f"per seed, {cfg.num_seeds} seed(s)")
-    brax_ppo.run(env_cfg, cfg, s.eval, out_dir, budget)
+    brax_ppo.run(env_cfg, cfg, s.eval, out_dir, budget,
+                 concurrent={"auto": None, "on": True, "off": False}[args.concurrent_seeds])
 
 
 def cmd_report(args, s: Settings) -> None:

@@ -263,3 +263,22 @@ def test_ppo_train_failure_is_one_config_error(benv, monkeypatch):
     with pytest.raises(ConfigError, match=r"ppo.train failed .*AttributeError: module 'jax' "
                                           r"has no attribute 'device_put_replicated'$"):
         brax_ppo.train_seed(benv, presets.BRAX_PPO["smoke"], seed=0, log=lambda _: None)
+
+
+@pytest.mark.heavy
+def test_seeds_side_by_side_train_as_one_after_another(benv):
+    """Two seeds' ppo.train calls in threads of their own give each seed the parameters and
+    history it gets alone (the CPU is deterministic), in seed order; the seeds differ."""
+    cfg = dataclasses.replace(presets.BRAX_PPO["smoke"], num_seeds=2)
+    quiet = lambda _: None
+    _, apart, hist_apart = brax_ppo.train_seeds(benv, cfg, quiet, concurrent=False)
+    _, together, hist_together = brax_ppo.train_seeds(benv, cfg, quiet, concurrent=True)
+    assert list(hist_together) == ["0", "1"] == list(hist_apart)
+    for a, b in zip(apart, together):
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    timing = ("wall", "sps")  # the clock's keys: wall_s, training/walltime, .../sps
+    strip = lambda h: [{k: v for k, v in r.items() if not any(t in k for t in timing)} for r in h]
+    assert strip(hist_apart["1"]) == strip(hist_together["1"])
+    first = jax.tree_util.tree_leaves(apart[0])
+    assert any(not np.array_equal(x, y) for x, y in zip(first, jax.tree_util.tree_leaves(apart[1])))

@@ -7,7 +7,8 @@ the same function (``rpo.network_factory``: actor and critic on the whole observ
 hyperparameters and the batch per iteration (4096 envs x 32 steps at Table I's budget).
 What stock PPO does its own way: no RPO perturbation, Brax's AutoResetWrapper replays each
 env's first initial state (num_envs fixed starts instead of fresh draws), and its
-TrainingState is pmapped, so seeds run one after another instead of vmapped together.
+TrainingState is pmapped, so seeds cannot be vmapped together: each is its own ``ppo.train``
+call, and on an accelerator the calls run side by side in threads (:func:`train_seeds`).
 
 ``jax.device_put_replicated``, which brax 0.14.2 calls, is gone in jax >= 0.10: the
 replacement of brax_env.ensure_device_put_replicated stands in for it there (docs/tools.md).
@@ -20,6 +21,7 @@ import dataclasses
 import math
 import time
 from pathlib import Path
+from concurrent.futures import ThreadPoolExecutor
 from typing import Optional
 
 import jax
@@ -74,7 +76,7 @@ class BraxPPOConfig:
     # compiles the epoch again (measured on the CPU: 38 s, the third call none), and the
     # training-metrics logger prints progress lines from inside the epoch anyway.
     num_epochs: int = 1
-    num_seeds: int = _RPO.num_seeds  # seeds, trained one after another
+    num_seeds: int = _RPO.num_seeds  # seeds, each its own ppo.train call (train_seeds)
     seed: int = _RPO.seed  # the first seed
 
     @property
@@ -154,6 +156,27 @@ def train_seed(benv: BraxBallBeam, cfg: BraxPPOConfig, seed: int, log=print):
     return make_policy, params, metrics, history
 
 
+def train_seeds(benv: BraxBallBeam, cfg: BraxPPOConfig, log=print,
+                concurrent: Optional[bool] = None):
+    """Every seed of ``cfg`` through :func:`train_seed`: (make_policy, [params] and
+    {seed: history} in seed order). ``concurrent`` (None: on an accelerator) runs the
+    seeds' calls in one thread each. Why: every call traces and compiles its own programs
+    on the host, then trains 4096 envs, which leave much of a GPU idle; side by side one
+    seed's compile overlaps another's training and their kernels fill each other's gaps.
+    Each seed's programs and inputs are those of a call on its own, so only the order in
+    which the device runs them changes (on the CPU, bitwise the same results:
+    tests/test_brax_env.py)."""
+    if concurrent is None:
+        concurrent = jax.default_backend() != "cpu"
+    if concurrent and len(cfg.seeds) > 1:
+        with ThreadPoolExecutor(len(cfg.seeds), thread_name_prefix="ppo-seed") as pool:
+            out = list(pool.map(lambda seed: train_seed(benv, cfg, seed, log), cfg.seeds))
+    else:
+        out = [train_seed(benv, cfg, seed, log) for seed in cfg.seeds]
+    return (out[0][0], [params for _, params, _, _ in out],
+            {str(seed): o[3] for seed, o in zip(cfg.seeds, out)})
+
+
 def policy_controller(benv: BraxBallBeam, make_policy) -> Controller:
     """The trained policy as a Controller (as rpo.make_policy_controller): params are ppo.train's
     (normalizer, policy, value); action = a_max * the deterministic (tanh of the mean) action."""
@@ -192,9 +215,10 @@ def row_key(v_max, obs: str = "full") -> results.RowKey:
 
 
 def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: Path,
-        budget: str, log=print) -> dict:
-    """Train every seed with stock ppo.train, evaluate them together on the fixed evaluation
-    set, merge the row into ``out_dir/table1.json`` and write the training history beside it."""
+        budget: str, log=print, concurrent: Optional[bool] = None) -> dict:
+    """Train every seed with stock ppo.train (:func:`train_seeds`; ``concurrent`` as there),
+    evaluate them together on the fixed evaluation set, merge the row into
+    ``out_dir/table1.json`` and write the training history beside it."""
     t_start = time.time()
     cfg.validate()
     eval_cfg.validate()
@@ -203,11 +227,7 @@ def run(env_cfg: EnvConfig, cfg: BraxPPOConfig, eval_cfg: EvalConfig, out_dir: P
     task = env_cfg.task
     log(f"stock brax ppo.train: {cfg.num_seeds} seed(s) x {cfg.env_steps:,} env steps, "
         f"{cfg.num_envs} envs, v_max {task.v_max}, on {results.device_name()} (jax {jax.__version__})")
-    trained, histories = [], {}
-    for seed in cfg.seeds:
-        make_policy, params, _, history = train_seed(benv, cfg, seed, log)
-        trained.append(params)
-        histories[str(seed)] = history
+    make_policy, trained, histories = train_seeds(benv, cfg, log, concurrent)
     train_wall = time.time() - t_start
 
     t_eval = time.time()
