@@ -81,7 +81,7 @@ class PhysicsConfig:
     # Newton Hessian) as straight-line code that XLA fuses (small_linalg.py) instead of
     # one LAPACK / cuSOLVER call each; the same arithmetic to float rounding. On a GPU:
     # fewer kernels, 1.4-1.7x the large batch, a longer compile (PERF.md). None: the
-    # library, until make solver-fidelity holds the setting (env.straight_line_linalg).
+    # library, until make solver-fidelity holds the setting (env.physics_step).
     small_linalg: Optional[bool] = None
 
     @property

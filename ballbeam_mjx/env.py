@@ -60,8 +60,9 @@ PHYSICS_STEPS = {False: jax.jit(mjx.step), True: jax.jit(_mjx_step_small_linalg)
 
 
 def physics_step(physics):
-    """The jitted MuJoCo step for ``physics`` (a PhysicsConfig)."""
-    return PHYSICS_STEPS[straight_line_linalg(physics)]
+    """The jitted MuJoCo step for ``physics`` (a PhysicsConfig): through the library unless
+    ``physics.small_linalg`` is true (None: the library)."""
+    return PHYSICS_STEPS[bool(physics.small_linalg)]
 
 
 def _strong(tree):
@@ -217,12 +218,6 @@ def unrolled(physics) -> bool:
     if physics.unroll_substeps is not None:
         return bool(physics.unroll_substeps)
     return jax.default_backend() != "cpu"
-
-
-def straight_line_linalg(physics) -> bool:
-    """Whether MJX's Cholesky factorisations and solves run as straight-line code
-    (``physics.small_linalg``; None: through the library)."""
-    return bool(physics.small_linalg)
 
 
 def increment(task, action) -> jnp.ndarray:

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import observation, results, rpo, training
-from ..config import ConfigError, EnvConfig, EvalConfig, shown
+from ..config import EnvConfig, EvalConfig, shown
 from ..control import geometric
 from ..env import BallBeamEnv, physics_step
 from . import bench
