@@ -152,7 +152,10 @@ def test_profile_writes_after_every_solver_limit(tmp_path, monkeypatch):
     monkeypatch.setattr(profile, "rollout_profile", rollout)
     monkeypatch.setattr(profile, "eval_profile", lambda *a: {"eval_s": 1.0})
     monkeypatch.setattr(profile, "component_profile", lambda *a: {})
-    monkeypatch.setattr(profile, "train_profile", lambda *a: {"full": {}})
+    def train(*args, out, on_part):
+        out["full"] = {}
+        on_part()
+    monkeypatch.setattr(profile, "train_profile", train)
     with pytest.raises(KeyboardInterrupt):
         profile.run_profile(presets.TRAIN["smoke"], out_dir=tmp_path,
                             limits=(Setting(4, 4, False), Setting(1, 1, False, True)),
@@ -163,6 +166,34 @@ def test_profile_writes_after_every_solver_limit(tmp_path, monkeypatch):
     assert doc["provenance"]["config"]["solver_limits"] == [[4, 4, False, False],
                                                             [1, 1, False, True]]
     assert doc["profile"][0]["training"] == {"full": {}} and "git_commit" in doc["provenance"]
+
+
+def test_profile_keeps_each_part_of_a_setting_cut_off_midway(tmp_path, monkeypatch):
+    """Cut off in the second training call of its only setting, the phase still holds that
+    setting's rollout, components, evaluation and first training call (complete: false),
+    and the table renders the missing call as '-'."""
+    from ballbeam_mjx.experiments import profile
+    from ballbeam_mjx.experiments.physics_setting import Setting
+    size = {"num_envs": 10, "step_s": 1e-3, "steps_per_s": 1e4, "kernels_per_step": 5.0}
+    monkeypatch.setattr(profile, "rollout_profile", lambda *a: {
+        "solver_limits": a[1].as_list(), "sizes": {"10": size}})
+    monkeypatch.setattr(profile, "component_profile", lambda *a: {})
+    monkeypatch.setattr(profile, "eval_profile", lambda *a: {"eval_s": 1.0, "eval_first_call_s": 9.0})
+
+    def train(*args, out, on_part):
+        out["full"] = {"call_s": 2.0, "first_call_s": 20.0, "env_steps_per_s": 1e6}
+        on_part()
+        raise KeyboardInterrupt  # the time limit, in the one-minibatch call
+    monkeypatch.setattr(profile, "train_profile", train)
+    with pytest.raises(KeyboardInterrupt):
+        profile.run_profile(presets.TRAIN["smoke"], out_dir=tmp_path,
+                            limits=(Setting(1, 1, True, True),), log=lambda *_: None)
+    doc = json.loads(bench.bench_path(tmp_path).read_text())["phases"]["profile"]
+    row, = doc["profile"]
+    assert doc["complete"] is False and row["eval_s"] == 1.0 and "components" in row
+    assert row["training"] == {"full": {"call_s": 2.0, "first_call_s": 20.0, "env_steps_per_s": 1e6}}
+    line = profile.table_md(json.loads(bench.bench_path(tmp_path).read_text())).splitlines()[-1]
+    assert line.endswith("| 1.00 s | – | 9.0 s / 20.0 s |")
 
 
 def test_profile_component_programs_keep_the_batch(env):

@@ -189,11 +189,13 @@ def eval_profile(env_cfg: EnvConfig, limits, eval_cfg: EvalConfig, log) -> dict:
     return {"eval_s": t, "eval_first_call_s": first}
 
 
-def train_profile(env_cfg: EnvConfig, limits, cfg: rpo.TrainConfig, log) -> dict:
+def train_profile(env_cfg: EnvConfig, limits, cfg: rpo.TrainConfig, log, out=None,
+                  on_part=None) -> dict:
     """One training call (``iterations_per_call`` iterations) of Table I's program, and the
-    same with one epoch of one minibatch: the difference is the SGD."""
+    same with one epoch of one minibatch: the difference is the SGD. Each into ``out``
+    (a new dict unless given), ``on_part()`` after each."""
     env = BallBeamEnv(training.rl_env_config(with_solver_limits(env_cfg, limits)))
-    out = {}
+    out = {} if out is None else out
     for name, c in (("full", cfg), ("one_minibatch", dataclasses.replace(
             cfg, num_epochs=1, num_minibatches=1))):
         tr = rpo.make_trainer(env, c)
@@ -212,6 +214,8 @@ def train_profile(env_cfg: EnvConfig, limits, cfg: rpo.TrainConfig, log) -> dict
                      "bit_identical_repeat": same}
         log(f"  solver limits {limits.name}, training {name}: {t:.3f} s per call, {steps / t:,.0f} env steps/s "
             f"(first call {first:.1f} s), repeat bit-identical {same}")
+        if on_part is not None:
+            on_part()
     return out
 
 
@@ -219,19 +223,24 @@ def run(env_cfg: EnvConfig, eval_cfg: EvalConfig, train_cfg: rpo.TrainConfig,
         sizes=(1000, 262144), limits_list=SOLVER_LIMITS, log=print, on_row=None) -> dict:
     """Every measurement for every solver limit, as one bench phase's document body;
     training (two compiles of the largest program) for the first and the last only.
-    ``on_row(body)`` after each: a run cut off by a time limit keeps what it measured.
-    (Phases written before the rename hold a row's limits under "caps".)"""
+    ``on_row(body)`` after each part of each setting (rollout, components, evaluation,
+    each training call): a run cut off by a time limit keeps what it measured, a setting
+    cut off midway with the parts it finished. (Phases written before the rename hold a
+    row's limits under "caps".)"""
     rows = []
+    keep = (lambda: on_row({"profile": rows})) if on_row is not None else (lambda: None)
     for i, limits in enumerate(limits_list):
         log(f"== solver limits {limits.name}")
         row = rollout_profile(env_cfg, limits, sizes, log)
-        row["components"] = component_profile(env_cfg, limits, COMPONENT_ENVS, train_cfg, log)
-        row.update(eval_profile(env_cfg, limits, eval_cfg, log))
-        if i in (0, len(limits_list) - 1):
-            row["training"] = train_profile(env_cfg, limits, train_cfg, log)
         rows.append(row)
-        if on_row is not None:
-            on_row({"profile": rows})
+        keep()
+        row["components"] = component_profile(env_cfg, limits, COMPONENT_ENVS, train_cfg, log)
+        keep()
+        row.update(eval_profile(env_cfg, limits, eval_cfg, log))
+        keep()
+        if i in (0, len(limits_list) - 1):
+            row["training"] = {}
+            train_profile(env_cfg, limits, train_cfg, log, out=row["training"], on_part=keep)
     return {"profile": rows}
 
 
@@ -272,6 +281,10 @@ def profile_rows(bench_doc: dict) -> list[dict]:
     return out
 
 
+def _num(value, fmt: str) -> str:
+    return "–" if value is None else fmt.format(value)
+
+
 def table_md(bench_doc: dict) -> str:
     """The profile of a bench file as PERF.md's table: per solver-limit setting the smallest
     and largest batch (us per high-level step, env steps/s, kernels per step, the device's
@@ -298,12 +311,12 @@ def table_md(bench_doc: dict) -> str:
         else:
             train = "–"
         busy = small.get("busy_fraction")
-        firsts = " / ".join("–" if v is None else f"{v:.1f} s" for v in (
+        firsts = " / ".join(_num(v, "{:.1f} s") for v in (
             row.get("eval_first_call_s"), (tr.get("full") or {}).get("first_call_s")))
         lines.append(
             f"| {Setting.from_list(row['solver_limits']).label} ({row['phase']}, {row['commit']}) | "
             f"{small['step_s'] * 1e6:,.0f} us at {small['num_envs']:,}, "
             f"{small['kernels_per_step']:.0f}, {'–' if busy is None else f'{busy:.2f}'} | "
             f"{large['steps_per_s'] / 1e6:.2f}M at {large['num_envs']:,} | {pieces} "
-            f"({COMPONENT_ENVS:,}) | {row['eval_s']:.2f} s | {train} | {firsts} |")
+            f"({COMPONENT_ENVS:,}) | {_num(row.get('eval_s'), '{:.2f} s')} | {train} | {firsts} |")
     return "\n".join(lines)
