@@ -1,8 +1,9 @@
 """``make solver-fidelity``: which constraint-solver limits keep the physics, before speed.
 
 The profile (bench --profile) shows solver limits 1/1, and 1/1 with the low-level loop
-unrolled, stepping about twice as fast as today's 4/4. Speed counts only if the physics
-stays what the tables measured. Per setting this job measures both sides of that:
+unrolled, stepping about twice as fast as 4/4, and MJX's Cholesky as straight-line code
+(1/1us, physics_setting.py) faster again. Speed counts only if the physics stays what the
+tables measured. Per setting this job measures both sides of that:
 
 - **the committed controllers**: every Table I row that make eval can rebuild (the searched
   PID per cap, RPO's policy over its seeds, the stock Brax PPO row) re-evaluated on Table
