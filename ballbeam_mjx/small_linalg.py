@@ -41,8 +41,8 @@ def cholesky_lower(a: jax.Array) -> jax.Array:
     positive definite its triangle is NaN, as ``jax.lax.linalg.cholesky``'s. ``a``: [n, n].
     Right-looking: column k of L from the k-th pivot, then its outer product leaves the
     trailing block; each step a few whole-matrix operations, so the program stays small
-    (written entry by entry it runs a little faster at large batch but compiles about
-    twice as long on a GPU: PERF.md)."""
+    (written entry by entry it runs a little faster at large batch but compiles 1.3-1.7x
+    as long on a GPU: PERF.md)."""
     n = a.shape[-1]
     rows = jnp.arange(n)
     cols, pivots = [], []
