@@ -187,6 +187,10 @@ def _parse_sensing(sub, common) -> None:
     p.set_defaults(func=cmd_sensing)
 
 
+# An auto|on|off switch as the library takes it (None: decided by the backend).
+AUTO_ON_OFF = {"auto": None, "on": True, "off": False}
+
+
 def _parse_brax_ppo(sub, common) -> None:
     p = sub.add_parser("brax-ppo", help="train stock Brax PPO on the Brax adapter, evaluate, "
                                         "write the 'Brax PPO (stock)' row of table1.json")
@@ -196,7 +200,7 @@ def _parse_brax_ppo(sub, common) -> None:
                         "cores, 1 seed; smoke: seconds of training, to check the command")
     p.add_argument("--out-dir", help="folder of table1.json and brax_ppo_history.json "
                                      "(default runs/brax_ppo_<preset>)")
-    p.add_argument("--concurrent-seeds", choices=("auto", "on", "off"), default="auto",
+    p.add_argument("--concurrent-seeds", choices=tuple(AUTO_ON_OFF), default="auto",
                    help="each seed's ppo.train call in a thread of its own, side by side "
                         "(auto: on an accelerator; the same results either way)")
     p.set_defaults(func=cmd_brax_ppo)
@@ -217,7 +221,7 @@ def _parse_report_bench(sub, common) -> None:
                    help="only the time-to-solve runs (phase 'solve' unless --tag); on the "
                         "cpu preset: make train's job (1 seed, its monitor and stop, then the "
                         "final evaluation)")
-    p.add_argument("--overlap-compile", choices=("auto", "on", "off"), default="auto",
+    p.add_argument("--overlap-compile", choices=tuple(AUTO_ON_OFF), default="auto",
                    help="time to solve: compile the evaluator beside the first training call "
                         "(auto: on for an accelerator)")
     p.add_argument("--profile", action="store_true",
@@ -520,7 +524,7 @@ def cmd_brax_ppo(args, s: Settings) -> None:
         f"{args.preset} preset with {', '.join(map(str, edits))}: {cfg.env_steps:,} env steps "
         f"per seed, {cfg.num_seeds} seed(s)")
     brax_ppo.run(env_cfg, cfg, s.eval, out_dir, budget,
-                 concurrent={"auto": None, "on": True, "off": False}[args.concurrent_seeds])
+                 concurrent=AUTO_ON_OFF[args.concurrent_seeds])
 
 
 def cmd_report(args, s: Settings) -> None:
@@ -568,7 +572,7 @@ def cmd_bench(args, s: Settings) -> None:
         return
     bench.run(presets.BENCH_SIZES[preset], train_cfg, solve.train, s.eval, s.env, tag=tag,
               solve_only=args.solve_only, eval_only=args.eval_only,
-              overlap_compile={"auto": None, "on": True, "off": False}[args.overlap_compile],
+              overlap_compile=AUTO_ON_OFF[args.overlap_compile],
               solve_seeds=solve.seeds, stop_sr=solve.stop_sr)
 
 

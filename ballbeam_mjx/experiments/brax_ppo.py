@@ -20,8 +20,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from pathlib import Path
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import Optional
 
 import jax
