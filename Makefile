@@ -14,8 +14,11 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 PY := $(VENV)/bin/python
 ARGS ?=
-# A persistent XLA compilation cache: the second run of anything compiles far less.
+# A persistent XLA compilation cache: the second run of anything compiles far less; and
+# the traced training and monitoring programs (ballbeam_mjx/program_cache.py), so that the
+# second run does not trace them again either. `make clean` removes both.
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
+export BALLBEAM_PROGRAM_CACHE_DIR ?= $(CURDIR)/.cache/programs
 export PYTHONUNBUFFERED := 1
 # The command a result file records: the target and its options.
 RECORD = $@$(if $(ARGS), ARGS='$(ARGS)')

@@ -20,11 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import cap, checkpoint, faults, observation, results, rpo, runlock
+from . import cap, checkpoint, faults, observation, program_cache, results, rpo, runlock
 from .config import ConfigError, EnvConfig, EvalConfig, to_dict
 from .constants import RL_V_MAX
 from .env import BallBeamEnv
-from .evaluate import evaluate, summarize
+from .evaluate import make_evaluator, summarize
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,14 +213,18 @@ def finished(history: dict, loop: Loop) -> bool:
 MONITOR_KEYS = ("SR", "SE_mm", "CONT_s")  # what the monitoring evaluation reports per run
 
 
-def _monitor(env, controller, cfg: EvalConfig, caps) -> Callable:
+def _monitor(env, controller, cfg: EvalConfig, caps, key: Any = None) -> Callable:
     """The monitoring evaluation on ``cfg``'s episodes: {metric: per run (Python floats)}
-    for MONITOR_KEYS."""
+    for MONITOR_KEYS. ``key``: what built the controller (the configs), naming its program
+    in the program cache."""
     n = caps.shape[0]
+    run = program_cache.cached(make_evaluator(env, controller, cfg, batch_params=True),
+                               "monitor", {"built_from": key, "eval": to_dict(cfg)},
+                               files=(env.cfg.physics.mjcf_path,))
+    v_max = jnp.asarray(caps, jnp.float32)
 
     def monitor(ts):
-        per_ep, _ = evaluate(env, controller, rpo.policy_params(ts), cfg, batch_params=True,
-                             v_max=caps)
+        per_ep, _ = run(rpo.policy_params(ts), v_max)
         runs = [summarize({k: v[s] for k, v in per_ep.items()}) for s in range(n)]
         return {k: [r[k] for r in runs] for k in MONITOR_KEYS}
 
@@ -290,9 +294,10 @@ def train(env_cfg: EnvConfig, cfg: rpo.TrainConfig, variants: Sequence[Variant],
     if finished(history, loop):
         start = cfg.num_calls  # resumed after the stop: nothing left to train
     ts = shard_runs(ts, runs.n)
-    chunk = chunk_program(tr, cfg.iterations_per_call)
+    chunk = program_cache.cached(chunk_program(tr, cfg.iterations_per_call), "train_chunk",
+                                 meta["config"], files=(env.cfg.physics.mjcf_path,))
     controller = rpo.make_policy_controller(env, tr.nets, cfg.obs_filter)
-    monitor = _monitor(env, controller, monitor_cfg, runs.caps)
+    monitor = _monitor(env, controller, monitor_cfg, runs.caps, key=meta["config"])
     overlap = (jax.default_backend() != "cpu") if loop.overlap_compile is None else loop.overlap_compile
     # The monitor compiles (and runs once, result unused) in a second thread while the
     # first training call compiles: XLA compiles without the GIL, so the first call can

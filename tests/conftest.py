@@ -17,6 +17,10 @@ of them compiled before instead of compiling it again. It is JAX_COMPILATION_CAC
 when set (``make test``: .cache/jax, kept between runs) or BALLBEAM_JAX_CACHE_DIR, else a
 temporary directory made by the controller, passed on in the environment, removed at the
 end.
+
+The program cache (ballbeam_mjx/program_cache.py, on under make) is off for the suite:
+a program read back from disk is not traced again, so a test that patches a traced
+function would run the unpatched program. Its own tests turn it on in a tmp_path.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ _own_cache = None  # the temporary cache this (controller) process made
 def pytest_configure(config):
     """Before xdist starts its workers (they inherit os.environ) and before any compile."""
     global _own_cache
+    os.environ.pop("BALLBEAM_PROGRAM_CACHE_DIR", None)  # inherited by workers and subprocesses
     if not os.environ.get(CACHE_ENV):
         if os.environ.get("BALLBEAM_JAX_CACHE_DIR"):
             os.environ[CACHE_ENV] = os.environ["BALLBEAM_JAX_CACHE_DIR"]

@@ -76,7 +76,7 @@ def test_training_stops_once_the_monitor_says_solved(tmp_path, monkeypatch):
 
     seen, STOP = [], 100.0
 
-    def fake_monitor(env, controller, cfg, caps):
+    def fake_monitor(env, controller, cfg, caps, key=None):
         def monitor(ts):  # unsolved at the first call, solved from the second on
             seen.append(float(np.asarray(ts.env_steps)[0]))
             sr = STOP if len(seen) >= 2 else 0.0

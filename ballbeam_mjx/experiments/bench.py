@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import results, rpo, runlock, training
+from .. import program_cache, results, rpo, runlock, training
 from ..config import ConfigError, EnvConfig, EvalConfig, shown
 from ..control import pid
 from ..env import BallBeamEnv
@@ -274,6 +274,14 @@ def load_average() -> Optional[float]:
         return None
 
 
+def cache_files() -> dict:
+    """How many files the compilation and program caches hold (None: the cache is off)."""
+    count = lambda d: (sum(1 for p in Path(d).rglob("*") if p.is_file())
+                       if d and Path(d).is_dir() else (0 if d else None))
+    return {"jax": count(os.environ.get("JAX_COMPILATION_CACHE_DIR")),
+            "programs": count(os.environ.get(program_cache.ENV_VAR))}
+
+
 def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig,
                   overlap_compile: Optional[bool], log,
                   stop_sr: Optional[float] = SOLVED_SR) -> dict:
@@ -284,7 +292,7 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
     ``eval_cfg`` after it is ``after_solve_s``, its row ``final_sr`` / ``final_se_mm`` /
     ``final_cont_s`` (``make train``'s printed result), and the whole job
     ``with_final_eval_s``."""
-    t0, load_start = time.time(), load_average()
+    t0, load_start, caches = time.time(), load_average(), cache_files()
     loop = training.Loop(run_dir=Path("runs") / f"bench_solve_{cfg.num_seeds}",
                          stop_when_sr=stop_sr, overlap_compile=overlap_compile)
     with runlock.hold(loop.run_dir):
@@ -311,7 +319,8 @@ def time_to_solve(env_cfg: EnvConfig, cfg: rpo.TrainConfig, eval_cfg: EvalConfig
          "final_sr": final("SR"), "final_se_mm": final("SE_mm"),
          "final_cont_s": final("CONT_s"),
          "final_episodes": eval_cfg.episodes, "with_final_eval_s": wall_all,
-         "load_avg_1min": [load_start, load_average()]}  # at start and end: others share the CPU
+         "load_avg_1min": [load_start, load_average()],  # at start and end: others share the CPU
+         "cache_files_at_start": caches}  # cold (empty) or warm
     log(f"  solved={solved} in {wall if solved else wall_all:.1f} s (compile "
         f"{d['compile_s']:.1f} s, training {d['training_s']:.1f} s, {d['calls']} "
         f"evaluations {d['evaluations_s']:.1f} s; final evaluation and files after it "

@@ -5,8 +5,9 @@
 [ -d .site/mujoco ] || python3 -m pip install -q --no-index --no-deps --no-compile \
   --no-cache-dir --upgrade --target .site .whl/*.whl || exit 1
 export PYTHONPATH=$PWD/.site:$PWD
-# The compilation cache in the tree (git ignores .cache/), as the Makefile's default.
-export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$PWD/.cache/jax
+# The compilation and program caches in the tree (git ignores .cache/), as the Makefile's.
+export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$PWD/.cache/jax \
+  BALLBEAM_PROGRAM_CACHE_DIR=$PWD/.cache/programs
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
 # The tested package set, as run here (brought back by run.sh beside the results).
