@@ -80,8 +80,8 @@ class PhysicsConfig:
     # MJX's Cholesky factorisations and solves of its 8 x 8 matrices (the inertia, the
     # Newton Hessian) as straight-line code that XLA fuses (small_linalg.py) instead of
     # one LAPACK / cuSOLVER call each; the same arithmetic to float rounding. On a GPU:
-    # fewer kernels, 1.4-1.7x the large batch, a longer compile (PERF.md). None: the
-    # library, until make solver-fidelity holds the setting (env.physics_step).
+    # fewer kernels, 1.4-1.7x the large batch (PERF.md). None: the library everywhere
+    # (env.straight_line_linalg), until the committed GPU tables are made with it.
     small_linalg: Optional[bool] = None
 
     @property

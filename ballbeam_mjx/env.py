@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import Optional
 
 import flax.struct
 import jax
@@ -59,10 +60,27 @@ def _mjx_step_small_linalg(model, data):
 PHYSICS_STEPS = {False: jax.jit(mjx.step), True: jax.jit(_mjx_step_small_linalg)}
 
 
+# Where physics.small_linalg is None (the default): on which backends MJX's Cholesky runs
+# as straight-line code. None yet: the fidelity check holds it on a GPU (1/1us, PERF.md),
+# but the committed GPU tables were made with the library's, and the default changes with
+# them (drift.py names every row made with the other one).
+STRAIGHT_LINE_BACKENDS: frozenset = frozenset()
+
+
+def straight_line_linalg(physics, backend: Optional[str] = None) -> bool:
+    """Whether MJX's Cholesky runs as straight-line code: ``physics.small_linalg``, or where
+    it is None (the default) on STRAIGHT_LINE_BACKENDS (``backend``: JAX's default; any
+    accelerator is "gpu")."""
+    if physics.small_linalg is not None:
+        return bool(physics.small_linalg)
+    backend = backend or jax.default_backend()
+    return ("cpu" if backend == "cpu" else "gpu") in STRAIGHT_LINE_BACKENDS
+
+
 def physics_step(physics):
-    """The jitted MuJoCo step for ``physics`` (a PhysicsConfig): through the library unless
-    ``physics.small_linalg`` is true (None: the library)."""
-    return PHYSICS_STEPS[bool(physics.small_linalg)]
+    """The jitted MuJoCo step for ``physics`` (a PhysicsConfig): straight-line Cholesky or
+    the library's (:func:`straight_line_linalg`)."""
+    return PHYSICS_STEPS[straight_line_linalg(physics)]
 
 
 def _strong(tree):

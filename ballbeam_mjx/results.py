@@ -10,6 +10,7 @@ import os
 import re
 import subprocess
 import tempfile
+import types
 from pathlib import Path
 from typing import Any, NamedTuple, Optional, Sequence
 
@@ -54,6 +55,33 @@ def device_slug() -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", jax.devices()[0].device_kind).strip("_").lower()
 
 
+def physics_as_run(config: Any) -> Optional[dict]:
+    """What the physics' device-dependent defaults (None: on an accelerator) resolved to in
+    this process, for a config holding an env config (``config["env"]`` or ``config.env``):
+    {"unroll_substeps": bool, "small_linalg": bool}; None without one. A record without
+    it was made before the straight-line Cholesky was a default, when None was the library."""
+    from .env import straight_line_linalg, unrolled  # env imports this module
+    env = config.get("env") if isinstance(config, dict) else getattr(config, "env", None)
+    physics = env.get("physics") if isinstance(env, dict) else getattr(env, "physics", None)
+    if physics is None:
+        return None
+    if isinstance(physics, dict):
+        physics = types.SimpleNamespace(unroll_substeps=physics.get("unroll_substeps"),
+                                        small_linalg=physics.get("small_linalg"))
+    return {"unroll_substeps": unrolled(physics), "small_linalg": straight_line_linalg(physics)}
+
+
+def linalg_as_run(prov: dict) -> bool:
+    """Whether a row's physics ran MJX's Cholesky as straight-line code: its provenance's
+    record of it (results.physics_as_run), or, in a record from before that, an explicit
+    ``small_linalg`` (None then meant the library)."""
+    ran = prov.get("physics_as_run")
+    if ran:
+        return bool(ran["small_linalg"])
+    physics = (prov.get("config", {}).get("env") or {}).get("physics") or {}
+    return bool(physics.get("small_linalg"))
+
+
 def provenance(config: Any, wall_s: float, seeds: Optional[Sequence[int]] = None,
                command: Optional[str] = None) -> dict:
     return {
@@ -67,6 +95,7 @@ def provenance(config: Any, wall_s: float, seeds: Optional[Sequence[int]] = None
         "wall_s": round(float(wall_s), 3),
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "config": to_dict(config),
+        "physics_as_run": physics_as_run(config),
     }
 
 

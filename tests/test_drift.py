@@ -57,7 +57,8 @@ def test_a_row_made_at_other_solver_limits_is_stale_whatever_its_controller():
     from ballbeam_mjx.config import PhysicsConfig
     today = to_dict(PhysicsConfig())
     pid = {"controller": "pid", "obs": "pid", "v_max": 0.1, "tag": "",
-           "provenance": {"command": "make robustness-gpu", "config": {"env": {"physics": today}}}}
+           "provenance": {"command": "make robustness-gpu", "config": {"env": {"physics": today}},
+                          "device": "cpu:cpu x1"}}
     assert drift.table_rows("table4", {"rows": [pid]}) == []
     old = dict(today, solver_iterations=today["solver_iterations"] + 3, unroll_substeps=False)
     pid["provenance"]["config"]["env"]["physics"] = old
@@ -68,6 +69,39 @@ def test_a_row_made_at_other_solver_limits_is_stale_whatever_its_controller():
     rl["provenance"]["config"]["env"] = {"physics": old}
     [s] = drift.table_rows("table1", {"rows": [rl]})
     assert set(s.fields) == {"total_env_steps", "physics.solver_iterations"}
+
+
+def test_a_row_made_with_the_other_cholesky_than_todays_default_on_its_device_is_stale(
+        monkeypatch):
+    """Where the default Cholesky is straight-line on an accelerator and the library's on
+    the CPU (env.STRAIGHT_LINE_BACKENDS = {"gpu"}), a GPU row made with the library's is
+    stale and a CPU row is not. A record from before physics_as_run existed ran the library
+    unless it set small_linalg."""
+    from ballbeam_mjx import env, results
+    from ballbeam_mjx.config import EnvConfig, PhysicsConfig
+    today = to_dict(PhysicsConfig())
+    row = lambda device, **prov: {"controller": "pid", "obs": "pid", "v_max": 0.1, "tag": "",
+                                  "provenance": {"command": "make robustness-gpu", "device": device,
+                                                 "config": {"env": {"physics": today}}, **prov}}
+    gpu, cpu = "gpu:NVIDIA H100 80GB HBM3 x1", "cpu:cpu x1"
+    library = results.physics_as_run({"env": EnvConfig()})  # as this (CPU) process ran it
+    straight = {"unroll_substeps": True, "small_linalg": True}
+    assert library == {"unroll_substeps": False, "small_linalg": False}
+    for device in (gpu, cpu):  # today: the library everywhere
+        assert drift.table_rows("table4", {"rows": [row(device)]}) == []
+        assert drift.table_rows("table4", {"rows": [row(device, physics_as_run=library)]}) == []
+        [s] = drift.table_rows("table4", {"rows": [row(device, physics_as_run=straight)]})
+        assert s.fields == {"physics.small_linalg": (True, False)}
+    monkeypatch.setattr(env, "STRAIGHT_LINE_BACKENDS", frozenset({"gpu"}))
+    [s] = drift.table_rows("table4", {"rows": [row(gpu)]})
+    assert s.fields == {"physics.small_linalg": (False, True)}
+    [s] = drift.table_rows("table4", {"rows": [row(gpu, physics_as_run=library)]})
+    assert s.fields == {"physics.small_linalg": (False, True)}
+    assert drift.table_rows("table4", {"rows": [row(gpu, physics_as_run=straight)]}) == []
+    assert drift.table_rows("table4", {"rows": [row(cpu)]}) == []
+    explicit = row(gpu)
+    explicit["provenance"]["config"]["env"]["physics"] = dict(today, small_linalg=True)
+    assert drift.table_rows("table4", {"rows": [explicit]}) == []
 
 
 def test_the_report_says_whether_any_row_drifted(tmp_path):

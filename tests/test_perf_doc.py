@@ -44,6 +44,11 @@ def test_perf_fidelity_table_is_the_result_files():
                       PERF.read_text(), re.S)
     assert block, "PERF.md has no fidelity block"
     assert block.group(1) == fidelity.table_md(doc)
+    # The straight-line Cholesky's run, not yet the default (PERF.md says why).
+    pending = json.loads((results.REPO_ROOT / "experiments" / "logs" /
+                          "solver_fidelity_1x1us_h100_b97a5a0.json").read_text())
+    assert _block("fidelity-1x1us") == fidelity.table_md(pending)
+    assert pending["chosen"] != doc["chosen"]
 
 
 def _block(name: str) -> str:

@@ -1,5 +1,5 @@
-"""The default solver iteration limits (1/1, substeps unrolled: the setting `make
-solver-fidelity` chose) against MuJoCo's defaults 100/50: with one rope constraint Newton
+"""The default solver iteration limits (1/1, substeps unrolled on an accelerator: the
+setting `make solver-fidelity` chose) against MuJoCo's defaults 100/50: with one rope constraint Newton
 converges in one iteration, so 10 s rollouts of the PID and of the
 committed policy stay together and the metrics agree on a small evaluation set."""
 
@@ -12,7 +12,8 @@ import jax
 import numpy as np
 
 from ballbeam_mjx.config import EnvConfig, EvalConfig, PhysicsConfig
-from ballbeam_mjx.env import BallBeamEnv, unrolled
+from ballbeam_mjx.env import (PHYSICS_STEPS, BallBeamEnv, physics_step, straight_line_linalg,
+                               unrolled)
 from ballbeam_mjx.evaluate import evaluate
 from ballbeam_mjx.design import pid_search
 from ballbeam_mjx.design.envs import pid_env
@@ -48,15 +49,21 @@ def _compare(env: BallBeamEnv, ctrl, params, batch: bool):
 
 def test_default_solver_limits_are_the_setting_the_fidelity_check_chose():
     """On an accelerator the default is the chosen setting; on the CPU the same limits with
-    the loop kept (unrolling only saves GPU launches; the arithmetic is the same)."""
+    the loop kept (unrolling only saves GPU launches; the arithmetic is the same) and the
+    library's Cholesky (slower there, and its rounding moves make train's row: PERF.md)."""
     doc = json.loads((RESULTS_DIR / "solver_fidelity.json").read_text())
     p = PhysicsConfig()
-    assert p.unroll_substeps is None
-    chosen = Setting(p.solver_iterations, p.ls_iterations, True, bool(p.small_linalg))
+    assert p.unroll_substeps is None and p.small_linalg is None
+    chosen = Setting(p.solver_iterations, p.ls_iterations, True,
+                     straight_line_linalg(p, backend="gpu"))
     assert chosen.name == doc["chosen"]
+    assert not straight_line_linalg(p, backend="cpu")
     assert unrolled(p) == (jax.default_backend() != "cpu")
-    assert unrolled(dataclasses.replace(p, unroll_substeps=True))
-    assert not unrolled(dataclasses.replace(p, unroll_substeps=False))
+    assert physics_step(p) is PHYSICS_STEPS[straight_line_linalg(p)]
+    for value in (True, False):  # set explicitly, the same everywhere
+        q = dataclasses.replace(p, unroll_substeps=value, small_linalg=value)
+        assert unrolled(q) is value and physics_step(q) is PHYSICS_STEPS[value]
+        assert straight_line_linalg(q, backend="cpu") is value
 
 
 def test_pid_rollouts_agree_under_both_solver_limits():

@@ -438,11 +438,22 @@ def card(device: Optional[str]) -> str:
     return found.group(1) if found else ("CPU" if "cpu" in device else device)
 
 
-def _limits(physics: dict, device: str) -> str:
-    """'4/4', '1/1u' (unrolled; None, the default, unrolls on an accelerator)."""
+def _limits(prov: dict) -> str:
+    """'4/4', '1/1u' (unrolled; None, the default, unrolls on an accelerator), '1/1us' (and
+    MJX's Cholesky as straight-line code, results.linalg_as_run)."""
+    physics = prov["config"]["env"]["physics"]
     unroll = physics.get("unroll_substeps")
-    unroll = (not device.startswith("cpu")) if unroll is None else unroll
-    return f"{physics['solver_iterations']}/{physics['ls_iterations']}" + ("u" if unroll else "")
+    unroll = (not prov["device"].startswith("cpu")) if unroll is None else unroll
+    return (f"{physics['solver_iterations']}/{physics['ls_iterations']}" + ("u" if unroll else "")
+            + ("s" if results.linalg_as_run(prov) else ""))
+
+
+def _caches(files: Optional[dict]) -> str:
+    """'0 / 0' (cold), '555 / 2' (warm), 'off' for a cache not set, '-' before the record."""
+    if files is None:
+        return "-"
+    show = lambda n: "off" if n is None else str(n)
+    return f"{show(files.get('jax'))} / {show(files.get('programs'))}"
 
 
 def _command_buffers(xla_flags: Optional[str]) -> str:
@@ -455,11 +466,13 @@ def solve_table_md(bench_docs: Sequence[dict]) -> str:
     count, the card, the solver limits, the evaluator's compile (beside the first training
     call or after it), XLA's command buffers, the time to solve, the calls, and where the
     time went (first call: training + evaluation, compiles included; then the means per
-    later call; the rest; the final evaluation and files after the solve)."""
+    later call; the rest; the final evaluation and files after the solve), and how many
+    files the compilation and program caches held at the start (empty: a cold run)."""
     lines = ["| phase (in the card's bench file) | card | solver limits | evaluator compile "
-             "| XLA command buffers | seeds | time to solve | calls | first call (train + eval) "
-             "| train per call | eval per call | other | after solve |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| XLA command buffers | cache files at start (XLA / programs) | seeds | time to solve "
+             "| calls | first call (train + eval) | train per call | eval per call | other "
+             "| after solve |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     mean = lambda xs: sum(xs) / len(xs) if xs else 0.0
     for doc in bench_docs:
         for tag, phase in doc["phases"].items():
@@ -474,8 +487,9 @@ def solve_table_md(bench_docs: Sequence[dict]) -> str:
                     continue
                 tr, ev = d["train_call_s"], d["eval_call_s"]
                 lines.append(
-                    f"| `{tag}` | {card(doc['device'])} | {_limits(cfg['env']['physics'], prov['device'])} | "
-                    f"{compile_mode} | {_command_buffers(prov.get('xla_flags'))} | {n} | "
+                    f"| `{tag}` | {card(doc['device'])} | {_limits(prov)} | "
+                    f"{compile_mode} | {_command_buffers(prov.get('xla_flags'))} | "
+                    f"{_caches(d.get('cache_files_at_start'))} | {n} | "
                     f"**{d['wall_s']:.1f} s** | {d['calls']} | {tr[0]:.1f} + {ev[0]:.1f} s | "
                     f"{mean(tr[1:]):.2f} s | {mean(ev[1:]):.2f} s | {d['other_s']:.1f} s | "
                     f"{d['after_solve_s']:.1f} s |")

@@ -18,8 +18,8 @@ What is compared, per kind of row:
 - PID rows (Table I) and pid_gains.json: the search config against PID_SEARCH of the preset
   recorded (a preset name that now means another search shows here);
 - LQR rows (Table III): the design preset against LQR's;
-- every row (Tables I-V): the solver limits of the physics it was made with against
-  today's defaults (PhysicsConfig).
+- every row (Tables I-V): the solver limits and the Cholesky (library or straight-line)
+  of the physics it was made with against today's defaults (PhysicsConfig) on its device.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from typing import NamedTuple, Optional
 
 from .. import paths, results
 from ..config import REPO_ROOT, PhysicsConfig, to_dict
+from ..env import straight_line_linalg
 from . import presets
 
 VARIANT_FIELDS = {"curriculum", "actors", "seeds", "num_seeds", "history"}  # per run or program
@@ -126,7 +127,7 @@ def table_rows(table: str, doc: dict) -> list[Stale]:
             found = Stale(f"{table}.json", results.label(row), "", fields) if fields else None
         else:
             found = None
-        found = _with_physics(found, table, row, config)
+        found = _with_physics(found, table, row, prov)
         out += [found] if found else []
     return out
 
@@ -134,13 +135,20 @@ def table_rows(table: str, doc: dict) -> list[Stale]:
 PHYSICS_FIELDS = ("solver_iterations", "ls_iterations")  # what changes the trajectories
 
 
-def _with_physics(found: Optional[Stale], table: str, row: dict, config: dict) -> Optional[Stale]:
-    """``found`` with the solver limits the row was made at, where they are not today's
-    defaults (PhysicsConfig): a row made at 4/4 is not what 1/1 makes (the unroll is left
-    out: the same arithmetic)."""
-    recorded = (config.get("env") or {}).get("physics")
+def _with_physics(found: Optional[Stale], table: str, row: dict, prov: dict) -> Optional[Stale]:
+    """``found`` with the solver limits and the Cholesky the row was made with, where they
+    are not today's defaults (PhysicsConfig) on the row's device: a row made at 4/4 is not
+    what 1/1 makes, nor one made with the library's Cholesky what the straight-line one
+    makes (other rounding, another training path). The unroll is left out: the same
+    arithmetic."""
+    recorded = (prov.get("config", {}).get("env") or {}).get("physics")
     today = {k: getattr(PhysicsConfig(), k) for k in PHYSICS_FIELDS}
     fields = {f"physics.{k}": v for k, v in differ(recorded or {}, today).items()} if recorded else {}
+    if recorded:
+        backend = "cpu" if str(prov.get("device", "")).startswith("cpu") else "gpu"
+        linalg = (results.linalg_as_run(prov), straight_line_linalg(PhysicsConfig(), backend))
+        if linalg[0] != linalg[1]:
+            fields["physics.small_linalg"] = linalg
     if not fields:
         return found
     if found is None:
