@@ -118,8 +118,8 @@ def test_the_file_name_changes_with_what_shapes_the_program_and_only_with_that(t
 
 @pytest.mark.heavy
 def test_training_through_the_cache_is_bitwise_the_plain_training(tmp_path, monkeypatch):
-    """What make train (cache on) gives is what the suite (cache off) tests, and a second
-    process (programs read back) gives it again."""
+    """What make train (cache on) gives is what the suite (cache off) tests. (A program read
+    back is the same StableHLO, hence the same executable: the test above.)"""
     cfg = dataclasses.replace(presets.TRAIN["smoke"], total_env_steps=2 * 128)
     monitor = EvalConfig(episodes=4, duration_s=0.5)
 
@@ -131,7 +131,6 @@ def test_training_through_the_cache_is_bitwise_the_plain_training(tmp_path, monk
     monkeypatch.delenv(program_cache.ENV_VAR, raising=False)
     plain = train()
     monkeypatch.setenv(program_cache.ENV_VAR, str(tmp_path))
-    for _ in range(2):  # exported and written; then read back
-        got = train()
-        assert all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(plain, got))
+    got = train()
+    assert all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(plain, got))
     assert {p.name.split("-")[0] for p in tmp_path.iterdir()} == {"train_chunk", "monitor"}

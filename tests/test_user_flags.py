@@ -32,7 +32,7 @@ from ballbeam_mjx.experiments import presets
 cfg = dataclasses.replace(presets.TRAIN["smoke"], total_env_steps=512)  # 4 calls
 assert cfg.num_calls == 4
 # No monitoring evaluation (a second large compile under these flags): a constant reading.
-training._monitor = lambda env, ctrl, mcfg, caps: (
+training._monitor = lambda env, ctrl, mcfg, caps, key=None: (
     lambda ts: {k: [0.0] * caps.shape[0] for k in training.MONITOR_KEYS})
 def run(d, **kw):
     with runlock.hold(sys.argv[1] + d):
