@@ -112,17 +112,20 @@ def cached(fn: Callable, name: str, key: Any, files: tuple = ()) -> Callable:
     """``fn`` (a pure function of pytrees of arrays) run from a program kept on disk when
     the cache is on, else ``fn`` itself. One program per argument shape; the first call
     with a shape traces and writes it (or reads it back from an earlier process)."""
-    programs: dict = {}
+    programs: dict = {}  # (tree, avals) -> (program, output tree): hashing once per shape
 
     def call(*args):
         where = cache_dir()
         if where is None:
             return fn(*args)
+        leaves, treedef = jax.tree_util.tree_flatten(args)
         # Every leaf committed to the one device: the program's outputs come back so, and a
         # first call on uncommitted inputs would otherwise compile it a second time.
-        leaves, treedef = jax.tree_util.tree_flatten(jax.device_put(args, jax.devices()[0]))
-        path = where / program_key(name, key, args, files)
-        if path not in programs:
+        if not all(isinstance(x, jax.Array) and x.committed for x in leaves):
+            leaves = jax.device_put(leaves, jax.devices()[0])
+        signature = (treedef, tuple(map(jax.typeof, leaves)))
+        if signature not in programs:
+            path = where / program_key(name, key, args, files)
             out_tree = []
 
             def flat(*xs):
@@ -133,8 +136,8 @@ def cached(fn: Callable, name: str, key: Any, files: tuple = ()) -> Callable:
 
             _prepare_linalg()
             exported, tree = _load_or_export(path, flat, leaves, out_tree)
-            programs[path] = (jax.jit(exported.call), tree)
-        run, tree = programs[path]
+            programs[signature] = (jax.jit(exported.call), tree)
+        run, tree = programs[signature]
         return jax.tree_util.tree_unflatten(tree, run(*leaves))
 
     return call

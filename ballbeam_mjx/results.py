@@ -21,6 +21,7 @@ import numpy as np
 from . import faults, registry, runlock
 from .cap import VelocityCap
 from .config import REPO_ROOT, ConfigError, EvalConfig, shown, to_dict
+from .env import straight_line_linalg, unrolled
 from .paths import POLICY_DIR, RESULTS_DIR, RUNS_DIR  # noqa: F401 (results.RESULTS_DIR, ...)
 METRIC_KEYS = ("SR", "SE_mm", "CONT_s", "CLIT_s", "FR")
 
@@ -59,8 +60,7 @@ def physics_as_run(config: Any) -> Optional[dict]:
     """What the physics' device-dependent defaults (None: on an accelerator) resolved to in
     this process, for a config holding an env config (``config["env"]`` or ``config.env``):
     {"unroll_substeps": bool, "small_linalg": bool}; None without one. A record without
-    it was made before the straight-line Cholesky was a default, when None was the library."""
-    from .env import straight_line_linalg, unrolled  # env imports this module
+    it was made when None meant the library's Cholesky everywhere."""
     env = config.get("env") if isinstance(config, dict) else getattr(config, "env", None)
     physics = env.get("physics") if isinstance(env, dict) else getattr(env, "physics", None)
     if physics is None:
