@@ -71,6 +71,12 @@ def physics_as_run(config: Any) -> Optional[dict]:
     return {"unroll_substeps": unrolled(physics), "small_linalg": straight_line_linalg(physics)}
 
 
+def recorded_backend(prov: dict) -> str:
+    """The backend a provenance's device ran on, as env's resolvers name it: "cpu" or "gpu"
+    (any accelerator)."""
+    return "cpu" if str(prov.get("device", "")).startswith("cpu") else "gpu"
+
+
 def linalg_as_run(prov: dict) -> bool:
     """Whether a row's physics ran MJX's Cholesky as straight-line code: its provenance's
     record of it (results.physics_as_run), or, in a record from before that, an explicit

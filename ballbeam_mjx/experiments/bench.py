@@ -443,7 +443,7 @@ def _limits(prov: dict) -> str:
     MJX's Cholesky as straight-line code, results.linalg_as_run)."""
     physics = prov["config"]["env"]["physics"]
     unroll = physics.get("unroll_substeps")
-    unroll = (not prov["device"].startswith("cpu")) if unroll is None else unroll
+    unroll = (results.recorded_backend(prov) != "cpu") if unroll is None else unroll
     return (f"{physics['solver_iterations']}/{physics['ls_iterations']}" + ("u" if unroll else "")
             + ("s" if results.linalg_as_run(prov) else ""))
 

@@ -145,8 +145,8 @@ def _with_physics(found: Optional[Stale], table: str, row: dict, prov: dict) -> 
     today = {k: getattr(PhysicsConfig(), k) for k in PHYSICS_FIELDS}
     fields = {f"physics.{k}": v for k, v in differ(recorded or {}, today).items()} if recorded else {}
     if recorded:
-        backend = "cpu" if str(prov.get("device", "")).startswith("cpu") else "gpu"
-        linalg = (results.linalg_as_run(prov), straight_line_linalg(PhysicsConfig(), backend))
+        linalg = (results.linalg_as_run(prov),
+                  straight_line_linalg(PhysicsConfig(), results.recorded_backend(prov)))
         if linalg[0] != linalg[1]:
             fields["physics.small_linalg"] = linalg
     if not fields:
