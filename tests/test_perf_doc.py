@@ -69,3 +69,21 @@ def test_perf_sweep_tables_are_the_sweep_file():
     doc = json.loads((results.RESULTS_DIR / "preset_sweep.json").read_text())
     for preset in ("gpu", "cpu"):
         assert _block(f"sweep-{preset}") == sweep.table_md(doc, preset)
+
+
+def test_time_to_solve_rows_name_the_xla_options_they_ran_under():
+    """A run under XLA flags that change its speed is told apart from one under XLA's
+    defaults in the solve table (the bench records XLA_FLAGS in its provenance)."""
+    from ballbeam_mjx.experiments import bench
+    doc = json.loads((results.RESULTS_DIR / "bench_nvidia_h100_80gb_hbm3.json").read_text())
+    rows = {}
+    for flags in (None, "--xla_gpu_autotune_level=0",
+                  "--xla_gpu_enable_command_buffer= --xla_gpu_autotune_level=2"):
+        phase = json.loads(json.dumps(doc["phases"]["solve_cold_programs"]))
+        phase["provenance"]["xla_flags"] = flags
+        md = bench.solve_table_md([{"device": doc["device"], "phases": {"p": phase}}])
+        rows[flags] = md.splitlines()[2].split(" | ")[4]
+    assert rows == {None: "XLA's defaults",
+                    "--xla_gpu_autotune_level=0": "autotune level 0",
+                    "--xla_gpu_enable_command_buffer= --xla_gpu_autotune_level=2":
+                        "command buffers off, autotune level 2"}

@@ -456,20 +456,30 @@ def _caches(files: Optional[dict]) -> str:
     return f"{show(files.get('jax'))} / {show(files.get('programs'))}"
 
 
-def _command_buffers(xla_flags: Optional[str]) -> str:
-    found = re.search(r"--xla_gpu_enable_command_buffer=(\S*)", xla_flags or "")
-    return "XLA's defaults" if not found else (found.group(1) or "off")
+def _xla_flags(xla_flags: Optional[str]) -> str:
+    """The XLA options a solve run was measured under that change its time: GPU command
+    buffers and the autotuning level (the rest of XLA_FLAGS is in the provenance)."""
+    flags = xla_flags or ""
+    shown = []
+    buffers = re.search(r"--xla_gpu_enable_command_buffer=(\S*)", flags)
+    if buffers:
+        shown.append(f"command buffers {buffers.group(1) or 'off'}")
+    autotune = re.search(r"--xla_gpu_autotune_level=(\d+)", flags)
+    if autotune:
+        shown.append(f"autotune level {autotune.group(1)}")
+    return ", ".join(shown) or "XLA's defaults"
 
 
 def solve_table_md(bench_docs: Sequence[dict]) -> str:
     """Every time-to-solve run of the bench files as PERF.md's table: per phase and seed
     count, the card, the solver limits, the evaluator's compile (beside the first training
-    call or after it), XLA's command buffers, the time to solve, the calls, and where the
-    time went (first call: training + evaluation, compiles included; then the means per
-    later call; the rest; the final evaluation and files after the solve), and how many
-    files the compilation and program caches held at the start (empty: a cold run)."""
+    call or after it), the XLA options that change its speed, the time to solve, the
+    calls, and where the time went (first call: training + evaluation, compiles included;
+    then the means per later call; the rest; the final evaluation and files after the
+    solve), and how many files the compilation and program caches held at the start
+    (empty: a cold run)."""
     lines = ["| phase (in the card's bench file) | card | solver limits | evaluator compile "
-             "| XLA command buffers | cache files at start (XLA / programs) | seeds | time to solve "
+             "| XLA options | cache files at start (XLA / programs) | seeds | time to solve "
              "| calls | first call (train + eval) | train per call | eval per call | other "
              "| after solve |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -488,7 +498,7 @@ def solve_table_md(bench_docs: Sequence[dict]) -> str:
                 tr, ev = d["train_call_s"], d["eval_call_s"]
                 lines.append(
                     f"| `{tag}` | {card(doc['device'])} | {_limits(prov)} | "
-                    f"{compile_mode} | {_command_buffers(prov.get('xla_flags'))} | "
+                    f"{compile_mode} | {_xla_flags(prov.get('xla_flags'))} | "
                     f"{_caches(d.get('cache_files_at_start'))} | {n} | "
                     f"**{d['wall_s']:.1f} s** | {d['calls']} | {tr[0]:.1f} + {ev[0]:.1f} s | "
                     f"{mean(tr[1:]):.2f} s | {mean(ev[1:]):.2f} s | {d['other_s']:.1f} s | "
