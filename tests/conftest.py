@@ -20,7 +20,8 @@ end.
 
 The program cache (ballbeam_mjx/program_cache.py, on under make) is off for the suite:
 a program read back from disk is not traced again, so a test that patches a traced
-function would run the unpatched program. Its own tests turn it on in a tmp_path.
+function would run the unpatched program. Its own tests and the fault campaign's
+training processes (none patched) turn it on in a tmp_path.
 """
 
 from __future__ import annotations

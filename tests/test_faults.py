@@ -254,8 +254,12 @@ def _kill(cut: Path, event: tuple, resumed_at: int, calls: int, capsys) -> int:
 
 @pytest.mark.heavy
 @pytest.mark.timeout(1200)  # 8 training processes: the suite's longest test (docs/testing.md)
-def test_fault_campaign_resumes_bitwise_and_leaves_no_damaged_file(tmp_path, capsys):
+def test_fault_campaign_resumes_bitwise_and_leaves_no_damaged_file(tmp_path, capsys,
+                                                                    monkeypatch):
     whole, cut = tmp_path / "whole", tmp_path / "cut"
+    # The processes share a program cache, as `make train`'s runs do: the first exports
+    # its programs, every later one (each kill and resume) reads them back, killed or not.
+    monkeypatch.setenv("BALLBEAM_PROGRAM_CACHE_DIR", str(tmp_path / "programs"))
     calls = dataclasses.replace(presets.TRAIN["smoke"], total_env_steps=STEPS).num_calls
     _ok(_train(whole, "--fresh"))
     outputs = [p for p in whole.iterdir() if p.is_file() and p.name != runlock.LOCK_NAME]
@@ -274,6 +278,7 @@ def test_fault_campaign_resumes_bitwise_and_leaves_no_damaged_file(tmp_path, cap
         hit.append(event[2])
         bad += damaged(cut)
     assert sorted(hit) == sorted(KINDS), hit  # every kind of point, once
+    assert list((tmp_path / "programs").glob("*.jaxexport")), "the runs used no program cache"
     if full_disk_after == len(events):
         _full_disk(cut)
     # Without --resume the checkpoints are never overwritten silently (refused at once).
