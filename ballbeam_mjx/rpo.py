@@ -38,7 +38,7 @@ from brax.training.acme import running_statistics, specs
 from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 
-from . import randomize, sensing
+from . import cpu_dense, randomize, sensing
 from .batch_env import BatchEnv, actor_mask, actor_size, make_batch_env, rows_where
 from .config import ConfigError, TaskConfig
 from .control import pid
@@ -182,9 +182,20 @@ def network_factory(cfg: TrainConfig) -> Callable:
             distribution_type="tanh_normal")
         dist = distribution.NormalTanhDistribution(
             event_size=action_size, var_scale=cfg.init_noise_std / math.log(2.0))
-        return nets.replace(parametric_action_distribution=dist)
+        nets = nets.replace(parametric_action_distribution=dist)
+        return fast_dense_on_cpu(nets) if jax.default_backend() == "cpu" else nets
 
     return make
+
+
+def fast_dense_on_cpu(nets: ppo_networks.PPONetworks) -> ppo_networks.PPONetworks:
+    """The actor's and critic's dense layers through cpu_dense.matmul: the same networks
+    and parameters, with a weight gradient XLA:CPU computes several times faster (the
+    update's costliest dots on the CPU; cpu_dense.py says why)."""
+    policy, value = nets.policy_network, nets.value_network
+    return nets.replace(
+        policy_network=dataclasses.replace(policy, apply=cpu_dense.apply_fast(policy.apply)),
+        value_network=dataclasses.replace(value, apply=cpu_dense.apply_fast(value.apply)))
 
 
 def make_networks(env: BallBeamEnv, cfg: TrainConfig) -> ppo_networks.PPONetworks:
