@@ -2,10 +2,10 @@
 
 Why: XLA:CPU lowers the gradient of a dense layer's kernel, x^T dy over the batch, by first
 copying dy into a transposed [features, batch] buffer and then contracting the batch axis
-of two operands laid out in different orders, a form it runs about 10x slower than the
-same contraction of x^T laid out [inputs, batch] against dy as it is (248 against 13 us for
-the first layer of the 64 x 64 networks at 1024 samples; experiments/results/PERF.md, the
-`make train` section). :func:`matmul` is ``x @ w`` with that gradient written out: x^T is
+of two operands laid out in different orders, a form it runs up to about 20x slower than
+the same contraction of x^T laid out [inputs, batch] against dy as it is (248 against 13 us
+for the first layer of the 64 x 64 networks at 1024 samples, 211 against 86 us for the
+second; experiments/results/PERF.md, the `make train` section). :func:`matmul` is ``x @ w`` with that gradient written out: x^T is
 materialised (an optimisation barrier keeps XLA from folding the transpose back into the
 dot) and contracted against dy as it comes. The forward pass and the arithmetic are the
 same; only the order of the weight gradient's sum can change its last bits.
@@ -43,11 +43,18 @@ def _matmul_bwd(res, g):
 matmul.defvjp(_matmul_fwd, _matmul_bwd)
 
 
+def _plain_f32_dense(module) -> bool:
+    """An nn.Dense that computes exactly ``x @ kernel + bias`` in its parameters' float32:
+    no dtype, precision or dot_general of its own, its parameters made (init makes them)."""
+    return (isinstance(module, nn.Dense) and module.dtype is None and module.precision is None
+            and module.dot_general is None and module.dot_general_cls is None
+            and module.param_dtype == jnp.float32 and module.has_variable("params", "kernel"))
+
+
 def _dense(next_fun, args, kwargs, context):
-    """An nn.Dense call as ``matmul(x, kernel) + bias``; any other module call as it is."""
+    """A plain nn.Dense call as ``matmul(x, kernel) + bias``; any other call as it is."""
     module = context.module
-    if not (isinstance(module, nn.Dense) and context.method_name == "__call__"
-            and module.has_variable("params", "kernel")):  # (init creates them first)
+    if not (context.method_name == "__call__" and _plain_f32_dense(module)):
         return next_fun(*args, **kwargs)
     (x,) = args
     params = module.variables["params"]
