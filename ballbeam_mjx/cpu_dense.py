@@ -5,9 +5,10 @@ copying dy into a transposed [features, batch] buffer and then contracting the b
 of two operands laid out in different orders, a form it runs up to about 20x slower than
 the same contraction of x^T laid out [inputs, batch] against dy as it is (248 against 13 us
 for the first layer of the 64 x 64 networks at 1024 samples, 211 against 86 us for the
-second; experiments/results/PERF.md, the `make train` section). :func:`matmul` is ``x @ w`` with that gradient written out: x^T is
-materialised (an optimisation barrier keeps XLA from folding the transpose back into the
-dot) and contracted against dy as it comes. The forward pass and the arithmetic are the
+second; experiments/results/PERF.md, the `make train` section). :func:`matmul` is
+``x @ w`` with that gradient written out: x^T is materialised (an optimisation barrier
+keeps XLA from folding the transpose back into the dot) and contracted against dy as it
+comes. The forward pass and the arithmetic are the
 same; only the order of the weight gradient's sum can change its last bits.
 
 :func:`apply_fast` runs a flax module's ``apply`` with every ``nn.Dense`` routed through
