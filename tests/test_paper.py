@@ -325,6 +325,31 @@ def test_time_limit_stops_before_a_phase_that_would_not_fit(tmp_path):
     assert paper.expected_walls({"phases": {}}, tmp_path / "sub" / "paper_x.json") == {}
 
 
+def test_time_limit_plans_with_an_attempt_cut_off_after_the_last_run(tmp_path):
+    """A phase that failed at this commit after running longer than its last finished run
+    (as one cut off by a machine's limit does) is planned with the failed attempt's time:
+    it is not started again only to be cut off. Its next finished run is what counts then."""
+    phases = fake_phases(tmp_path)
+    call(tmp_path, phases)  # every phase ran at COMMIT
+    new, fail = "4" * 40, tmp_path / "fail_b"
+    fail.touch()
+    with pytest.raises(ConfigError, match="phase b failed"):
+        call(tmp_path, phases, commit=new)
+    fail.unlink()
+    record = tmp_path / "paper_test.json"
+    doc = json.loads(record.read_text())
+    doc["phases"]["b"]["attempts"][-1]["wall_s"] = 1000.0  # as long as the cut-off ran
+    record.write_text(json.dumps(doc))
+    ran(tmp_path)
+    assert paper.last_walls(doc)["b"] == 1000.0 > doc["previous_wall_s"]["b"]
+    with pytest.raises(ConfigError, match=r"stopped before phase b \(it took 1000 s"):
+        call(tmp_path, phases, commit=new, time_limit_s=100)
+    assert ran(tmp_path) == []  # a is done at the new commit; b and c (after b) wait
+    call(tmp_path, phases, commit=new, time_limit_s=2000)
+    assert ran(tmp_path) == ["b", "c"]
+    assert paper.last_walls(json.loads(record.read_text()))["b"] < 1000.0
+
+
 def test_time_limit_runs_later_phases_that_fit(tmp_path):
     """A phase that would not fit is left for the next call, with every phase that reads
     its results; a later phase that does not read them and fits still runs, and the call

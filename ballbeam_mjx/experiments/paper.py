@@ -272,14 +272,20 @@ def _read(path: Path) -> Optional[dict]:
 
 def last_walls(record: Optional[dict]) -> dict:
     """Per phase, the wall seconds of its last finished run in ``record`` (or, for a phase
-    that did not run there, in the records before it): what a call expects it to take."""
+    that did not run there, in the records before it), raised to the longest attempt that
+    failed after it: what a call expects it to take. An attempt cut off by a machine's time
+    limit ran that long without finishing (a first run on a new machine compiles on empty
+    caches), so planning with the shorter finished run would start it only to cut it off
+    again."""
     if not record:
         return {}
     walls = dict(record.get("previous_wall_s") or {})
     for name, entry in (record.get("phases") or {}).items():
-        ran = [a["wall_s"] for a in entry.get("attempts", []) if a.get("status") == "ran"]
-        if ran:
-            walls[name] = ran[-1]
+        for attempt in entry.get("attempts", []):
+            if attempt.get("status") == "ran":
+                walls[name] = attempt["wall_s"]
+            elif attempt.get("status") == "failed":
+                walls[name] = max(walls.get(name, 0.0), attempt["wall_s"])
     return walls
 
 
