@@ -78,9 +78,7 @@ def test_time_to_solve_rows_name_the_xla_options_they_ran_under():
     doc = json.loads((results.RESULTS_DIR / "bench_nvidia_h100_80gb_hbm3.json").read_text())
     rows = {}
     for flags in (None, "--xla_gpu_autotune_level=0",
-                  "--xla_gpu_enable_command_buffer= --xla_gpu_autotune_level=2",
-                  "--xla_gpu_enable_llvm_module_compilation_parallelism=true "
-                  "--xla_gpu_force_compilation_parallelism=16"):
+                  "--xla_gpu_enable_command_buffer= --xla_gpu_autotune_level=2"):
         phase = json.loads(json.dumps(doc["phases"]["solve_cold_programs"]))
         phase["provenance"]["xla_flags"] = flags
         md = bench.solve_table_md([{"device": doc["device"], "phases": {"p": phase}}])
@@ -88,6 +86,4 @@ def test_time_to_solve_rows_name_the_xla_options_they_ran_under():
     assert rows == {None: "XLA's defaults",
                     "--xla_gpu_autotune_level=0": "autotune level 0",
                     "--xla_gpu_enable_command_buffer= --xla_gpu_autotune_level=2":
-                        "command buffers off, autotune level 2",
-                    "--xla_gpu_enable_llvm_module_compilation_parallelism=true "
-                    "--xla_gpu_force_compilation_parallelism=16": "parallel compile (16 threads)"}
+                        "command buffers off, autotune level 2"}

@@ -458,8 +458,7 @@ def _caches(files: Optional[dict]) -> str:
 
 def _xla_flags(xla_flags: Optional[str]) -> str:
     """The XLA options a solve run was measured under that change its time: GPU command
-    buffers, the autotuning level and the compile's LLVM module split across threads (the
-    rest of XLA_FLAGS is in the provenance)."""
+    buffers and the autotuning level (the rest of XLA_FLAGS is in the provenance)."""
     flags = xla_flags or ""
     shown = []
     buffers = re.search(r"--xla_gpu_enable_command_buffer=(\S*)", flags)
@@ -468,9 +467,6 @@ def _xla_flags(xla_flags: Optional[str]) -> str:
     autotune = re.search(r"--xla_gpu_autotune_level=(\d+)", flags)
     if autotune:
         shown.append(f"autotune level {autotune.group(1)}")
-    if re.search(r"--xla_gpu_enable_llvm_module_compilation_parallelism=(true|1)\b", flags):
-        threads = re.search(r"--xla_gpu_force_compilation_parallelism=(\d+)", flags)
-        shown.append(f"parallel compile ({threads.group(1) if threads else 'default'} threads)")
     return ", ".join(shown) or "XLA's defaults"
 
 
