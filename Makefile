@@ -174,7 +174,8 @@ $(eval $(call twin,brax-ppo,brax-ppo --preset cpu --out-dir experiments/results,
 # paper-gpu: tune-pid, tune-pid-hand, tune-pid-cmaes, lqr, train, brax-ppo (Table I budget), sensing, robustness, ablation, obs, report (one GPU).
 # paper: sim2sim, eval, report. ARGS="--only lqr,train" / "--force" /
 # "--time-limit-s 540" (start no phase that would not end in time, by its last recorded time;
-# the later phases that fit and do not read its results still run).
+# the later phases that fit and do not read its results still run) / "--jobs 3" (up to three
+# phases at once, each when the phases it reads have ended).
 $(eval $(call twin,paper,paper --device cpu,paper --device gpu))
 
 # Every target of the table and its command (-gpu: python3 on the GPU machine; ARGS appended).

@@ -158,6 +158,8 @@ def test_failing_phase_one_line_nonzero(tmp_path, monkeypatch, capsys):
     assert "unknown phase" in capsys.readouterr().err
     assert cli.main(["paper", "--device", "cpu", "--time-limit-s", "0"]) == 2
     assert "--time-limit-s must be positive" in capsys.readouterr().err
+    assert cli.main(["paper", "--device", "cpu", "--jobs", "0"]) == 2
+    assert "--jobs must be at least 1" in capsys.readouterr().err
     monkeypatch.setattr(paper, "probe_device", lambda: ("cpu", "cpu:cpu x1"))
     assert cli.main(["paper", "--device", "gpu"]) == 2
     assert "needs a GPU" in capsys.readouterr().err
@@ -253,32 +255,40 @@ import sys
 from pathlib import Path
 from ballbeam_mjx.config import ConfigError
 from ballbeam_mjx.experiments import paper
-tmp = Path(sys.argv[1])
+tmp, jobs = Path(sys.argv[1]), int(sys.argv[2])
+def slow(name):
+    return paper.Phase(name, (sys.executable, "-c", "import sys, time; open(sys.argv[1], 'w')"
+                                                   ".close(); time.sleep(60)",
+                              str(tmp / f"{name}.started")))
 quick = paper.Phase("quick", (sys.executable, "-c", "pass"))
-slow = paper.Phase("slow", (sys.executable, "-c", "import sys, time; open(sys.argv[1], 'w').close(); "
-                                                 "time.sleep(60)", str(tmp / "slow.started")))
 try:
-    paper.run((quick, slow), "c" * 40, "cpu:test", tmp / "paper_test.json", "make paper")
+    paper.run((quick, slow("slow"), slow("slow2"))[:1 + jobs], "c" * 40, "cpu:test",
+              tmp / "paper_test.json", "make paper", jobs=jobs)
 except ConfigError as err:
     print(f"error: {err}", file=sys.stderr)
     sys.exit(2)
 """
 
 
-def test_cut_off_call_keeps_its_record(tmp_path):
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_cut_off_call_keeps_its_record(tmp_path, jobs):
     """SIGTERM to the process group (what run.sh's timeout sends) mid-phase: the child
-    ends, the record keeps the finished phase and the cut-off attempt, one line says so."""
+    ends, the record keeps the finished phase and the cut-off attempt, one line says so.
+    Side by side, every phase running is cut off and on record."""
     import os
     import signal
     import subprocess
     import time
-    proc = subprocess.Popen([sys.executable, "-c", CUT_OFF, str(tmp_path)], cwd=paper.REPO_ROOT,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
-    record, started = tmp_path / "paper_test.json", tmp_path / "slow.started"
+    proc = subprocess.Popen([sys.executable, "-c", CUT_OFF, str(tmp_path), str(jobs)],
+                            cwd=paper.REPO_ROOT, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    record = tmp_path / "paper_test.json"
+    slow = ["slow", "slow2"][:jobs]
+    started = [tmp_path / f"{name}.started" for name in slow]
     deadline = time.time() + 60
-    while not started.exists() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.05)  # polls for the slow phase's own marker: it has started
-    assert started.exists() and proc.poll() is None, "the slow phase never started"
+    while not all(f.exists() for f in started) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)  # polls for the slow phases' own markers: they have started
+    assert all(f.exists() for f in started) and proc.poll() is None, "a slow phase never started"
     assert '"quick"' in record.read_text()  # the finished phase is on record before the cut
     os.killpg(proc.pid, signal.SIGTERM)
     err = proc.communicate(timeout=60)[1].strip().splitlines()
@@ -286,7 +296,8 @@ def test_cut_off_call_keeps_its_record(tmp_path):
     assert err[-1].startswith("error: paper: phase slow failed (cut off by SIGTERM)")
     rec = json.loads(record.read_text())
     assert rec["phases"]["quick"]["status"] == "ran"
-    assert rec["phases"]["slow"]["status"] == "failed" and rec["phases"]["slow"]["wall_s"] > 0
+    for name in slow:
+        assert rec["phases"][name]["status"] == "failed" and rec["phases"][name]["wall_s"] > 0
     assert rec["calls"][0]["outcome"].startswith("paper: phase slow failed")
 
 
@@ -367,6 +378,77 @@ def test_time_limit_runs_later_phases_that_fit(tmp_path):
     rec = call(tmp_path, phases, commit=new, time_limit_s=5000)
     assert ran(tmp_path) == ["a", "b", "c"]  # d, done at this commit, is skipped
     assert rec["calls"][-1]["outcome"] == "done"
+
+
+# A side-by-side fake phase: writes TMP/NAME.started, waits up to WAIT_S for each phase
+# named in PARTNERS to have started and for each in AFTER to have ended (exit 4 when one
+# has not), sleeps HOLD_S, logs the GPU-allocator variable it was given, exits CODE after
+# writing TMP/NAME.ended.
+BESIDE = """
+import os, sys, time
+from pathlib import Path
+tmp, name, partners, after, wait_s, hold_s, code = sys.argv[1:8]
+tmp = Path(tmp)
+(tmp / f"{name}.started").touch()
+need = [tmp / f"{p}.started" for p in partners.split(",") if p]
+need += [tmp / f"{p}.ended" for p in after.split(",") if p]
+deadline = time.time() + float(wait_s)
+while not all(p.exists() for p in need):
+    if time.time() > deadline:
+        print(name, "waited in vain for", [p.name for p in need if not p.exists()])
+        sys.exit(4)
+    time.sleep(0.02)
+time.sleep(float(hold_s))
+print(name, "allocator", os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE"))
+(tmp / f"{name}.ended").touch()
+sys.exit(int(code))
+"""
+
+
+def beside(tmp: Path, name: str, partners=(), after=(), wait_s=20.0, hold_s=0.0, code=0):
+    argv = (sys.executable, "-c", BESIDE, str(tmp), name, ",".join(partners), ",".join(after),
+            str(wait_s), str(hold_s), str(code))
+    return paper.Phase(name, argv, after=tuple(after))
+
+
+def test_jobs_run_phases_side_by_side_after_what_they_read(tmp_path):
+    """--jobs 2: x and y run at once (each waits for the other to have started), z reads
+    x's results and starts only when x has ended; each child allocates GPU memory as it
+    goes, and the log tells the phases' lines apart. One after another, the same x waits
+    for y in vain: the test has the power to see the difference."""
+    phases = (beside(tmp_path, "x", partners=("y",), hold_s=0.3),
+              beside(tmp_path, "y", partners=("x",)),
+              beside(tmp_path, "z", after=("x",), wait_s=0.0))
+    lines = []
+    rec = paper.run(phases, COMMIT, "cpu:test", tmp_path / "paper_test.json", "make paper",
+                    jobs=2, log=lines.append)
+    assert {n: p["status"] for n, p in rec["phases"].items()} == {"x": "ran", "y": "ran",
+                                                                  "z": "ran"}
+    assert rec["calls"][0]["jobs"] == 2 and rec["calls"][0]["outcome"] == "done"
+    assert "x | x allocator false" in lines and "z | z allocator false" in lines
+    for f in tmp_path.glob("*.started"):
+        f.unlink()
+    with pytest.raises(ConfigError, match=r"phase x failed \(exit status 4\)"):
+        paper.run((beside(tmp_path, "x", partners=("y",), wait_s=0.5),) + phases[1:],
+                  COMMIT, "cpu:test", tmp_path / "paper_1.json", "make paper",
+                  log=lambda *_: None)
+    assert not (tmp_path / "y.started").exists()  # a failure ends a call one after another
+
+
+def test_jobs_a_failure_lets_the_running_phases_end_and_starts_no_more(tmp_path):
+    """Side by side, a failed phase ends the call with its one-line error once the phase
+    running beside it has ended (its result on record); no phase starts after the failure,
+    whether it reads the failed one's results or not."""
+    phases = (beside(tmp_path, "x", partners=("y",), code=3),
+              beside(tmp_path, "y", partners=("x",), hold_s=0.5),
+              beside(tmp_path, "z", after=("x",)),
+              beside(tmp_path, "w"))
+    with pytest.raises(ConfigError, match=r"^paper: phase x failed \(exit status 3\)"):
+        call(tmp_path, phases, jobs=2)
+    rec = json.loads((tmp_path / "paper_test.json").read_text())
+    assert {n: p["status"] for n, p in rec["phases"].items()} == {"x": "failed", "y": "ran"}
+    assert not (tmp_path / "z.started").exists() and not (tmp_path / "w.started").exists()
+    assert rec["calls"][0]["outcome"].startswith("paper: phase x failed")
 
 
 def test_code_commit_ignores_tests_and_docs(tmp_path, monkeypatch):

@@ -33,6 +33,12 @@ when tracked files other than those differ from HEAD: neither the results a call
 their commit, nor a fix to a test, changes C for the next call.
 The record (per phase: status ran / skipped / failed, wall seconds of every attempt) is
 written atomically after every phase and merged over the calls at the same commit.
+
+Side by side (``--jobs N``): a phase starts as soon as the phases it reads have ended in
+this call, up to N at once on the one card. Each is its own process, as alone, so the
+results are the same; what changes is when it runs. The tables they share are merged
+under their folder's lock (results.write_table) and each training holds its own run
+directory (runlock), so phases side by side lose none of each other's rows or checkpoints.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Callable, Optional, Sequence, Union
@@ -381,20 +388,72 @@ def _sigterm_raises():
             signal.signal(signal.SIGTERM, old)
 
 
-def run_phase(phase: Phase, env: dict) -> tuple[str, Optional[str]]:
-    """The phase's child process to its end: ("ran", None) or ("failed", why)."""
-    proc = subprocess.Popen(phase.argv, cwd=REPO_ROOT, env=env)
+@dataclasses.dataclass
+class _Child:
+    """A phase's child process under way in this call."""
+    phase: Phase
+    tag: str
+    proc: subprocess.Popen
+    t0: float
+    relay: Optional[threading.Thread] = None
+
+
+# Phases side by side (--jobs > 1) on one GPU: JAX's default preallocation (75% of the
+# card's memory for each process) would leave the second process too little, so a child
+# allocates what it uses instead, unless the caller's environment says how to allocate.
+SHARED_GPU_ENV = {"XLA_PYTHON_CLIENT_PREALLOCATE": "false"}
+_ALLOCATOR_VARS = ("XLA_PYTHON_CLIENT_PREALLOCATE", "XLA_PYTHON_CLIENT_MEM_FRACTION",
+                   "XLA_PYTHON_CLIENT_ALLOCATOR")
+POLL_S = 0.2  # how often a call looks for a phase that has ended
+
+
+def child_env(env: dict, jobs: int) -> dict:
+    """The phases' environment: ``env``, with SHARED_GPU_ENV when several run at once."""
+    if jobs == 1 or any(k in env for k in _ALLOCATOR_VARS):
+        return env
+    return dict(env, **SHARED_GPU_ENV)
+
+
+def start_phase(phase: Phase, env: dict, tag: str, log, side_by_side: bool) -> _Child:
+    """The phase's child process. Side by side, its output comes line by line through a
+    thread that puts the phase's name before each line (the log tells the phases apart);
+    alone, it writes to this process's streams as it is."""
+    if not side_by_side:
+        return _Child(phase, tag, subprocess.Popen(phase.argv, cwd=REPO_ROOT, env=env),
+                      time.time())
+    proc = subprocess.Popen(phase.argv, cwd=REPO_ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, errors="replace")
+    relay = threading.Thread(target=_relay, args=(proc.stdout, f"{phase.name} | ", log),
+                             daemon=True)
+    relay.start()
+    return _Child(phase, tag, proc, time.time(), relay)
+
+
+def _relay(stream, prefix: str, log) -> None:
+    for line in stream:
+        log(prefix + line.rstrip("\n"))
+
+
+def _wait_any(running: Sequence[_Child]) -> _Child:
+    """The first of ``running`` to end (its output relayed to the last line)."""
+    while True:
+        for child in running:
+            if child.proc.poll() is not None:
+                if child.relay is not None:
+                    child.relay.join()
+                return child
+        time.sleep(POLL_S)
+
+
+def _stop(child: _Child) -> None:
+    """A child cut off with its call: SIGTERM (usually sent already: timeout signals the
+    process group), SIGKILL after 30 s."""
+    child.proc.terminate()
     try:
-        code = proc.wait()
-    except (_Stopped, KeyboardInterrupt) as err:
-        proc.terminate()  # usually signalled already: timeout signals the process group
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        return "failed", f"cut off by {err or 'Ctrl-C'}"
-    return ("ran", None) if code == 0 else ("failed", f"exit status {code}")
+        child.proc.wait(30)
+    except subprocess.TimeoutExpired:
+        child.proc.kill()
+        child.proc.wait()
 
 
 def select(phases: Sequence[Phase], only: Optional[str]) -> list[Phase]:
@@ -416,45 +475,78 @@ def _shown(argv: Sequence[str]) -> str:
 
 def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, command: str,
         only: Optional[str] = None, force: bool = False, time_limit_s: Optional[float] = None,
-        log=print) -> dict:
+        jobs: int = 1, log=print) -> dict:
     """Every (or each ``only``) phase in order, skipping the done ones unless ``force``;
-    the record written after each. A failed phase ends the call with a ConfigError. A phase
-    that would not end within ``time_limit_s`` of the call's start by its last recorded time
-    is not started (a machine's time limit would cut it off), nor is any phase after it
-    that reads its results; the later phases that fit still run, and the call then ends
-    with a ConfigError naming those left for the next call."""
+    the record written after each. Up to ``jobs`` phases run at once, each as soon as the
+    phases it reads (``after``) have ended in this call: with 1, one after another in the
+    list's order. A failed phase ends the call with a ConfigError once the phases already
+    running beside it have ended; none starts after it. A phase that would not end within
+    ``time_limit_s`` of the call's start by its last recorded time is not started (a
+    machine's time limit would cut it off), nor is any phase after it that reads its
+    results; the later phases that fit still run, and the call then ends with a ConfigError
+    naming those left for the next call. Side by side, a phase's recorded time is the one it
+    took beside the others, and the record's total adds their overlapping times."""
     chosen = select(phases, only)
     record = load_record(record_file, commit)
     expected = expected_walls(record, record_file) if time_limit_s is not None else {}
     call = len(record["calls"]) + 1
     info = {"call": call, "command": command, "outcome": "running", "wall_s": 0.0,
-            "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+            "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "jobs": jobs}
     record.update(device=device, order=[p.name for p in phases])
     record["calls"].append(info)
     if not clean(commit):
         log(f"paper: commit {commit!r} is not a clean commit: every phase runs")
-    env = dict(os.environ, BALLBEAM_GIT_COMMIT=commit)
+    env = child_env(dict(os.environ, BALLBEAM_GIT_COMMIT=commit), jobs)
     t0, counts, left = time.time(), {"ran": 0, "skipped": 0}, {}
+    pending, running, failure = list(chosen), [], None
     try:
         with _sigterm_raises():
-            for i, phase in enumerate(chosen, 1):
-                tag = f"paper [{i}/{len(chosen)}] {phase.name}"
-                why = _wont_fit(phase, phases, record, commit, force, expected, time_limit_s,
-                                time.time() - t0, left)
-                if why:
-                    left[phase.name] = why
-                    log(f"{tag}: not started ({why})")
-                    continue
-                status = _step(phase, phases, record, call, commit, force,
-                               dict(env, BALLBEAM_COMMAND=f"{command} (phase {phase.name})"),
-                               tag, record_file, log)
-                counts[status] += 1
+            while pending or running:
+                for phase in [] if failure else list(pending):
+                    if len(running) == jobs:
+                        break
+                    if not _due(phase, phases, pending, running):
+                        continue
+                    pending.remove(phase)
+                    tag = f"paper [{chosen.index(phase) + 1}/{len(chosen)}] {phase.name}"
+                    why = _wont_fit(phase, phases, record, commit, force, expected,
+                                    time_limit_s, time.time() - t0, left)
+                    if why:
+                        left[phase.name] = why
+                        log(f"{tag}: not started ({why})")
+                    elif not force and done(phase, phases, record, commit):
+                        add_attempt(record, phase.name, call, "skipped", 0.0)
+                        results.atomic_write_json(record_file, record)
+                        log(f"{tag}: skipped (done at {commit[:12]})")
+                        counts["skipped"] += 1
+                    else:
+                        log(f"{tag}: {_shown(phase.argv)}")
+                        running.append(start_phase(
+                            phase, dict(env, BALLBEAM_COMMAND=f"{command} (phase {phase.name})"),
+                            tag, log, side_by_side=jobs > 1))
+                if not running:
+                    break  # what is still pending reads a failed phase's results
+                child = _wait_any(running)
+                running.remove(child)
+                code = child.proc.returncode
+                error = None if code == 0 else f"exit status {code}"
+                ended = _ended(child, error, record, call, record_file, log)
+                failure = failure or ended
+                counts["ran"] += error is None
+        if failure:
+            raise failure
         if left:
             raise ConfigError(_left_message(left))
         info["outcome"] = "done"
-    except _Stopped:
-        info["outcome"] = "cut off by SIGTERM between phases"
-        raise ConfigError("paper: cut off by SIGTERM between phases; run it again to continue")
+    except (_Stopped, KeyboardInterrupt) as err:
+        if not running and isinstance(err, KeyboardInterrupt):
+            raise
+        cut = [_cut_off(child, f"cut off by {err or 'Ctrl-C'}", record, call, record_file, log)
+               for child in running]
+        info["outcome"] = str(cut[0]) if cut else "cut off by SIGTERM between phases"
+        raise (cut[0] if cut else ConfigError(
+            "paper: cut off by SIGTERM between phases; run it again to continue"))
     except ConfigError as err:
         info["outcome"] = str(err)
         raise
@@ -465,6 +557,37 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
         f"{info['wall_s']:.0f} s this call, {record['total_wall_s']:.0f} s of phases over "
         f"{call} call(s); record {shown(record_file)}")
     return record
+
+
+def _due(phase: Phase, phases: Sequence[Phase], pending: Sequence[Phase],
+         running: Sequence[_Child]) -> bool:
+    """Whether every phase whose results ``phase`` reads has ended in this call (or is not
+    one of its phases)."""
+    waiting = {p.name for p in pending} | {c.phase.name for c in running}
+    return not waiting.intersection(_deps(phase, phases))
+
+
+def _ended(child: _Child, error: Optional[str], record: dict, call: int, record_file: Path,
+           log) -> Optional[ConfigError]:
+    """A phase's end on record (and in the log); a failure as the call's one-line error."""
+    wall = time.time() - child.t0
+    add_attempt(record, child.phase.name, call, "failed" if error else "ran", wall, error)
+    results.atomic_write_json(record_file, record)
+    if error is None:
+        log(f"{child.tag}: ran in {wall:.0f} s")
+        return None
+    again = ("run the same command again to continue" if error.startswith("cut off")
+             else "its output is above")
+    return ConfigError(f"paper: phase {child.phase.name} failed ({error}) after {wall:.0f} s; "
+                       f"{again} (record {shown(record_file)})")
+
+
+def _cut_off(child: _Child, why: str, record: dict, call: int, record_file: Path,
+             log) -> ConfigError:
+    _stop(child)
+    if child.relay is not None:
+        child.relay.join(5)
+    return _ended(child, why, record, call, record_file, log)
 
 
 def _wont_fit(phase: Phase, phases: Sequence[Phase], record: dict, commit: str, force: bool,
@@ -488,29 +611,6 @@ def _left_message(left: dict) -> str:
     later = f"; also left: {', '.join(rest)}" if rest else ""
     return (f"paper: stopped before phase {first} ({left[first]}){later}; "
             "run the same command again to continue")
-
-
-def _step(phase: Phase, phases: Sequence[Phase], record: dict, call: int, commit: str,
-          force: bool, env: dict, tag: str, record_file: Path, log) -> str:
-    """One phase: skipped, or run and recorded; a failure raises the one-line error."""
-    t0 = time.time()
-    if not force and done(phase, phases, record, commit):
-        add_attempt(record, phase.name, call, "skipped", time.time() - t0)
-        results.atomic_write_json(record_file, record)
-        log(f"{tag}: skipped (done at {commit[:12]})")
-        return "skipped"
-    log(f"{tag}: {_shown(phase.argv)}")
-    status, error = run_phase(phase, env)
-    wall = time.time() - t0
-    add_attempt(record, phase.name, call, status, wall, error)
-    results.atomic_write_json(record_file, record)
-    if status != "ran":
-        again = "run the same command again to continue" if error.startswith("cut off") \
-            else "its output is above"
-        raise ConfigError(f"paper: phase {phase.name} failed ({error}) after {wall:.0f} s; "
-                          f"{again} (record {shown(record_file)})")
-    log(f"{tag}: ran in {wall:.0f} s")
-    return "ran"
 
 
 # ---- command --------------------------------------------------------------------------------
@@ -541,6 +641,9 @@ def add_parser(sub, common) -> None:
     p.add_argument("--time-limit-s", type=float,
                    help="start a phase only when its last recorded time fits in what is left "
                         "of this many seconds (a machine's time limit: no phase is cut off)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="run up to this many phases at once, each when the phases it reads "
+                        "have ended (default 1: one after another)")
     p.add_argument("--merge", nargs=2, metavar=("RECORD", "OTHER"),
                    help="write OTHER's calls that RECORD lacks into RECORD (two paper_<device>"
                         ".json grown from one, e.g. from two copies of it) and run nothing")
@@ -561,13 +664,15 @@ def cmd_paper(args, settings) -> None:
     select(phases, args.only)  # a bad --only or --time-limit-s fails before JAX starts
     if args.time_limit_s is not None and not args.time_limit_s > 0:
         raise ConfigError(f"--time-limit-s must be positive, got {args.time_limit_s}")
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
     slug, name = probe_device()
     if args.device == "gpu" and slug == "cpu":
         raise ConfigError("paper --device gpu needs a GPU and JAX sees only the CPU "
                           "(the CPU's part is `make paper`)")
     command = os.environ.get("BALLBEAM_COMMAND") or f"python -m ballbeam_mjx paper --device {args.device}"
     run(phases, code_commit(), name, record_path(slug), command, args.only, args.force,
-        args.time_limit_s)
+        args.time_limit_s, args.jobs)
 
 
 if __name__ == "__main__":  # the code's commit, the BALLBEAM_GIT_COMMIT for the GPU machine
