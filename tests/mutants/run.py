@@ -97,6 +97,16 @@ MUTATIONS = (
              '"state": observation.actor_input(full_obs, shown, obs_idx)',
              '"state": observation.actor_input(full_obs, shown, obs_idx)[::-1]',
              ("tests/test_brax_env.py::test_policy_controller_is_the_numpy_actor",)),
+    Mutation("paper_jobs_ignore_after", "ballbeam_mjx/experiments/paper.py",
+             "    return not waiting.intersection(_deps(phase, phases))",
+             "    return True",
+             ("tests/test_paper.py::test_jobs_run_phases_side_by_side_after_what_they_read",)),
+    Mutation("paper_jobs_start_after_failure", "ballbeam_mjx/experiments/paper.py",
+             "for phase in [] if failure else list(pending):", "for phase in list(pending):",
+             ("tests/test_paper.py::test_jobs_a_failure_lets_the_running_phases_end_and_starts_no_more",)),
+    Mutation("paper_jobs_cut_off_one", "ballbeam_mjx/experiments/paper.py",
+             "               for child in running]", "               for child in running[:1]]",
+             ("tests/test_paper.py::test_cut_off_call_keeps_its_record",)),
 )
 
 
