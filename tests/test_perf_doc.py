@@ -87,3 +87,11 @@ def test_time_to_solve_rows_name_the_xla_options_they_ran_under():
                     "--xla_gpu_autotune_level=0": "autotune level 0",
                     "--xla_gpu_enable_command_buffer= --xla_gpu_autotune_level=2":
                         "command buffers off, autotune level 2"}
+
+
+def test_perf_paper_chain_is_the_record():
+    """The longest chain of phases in PERF.md's paper section is paper.chain_md of the
+    record its phase table comes from."""
+    from ballbeam_mjx.experiments import paper
+    doc = json.loads((results.RESULTS_DIR / "paper_nvidia_h100_80gb_hbm3.json").read_text())
+    assert _block("paper-chain") == paper.chain_md(doc, paper.PHASES["gpu"])

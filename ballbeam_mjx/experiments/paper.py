@@ -366,6 +366,28 @@ def merge_records(base: dict, other: dict) -> dict:
     return out
 
 
+def longest_chain(phases: Sequence[Phase], walls: dict) -> tuple[float, list[str]]:
+    """The longest chain of phases each reading the one before (``after``), by ``walls``
+    (seconds per phase; one without a time counts 0): the least time a call of every phase
+    could take side by side (--jobs) if no phase slowed another."""
+    ends: dict = {}
+    for phase in phases:  # the list depends backwards: a phase's inputs come before it
+        before = max(((ends[d][0], ends[d][1]) for d in _deps(phase, phases) if d in ends),
+                     default=(0.0, []))
+        ends[phase.name] = (before[0] + walls.get(phase.name, 0.0), before[1] + [phase.name])
+    return max(ends.values(), default=(0.0, []))
+
+
+def chain_md(record: dict, phases: Sequence[Phase]) -> str:
+    """PERF.md's line on ``record``: its longest chain against the sum of its phases."""
+    walls = last_walls(record)
+    seconds, names = longest_chain(phases, walls)
+    named = [n for n in names if n in walls]
+    return (f"Longest chain of phases that read one another (`paper.longest_chain`, "
+            f"{record['device']} at {record['commit'][:7]}): **{' -> '.join(named)}, "
+            f"{seconds:.0f} s**, of {sum(walls.values()):.0f} s for every phase run once.")
+
+
 # ---- running --------------------------------------------------------------------------------
 
 class _Stopped(Exception):
