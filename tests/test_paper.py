@@ -301,6 +301,26 @@ def test_cut_off_call_keeps_its_record(tmp_path, jobs):
     assert rec["calls"][0]["outcome"].startswith("paper: phase slow failed")
 
 
+def test_ctrl_c_mid_phase_is_one_line_naming_it(tmp_path):
+    """Ctrl-C (SIGINT to paper alone) while a phase runs: the child is stopped, the
+    attempt is on record, and the one-line error says what cut it off."""
+    import signal
+    import subprocess
+    import time
+    proc = subprocess.Popen([sys.executable, "-c", CUT_OFF, str(tmp_path), "1"],
+                            cwd=paper.REPO_ROOT, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.time() + 60
+    while not (tmp_path / "slow.started").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGINT)
+    err = proc.communicate(timeout=60)[1].strip().splitlines()
+    assert proc.returncode == 2
+    assert err[-1].startswith("error: paper: phase slow failed (cut off by Ctrl-C)")
+    rec = json.loads((tmp_path / "paper_test.json").read_text())
+    assert rec["phases"]["slow"]["status"] == "failed"
+
+
 def ran_once_slow(tmp: Path, phases, slow: str) -> Path:
     """Every phase run once at COMMIT, the record then saying ``slow`` took 1000 s."""
     call(tmp, phases)

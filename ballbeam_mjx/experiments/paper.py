@@ -548,7 +548,7 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
                             phase, dict(env, BALLBEAM_COMMAND=f"{command} (phase {phase.name})"),
                             tag, log, side_by_side=jobs > 1))
                 if not running:
-                    break  # what is still pending reads a failed phase's results
+                    break  # a phase failed: what is still pending does not start
                 child = _wait_any(running)
                 running.remove(child)
                 code = child.proc.returncode
@@ -564,8 +564,8 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
     except (_Stopped, KeyboardInterrupt) as err:
         if not running and isinstance(err, KeyboardInterrupt):
             raise
-        cut = [_cut_off(child, f"cut off by {err or 'Ctrl-C'}", record, call, record_file, log)
-               for child in running]
+        cut = [_cut_off(child, f"cut off by {str(err) or 'Ctrl-C'}", record, call, record_file,
+                        log) for child in running]
         info["outcome"] = str(cut[0]) if cut else "cut off by SIGTERM between phases"
         raise (cut[0] if cut else ConfigError(
             "paper: cut off by SIGTERM between phases; run it again to continue"))

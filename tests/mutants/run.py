@@ -105,7 +105,8 @@ MUTATIONS = (
              "for phase in [] if failure else list(pending):", "for phase in list(pending):",
              ("tests/test_paper.py::test_jobs_a_failure_lets_the_running_phases_end_and_starts_no_more",)),
     Mutation("paper_jobs_cut_off_one", "ballbeam_mjx/experiments/paper.py",
-             "               for child in running]", "               for child in running[:1]]",
+             "                        log) for child in running]",
+             "                        log) for child in running[:1]]",
              ("tests/test_paper.py::test_cut_off_call_keeps_its_record",)),
 )
 
