@@ -511,61 +511,28 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
     chosen = select(phases, only)
     record = load_record(record_file, commit)
     expected = expected_walls(record, record_file) if time_limit_s is not None else {}
-    call = len(record["calls"]) + 1
-    info = {"call": call, "command": command, "outcome": "running", "wall_s": 0.0,
-            "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "jobs": jobs}
+    info = {"call": len(record["calls"]) + 1, "command": command, "outcome": "running",
+            "wall_s": 0.0, "jobs": jobs,
+            "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
     record.update(device=device, order=[p.name for p in phases])
     record["calls"].append(info)
     if not clean(commit):
         log(f"paper: commit {commit!r} is not a clean commit: every phase runs")
-    env = child_env(dict(os.environ, BALLBEAM_GIT_COMMIT=commit), jobs)
-    t0, counts, left = time.time(), {"ran": 0, "skipped": 0}, {}
-    pending, running, failure = list(chosen), [], None
+    c = _Call(phases, chosen, record, info["call"], commit, force, expected, time_limit_s,
+              record_file, command, child_env(dict(os.environ, BALLBEAM_GIT_COMMIT=commit), jobs),
+              jobs, log, time.time(), pending=list(chosen))
     try:
         with _sigterm_raises():
-            while pending or running:
-                for phase in [] if failure else list(pending):
-                    if len(running) == jobs:
-                        break
-                    if not _due(phase, phases, pending, running):
-                        continue
-                    pending.remove(phase)
-                    tag = f"paper [{chosen.index(phase) + 1}/{len(chosen)}] {phase.name}"
-                    why = _wont_fit(phase, phases, record, commit, force, expected,
-                                    time_limit_s, time.time() - t0, left)
-                    if why:
-                        left[phase.name] = why
-                        log(f"{tag}: not started ({why})")
-                    elif not force and done(phase, phases, record, commit):
-                        add_attempt(record, phase.name, call, "skipped", 0.0)
-                        results.atomic_write_json(record_file, record)
-                        log(f"{tag}: skipped (done at {commit[:12]})")
-                        counts["skipped"] += 1
-                    else:
-                        log(f"{tag}: {_shown(phase.argv)}")
-                        running.append(start_phase(
-                            phase, dict(env, BALLBEAM_COMMAND=f"{command} (phase {phase.name})"),
-                            tag, log, side_by_side=jobs > 1))
-                if not running:
-                    break  # a phase failed: what is still pending does not start
-                child = _wait_any(running)
-                running.remove(child)
-                code = child.proc.returncode
-                error = None if code == 0 else f"exit status {code}"
-                ended = _ended(child, error, record, call, record_file, log)
-                failure = failure or ended
-                counts["ran"] += error is None
-        if failure:
-            raise failure
-        if left:
-            raise ConfigError(_left_message(left))
+            _run_phases(c)
+        if c.failure:
+            raise c.failure
+        if c.left:
+            raise ConfigError(_left_message(c.left))
         info["outcome"] = "done"
     except (_Stopped, KeyboardInterrupt) as err:
-        if not running and isinstance(err, KeyboardInterrupt):
+        if not c.running and isinstance(err, KeyboardInterrupt):
             raise
-        cut = [_cut_off(child, f"cut off by {str(err) or 'Ctrl-C'}", record, call, record_file,
-                        log) for child in running]
+        cut = [_cut_off(c, child, f"cut off by {str(err) or 'Ctrl-C'}") for child in c.running]
         info["outcome"] = str(cut[0]) if cut else "cut off by SIGTERM between phases"
         raise (cut[0] if cut else ConfigError(
             "paper: cut off by SIGTERM between phases; run it again to continue"))
@@ -573,12 +540,74 @@ def run(phases: Sequence[Phase], commit: str, device: str, record_file: Path, co
         info["outcome"] = str(err)
         raise
     finally:
-        info["wall_s"] = round(time.time() - t0, 2)
+        info["wall_s"] = round(time.time() - c.t0, 2)
         results.atomic_write_json(record_file, record)
-    log(f"paper: done at {commit[:12]}: {counts['ran']} ran, {counts['skipped']} skipped; "
+    log(f"paper: done at {commit[:12]}: {c.counts['ran']} ran, {c.counts['skipped']} skipped; "
         f"{info['wall_s']:.0f} s this call, {record['total_wall_s']:.0f} s of phases over "
-        f"{call} call(s); record {shown(record_file)}")
+        f"{c.call} call(s); record {shown(record_file)}")
     return record
+
+
+@dataclasses.dataclass
+class _Call:
+    """One call of ``run`` as its phases start and end."""
+    phases: Sequence[Phase]
+    chosen: Sequence[Phase]
+    record: dict
+    call: int
+    commit: str
+    force: bool
+    expected: dict
+    time_limit_s: Optional[float]
+    record_file: Path
+    command: str
+    env: dict
+    jobs: int
+    log: Callable
+    t0: float
+    pending: list
+    running: list = dataclasses.field(default_factory=list)
+    left: dict = dataclasses.field(default_factory=dict)
+    counts: dict = dataclasses.field(default_factory=lambda: {"ran": 0, "skipped": 0})
+    failure: Optional[ConfigError] = None
+
+
+def _run_phases(c: _Call) -> None:
+    """Start what is due, wait for a phase to end, again, until none is left to start."""
+    while c.pending or c.running:
+        for phase in [] if c.failure else list(c.pending):
+            if len(c.running) == c.jobs:
+                break
+            if _due(phase, c.phases, c.pending, c.running):
+                c.pending.remove(phase)
+                _begin(c, phase)
+        if not c.running:
+            break  # a phase failed: what is still pending does not start
+        child = _wait_any(c.running)
+        c.running.remove(child)
+        code = child.proc.returncode
+        ended = _ended(c, child, None if code == 0 else f"exit status {code}")
+        c.failure = c.failure or ended
+        c.counts["ran"] += code == 0
+
+
+def _begin(c: _Call, phase: Phase) -> None:
+    """A due phase: not started (it would not fit), skipped (done), or started."""
+    tag = f"paper [{c.chosen.index(phase) + 1}/{len(c.chosen)}] {phase.name}"
+    why = _wont_fit(phase, c.phases, c.record, c.commit, c.force, c.expected, c.time_limit_s,
+                    time.time() - c.t0, c.left)
+    if why:
+        c.left[phase.name] = why
+        c.log(f"{tag}: not started ({why})")
+    elif not c.force and done(phase, c.phases, c.record, c.commit):
+        add_attempt(c.record, phase.name, c.call, "skipped", 0.0)
+        results.atomic_write_json(c.record_file, c.record)
+        c.log(f"{tag}: skipped (done at {c.commit[:12]})")
+        c.counts["skipped"] += 1
+    else:
+        c.log(f"{tag}: {_shown(phase.argv)}")
+        env = dict(c.env, BALLBEAM_COMMAND=f"{c.command} (phase {phase.name})")
+        c.running.append(start_phase(phase, env, tag, c.log, side_by_side=c.jobs > 1))
 
 
 def _due(phase: Phase, phases: Sequence[Phase], pending: Sequence[Phase],
@@ -589,27 +618,25 @@ def _due(phase: Phase, phases: Sequence[Phase], pending: Sequence[Phase],
     return not waiting.intersection(_deps(phase, phases))
 
 
-def _ended(child: _Child, error: Optional[str], record: dict, call: int, record_file: Path,
-           log) -> Optional[ConfigError]:
+def _ended(c: _Call, child: _Child, error: Optional[str]) -> Optional[ConfigError]:
     """A phase's end on record (and in the log); a failure as the call's one-line error."""
     wall = time.time() - child.t0
-    add_attempt(record, child.phase.name, call, "failed" if error else "ran", wall, error)
-    results.atomic_write_json(record_file, record)
+    add_attempt(c.record, child.phase.name, c.call, "failed" if error else "ran", wall, error)
+    results.atomic_write_json(c.record_file, c.record)
     if error is None:
-        log(f"{child.tag}: ran in {wall:.0f} s")
+        c.log(f"{child.tag}: ran in {wall:.0f} s")
         return None
     again = ("run the same command again to continue" if error.startswith("cut off")
              else "its output is above")
     return ConfigError(f"paper: phase {child.phase.name} failed ({error}) after {wall:.0f} s; "
-                       f"{again} (record {shown(record_file)})")
+                       f"{again} (record {shown(c.record_file)})")
 
 
-def _cut_off(child: _Child, why: str, record: dict, call: int, record_file: Path,
-             log) -> ConfigError:
+def _cut_off(c: _Call, child: _Child, why: str) -> ConfigError:
     _stop(child)
     if child.relay is not None:
         child.relay.join(5)
-    return _ended(child, why, record, call, record_file, log)
+    return _ended(c, child, why)
 
 
 def _wont_fit(phase: Phase, phases: Sequence[Phase], record: dict, commit: str, force: bool,

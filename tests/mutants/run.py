@@ -102,11 +102,10 @@ MUTATIONS = (
              "    return True",
              ("tests/test_paper.py::test_jobs_run_phases_side_by_side_after_what_they_read",)),
     Mutation("paper_jobs_start_after_failure", "ballbeam_mjx/experiments/paper.py",
-             "for phase in [] if failure else list(pending):", "for phase in list(pending):",
+             "for phase in [] if c.failure else list(c.pending):", "for phase in list(c.pending):",
              ("tests/test_paper.py::test_jobs_a_failure_lets_the_running_phases_end_and_starts_no_more",)),
     Mutation("paper_jobs_cut_off_one", "ballbeam_mjx/experiments/paper.py",
-             "                        log) for child in running]",
-             "                        log) for child in running[:1]]",
+             "for child in c.running]", "for child in c.running[:1]]",
              ("tests/test_paper.py::test_cut_off_call_keeps_its_record",)),
 )
 
