@@ -475,9 +475,8 @@ def test_longest_chain_follows_what_each_phase_reads():
     """The chain ends at the phase that ends last when each starts once its inputs have
     ended: a (1 s) -> b (2 s) is 3 s, c alone 5 s, and d, reading every phase before it,
     follows the longest of them; a phase with no time counts 0."""
-    a, b, c = (beside(Path("."), n) for n in "abc")
-    b = dataclasses.replace(b, after=("a",))
-    d = paper.Phase("d", (), after=("*",))
+    a, b, c, d = (paper.Phase("a", ()), paper.Phase("b", (), after=("a",)), paper.Phase("c", ()),
+                  paper.Phase("d", (), after=("*",)))
     assert paper.longest_chain((a, b, c, d), {"a": 1.0, "b": 2.0, "c": 5.0, "d": 1.0}) == (
         6.0, ["c", "d"])
     assert paper.longest_chain((a, b, c, d), {"a": 1.0, "b": 7.0, "c": 5.0}) == (

@@ -372,8 +372,7 @@ def longest_chain(phases: Sequence[Phase], walls: dict) -> tuple[float, list[str
     could take side by side (--jobs) if no phase slowed another."""
     ends: dict = {}
     for phase in phases:  # the list depends backwards: a phase's inputs come before it
-        before = max(((ends[d][0], ends[d][1]) for d in _deps(phase, phases) if d in ends),
-                     default=(0.0, []))
+        before = max((ends[d] for d in _deps(phase, phases) if d in ends), default=(0.0, []))
         ends[phase.name] = (before[0] + walls.get(phase.name, 0.0), before[1] + [phase.name])
     return max(ends.values(), default=(0.0, []))
 
