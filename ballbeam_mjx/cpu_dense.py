@@ -8,8 +8,8 @@ for the first layer of the 64 x 64 networks at 1024 samples, 211 against 86 us f
 second; experiments/results/PERF.md, the `make train` section). :func:`matmul` is
 ``x @ w`` with that gradient written out: x^T is materialised (an optimisation barrier
 keeps XLA from folding the transpose back into the dot) and contracted against dy as it
-comes. The forward pass and the arithmetic are the
-same; only the order of the weight gradient's sum can change its last bits.
+comes. The forward pass and the arithmetic are the same; only the order of the weight
+gradient's sum can change its last bits.
 
 :func:`apply_fast` runs a flax module's ``apply`` with every ``nn.Dense`` routed through
 it (``flax.linen.intercept_methods``: scoped to the call, nothing patched globally). The
